@@ -1,0 +1,250 @@
+"""The Active Appearance Model: shape model + appearance model + reference frame.
+
+Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, x right, y down, ``(0, 0)`` at the
+centre of the top-left pixel. Images are RGB uint8 ``(H, W, 3)`` or grey ``(H, W)``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..errors import TrainingDataError
+from ..warp import ReferenceFrame, render_from_frame, warp_to_frame
+from ._appearance import AppearanceModel, build_appearance_model
+from ._procrustes import apply_transform, fit_similarity, generalized_procrustes
+from ._shape import ShapeModel, build_shape_model
+
+#: Fewer training images than this give a warning (the paper uses 15-20 per person).
+RECOMMENDED_MIN_IMAGES = 15
+#: Fewer than this cannot make a useful model.
+MIN_IMAGES = 3
+
+
+@dataclass(frozen=True)
+class AAMParams:
+    """A face described by a model: pose, shape parameters ``p`` and appearance parameters ``lam``.
+
+    ``transform`` (2, 3) is the similarity from reference-frame to image coordinates.
+    """
+
+    transform: np.ndarray
+    p: np.ndarray
+    lam: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class AAM:
+    """A person-specific Active Appearance Model (Section 2 of the paper).
+
+    Attributes
+    ----------
+    frame : ReferenceFrame
+        The base mesh and its pixels; appearance vectors live on ``frame.pixels``.
+    shape_model : ShapeModel
+        Eq. 1, in reference-frame coordinates.
+    appearance_model : AppearanceModel
+        Eq. 2, over the frame's pixels.
+    scheme : str
+        Landmark scheme, e.g. ``"ibug68"``; models can only be mapped within one scheme.
+    info : dict
+        How the model was built (JSON-serialisable).
+    """
+
+    frame: ReferenceFrame
+    shape_model: ShapeModel
+    appearance_model: AppearanceModel
+    scheme: str = "custom"
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = self.shape_model.n_points
+        if len(self.frame.points) != n:
+            raise ValueError(f"frame has {len(self.frame.points)} points, shape model has {n}")
+        expected = self.frame.n_pixels * self.appearance_model.channels
+        if self.appearance_model.mean.size != expected:
+            raise ValueError(
+                f"appearance vectors have {self.appearance_model.mean.size} values, "
+                f"the frame needs {expected}"
+            )
+
+    @property
+    def n_points(self) -> int:
+        return self.shape_model.n_points
+
+    @property
+    def channels(self) -> int:
+        return self.appearance_model.channels
+
+    # -- analysis ------------------------------------------------------------------------
+    def sample(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """The shape-normalised appearance vector (N * C,) of ``image`` with its face at ``points``."""
+        return warp_to_frame(prepare_image(image, self.channels), points, self.frame).ravel()
+
+    def project(self, image: np.ndarray, points: np.ndarray) -> AAMParams:
+        """Pose, shape and appearance parameters of a face whose landmarks are known."""
+        transform, p = self.shape_model.fit(points)
+        lam = self.appearance_model.project(self.sample(image, points))
+        return AAMParams(transform, p, lam)
+
+    def shape_in_image(self, params: AAMParams) -> np.ndarray:
+        """The model shape ``T(s0 + S p)`` (n, 2) in image coordinates."""
+        return apply_transform(params.transform, self.shape_model.instance(params.p))
+
+    # -- synthesis -----------------------------------------------------------------------
+    def appearance_image(self, lam: np.ndarray | None = None) -> np.ndarray:
+        """The appearance ``A0 + A lam`` laid out on the frame, float32 (H, W, C)."""
+        vec = self.appearance_model.instance(lam)
+        return self.frame.to_image(vec, self.channels)
+
+    def render(
+        self,
+        params: AAMParams,
+        out: np.ndarray,
+        coverage: np.ndarray | None = None,
+        origin: tuple[int, int] = (0, 0),
+    ) -> np.ndarray:
+        """Draw the model face for ``params`` into ``out`` (H, W, C) in place; returns coverage."""
+        return render_from_frame(
+            self.appearance_image(params.lam),
+            self.frame,
+            self.shape_in_image(params),
+            out,
+            coverage,
+            origin,
+        )
+
+    def instance(
+        self, p: np.ndarray | None = None, lam: np.ndarray | None = None, margin: int = 4
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Render the face of parameters ``p``, ``lam`` on a black canvas (the paper's Figure 1).
+
+        The shape is drawn at the scale of the reference frame, with ``margin`` pixels around.
+
+        Returns
+        -------
+        image : (H, W, C) uint8
+        mask : (H, W) bool, the pixels drawn
+        """
+        p = np.zeros(self.shape_model.n_params) if p is None else np.asarray(p, dtype=np.float64)
+        shape = self.shape_model.instance(p)
+        lo = np.floor(shape.min(axis=0)) - margin
+        hi = np.ceil(shape.max(axis=0)) + margin
+        w, h = (hi - lo + 1).astype(int)
+        out = np.zeros((h, w, self.channels), dtype=np.uint8)
+        transform = np.array([[1.0, 0.0, -lo[0]], [0.0, 1.0, -lo[1]]])
+        cov = self.render(AAMParams(transform, p, lam), out)
+        return out, cov > 0
+
+
+def prepare_image(image: np.ndarray, channels: int) -> np.ndarray:
+    """Convert an RGB or grey image to the model's channel count (uint8 or float32 kept)."""
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = image[:, :, None]
+    if image.ndim != 3 or image.shape[2] not in (1, 3, 4):
+        raise ValueError(f"expected an (H, W), (H, W, 3) or (H, W, 4) image, got {image.shape}")
+    if image.shape[2] == 4:
+        image = image[:, :, :3]
+    if channels == image.shape[2]:
+        return image
+    if channels == 1:
+        return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)[:, :, None]
+    return np.repeat(image, 3, axis=2)
+
+
+def build_aam(
+    images: Sequence[np.ndarray],
+    shapes: Sequence[np.ndarray],
+    *,
+    frame: ReferenceFrame | None = None,
+    triangles: np.ndarray | None = None,
+    base: int | None = None,
+    shape_variance: float = 0.98,
+    appearance_variance: float = 0.98,
+    n_shape: int | None = None,
+    n_appearance: int | None = None,
+    n_pixels: int = 25_000,
+    grey: bool = False,
+    scheme: str = "custom",
+    info: dict | None = None,
+) -> AAM:
+    """Build a person-specific AAM from images and their landmarks.
+
+    Parameters
+    ----------
+    images : sequence of (H, W, 3) RGB uint8 (or grey) images
+    shapes : sequence of (n, 2) landmark arrays, one per image, in that image's pixels
+    frame : ReferenceFrame, optional
+        Share this reference frame (e.g. another person's, or the package's canonical one) so that
+        models can be mapped onto each other. By default a frame is made from the base shape.
+    triangles : (t, 3) int, optional
+        Mesh triangulation when a frame is made (default: Delaunay on the base shape).
+    base : int, optional
+        Use training sample ``base`` as the base shape and appearance instead of the means
+        (Section 5 of the paper).
+    shape_variance, appearance_variance : float
+        Fraction of variance to keep (ignored where ``n_shape`` / ``n_appearance`` is given).
+    n_pixels : int
+        Approximate pixel count of a frame made here.
+    grey : bool
+        Grey-level appearance instead of RGB.
+    scheme : str
+        Landmark scheme name stored with the model.
+    """
+    k = len(images)
+    if k != len(shapes):
+        raise TrainingDataError(f"{k} images but {len(shapes)} shapes")
+    if k < MIN_IMAGES:
+        raise TrainingDataError(f"a model needs at least {MIN_IMAGES} images, got {k}")
+    if k < RECOMMENDED_MIN_IMAGES:
+        warnings.warn(
+            f"building a model from only {k} images (15-20 are recommended); "
+            "it will capture little of the face's range of expression",
+            stacklevel=2,
+        )
+    shapes_arr = np.stack([np.asarray(s, dtype=np.float64) for s in shapes])
+    if shapes_arr.ndim != 3 or shapes_arr.shape[2] != 2:
+        raise TrainingDataError(f"shapes must all be (n, 2), got {shapes_arr.shape}")
+    if not np.all(np.isfinite(shapes_arr)):
+        raise TrainingDataError("a training shape has non-finite coordinates")
+    if base is not None and not 0 <= base < k:
+        raise TrainingDataError(f"base sample {base} out of range for {k} images")
+
+    aligned, mean = generalized_procrustes(shapes_arr)
+    base_shape = mean if base is None else aligned[base]
+    if frame is None:
+        frame = ReferenceFrame.from_shape(base_shape, triangles, n_pixels=n_pixels)
+    elif len(frame.points) != shapes_arr.shape[1]:
+        raise TrainingDataError(
+            f"the reference frame has {len(frame.points)} points, the landmarks have "
+            f"{shapes_arr.shape[1]}"
+        )
+    # Express the aligned shapes in reference-frame pixels.
+    to_frame = fit_similarity(base_shape, frame.points)
+    aligned = apply_transform(to_frame, aligned)
+    shape_model = build_shape_model(
+        aligned, None if base is None else aligned[base], shape_variance, n_shape
+    )
+
+    channels = 1 if grey else 3
+    vectors = np.stack(
+        [
+            warp_to_frame(prepare_image(im, channels), s, frame).ravel()
+            for im, s in zip(images, shapes_arr, strict=True)
+        ]
+    )
+    appearance_model = build_appearance_model(
+        vectors,
+        channels,
+        None if base is None else vectors[base],
+        appearance_variance,
+        n_appearance,
+    )
+    meta = {"n_images": k, "base": "mean" if base is None else int(base)}
+    meta.update(info or {})
+    return AAM(frame, shape_model, appearance_model, scheme, meta)

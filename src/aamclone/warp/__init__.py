@@ -1,0 +1,17 @@
+"""The piecewise affine warp: image -> reference frame (sampling) and back (rendering).
+
+Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, x right, y down, ``(0, 0)`` at the centre
+of the top-left pixel.
+"""
+
+from ._frame import ReferenceFrame, delaunay_triangles, orient_triangles, triangle_areas
+from ._impl import render_from_frame, warp_to_frame
+
+__all__ = [
+    "ReferenceFrame",
+    "delaunay_triangles",
+    "orient_triangles",
+    "render_from_frame",
+    "triangle_areas",
+    "warp_to_frame",
+]

@@ -1,0 +1,169 @@
+"""Compiled kernels of the piecewise affine warp (numba, cached on disk).
+
+Convention: points are ``(n, 2)`` float arrays of ``(x, y)`` pixels, ``(0, 0)`` at the centre of
+the top-left pixel; images are indexed ``[y, x]`` (or ``[y, x, c]``).
+
+Sampling itself is done by ``cv2.remap`` (SIMD bilinear interpolation, faster than a compiled
+per-pixel loop here); these kernels compute where to sample.
+
+Rasterisation uses edge functions with a fill rule that gives every pixel centre lying on an edge
+shared by two triangles to exactly one of them: the edge function of a shared edge is always
+evaluated with its lower-numbered vertex first, so both triangles compute bit-identical values of
+opposite sign, and a tie (exactly zero) goes to the triangle that traverses the edge from the
+lower to the higher vertex in its own (orientation-corrected) order. No cracks, no seams drawn
+twice.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_EPS = 1e-6
+
+
+@njit(cache=True, inline="always")
+def _edge(points, i, j, px, py):
+    # Canonical edge function of the directed edge (i -> j) at (px, py), evaluated with the lower
+    # vertex first so that the two triangles sharing the edge get exactly opposite values.
+    if i < j:
+        ax, ay, bx, by = points[i, 0], points[i, 1], points[j, 0], points[j, 1]
+        return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+    ax, ay, bx, by = points[j, 0], points[j, 1], points[i, 0], points[i, 1]
+    return -((bx - ax) * (py - ay) - (by - ay) * (px - ax))
+
+
+@njit(cache=True, inline="always")
+def _inside(e, sign, i, j):
+    # Strictly inside, or exactly on the edge and this triangle owns it (see module docstring).
+    v = e * sign
+    if v > 0.0:
+        return True
+    if v < 0.0:
+        return False
+    return (i < j) == (sign > 0.0)
+
+
+@njit(cache=True)
+def scan_triangles(points, triangles, x_lo, y_lo, tri_index):
+    """Write into ``tri_index`` (H, W) the triangle covering each pixel centre (-1 stays -1).
+
+    ``tri_index[r, c]`` is pixel ``(x_lo + c, y_lo + r)`` of the full image in which ``points``
+    live, so a caller can rasterise only a crop. Spans are found per row by intersecting the
+    three edges' half-lines; only a pixel centre within ``_EPS`` of a span end gets the exact test.
+    """
+    height = tri_index.shape[0]
+    width = tri_index.shape[1]
+    for t in range(triangles.shape[0]):
+        a = triangles[t, 0]
+        b = triangles[t, 1]
+        c = triangles[t, 2]
+        area = _edge(points, a, b, points[c, 0], points[c, 1])
+        if area == 0.0:
+            continue
+        sign = 1.0 if area > 0.0 else -1.0
+        ymin = min(points[a, 1], points[b, 1], points[c, 1])
+        ymax = max(points[a, 1], points[b, 1], points[c, 1])
+        y0 = max(int(np.ceil(ymin)), y_lo)
+        y1 = min(int(np.floor(ymax)), y_lo + height - 1)
+        xmin_t = max(int(np.floor(min(points[a, 0], points[b, 0], points[c, 0]))), x_lo)
+        xmax_t = min(int(np.ceil(max(points[a, 0], points[b, 0], points[c, 0]))), x_lo + width - 1)
+        for y in range(y0, y1 + 1):
+            lo = -1e30
+            hi = 1e30
+            for k in range(3):
+                if k == 0:
+                    i, j = b, c
+                elif k == 1:
+                    i, j = c, a
+                else:
+                    i, j = a, b
+                # sign * e(x) = sign * (dx * (y - ay) - dy * (x - ax)): linear in x.
+                ax, ay = points[i, 0], points[i, 1]
+                dx, dy = points[j, 0] - ax, points[j, 1] - ay
+                slope = -sign * dy
+                offset = sign * (dx * (y - ay) + dy * ax)
+                if slope > 0.0:
+                    lo = max(lo, -offset / slope)
+                elif slope < 0.0:
+                    hi = min(hi, -offset / slope)
+                elif offset < 0.0:
+                    lo = 1e30
+            if lo > hi + 1.0:
+                continue
+            # Pixels farther than _EPS from both span ends are certainly inside (or outside);
+            # only a pixel centre within _EPS of an end gets the exact, tie-breaking edge test.
+            xs = max(int(np.ceil(lo - _EPS)), xmin_t)
+            if xs - lo < _EPS and not _covers(points, a, b, c, sign, xs, y):
+                xs += 1
+            xe = min(int(np.floor(hi + _EPS)), xmax_t)
+            if hi - xe < _EPS and xe >= xs and not _covers(points, a, b, c, sign, xe, y):
+                xe -= 1
+            r = y - y_lo
+            for x in range(xs, xe + 1):
+                tri_index[r, x - x_lo] = t
+
+
+@njit(cache=True, inline="always")
+def _covers(points, a, b, c, sign, x, y):
+    return (
+        _inside(_edge(points, b, c, x, y), sign, b, c)
+        and _inside(_edge(points, c, a, x, y), sign, c, a)
+        and _inside(_edge(points, a, b, x, y), sign, a, b)
+    )
+
+
+@njit(cache=True)
+def affine_map(tri_index, affines, x_lo, y_lo, map_x, map_y):
+    """For each covered pixel, the position its triangle's affine sends it to.
+
+    ``affines`` (t, 2, 3) maps full-image pixel ``(x, y, 1)`` to the sampling position; pixels with
+    ``tri_index < 0`` get -1e4, which ``cv2.remap`` with a constant border leaves blank.
+    """
+    for r in range(tri_index.shape[0]):
+        y = r + y_lo
+        for col in range(tri_index.shape[1]):
+            t = tri_index[r, col]
+            if t < 0:
+                map_x[r, col] = -1e4
+                map_y[r, col] = -1e4
+            else:
+                x = col + x_lo
+                map_x[r, col] = affines[t, 0, 0] * x + affines[t, 0, 1] * y + affines[t, 0, 2]
+                map_y[r, col] = affines[t, 1, 0] * x + affines[t, 1, 1] * y + affines[t, 1, 2]
+
+
+@njit(cache=True)
+def barycentric_map(pixel_tri, pixel_bary, triangles, points, map_x, map_y):
+    """Position in the image (``points``) of each reference pixel, from its barycentric coordinates.
+
+    Writes ``map_x[0, i]``, ``map_y[0, i]`` (float32) for pixel ``i`` of the frame.
+    """
+    for i in range(pixel_tri.shape[0]):
+        t = pixel_tri[i]
+        a = triangles[t, 0]
+        b = triangles[t, 1]
+        c = triangles[t, 2]
+        wa = pixel_bary[i, 0]
+        wb = pixel_bary[i, 1]
+        wc = pixel_bary[i, 2]
+        map_x[0, i] = wa * points[a, 0] + wb * points[b, 0] + wc * points[c, 0]
+        map_y[0, i] = wa * points[a, 1] + wb * points[b, 1] + wc * points[c, 1]
+
+
+@njit(cache=True)
+def copy_covered(patch, tri_index, out, coverage, clip):
+    """Copy ``patch`` (H, W, C) float32 into ``out`` where ``tri_index >= 0``; mark ``coverage``.
+
+    With ``clip`` (uint8 output) values are rounded and clipped to 0..255.
+    """
+    for r in range(tri_index.shape[0]):
+        for col in range(tri_index.shape[1]):
+            if tri_index[r, col] < 0:
+                continue
+            for ch in range(out.shape[2]):
+                v = patch[r, col, ch]
+                if clip:
+                    v = min(max(v + 0.5, 0.0), 255.0)
+                out[r, col, ch] = v
+            coverage[r, col] = 255
