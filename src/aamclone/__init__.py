@@ -3,7 +3,7 @@
 The pipeline, one sub-package a stage:
 
 ``landmarks``  read/write landmark files; automatic 68-point landmarks (dlib)
-``model``      shape model (Eq. 1), appearance model (Eq. 2), reference frame, the AAM, ``.aam`` files
+``model``      shape model (Eq. 1), appearance model (Eq. 2), the AAM, ``.aam`` files
 ``warp``       the piecewise affine warp, image -> reference frame and back
 ``fit``        AAM fitting (inverse compositional) and video tracking
 ``clone``      parameter mapping between models (Eq. 3), residual recovery (Eq. 4), substitution

@@ -1,4 +1,4 @@
-"""Write outputs under a temporary name and rename when complete, so nothing is left half-written."""
+"""Write outputs under a temporary name and rename when complete: nothing is left half-written."""
 
 from __future__ import annotations
 

@@ -24,11 +24,15 @@ __all__ = [
     "MIN_IMAGES",
     "RECOMMENDED_MIN_IMAGES",
     "AAMParams",
+    "CANONICAL_PIXELS",
     "AppearanceModel",
     "ShapeModel",
     "apply_transform",
     "build_aam",
     "build_appearance_model",
+    "build_from_media",
+    "canonical_frame",
+    "choose_frames",
     "build_shape_model",
     "clamp_params",
     "compose",
@@ -38,6 +42,20 @@ __all__ = [
     "load_aam",
     "prepare_image",
     "save_aam",
+    "scan_frames",
     "similarity_basis",
     "similarity_scale",
 ]
+
+
+# Building from media needs the landmarker and video readers (dlib, PyAV): import them only when
+# asked for, so the model core stays light.
+_LAZY = {"CANONICAL_PIXELS", "build_from_media", "canonical_frame", "choose_frames", "scan_frames"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        from . import _select
+
+        return getattr(_select, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

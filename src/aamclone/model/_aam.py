@@ -82,7 +82,7 @@ class AAM:
 
     # -- analysis ------------------------------------------------------------------------
     def sample(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """The shape-normalised appearance vector (N * C,) of ``image`` with its face at ``points``."""
+        """The shape-normalised appearance vector (N * C,) of ``image``, face at ``points``."""
         return warp_to_frame(prepare_image(image, self.channels), points, self.frame).ravel()
 
     def project(self, image: np.ndarray, points: np.ndarray) -> AAMParams:

@@ -1,4 +1,4 @@
-"""The appearance model of Eq. 2: ``A(x) = A0(x) + sum_i lambda_i A_i(x)`` over the reference pixels.
+"""The appearance model of Eq. 2: ``A(x) = A0(x) + sum_i lambda_i A_i(x)`` on reference pixels.
 
 An appearance vector holds the ``N`` reference-frame pixels (``frame.pixels`` order) times ``C``
 channels, pixel-major: ``vector.reshape(N, C)``. Values are in 0..255.

@@ -47,7 +47,10 @@ def similarity_scale(transform: np.ndarray) -> float:
 
 
 def generalized_procrustes(
-    shapes: np.ndarray, reference: np.ndarray | None = None, iterations: int = 20, tol: float = 1e-10
+    shapes: np.ndarray,
+    reference: np.ndarray | None = None,
+    iterations: int = 20,
+    tol: float = 1e-10,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Align ``shapes`` (k, n, 2) to their common mean by similarity transforms.
 

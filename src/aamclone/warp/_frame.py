@@ -67,7 +67,7 @@ def barycentric(
 
 
 def triangle_affines(src: np.ndarray, dst: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Per-triangle affine maps (t, 2, 3) taking each triangle of ``src`` onto the one of ``dst``."""
+    """Per-triangle affine maps (t, 2, 3) taking each triangle of ``src`` onto that of ``dst``."""
     ps = src[triangles]  # (t, 3, 2)
     pd = dst[triangles]
     m = np.concatenate([ps, np.ones(ps.shape[:2] + (1,))], axis=2)  # rows [x y 1]
@@ -169,7 +169,7 @@ class ReferenceFrame:
 
     @property
     def n_pixels(self) -> int:
-        """N, the number of pixels inside the mesh (the length of an appearance vector per channel)."""
+        """N, the number of pixels inside the mesh (appearance vector length per channel)."""
         return int(self.pixels.shape[0])
 
     @cached_property

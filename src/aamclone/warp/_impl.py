@@ -11,6 +11,8 @@ import numpy as np
 from . import _kernels
 from ._frame import ReferenceFrame, triangle_affines
 
+_ROW = 1024
+
 
 def _as_hwc(image: np.ndarray) -> np.ndarray:
     image = np.asarray(image)
@@ -55,15 +57,22 @@ def warp_to_frame(
     n, ch = frame.n_pixels, image.shape[2]
     if out is not None and (out.shape != (n, ch) or out.dtype != np.float32):
         raise ValueError(f"out must be float32 {(n, ch)}, got {out.dtype} {out.shape}")
-    map_x = np.empty((1, n), dtype=np.float32)
-    map_y = np.empty((1, n), dtype=np.float32)
+    # cv2.remap takes maps of at most 32767 columns: lay the pixel list out in rows of _ROW.
+    rows = -(-n // _ROW)
+    map_x = np.full((rows, _ROW), -1.0, dtype=np.float32)
+    map_y = np.full((rows, _ROW), -1.0, dtype=np.float32)
     _kernels.barycentric_map(
-        frame.pixel_triangles, frame.pixel_barycentric, frame.triangles, points, map_x, map_y
+        frame.pixel_triangles,
+        frame.pixel_barycentric,
+        frame.triangles,
+        points,
+        map_x.reshape(1, -1),
+        map_y.reshape(1, -1),
     )
     sampled = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    sampled = sampled.reshape(n, ch)
+    sampled = sampled.reshape(rows * _ROW, ch)[:n]
     if out is None:
-        return sampled.astype(np.float32, copy=False)
+        return sampled.astype(np.float32)
     out[...] = sampled
     return out
 

@@ -9,9 +9,9 @@ per-pixel loop here); these kernels compute where to sample.
 Rasterisation uses edge functions with a fill rule that gives every pixel centre lying on an edge
 shared by two triangles to exactly one of them: the edge function of a shared edge is always
 evaluated with its lower-numbered vertex first, so both triangles compute bit-identical values of
-opposite sign, and a tie (exactly zero) goes to the triangle that traverses the edge from the
-lower to the higher vertex in its own (orientation-corrected) order. No cracks, no seams drawn
-twice.
+opposite sign, and a tie (exactly zero) goes to the triangle that contains the pixel centre
+moved by an infinitesimal step (1, epsilon) (symbolic perturbation, consistent at shared
+vertices too). No cracks, no seams drawn twice.
 """
 
 from __future__ import annotations
@@ -34,14 +34,30 @@ def _edge(points, i, j, px, py):
 
 
 @njit(cache=True, inline="always")
-def _inside(e, sign, i, j):
-    # Strictly inside, or exactly on the edge and this triangle owns it (see module docstring).
-    v = e * sign
+def _owns_tie(points, i, j, sign):
+    # A pixel centre exactly on edge (i, j) belongs to the triangle that contains the point moved
+    # by an infinitesimal (1, epsilon): decided by the sign of the edge function's gradient along
+    # that direction. The gradient is computed canonically (lower vertex first), so the two
+    # triangles sharing an edge decide oppositely, and at a vertex shared by a fan of triangles
+    # exactly one of them owns the pixel.
+    if i < j:
+        a, b, s = i, j, 1.0
+    else:
+        a, b, s = j, i, -1.0
+    g = -(points[b, 1] - points[a, 1])
+    if g == 0.0:
+        g = points[b, 0] - points[a, 0]
+    return sign * s * g > 0.0
+
+
+@njit(cache=True, inline="always")
+def _inside(points, i, j, sign, x, y):
+    v = _edge(points, i, j, x, y) * sign
     if v > 0.0:
         return True
     if v < 0.0:
         return False
-    return (i < j) == (sign > 0.0)
+    return _owns_tie(points, i, j, sign)
 
 
 @njit(cache=True)
@@ -87,8 +103,8 @@ def scan_triangles(points, triangles, x_lo, y_lo, tri_index):
                     lo = max(lo, -offset / slope)
                 elif slope < 0.0:
                     hi = min(hi, -offset / slope)
-                elif offset < 0.0:
-                    lo = 1e30
+                elif offset < 0.0 or (offset == 0.0 and not _owns_tie(points, i, j, sign)):
+                    lo = 1e30  # the row lies outside this edge (or on it, not owned)
             if lo > hi + 1.0:
                 continue
             # Pixels farther than _EPS from both span ends are certainly inside (or outside);
@@ -107,9 +123,9 @@ def scan_triangles(points, triangles, x_lo, y_lo, tri_index):
 @njit(cache=True, inline="always")
 def _covers(points, a, b, c, sign, x, y):
     return (
-        _inside(_edge(points, b, c, x, y), sign, b, c)
-        and _inside(_edge(points, c, a, x, y), sign, c, a)
-        and _inside(_edge(points, a, b, x, y), sign, a, b)
+        _inside(points, b, c, sign, x, y)
+        and _inside(points, c, a, sign, x, y)
+        and _inside(points, a, b, sign, x, y)
     )
 
 

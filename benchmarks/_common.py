@@ -1,0 +1,37 @@
+"""Shared benchmark helpers: timing with medians, table printing, data location."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def median_ms(fn: Callable[[], object], repeat: int = 200, warmup: int = 5) -> float:
+    """Median wall time of ``fn()`` in milliseconds over ``repeat`` calls (after a warm-up)."""
+    for _ in range(warmup):
+        fn()
+    times = np.empty(repeat)
+    for i in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times[i] = time.perf_counter() - t0
+    return float(np.median(times) * 1e3)
+
+
+def print_table(title: str, header: list[str], rows: list[list[object]]) -> None:
+    """Print a plain-text table."""
+    cells = [header] + [[f"{c:.4g}" if isinstance(c, float) else str(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    print(f"\n{title}")
+    line = "  ".join("-" * w for w in widths)
+    print(line)
+    for j, r in enumerate(cells):
+        print("  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+        if j == 0:
+            print(line)
+    print(line)

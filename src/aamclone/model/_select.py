@@ -1,0 +1,264 @@
+"""Building a person's model from their own video or photos: landmark, filter, choose, build.
+
+The training set is chosen automatically: every usable frame is landmarked, frames with no face,
+a doubtful fit, motion blur or a strong head turn are skipped, and 15-20 frames covering the
+person's range of expression are picked by farthest-point sampling in a joint space of aligned
+shape and shape-normalised appearance.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import NoFaceError, TrainingDataError
+from ..landmarks import Landmarker, get_landmarker, ibug68_reference, interocular_distance
+from ..video import open_frames, read_frames
+from ..warp import ReferenceFrame, warp_to_frame
+from ._aam import AAM, build_aam
+from ._procrustes import apply_transform, fit_similarity
+
+#: Pixels of the canonical 68-point reference frame every auto-built model shares by default.
+CANONICAL_PIXELS = 25_000
+
+
+@lru_cache(maxsize=4)
+def canonical_frame(n_pixels: int = CANONICAL_PIXELS) -> ReferenceFrame:
+    """The package's canonical iBUG-68 reference frame (the same for every model built with it)."""
+    ref = ibug68_reference()
+    return ReferenceFrame.from_shape(ref["points"], ref["triangles"], n_pixels=n_pixels)
+
+
+@lru_cache(maxsize=2)
+def _descriptor_frame() -> ReferenceFrame:
+    # A small frame for comparing appearances cheaply during selection.
+    return canonical_frame(1_500)
+
+
+@dataclass
+class FrameStats:
+    """What selection knows about one candidate frame."""
+
+    index: int
+    points: np.ndarray
+    quality: float
+    sharpness: float
+    turn: float
+    descriptor: np.ndarray
+
+
+@dataclass
+class Selection:
+    """The outcome of training-set selection."""
+
+    chosen: list[int]
+    stats: list[FrameStats]
+    n_seen: int
+    rejected: dict[str, int] = field(default_factory=dict)
+
+
+def head_turn(points: np.ndarray) -> float:
+    """How far the head is turned left/right: 0 frontal, ~0.5 profile (68-point scheme).
+
+    The nose tip's position between the two jaw ends, |0.5 - t| scaled to [0, 1].
+    """
+    left, right, nose = points[0], points[16], points[30]
+    axis = right - left
+    t = float(np.dot(nose - left, axis) / max(np.dot(axis, axis), 1e-9))
+    return abs(t - 0.5) * 2.0
+
+
+def face_sharpness(grey: np.ndarray, points: np.ndarray) -> float:
+    """Variance of the Laplacian of the face, resampled to a fixed size (blur makes it small)."""
+    box = cv2.boundingRect(np.round(points).astype(np.int32))
+    x, y, w, h = box
+    if w < 8 or h < 8:
+        return 0.0
+    crop = grey[max(y, 0) : y + h, max(x, 0) : x + w]
+    if crop.size == 0:
+        return 0.0
+    crop = cv2.resize(crop, (96, 96), interpolation=cv2.INTER_AREA)
+    return float(cv2.Laplacian(crop, cv2.CV_32F).var())
+
+
+def _descriptor(grey: np.ndarray, points: np.ndarray) -> np.ndarray:
+    v = warp_to_frame(grey, points, _descriptor_frame()).ravel()
+    return (v - v.mean()) / (v.std() + 1e-6)
+
+
+def _normalised_shape(points: np.ndarray) -> np.ndarray:
+    ref = canonical_frame().points
+    aligned = apply_transform(fit_similarity(points, ref), points)
+    return (aligned / interocular_distance(ref)).ravel()
+
+
+def scan_frames(
+    source: str | os.PathLike,
+    landmarker: Landmarker,
+    max_frames: int = 1500,
+    on_frame: Callable[[int, int | None], None] | None = None,
+) -> tuple[list[FrameStats], int, dict[str, int]]:
+    """Landmark the frames of a video or image folder (streaming; at most ``max_frames`` visited).
+
+    Returns the statistics of every frame with a face, the number of frames visited, and counts
+    of frames rejected for having no face.
+    """
+    stats: list[FrameStats] = []
+    rejected = {"no face": 0}
+    with open_frames(source) as frames:
+        total = frames.n_frames
+        stride = max(1, math.ceil(total / max_frames)) if total else 1
+        previous = None
+        seen = 0
+        for frame in frames:
+            if frame.index % stride:
+                continue
+            seen += 1
+            found = landmarker(frame.image, previous.box if previous is not None else None)
+            if on_frame is not None:
+                on_frame(seen, None if not total else math.ceil(total / stride))
+            if found is None:
+                rejected["no face"] += 1
+                previous = None
+                continue
+            previous = found if stride == 1 else None
+            grey = cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
+            stats.append(
+                FrameStats(
+                    index=frame.index,
+                    points=found.points,
+                    quality=1.0 if found.quality is None else float(found.quality),
+                    sharpness=face_sharpness(grey, found.points),
+                    turn=head_turn(found.points),
+                    descriptor=_descriptor(grey, found.points),
+                )
+            )
+    return stats, seen, rejected
+
+
+def choose_frames(
+    stats: list[FrameStats],
+    n: int = 18,
+    min_quality: float = 0.6,
+    max_turn: float = 0.35,
+    min_gap: int = 3,
+) -> tuple[list[int], dict[str, int]]:
+    """Pick up to ``n`` frames covering the range of expression (indices into ``stats``).
+
+    Frames whose landmark quality is below ``min_quality``, whose head turn exceeds
+    ``max_turn``, or whose sharpness is below half the median are skipped. Farthest-point
+    sampling in a joint space (aligned, IOD-normalised shape; appearance descriptor reduced by
+    PCA and scaled to the same total variance) starts from the frame nearest the median shape;
+    frames within ``min_gap`` frames of a chosen one are not taken (near duplicates).
+    """
+    rejected = {"poor landmark fit": 0, "head turned": 0, "blurred": 0}
+    if not stats:
+        return [], rejected
+    sharp_floor = 0.5 * float(np.median([s.sharpness for s in stats]))
+    ok = []
+    for i, s in enumerate(stats):
+        if s.quality < min_quality:
+            rejected["poor landmark fit"] += 1
+        elif s.turn > max_turn:
+            rejected["head turned"] += 1
+        elif s.sharpness < sharp_floor:
+            rejected["blurred"] += 1
+        else:
+            ok.append(i)
+    if not ok:
+        return [], rejected
+    shapes = np.stack([_normalised_shape(stats[i].points) for i in ok])
+    desc = np.stack([stats[i].descriptor for i in ok])
+    desc = desc - desc.mean(axis=0)
+    if len(ok) > 2:
+        u, s, _ = np.linalg.svd(desc, full_matrices=False)
+        desc = u[:, :10] * s[:10]
+    shapes = shapes - shapes.mean(axis=0)
+    scale = math.sqrt((shapes**2).sum() / max((desc**2).sum(), 1e-12))
+    feats = np.hstack([shapes, desc * scale])
+    start = int(np.argmin(np.linalg.norm(shapes - np.median(shapes, axis=0), axis=1)))
+    chosen = [start]
+    dist = np.linalg.norm(feats - feats[start], axis=1)
+    frame_ids = np.array([stats[i].index for i in ok])
+    while len(chosen) < min(n, len(ok)):
+        blocked = np.zeros(len(ok), bool)
+        for c in chosen:
+            blocked |= np.abs(frame_ids - frame_ids[c]) < min_gap
+        cand = np.where(blocked, -1.0, dist)
+        nxt = int(np.argmax(cand))
+        if cand[nxt] <= 0:
+            break
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(feats - feats[nxt], axis=1))
+    return [ok[c] for c in chosen], rejected
+
+
+def build_from_media(
+    source: str | os.PathLike,
+    n_frames: int = 18,
+    frame: ReferenceFrame | None = None,
+    landmarker: Landmarker | None = None,
+    grey: bool = False,
+    on_frame: Callable[[int, int | None], None] | None = None,
+    **build_kwargs,
+) -> tuple[AAM, Selection, list[np.ndarray]]:
+    """Build a model from a video file or a folder of photos with automatic landmarks.
+
+    Returns
+    -------
+    model : AAM
+    selection : Selection
+        Which frames were chosen and why others were not.
+    images : list of (H, W, 3) RGB uint8
+        The chosen frames, in ``selection.chosen`` order.
+
+    Raises
+    ------
+    NoFaceError
+        No face in any frame.
+    TrainingDataError
+        Fewer usable frames than a model needs.
+    """
+    from ._aam import MIN_IMAGES
+
+    source = Path(source) if not isinstance(source, int) else source
+    landmarker = landmarker or get_landmarker("dlib")
+    stats, seen, rejected = scan_frames(source, landmarker, on_frame=on_frame)
+    if not stats:
+        raise NoFaceError(f"{source}: no face found in any of {seen} frames")
+    picks, more = choose_frames(stats, n_frames)
+    rejected.update(more)
+    if len(picks) < MIN_IMAGES:
+        why = ", ".join(f"{v} {k}" for k, v in rejected.items() if v)
+        raise TrainingDataError(
+            f"{source}: only {len(picks)} usable frames of {seen} ({why}); "
+            f"a model needs at least {MIN_IMAGES}"
+        )
+    picks = sorted(picks, key=lambda i: stats[i].index)
+    indices = [stats[i].index for i in picks]
+    images = [f.image for f in read_frames(source, indices)]
+    shapes = [stats[i].points for i in picks]
+    info = {
+        "source": str(source),
+        "frames": indices,
+        "landmarker": type(landmarker).__name__,
+        "frames_seen": seen,
+        "rejected": rejected,
+    }
+    model = build_aam(
+        images,
+        shapes,
+        frame=frame if frame is not None else canonical_frame(),
+        grey=grey,
+        scheme=landmarker.scheme,
+        info=info,
+        **build_kwargs,
+    )
+    return model, Selection(indices, [stats[i] for i in picks], seen, rejected), images

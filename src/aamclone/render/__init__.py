@@ -1,0 +1,9 @@
+"""Rendering: model sheets and contact sheets, and (for cloning) faces composited into frames.
+
+Convention: RGB uint8 images; points ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of
+the top-left pixel.
+"""
+
+from ._sheet import contact_sheet, draw_mesh, grid, model_sheet
+
+__all__ = ["contact_sheet", "draw_mesh", "grid", "model_sheet"]

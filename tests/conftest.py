@@ -1,0 +1,46 @@
+"""Shared fixtures: the real data in ../shared/data (relative to the repository root)."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    if not DATA.is_dir():
+        raise FileNotFoundError(f"test data not found at {DATA} (expected ../shared/data)")
+    return DATA
+
+
+def imm_person(person: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The 10 images (RGB) and 73-point shapes of IMM person ``person`` (1..12)."""
+    from aamclone.landmarks import read_landmarks
+    from aamclone.video import read_image
+
+    images, shapes = [], []
+    for i in range(1, 11):
+        stem = f"{person:02d}_{i:02d}"
+        images.append(read_image(DATA / "imm_frontal" / "images" / f"{stem}.jpg"))
+        shapes.append(read_landmarks(DATA / "imm_frontal" / "asf" / f"{stem}.asf"))
+    return images, shapes
+
+
+@pytest.fixture(scope="session")
+def imm1() -> tuple[list[np.ndarray], list[np.ndarray]]:
+    return imm_person(1)
+
+
+@pytest.fixture(scope="session")
+def imm1_model(imm1):
+    from aamclone.model import build_aam
+
+    images, shapes = imm1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return build_aam(images[:9], shapes[:9])
