@@ -53,6 +53,9 @@ class AAM:
         Landmark scheme, e.g. ``"ibug68"``; models can only be mapped within one scheme.
     info : dict
         How the model was built (JSON-serialisable).
+    portrait : (image, points) or None
+        One real training image (RGB uint8) with its landmarks: the training image nearest the
+        base shape. Cloning composites this person's rendered face into it.
     """
 
     frame: ReferenceFrame
@@ -60,6 +63,7 @@ class AAM:
     appearance_model: AppearanceModel
     scheme: str = "custom"
     info: dict = field(default_factory=dict)
+    portrait: tuple[np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         n = self.shape_model.n_points
@@ -245,6 +249,14 @@ def build_aam(
         appearance_variance,
         n_appearance,
     )
-    meta = {"n_images": k, "base": "mean" if base is None else int(base)}
+    # The portrait: the training image whose shape is nearest the base (Mahalanobis distance).
+    train_p = np.stack([shape_model.project(s) for s in aligned])
+    sd = np.sqrt(np.maximum(shape_model.eigenvalues, 1e-12))
+    nearest = int(np.argmin(((train_p / sd) ** 2).sum(axis=1))) if base is None else int(base)
+    image = np.asarray(images[nearest])
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    portrait = (np.ascontiguousarray(image[:, :, :3], dtype=np.uint8), shapes_arr[nearest].copy())
+    meta = {"n_images": k, "base": "mean" if base is None else int(base), "portrait": nearest}
     meta.update(info or {})
-    return AAM(frame, shape_model, appearance_model, scheme, meta)
+    return AAM(frame, shape_model, appearance_model, scheme, meta, portrait)

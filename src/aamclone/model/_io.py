@@ -3,7 +3,8 @@
 Layout (format version 1): arrays ``frame_points``, ``frame_triangles``, ``frame_shape``,
 ``shape_mean``, ``shape_components``, ``shape_eigenvalues``, ``shape_param_mean``,
 ``shape_param_std``, ``app_mean``, ``app_components``, ``app_eigenvalues``, ``app_param_mean``,
-``app_param_std``, and ``meta``: UTF-8 JSON bytes with ``format``, ``version``, ``scheme``,
+``app_param_std``, optionally ``portrait_image`` (uint8 (H, W, 3)) and ``portrait_points``,
+and ``meta``: UTF-8 JSON bytes with ``format``, ``version``, ``scheme``,
 ``channels``, ``info`` and ``sha256``, a digest of every array, so that a tampered file is
 refused.
 """
@@ -71,7 +72,11 @@ def _to_arrays(model: AAM) -> dict[str, np.ndarray]:
         "app_eigenvalues": am.eigenvalues,
         "app_param_mean": am.param_mean,
         "app_param_std": am.param_std,
-    }
+    } | (
+        {}
+        if model.portrait is None
+        else {"portrait_image": model.portrait[0], "portrait_points": model.portrait[1]}
+    )
 
 
 def save_aam(model: AAM, path: str | os.PathLike) -> Path:
@@ -117,7 +122,8 @@ def load_aam(path: str | os.PathLike) -> AAM:
             missing = required - names
             if missing:
                 raise bad(f"not an aamclone model (missing {', '.join(sorted(missing))})")
-            arrays = {name: npz[name] for name in required}
+            optional = {"portrait_image", "portrait_points"} & names
+            arrays = {name: npz[name] for name in required | optional}
     except ModelFileError:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
@@ -144,6 +150,22 @@ def load_aam(path: str | os.PathLike) -> AAM:
             raise bad(f"array {name} has dtype {a.dtype} and {a.ndim} dimensions")
         if kind == "f" and not np.all(np.isfinite(a)):
             raise bad(f"array {name} has non-finite values")
+
+    portrait = None
+    if "portrait_image" in arrays or "portrait_points" in arrays:
+        img, pts = arrays.get("portrait_image"), arrays.get("portrait_points")
+        n_pts = len(arrays["frame_points"])
+        if (
+            img is None
+            or pts is None
+            or img.dtype != np.uint8
+            or img.ndim != 3
+            or img.shape[2] != 3
+            or pts.shape != (n_pts, 2)
+            or not np.all(np.isfinite(pts))
+        ):
+            raise bad("the portrait image or its points are malformed")
+        portrait = (img, pts.astype(np.float64))
 
     channels = meta.get("channels")
     if channels not in (1, 3):
@@ -184,8 +206,14 @@ def load_aam(path: str | os.PathLike) -> AAM:
             int(channels),
         )
         info = meta.get("info", {})
-        return AAM(frame, shape_model, appearance_model, str(meta.get("scheme", "custom")),
-                   info if isinstance(info, dict) else {})
+        return AAM(
+            frame,
+            shape_model,
+            appearance_model,
+            str(meta.get("scheme", "custom")),
+            info if isinstance(info, dict) else {},
+            portrait,
+        )
     except ModelFileError:
         raise
     except ValueError as exc:
