@@ -1,0 +1,59 @@
+"""Landmarks: files, the iBUG 68-point scheme, and automatic landmarking.
+
+Files (``read_landmarks``, ``write_landmarks``, ``find_landmark_file``): iBUG ``.pts``, IMM/AAM-API
+``.asf``, Psychomorph ``.tem`` and menpo ``.ljson``, converted to the package convention
+(``(n, 2)`` float64 ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left pixel).
+
+Scheme: ``IBUG68_REGIONS``, ``interocular_distance``, and ``ibug68_reference()`` -- a canonical
+mean frontal shape with a fixed triangulation that keeps the eyes and the inner mouth separate.
+
+Automatic: the ``Landmarker`` interface, ``DlibLandmarker`` (HOG detector + 68-point predictor +
+128-d face embedding), ``get_landmarker(name)``.
+"""
+
+from ._dlib import DlibLandmarker
+from ._ibug68 import (
+    IBUG68_CONSTRAINT_POLYGONS,
+    IBUG68_INNER_REGIONS,
+    IBUG68_OUTLINE,
+    IBUG68_REGIONS,
+    eye_centres,
+    ibug68_reference,
+    interocular_distance,
+    polygon_area,
+    triangle_areas,
+    triangulation_problems,
+)
+from ._io import LANDMARK_SUFFIXES, find_landmark_file, read_landmarks, write_landmarks
+from ._landmarker import (
+    Box,
+    Landmarker,
+    Landmarks,
+    available_landmarkers,
+    get_landmarker,
+    register_landmarker,
+)
+
+__all__ = [
+    "IBUG68_CONSTRAINT_POLYGONS",
+    "IBUG68_INNER_REGIONS",
+    "IBUG68_OUTLINE",
+    "IBUG68_REGIONS",
+    "LANDMARK_SUFFIXES",
+    "Box",
+    "DlibLandmarker",
+    "Landmarker",
+    "Landmarks",
+    "available_landmarkers",
+    "eye_centres",
+    "find_landmark_file",
+    "get_landmarker",
+    "ibug68_reference",
+    "interocular_distance",
+    "polygon_area",
+    "read_landmarks",
+    "register_landmarker",
+    "triangle_areas",
+    "triangulation_problems",
+    "write_landmarks",
+]

@@ -1,0 +1,26 @@
+"""Video and image input/output.
+
+``open_frames(source)`` reads a video file (PyAV, threaded decoding), a folder of images or a
+camera as a stream of :class:`Frame` (RGB uint8 ``(H, W, 3)``); ``read_frames`` fetches specific
+frames; ``VideoWriter`` writes H.264 (libx264, yuv420p), atomically, optionally keeping a source's
+audio; ``read_image`` / ``write_image`` handle stills. Failures raise
+:class:`~aamclone.errors.MediaError` naming the file.
+"""
+
+from ._frames import DEFAULT_FPS, Frame, FrameSource, count_frames, open_frames, read_frames
+from ._image import IMAGE_SUFFIXES, image_size, read_image, write_image
+from ._writer import VideoWriter
+
+__all__ = [
+    "DEFAULT_FPS",
+    "IMAGE_SUFFIXES",
+    "Frame",
+    "FrameSource",
+    "VideoWriter",
+    "count_frames",
+    "image_size",
+    "open_frames",
+    "read_frames",
+    "read_image",
+    "write_image",
+]
