@@ -233,10 +233,12 @@ def build_from_media(
     stats, seen, rejected = scan_frames(source, landmarker, on_frame=on_frame)
     if not stats:
         raise NoFaceError(f"{source}: no face found in any of {seen} frames")
-    picks, more = choose_frames(stats, n_frames)
+    # Neighbouring video frames are near-duplicates; neighbouring photos are not.
+    min_gap = 1 if Path(source).is_dir() else 3
+    picks, more = choose_frames(stats, n_frames, min_gap=min_gap)
     rejected.update(more)
     if len(picks) < MIN_IMAGES:
-        why = ", ".join(f"{v} {k}" for k, v in rejected.items() if v)
+        why = ", ".join(f"{v} {k}" for k, v in rejected.items() if v) or "too few frames"
         raise TrainingDataError(
             f"{source}: only {len(picks)} usable frames of {seen} ({why}); "
             f"a model needs at least {MIN_IMAGES}"
