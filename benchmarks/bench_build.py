@@ -1,0 +1,53 @@
+"""Benchmark: building a person's model from a ~30-second video (issue 3: goal under a minute).
+
+Run: ``python benchmarks/bench_build.py``. For each video: the whole ``build_from_media`` (decode,
+landmark every frame, select, build), against a baseline measured in the same run: landmarking
+every frame with the HOG detector + predictor (no tracking from the previous box), which is what
+a per-frame detector pipeline costs before any model is built.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+
+from _common import DATA, print_table
+
+from aamclone.landmarks import get_landmarker
+from aamclone.model import build_from_media
+from aamclone.video import count_frames, open_frames
+
+
+def detect_every_frame(path) -> float:
+    lm = get_landmarker("dlib")
+    t0 = time.perf_counter()
+    with open_frames(path) as frames:
+        for f in frames:
+            lm(f.image)
+    return time.perf_counter() - t0
+
+
+def main() -> int:
+    rows = []
+    for name in ["lp_d6.mp4", "cap13_edit2.mp4"]:
+        path = DATA / "videos" / name
+        n = count_frames(path)
+        with open_frames(path) as fr:
+            dur, size = n / fr.fps, fr.size
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model, sel, _ = build_from_media(path)
+        t_build = time.perf_counter() - t0
+        t_base = detect_every_frame(path)
+        rows.append([f"{name} ({size[0]}x{size[1]}, {dur:.0f} s, {n} frames)", t_build, t_base,
+                     t_base / t_build, len(sel.chosen), "< 60 s"])
+    print_table("building a model from a video, seconds (one run each)",
+                ["video", "aamclone build", "detect-every-frame", "x baseline", "chosen", "goal"],
+                rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
