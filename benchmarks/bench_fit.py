@@ -1,0 +1,237 @@
+"""Benchmark the AAM fitters against menpofit, and tracking against dlib, on real data.
+
+Run: ``python benchmarks/bench_fit.py`` (from the repository root; ``--quick`` for fewer cases,
+``--no-menpo`` to skip menpofit).
+
+1. Fitting (IMM frontal faces): for each of the first persons, a model from 9 images; the 10th
+   image is fitted from its true shape perturbed by fixed-seed similarities. Our fitters and
+   menpofit 0.7.1's ``LucasKanadeAAMFitter`` (project-out IC, alternating IC, Wiberg IC) on a
+   ``HolisticAAM`` of the same grey images and landmarks, with the same numbers of shape and
+   appearance components and a reference frame of about the same pixel count, single scale,
+   from the same starts. menpofit runs in its own venv (``benchmarks/.venv-menpo``, created on
+   first use: ``menpofit==0.7.1 menpo numpy<2 scipy<1.14``), fed through a temporary ``.npz``,
+   answering in JSON. Errors are mean point errors in pixels against the IMM annotation.
+2. Tracking (``lp_d6.mp4``): a model from 15 frames outside the tracked range, 150 frames
+   tracked with each fitter and start (``init``), error against dlib's landmarks detected
+   independently on every frame (a pseudo-ground truth, not human annotation), normalised by the
+   inter-ocular distance; and dlib's own time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from aamclone.fit import ProjectOutFitter, SimultaneousFitter, Tracker
+from aamclone.model import build_aam
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data"
+VENV = ROOT / "benchmarks" / ".venv-menpo"
+MENPO_PKGS = ["menpofit==0.7.1", "menpo", "numpy<2", "scipy<1.14"]
+
+
+def read_asf(path: Path, width: int, height: int) -> np.ndarray:
+    rows = []
+    for line in path.read_text().splitlines():
+        t = line.split()
+        if not line.startswith("#") and len(t) >= 7:
+            rows.append((float(t[2]), float(t[3])))
+    return np.array(rows[:73]) * (width, height) - 0.5
+
+
+def load_imm(name: str) -> tuple[np.ndarray, np.ndarray]:
+    d = DATA / "imm_frontal"
+    image = cv2.cvtColor(cv2.imread(str(d / "images" / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
+    return image, read_asf(d / "asf" / f"{name}.asf", image.shape[1], image.shape[0])
+
+
+def perturb(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    c = points.mean(axis=0)
+    a = np.deg2rad(rng.uniform(-4, 4))
+    s = 1 + rng.uniform(-0.04, 0.04)
+    rot = s * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    return (points - c) @ rot.T + c + rng.uniform(-1, 1, 2) * 0.05 * np.ptp(points[:, 0])
+
+
+def ensure_menpo() -> Path | None:
+    python = VENV / "bin" / "python"
+    if not python.exists():
+        print(f"creating {VENV} (menpofit 0.7.1) ...", flush=True)
+        subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
+        r = subprocess.run([str(python), "-m", "pip", "install", "-q", *MENPO_PKGS])
+        if r.returncode != 0:
+            print("menpofit could not be installed; skipping it")
+            return None
+    r = subprocess.run([str(python), "-c", "import menpofit"], capture_output=True)
+    return python if r.returncode == 0 else None
+
+
+def fitting_benchmark(persons: list[int], starts: int, use_menpo: bool, max_iters: int) -> None:
+    warnings.simplefilter("ignore")
+    n_pixels = 10_000
+    rng = np.random.default_rng(0)
+    cases = []
+    for person in persons:
+        data = [load_imm(f"{person:02d}_{i:02d}") for i in range(1, 11)]
+        aam = build_aam([d[0] for d in data[:9]], [d[1] for d in data[:9]], grey=True)
+        image, truth = data[9]
+        inits = np.stack([perturb(truth, rng) for _ in range(starts)])
+        cases.append((aam, data, image, truth, inits))
+    ours = {}
+    variants = [
+        ("project-out", ProjectOutFitter, None),
+        ("simultaneous (alternating)", SimultaneousFitter, None),
+        ("project-out, coarse-to-fine", ProjectOutFitter, 0.5),
+        ("simultaneous, coarse-to-fine", SimultaneousFitter, 0.5),
+    ]
+    for name, cls, coarse in variants:
+        ms, err, start_err = [], [], []
+        for aam, _, image, truth, inits in cases:
+            fitter = cls(aam, n_pixels=n_pixels, coarse=coarse)
+            fitter.fit(image, inits[0], max_iters=max_iters)  # warm (numba, caches)
+            for init in inits:
+                r = fitter.fit(image, init, max_iters=max_iters)
+                ms.append(r.time_ms)
+                err.append(np.linalg.norm(r.points - truth, axis=1).mean())
+                start_err.append(np.linalg.norm(init - truth, axis=1).mean())
+        ours[name] = (np.median(ms), np.mean(err), np.median(err), np.mean(start_err))
+
+    menpo = None
+    if use_menpo:
+        python = ensure_menpo()
+        if python is not None:
+            with tempfile.TemporaryDirectory() as tmp:
+                arrays = {"n_cases": len(cases), "max_iters": max_iters}
+                a0 = cases[0][0]
+                arrays["n_shape"] = a0.shape_model.n_params
+                arrays["n_appearance"] = a0.appearance_model.n_params
+                # menpofit scales the reference shape to this diagonal; pick the one giving
+                # about ``n_pixels`` pixels inside the mesh, as our frame has.
+                box = np.ptp(a0.frame.points, axis=0)
+                arrays["diagonal"] = int(np.hypot(*box) * np.sqrt(n_pixels / a0.frame.n_pixels))
+                for k, (_, data, image, truth, inits) in enumerate(cases):
+                    grey = [cv2.cvtColor(d[0], cv2.COLOR_RGB2GRAY) for d in data[:9]]
+                    arrays[f"train_images_{k}"] = np.stack(grey)
+                    arrays[f"train_shapes_{k}"] = np.stack([d[1] for d in data[:9]])
+                    arrays[f"test_image_{k}"] = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+                    arrays[f"test_truth_{k}"] = truth
+                    arrays[f"inits_{k}"] = inits
+                inp, out = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.json")
+                np.savez(inp, **arrays)
+                script = ROOT / "benchmarks" / "menpo_fit.py"
+                r = subprocess.run([str(python), str(script), inp, out])
+                if r.returncode == 0:
+                    with open(out) as f:
+                        menpo = json.load(f)
+    print(
+        f"\n== Fitting: IMM persons {persons}, {starts} perturbed starts each, "
+        f"{n_pixels} px frame, max {max_iters} iterations =="
+    )
+    print(f"start error: mean {np.mean([v[3] for v in ours.values()]):.2f} px")
+    print(
+        f"{'algorithm':34s} {'median ms':>10s} {'mean err':>9s} {'median err':>10s} "
+        f"{'x faster vs menpofit':>21s}"
+    )
+    match = {
+        "project-out": "project-out",
+        "simultaneous (alternating)": "alternating",
+        "project-out, coarse-to-fine": "project-out",
+        "simultaneous, coarse-to-fine": "alternating",
+    }
+    for name, (ms, mean_err, med_err, _) in ours.items():
+        ratio = ""
+        if menpo is not None:
+            ratio = f"{np.median(menpo[match[name]]['ms']) / ms:.0f}x vs {match[name]}"
+        print(f"ours: {name:28s} {ms:10.2f} {mean_err:9.2f} {med_err:10.2f} {ratio:>21s}")
+    if menpo is not None:
+        for name in ("project-out", "alternating", "wiberg"):
+            v = menpo[name]
+            print(
+                f"menpofit: {name + ' IC':24s} {np.median(v['ms']):10.2f} "
+                f"{np.mean(v['err']):9.2f} {np.median(v['err']):10.2f}"
+            )
+    else:
+        print("menpofit: not run")
+
+
+def tracking_benchmark(count: int) -> None:
+    from aamclone.landmarks import DlibLandmarker, interocular_distance
+    from aamclone.video import read_frames
+
+    video = DATA / "videos" / "lp_d6.mp4"
+    start = 400
+    lm = DlibLandmarker(verify=False)
+    outside = [i for i in range(1000) if not start - 10 <= i < start + count + 10]
+    train_idx = [outside[int(k)] for k in np.linspace(0, len(outside) - 1, 15)]
+    train = read_frames(video, train_idx)
+    warnings.simplefilter("ignore")
+    aam = build_aam([f.image for f in train], [lm.require(f.image).points for f in train])
+    frames = [f.image for f in read_frames(video, list(range(start, start + count)))]
+    truth, det_ms, pred_ms = [], [], []
+    for image in frames:
+        t0 = time.perf_counter()
+        found = lm(image)
+        det_ms.append((time.perf_counter() - t0) * 1e3)
+        truth.append(found.points)
+        t0 = time.perf_counter()
+        lm(image, found.box)
+        pred_ms.append((time.perf_counter() - t0) * 1e3)
+    truth = np.stack(truth)
+    iod = interocular_distance(truth)
+    print(
+        f"\n== Tracking: lp_d6.mp4 frames {start}-{start + count - 1}, error vs dlib "
+        "(pseudo-ground truth) / inter-ocular distance =="
+    )
+    print(
+        f"dlib: detect + predict median {np.median(det_ms):.1f} ms, predictor in a box "
+        f"{np.median(pred_ms):.2f} ms"
+    )
+    print(
+        f"{'fitter':14s} {'init':11s} {'median err':>10s} {'p95 err':>8s} {'median ms':>10s} "
+        f"{'p95 ms':>7s} {'redetections':>13s}"
+    )
+    for fitter in ("project-out", "simultaneous"):
+        for init in ("previous", "landmarker"):
+            tracker = Tracker(aam, lm, fitter=fitter, init=init)
+            res = [tracker.track(im) for im in frames]
+            err = (
+                np.array(
+                    [
+                        np.linalg.norm(r.points - t, axis=1).mean()
+                        for r, t in zip(res, truth, strict=False)
+                    ]
+                )
+                / iod
+            )
+            ms = np.array([r.fit_ms for r in res[1:]])
+            redet = sum(r.status == "redetected" for r in res)
+            print(
+                f"{fitter:14s} {init:11s} {np.median(err):10.4f} "
+                f"{np.percentile(err, 95):8.4f} {np.median(ms):10.2f} "
+                f"{np.percentile(ms, 95):7.2f} {redet:13d}"
+            )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer persons and frames")
+    parser.add_argument("--no-menpo", action="store_true", help="skip menpofit")
+    args = parser.parse_args()
+    persons = [1, 2] if args.quick else [1, 2, 3, 4]
+    fitting_benchmark(persons, 3 if args.quick else 5, not args.no_menpo, max_iters=30)
+    tracking_benchmark(60 if args.quick else 150)
+
+
+if __name__ == "__main__":
+    main()

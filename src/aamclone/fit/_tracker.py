@@ -1,0 +1,304 @@
+"""Tracking a face through video with an AAM, (re)initialised by a landmarker.
+
+Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, x right, y down, ``(0, 0)`` at the centre
+of the top-left pixel; frames are RGB uint8 ``(H, W, 3)`` (or grey ``(H, W)``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..model import AAM
+from ._lk import FitResult, LucasKanadeFitter, ProjectOutFitter, SimultaneousFitter, to_grey
+
+#: Tracker statuses.
+TRACKED, REDETECTED, LOST = "tracked", "redetected", "lost"
+
+_FITTERS = {"project-out": ProjectOutFitter, "simultaneous": SimultaneousFitter}
+
+
+@dataclass
+class TrackResult:
+    """The tracker's answer for one frame.
+
+    Attributes
+    ----------
+    status : str
+        ``"tracked"`` (fitted from the previous frame, or from the landmarker's points in its
+        previous box with ``init="landmarker"``), ``"redetected"`` (the landmarker searched the
+        whole frame and the fit started from its points: the first frame, after a loss, on low
+        quality, or every ``redetect_every`` frames) or ``"lost"`` (no face).
+    points : (n, 2) float64
+        The face's landmarks in image pixels; all NaN when lost.
+    transform : (2, 3) float64 or None
+        Frame -> image similarity of the fit (None when lost).
+    p, lam : (m,), (l,) float64 or None
+        Shape and grey appearance parameters of the fit (None when lost).
+    quality : float
+        The fit's quality in [0, 1] (0 when lost); see :meth:`LucasKanadeFitter.quality`.
+    fit_ms : float
+        Wall time of this :meth:`Tracker.track` call, landmarker calls included.
+    landmarker_called : bool
+        Whether the landmarker ran on this frame.
+    n_iterations : int
+        Gauss-Newton iterations run (all fits of the frame together).
+    residual : float
+        RMS residual of the final fit, grey levels (NaN when lost).
+    """
+
+    status: str
+    points: np.ndarray
+    transform: np.ndarray | None
+    p: np.ndarray | None
+    lam: np.ndarray | None
+    quality: float
+    fit_ms: float
+    landmarker_called: bool = False
+    n_iterations: int = 0
+    residual: float = math.nan
+
+
+class OneEuroFilter:
+    """One-Euro low-pass filter (Casiez, Roussel & Vogel, CHI 2012) for point arrays.
+
+    The cut-off frequency rises with the speed of the signal, ``fc = min_cutoff + beta |dx/dt|``,
+    so slow jitter is smoothed and fast motion (an opening mouth) passes with little lag. Speeds
+    are per point, in pixels per second; ``beta`` is per pixel-per-second.
+
+    Parameters
+    ----------
+    min_cutoff : float
+        Cut-off (Hz) at rest.
+    beta : float
+        Cut-off increase per pixel/second of speed.
+    d_cutoff : float
+        Cut-off (Hz) of the speed estimate.
+    """
+
+    def __init__(self, min_cutoff: float = 1.5, beta: float = 0.05, d_cutoff: float = 1.0):
+        self.min_cutoff = float(min_cutoff)
+        self.beta = float(beta)
+        self.d_cutoff = float(d_cutoff)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history (the next value passes unchanged)."""
+        self._x: np.ndarray | None = None
+        self._dx: np.ndarray | None = None
+        self._t: float | None = None
+
+    @staticmethod
+    def _alpha(cutoff: np.ndarray | float, dt: float) -> np.ndarray | float:
+        tau = 1.0 / (2.0 * np.pi * cutoff)
+        return 1.0 / (1.0 + tau / dt)
+
+    def __call__(self, x: np.ndarray, t: float) -> np.ndarray:
+        """Filter value ``x`` (n, 2) at time ``t`` (s); returns the filtered (n, 2)."""
+        x = np.asarray(x, dtype=np.float64)
+        if self._x is None or self._t is None or t <= self._t:
+            self._x, self._dx, self._t = x.copy(), np.zeros(x.shape[0]), t
+            return x.copy()
+        dt = t - self._t
+        speed = np.linalg.norm(x - self._x, axis=1) / dt
+        a_d = self._alpha(self.d_cutoff, dt)
+        self._dx = a_d * speed + (1 - a_d) * self._dx
+        a = self._alpha(self.min_cutoff + self.beta * self._dx, dt)
+        self._x = a[:, None] * x + (1 - a[:, None]) * self._x
+        self._t = t
+        return self._x.copy()
+
+
+class Tracker:
+    """Follow one face through video frames with an AAM.
+
+    The first frame (and any after a loss) is initialised by the landmarker: its points are
+    projected onto the model and refined by the fitter. Each next frame starts from the previous
+    fit (``init="previous"``) or from the landmarker's points found in the box of the previous
+    fit (``init="landmarker"``, about 1-3 ms more a frame with dlib, and more accurate on fast
+    motion). When the fit's quality falls below ``quality_threshold`` (or every
+    ``redetect_every`` frames) the landmarker searches the whole frame; if it finds no face the
+    frame is ``"lost"`` and its points are NaN.
+
+    Parameters
+    ----------
+    aam : AAM
+        The person's model; its points must be the landmarker's (e.g. iBUG 68).
+    landmarker : callable
+        ``landmarker(image, previous_box=None) -> object with .points (n, 2) or None``. With
+        ``previous_box`` it should fit in that box without searching (as
+        :class:`aamclone.landmarks.Landmarker` does); boxes are made from points by its
+        ``box_from_points(points)`` if it has one, else by ``Box.from_points``.
+    fitter : {"project-out", "simultaneous"} or LucasKanadeFitter
+        The fitting algorithm (a name builds one on ``aam`` with ``n_pixels``).
+    init : {"landmarker", "previous"}
+        Where each tracked frame's fit starts (see above). Default ``"landmarker"``: on
+        ``lp_d6.mp4`` it agrees better with per-frame dlib landmarks (median 0.034 vs 0.043
+        inter-ocular distances) and cannot drift when the model does not cover an expression
+        (``lp_d18.mp4``: 0.058 vs 0.11); on IMM stills with human annotation, dlib's points
+        refined by the AAM are as accurate as dlib's alone (0.024 IOD on eye and mouth corners
+        and chin). It costs dlib's predictor every frame (median about 2.9 ms a frame in all,
+        against 1.2 ms for ``"previous"``, on a loaded 2-core machine).
+    redetect_every : int, optional
+        Also search the whole frame every this many frames.
+    quality_threshold : float
+        Below this fit quality the face is searched for again.
+    smoothing : OneEuroFilter, float or None
+        Temporal smoothing of the output points: a filter, or a ``min_cutoff`` (Hz) for a
+        default One-Euro filter. Off by default (it did not lower the error on our videos).
+    max_iters, tol : int, float
+        Passed to :meth:`LucasKanadeFitter.fit` for tracked frames (redetected frames get
+        ``2 * max_iters``). ``max_iters`` defaults to 5 with ``init="landmarker"`` (the start is
+        close: 3 iterations already give the same error on ``lp_d6.mp4``) and 10 otherwise.
+    n_pixels : int, optional
+        Working reference-frame size for a fitter made here (default 10 000, see
+        :class:`~aamclone.fit.LucasKanadeFitter`).
+    fps : float
+        Frame rate assumed for smoothing when :meth:`track` is given no time.
+    """
+
+    def __init__(
+        self,
+        aam: AAM,
+        landmarker: Any,
+        fitter: str | LucasKanadeFitter = "project-out",
+        init: str = "landmarker",
+        redetect_every: int | None = None,
+        quality_threshold: float = 0.35,
+        smoothing: OneEuroFilter | float | None = None,
+        max_iters: int | None = None,
+        tol: float = 0.05,
+        n_pixels: int | None = 10_000,
+        fps: float = 30.0,
+    ) -> None:
+        if isinstance(fitter, str):
+            try:
+                fitter = _FITTERS[fitter](aam, n_pixels=n_pixels)
+            except KeyError:
+                raise ValueError(
+                    f"unknown fitter {fitter!r} (choose from {', '.join(_FITTERS)})"
+                ) from None
+        if init not in ("previous", "landmarker"):
+            raise ValueError(f"init must be 'previous' or 'landmarker', got {init!r}")
+        if redetect_every is not None and redetect_every < 1:
+            raise ValueError(f"redetect_every must be >= 1, got {redetect_every}")
+        self.aam = aam
+        self.landmarker = landmarker
+        self.fitter: LucasKanadeFitter = fitter
+        self.init = init
+        self.redetect_every = redetect_every
+        self.quality_threshold = float(quality_threshold)
+        if isinstance(smoothing, int | float):
+            smoothing = OneEuroFilter(min_cutoff=float(smoothing))
+        self.smoothing: OneEuroFilter | None = smoothing
+        if max_iters is None:
+            max_iters = 5 if init == "landmarker" else 10
+        self.max_iters = int(max_iters)
+        self.tol = float(tol)
+        self.fps = float(fps)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the face: the next frame is initialised by the landmarker."""
+        self._previous: FitResult | None = None
+        self._since_detection = 0
+        self._frame = 0
+        if self.smoothing is not None:
+            self.smoothing.reset()
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _box(self, points: np.ndarray):
+        maker = getattr(self.landmarker, "box_from_points", None)
+        if maker is not None:
+            return maker(points)
+        from ..landmarks import Box
+
+        return Box.from_points(points)
+
+    def _landmarks(self, image: np.ndarray, box=None) -> np.ndarray | None:
+        found = self.landmarker(image, box) if box is not None else self.landmarker(image)
+        if found is None:
+            return None
+        points = np.asarray(found.points, dtype=np.float64)
+        if points.shape != (self.aam.n_points, 2) or not np.all(np.isfinite(points)):
+            return None
+        return points
+
+    def _lost(self, t0: float, called: bool) -> TrackResult:
+        self._previous = None
+        if self.smoothing is not None:
+            self.smoothing.reset()
+        nan = np.full((self.aam.n_points, 2), np.nan)
+        return TrackResult(
+            LOST, nan, None, None, None, 0.0, (time.perf_counter() - t0) * 1e3, called
+        )
+
+    # -- tracking ---------------------------------------------------------------------------
+    def track(self, image: np.ndarray, time_s: float | None = None) -> TrackResult:
+        """Fit the face in the next frame.
+
+        Parameters
+        ----------
+        image : (H, W, 3) RGB uint8 (or grey) frame
+        time_s : float, optional
+            The frame's time (for smoothing); default ``frame_number / fps``.
+
+        Returns
+        -------
+        TrackResult
+        """
+        t0 = time.perf_counter()
+        t = self._frame / self.fps if time_s is None else float(time_s)
+        self._frame += 1
+        grey = to_grey(image)
+        called = False
+        iterations = 0
+        result: FitResult | None = None
+        status = TRACKED
+        prev = self._previous
+        due = self.redetect_every is not None and self._since_detection + 1 >= self.redetect_every
+        if prev is not None and not due:
+            start = prev.points
+            if self.init == "landmarker":
+                called = True
+                found = self._landmarks(image, self._box(prev.points))
+                if found is not None:
+                    start = found
+            result = self.fitter.fit(
+                image, start, max_iters=self.max_iters, tol=self.tol, grey=grey
+            )
+            iterations += result.n_iterations
+            self._since_detection += 1
+        if result is None or result.quality < self.quality_threshold:
+            called = True
+            found = self._landmarks(image)
+            if found is None:
+                return self._lost(t0, called)
+            result = self.fitter.fit(
+                image, found, max_iters=2 * self.max_iters, tol=self.tol, grey=grey
+            )
+            iterations += result.n_iterations
+            status = REDETECTED
+            self._since_detection = 0
+            if not np.all(np.isfinite(result.points)):
+                return self._lost(t0, called)
+        self._previous = result
+        points = result.points
+        if self.smoothing is not None:
+            points = self.smoothing(points, t)
+        return TrackResult(
+            status=status,
+            points=points,
+            transform=result.transform,
+            p=result.p,
+            lam=result.lam,
+            quality=result.quality,
+            fit_ms=(time.perf_counter() - t0) * 1e3,
+            landmarker_called=called,
+            n_iterations=iterations,
+            residual=result.residual,
+        )

@@ -1,0 +1,129 @@
+"""AAM fitting on real faces (IMM frontal database, person-specific models).
+
+A model is built from 9 of a person's 10 images; the 10th (held out) and a training image are
+fitted from their true shape perturbed by a similarity (scale +-4 %, rotation +-4 degrees, shift
++-5 % of the face width; fixed seed). Measured when written (person 01, 800x600 images, face about
+300 px wide, 10 000-pixel fitting frame, coarse-to-fine with a 2 500-pixel first level): start
+10.1 px mean point error over 5 starts; held-out ends 0.96 px (project-out) and 1.06 px
+(simultaneous), max 0.99 / 1.07; training image 0.15 px. Single-scale project-out fails from the
+farthest start (14.8 px -> 12.9 px), hence the coarse level here.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from aamclone.fit import FitResult, ProjectOutFitter, SimultaneousFitter
+from aamclone.model import build_aam
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "imm_frontal"
+pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason="shared IMM data not available")
+
+
+def read_asf(path: Path, width: int, height: int) -> np.ndarray:
+    """The 73 points of an AAM-API ``.asf`` file in pixels (centre of top-left pixel = 0)."""
+    rows = []
+    for line in path.read_text().splitlines():
+        tokens = line.split()
+        if line.startswith("#") or len(tokens) < 7:
+            continue
+        rows.append((float(tokens[2]), float(tokens[3])))
+    return np.array(rows[:73]) * (width, height) - 0.5
+
+
+def load(name: str) -> tuple[np.ndarray, np.ndarray]:
+    image = cv2.cvtColor(cv2.imread(str(DATA / "images" / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
+    h, w = image.shape[:2]
+    return image, read_asf(DATA / "asf" / f"{name}.asf", w, h)
+
+
+def perturb(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    centre = points.mean(axis=0)
+    width = np.ptp(points[:, 0])
+    angle = np.deg2rad(rng.uniform(-4, 4))
+    scale = 1 + rng.uniform(-0.04, 0.04)
+    rot = scale * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    return (points - centre) @ rot.T + centre + rng.uniform(-1, 1, 2) * 0.05 * width
+
+
+def mean_error(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.linalg.norm(a - b, axis=1).mean())
+
+
+@pytest.fixture(scope="module")
+def person():
+    data = [load(f"01_{i:02d}") for i in range(1, 11)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # fewer than 15 images: a warning, expected here
+        aam = build_aam([d[0] for d in data[:9]], [d[1] for d in data[:9]])
+    return aam, data
+
+
+@pytest.mark.parametrize("cls", [ProjectOutFitter, SimultaneousFitter])
+def test_held_out_image_converges(person, cls):
+    aam, data = person
+    fitter = cls(aam, n_pixels=10_000, coarse=0.5)
+    image, truth = data[9]
+    rng = np.random.default_rng(0)
+    before, after = [], []
+    for _ in range(5):
+        start = perturb(truth, rng)
+        result = fitter.fit(image, start, max_iters=50)
+        assert isinstance(result, FitResult)
+        assert result.points.shape == truth.shape
+        before.append(mean_error(start, truth))
+        after.append(mean_error(result.points, truth))
+        assert result.converged
+        assert 0.6 < result.quality <= 1.0
+        assert result.lam.shape == (fitter.n_appearance,)
+    print(
+        f"{cls.algorithm}: held-out mean point error {np.mean(before):.2f} -> "
+        f"{np.mean(after):.2f} px (max {np.max(after):.2f})"
+    )
+    assert np.mean(before) > 6.0
+    assert np.mean(after) < 0.25 * np.mean(before)
+    assert max(after) < 1.5
+
+
+@pytest.mark.parametrize("cls", [ProjectOutFitter, SimultaneousFitter])
+def test_training_image_recovers_truth(person, cls):
+    aam, data = person
+    fitter = cls(aam, n_pixels=10_000)
+    image, truth = data[0]
+    start = perturb(truth, np.random.default_rng(1))
+    result = fitter.fit(image, start, max_iters=50)
+    # The truth is a training shape, so the model reproduces it up to the shape model's 98 %.
+    floor = mean_error(aam.shape_in_image(aam.project(image, truth)), truth)
+    print(
+        f"{cls.algorithm}: training image {mean_error(start, truth):.2f} -> "
+        f"{mean_error(result.points, truth):.2f} px (model floor {floor:.2f})"
+    )
+    assert mean_error(result.points, truth) < max(0.5, 2 * floor)
+    assert result.residual < 6.0
+
+
+def test_lost_start_scores_low_quality(person):
+    aam, data = person
+    fitter = ProjectOutFitter(aam, n_pixels=10_000)
+    image, truth = data[9]
+    good = fitter.fit(image, perturb(truth, np.random.default_rng(2)))
+    far = fitter.fit(image, truth + (0.6 * np.ptp(truth[:, 0]), 0.0))
+    blank = fitter.fit(np.zeros_like(image), truth)
+    assert good.quality > 0.6
+    assert far.quality < 0.35 and blank.quality < 0.35
+
+
+def test_fit_is_fast_and_validates(person):
+    aam, data = person
+    fitter = ProjectOutFitter(aam, n_pixels=10_000)
+    image, truth = data[9]
+    times = [fitter.fit(image, truth, max_iters=5, tol=0).time_ms for _ in range(10)]
+    # 5 iterations at 10 000 pixels: about 1 ms; generous bound for a loaded machine.
+    assert np.median(times) < 10.0
+    with pytest.raises(ValueError):
+        fitter.fit(image, truth[:10])

@@ -1,0 +1,114 @@
+"""Tracking a real video with a person-specific AAM, against dlib's landmarks.
+
+The reference points are dlib's 68 landmarks detected independently on every frame: a
+*pseudo*-ground truth (no per-frame human annotation exists for these videos), so the errors
+below measure agreement with dlib, not accuracy. The model is built from 15 frames of
+``lp_d6.mp4`` spread over the video outside the tracked range (frames 400-549).
+
+Measured when written (median point error / inter-ocular distance over the 150 frames,
+10 000-pixel project-out fitter): 0.034 with ``init="landmarker"`` (the default), 0.043 with
+``init="previous"``; median 1.4 ms a frame for ``"previous"`` (landmarker not called), 2.7-3 ms
+for ``"landmarker"`` (dlib's predictor included), on a shared 2-core machine.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aamclone.fit import Tracker
+from aamclone.model import build_aam
+
+VIDEO = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos" / "lp_d6.mp4"
+pytestmark = pytest.mark.skipif(not VIDEO.is_file(), reason="shared video data not available")
+
+START, COUNT = 400, 150
+BLANK = range(START + 70, START + 80)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    from aamclone.landmarks import DlibLandmarker, interocular_distance
+    from aamclone.video import read_frames
+
+    lm = DlibLandmarker(verify=False)
+    outside = [i for i in range(0, 1000) if not START - 10 <= i < START + COUNT + 10]
+    train_idx = [outside[int(k)] for k in np.linspace(0, len(outside) - 1, 15)]
+    train = read_frames(VIDEO, train_idx)
+    shapes = [lm.require(f.image).points for f in train]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        aam = build_aam([f.image for f in train], shapes)
+    frames = [f.image for f in read_frames(VIDEO, list(range(START, START + COUNT)))]
+    truth = []
+    for image in frames:
+        found = lm(image)
+        truth.append(found.points if found is not None else np.full((68, 2), np.nan))
+    truth = np.stack(truth)
+    iod = interocular_distance(truth)
+    return aam, lm, frames, truth, iod
+
+
+def run(tracker, frames, blank=()):
+    out = []
+    for k, image in enumerate(frames):
+        out.append(tracker.track(np.zeros_like(image) if k + START in blank else image))
+    return out
+
+
+@pytest.mark.parametrize("init, bound", [("landmarker", 0.05), ("previous", 0.06)])
+def test_tracks_locked_and_close_to_dlib(setup, init, bound):
+    aam, lm, frames, truth, iod = setup
+    assert np.isfinite(truth).all(), "dlib should find the face in every tracked frame"
+    tracker = Tracker(aam, lm, fitter="project-out", init=init)
+    results = run(tracker, frames)
+    statuses = [r.status for r in results]
+    assert statuses[0] == "redetected"
+    assert "lost" not in statuses
+    err = np.array(
+        [np.linalg.norm(r.points - t, axis=1).mean() for r, t in zip(results, truth, strict=False)]
+    )
+    err /= iod
+    ms = np.array([r.fit_ms for r in results[1:] if not r.landmarker_called or init != "previous"])
+    print(
+        f"{init}: median error {np.median(err):.4f} IOD (p95 {np.percentile(err, 95):.4f}), "
+        f"median {np.median(ms):.2f} ms/frame, {statuses.count('redetected')} redetections"
+    )
+    assert np.median(err) < bound
+    assert np.percentile(err, 95) < 3 * bound
+
+
+def test_blank_frames_are_lost_then_redetected(setup):
+    aam, lm, frames, truth, iod = setup
+    tracker = Tracker(aam, lm, fitter="project-out")
+    results = run(tracker, frames[:100], blank=BLANK)
+    for k in BLANK:
+        r = results[k - START]
+        assert r.status == "lost"
+        assert np.isnan(r.points).all() and r.quality == 0.0 and r.p is None
+    after = results[BLANK[-1] + 1 - START]
+    assert after.status == "redetected"
+    assert np.isfinite(after.points).all()
+    last = results[BLANK[-1] + 1 - START :]
+    assert all(r.status != "lost" for r in last)
+    err = np.linalg.norm(last[-1].points - truth[99], axis=1).mean() / iod[99]
+    assert err < 0.1
+
+
+def test_simultaneous_and_options(setup):
+    aam, lm, frames, truth, iod = setup
+    tracker = Tracker(aam, lm, fitter="simultaneous", redetect_every=20, smoothing=2.0)
+    results = run(tracker, frames[:45])
+    statuses = [r.status for r in results]
+    assert statuses[0] == statuses[20] == statuses[40] == "redetected"
+    assert "lost" not in statuses
+    assert results[5].lam is not None and len(results[5].lam) == tracker.fitter.n_appearance
+    err = [
+        np.linalg.norm(r.points - t, axis=1).mean() for r, t in zip(results, truth, strict=False)
+    ]
+    assert np.median(np.array(err) / iod[:45]) < 0.07
+    with pytest.raises(ValueError):
+        Tracker(aam, lm, fitter="nope")
