@@ -4,6 +4,18 @@ Convention: RGB uint8 images; points ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0
 the top-left pixel.
 """
 
+from ._blend import alpha_blend, feather_mask, ramp_mask
+from ._composite import TargetScene, render_clone
 from ._sheet import contact_sheet, draw_mesh, grid, model_sheet
 
-__all__ = ["contact_sheet", "draw_mesh", "grid", "model_sheet"]
+__all__ = [
+    "TargetScene",
+    "alpha_blend",
+    "contact_sheet",
+    "draw_mesh",
+    "feather_mask",
+    "grid",
+    "model_sheet",
+    "ramp_mask",
+    "render_clone",
+]

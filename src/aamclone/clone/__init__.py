@@ -1,0 +1,40 @@
+"""Expression cloning: parameter mapping between models (Eq. 3), residual recovery (Eq. 4),
+substitution (the paper's Figure 4 A), head motion transfer and evaluation of rendered clones.
+
+Convention: model shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixels; a pose is a
+``(2, 3)`` similarity from reference-frame to image pixels; images are RGB uint8.
+"""
+
+from ._evaluate import (
+    FEATURES,
+    CloneEvaluation,
+    FeatureAgreement,
+    evaluate_clone,
+    face_features,
+    face_sharpness,
+    format_evaluation,
+)
+from ._mapping import METHODS, Mapping, check_compatible
+from ._motion import HeadMotion, similarity_about
+from ._regions import GAIN_REGIONS_68, vertex_gains
+from ._session import CloneFrame, CloneSession, Target
+
+__all__ = [
+    "FEATURES",
+    "GAIN_REGIONS_68",
+    "METHODS",
+    "CloneEvaluation",
+    "CloneFrame",
+    "CloneSession",
+    "FeatureAgreement",
+    "HeadMotion",
+    "Mapping",
+    "Target",
+    "check_compatible",
+    "evaluate_clone",
+    "face_features",
+    "face_sharpness",
+    "format_evaluation",
+    "similarity_about",
+    "vertex_gains",
+]

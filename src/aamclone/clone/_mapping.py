@@ -1,0 +1,432 @@
+"""The parameter mapping between a source AAM and a target AAM (Section 3 of the paper).
+
+Three methods, as in the paper's Figure 4:
+
+``"substitute"``
+    (A) The target's base shape and appearance put into the *source* model:
+    ``s = s0_t + S_s p_s``, ``A = A0_t + A_s lam_s`` (expression copied, not mapped).
+``"map"``
+    (B) Eq. 3: ``s = s0_t + S_t (R p_s)`` with ``R = S_t S_s^T`` the inner products of the unit
+    basis vectors; appearance likewise with ``A_t A_s^T``.
+``"map-residual"``
+    (C) Eq. 4: Eq. 3 plus ``w * Res p_s``, the part of each source vector that the target space
+    cannot express, added back with weight ``w`` in [0, 1].
+
+Convention: shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixels (the models' own
+coordinates; a similarity pose takes them into an image); shape vectors interleave
+``(x1, y1, ..., xn, yn)``. Appearance vectors are ``(N * C,)`` over the shared reference frame's
+pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import IncompatibleModelsError
+from ..model import AAM, AppearanceModel, fit_similarity
+from ._regions import vertex_gains
+
+__all__ = ["METHODS", "Mapping", "check_compatible"]
+
+#: The mapping methods, in the order of the paper's Figure 4 (A, B, C).
+METHODS = ("substitute", "map", "map-residual")
+
+
+def check_compatible(source: AAM, target: AAM) -> None:
+    """Raise :class:`~aamclone.errors.IncompatibleModelsError` unless the models can be mapped.
+
+    They must share the landmark scheme, the number of points, the reference frame (so that
+    appearance vectors are in one pixel space) and the number of colour channels.
+    """
+    problems = []
+    if source.scheme != target.scheme:
+        problems.append(f"landmark scheme {source.scheme!r} vs {target.scheme!r}")
+    if source.n_points != target.n_points:
+        problems.append(f"number of points {source.n_points} vs {target.n_points}")
+    elif not source.frame.same_as(target.frame):
+        problems.append(
+            f"reference frame {source.frame.key} ({source.frame.shape[1]}x"
+            f"{source.frame.shape[0]} px, {source.frame.n_pixels} pixels) vs "
+            f"{target.frame.key} ({target.frame.shape[1]}x{target.frame.shape[0]} px, "
+            f"{target.frame.n_pixels} pixels); build the target with frame=source.frame"
+        )
+    if source.channels != target.channels:
+        problems.append(f"colour channels {source.channels} vs {target.channels}")
+    if problems:
+        raise IncompatibleModelsError(
+            "the source and target models cannot be mapped: different " + "; ".join(problems)
+        )
+
+
+@dataclass(frozen=True)
+class _Limits:
+    """Precomputed ``±k σ`` limits of one parameter vector (same rule as ``clamp_params``).
+
+    Entries with infinite ``hi`` are never clamped (appearance-residual coordinates).
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray  # std with zeros replaced by 1, as clamp_params does for the ellipsoid
+    inv_std: np.ndarray
+    k: float
+    ellipsoid: bool
+    n_clamped: int  # the first n_clamped entries take part in the ellipsoid
+
+    @classmethod
+    def of(cls, mean: np.ndarray, std: np.ndarray, k: float, ellipsoid: bool, extra: int = 0):
+        mean = np.concatenate([np.asarray(mean, np.float64), np.zeros(extra)])
+        std = np.concatenate([np.asarray(std, np.float64), np.full(extra, np.inf)])
+        lo = mean - k * std
+        hi = mean + k * std
+        safe = np.where(std > 0, std, 1.0)
+        return cls(lo, hi, mean, safe, 1.0 / safe, float(k), ellipsoid, len(mean) - extra)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Clamp ``x`` (a fresh array, possibly modified in place); return the clamped values."""
+        if not self.ellipsoid:
+            # Two ufuncs with out= are ~3x cheaper than np.clip on these tiny vectors.
+            np.maximum(x, self.lo, out=x)
+            return np.minimum(x, self.hi, out=x)
+        m = self.n_clamped
+        if m == len(x):
+            z = (x - self.mean) * self.inv_std
+            r2 = float(z @ z)
+            if r2 > self.k * self.k:
+                x = self.mean + z * (self.k / np.sqrt(r2)) * self.std
+            return x
+        z = (x[:m] - self.mean[:m]) * self.inv_std[:m]
+        r2 = float(z @ z)
+        if r2 > self.k * self.k:
+            x[:m] = self.mean[:m] + z * (self.k / np.sqrt(r2)) * self.std[:m]
+        return x
+
+
+def _rotate_rows(rows: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Apply ``v -> v @ rot`` to every point of interleaved shape vectors ``rows`` (k, 2n)."""
+    k = rows.shape[0]
+    return (rows.reshape(k, -1, 2) @ rot).reshape(k, -1)
+
+
+@dataclass(frozen=True, eq=False)
+class Mapping:
+    """A precomputed source -> target parameter mapping; see :meth:`between`.
+
+    Attributes
+    ----------
+    source, target : AAM
+        The models (compatible: same scheme, points, reference frame and channels).
+    method : str
+        One of :data:`METHODS`.
+    shape_R : (q, r) float64
+        Eq. 3's inner products ``<s_i^s, s_j^t>`` between the source's ``r`` and the target's
+        ``q`` unit shape vectors, after rotating the target's into the source's orientation.
+    appearance_R : (l_t, l_s) float64
+        ``A_t A_s^T``, the same for appearance (shared frame, so no alignment is needed).
+    scale : float
+        Size of the source's base shape relative to the target's (the similarity taking
+        ``s0_t`` onto ``s0_s``); mapped displacements are divided by it so that the displacement
+        *relative to face size* is what transfers.
+    rotation : (2, 2) float64
+        The rotation part of that similarity.
+    shape_residual : (r, 2n) float64
+        Row ``i``: the component of source vector ``i`` that the target space cannot express, in
+        target coordinates, per unit of ``p_s[i]`` (unweighted).
+    appearance_model : AppearanceModel
+        The model whose parameters :meth:`apply` returns: the target's own for ``"map"`` and
+        ``"map-residual"``; the target's mean with the source's vectors for ``"substitute"``; the
+        target's vectors extended with the orthonormalised appearance residuals when
+        ``appearance_residual > 0``. Render with ``appearance_model.instance(lam)``.
+    residual_weight, appearance_residual, k, ellipsoid, gain, region_gains, appearance_gain
+        The options given to :meth:`between`.
+    """
+
+    source: AAM
+    target: AAM
+    method: str
+    shape_R: np.ndarray
+    appearance_R: np.ndarray
+    scale: float
+    rotation: np.ndarray
+    shape_residual: np.ndarray
+    appearance_model: AppearanceModel
+    residual_weight: float
+    appearance_residual: float
+    k: float | None
+    ellipsoid: bool
+    gain: float
+    region_gains: dict[str, float] | None
+    appearance_gain: float
+    # Precomputed per-frame operators (see apply).
+    _p_op: np.ndarray | None = field(repr=False)
+    _basis: np.ndarray = field(repr=False)
+    _res: np.ndarray | None = field(repr=False)
+    _mean: np.ndarray = field(repr=False)
+    _a_op: np.ndarray | None = field(repr=False)
+    _src_shape_limits: _Limits | None = field(repr=False)
+    _tgt_shape_limits: _Limits | None = field(repr=False)
+    _src_app_limits: _Limits | None = field(repr=False)
+    _tgt_app_limits: _Limits | None = field(repr=False)
+
+    # -- construction ------------------------------------------------------------------------
+    @classmethod
+    def between(
+        cls,
+        source: AAM,
+        target: AAM,
+        method: str = "map-residual",
+        *,
+        residual_weight: float = 1.0,
+        appearance_residual: float = 0.0,
+        k: float | None = 3.0,
+        ellipsoid: bool = False,
+        gain: float = 1.0,
+        region_gains: dict[str, float] | None = None,
+        appearance_gain: float = 1.0,
+    ) -> Mapping:
+        """Precompute the mapping from ``source`` parameters to ``target`` shapes/parameters.
+
+        Parameters
+        ----------
+        source, target : AAM
+            Models built on one reference frame (``build_aam(..., frame=source.frame)``).
+        method : {"substitute", "map", "map-residual"}
+            See the module docstring (paper Figure 4 A, B, C).
+        residual_weight : float in [0, 1]
+            Weight ``w`` of the shape residuals in ``"map-residual"`` (0 gives Eq. 3, 1 gives
+            Eq. 4); ignored by the other methods.
+        appearance_residual : float in [0, 1]
+            Weight of the appearance residuals (the paper uses none: 0). With a positive weight
+            the returned ``appearance_model`` has extra, unclamped components.
+        k : float or None
+            Hold mapped parameters within ``±k σ`` of the *target's* training data (the paper:
+            3); for ``"substitute"`` (and for the residual term of ``"map-residual"``) the
+            source parameters are held within the *source's* ``±k σ``. None: no clamping.
+        ellipsoid : bool
+            Clamp the Mahalanobis distance to ``k`` instead of each parameter to its box.
+        gain : float
+            Expression gain on the whole shape displacement from the target's base shape
+            (exaggerate > 1, attenuate < 1); applied after clamping.
+        region_gains : dict, optional
+            Extra per-region gains on the displacement, e.g. ``{"mouth": 1.5, "brows": 0.5}``,
+            regions ``jaw``, ``brows``, ``nose``, ``eyes``, ``mouth`` (68-point models only).
+        appearance_gain : float
+            Gain on the mapped appearance parameters (after clamping).
+
+        Raises
+        ------
+        IncompatibleModelsError
+            The models differ in scheme, number of points, reference frame or channels.
+        ValueError
+            Unknown method, weights outside [0, 1], or region gains for a non-68-point model.
+        """
+        check_compatible(source, target)
+        if method not in METHODS:
+            raise ValueError(f"unknown mapping method {method!r} (one of {', '.join(METHODS)})")
+        for name, v in (("residual_weight", residual_weight),
+                        ("appearance_residual", appearance_residual)):
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if k is not None and k <= 0:
+            raise ValueError(f"k must be positive (or None for no clamping), got {k}")
+        region_gains = dict(region_gains) if region_gains else None
+        g = np.repeat(vertex_gains(target.n_points, gain, region_gains), 2)  # (2n,) x and y
+
+        ss, st = source.shape_model, target.shape_model
+        # Similarity taking the target's base shape onto the source's: compare like with like by
+        # turning the target's vectors into the source's orientation (unit length is kept).
+        sim = fit_similarity(st.mean, ss.mean)
+        scale = float(np.hypot(sim[0, 0], sim[1, 0]))
+        rot = sim[:, :2] / scale
+        s_s = ss.components.astype(np.float64)  # (r, 2n)
+        s_t = st.components.astype(np.float64)  # (q, 2n)
+        s_t_rot = _rotate_rows(s_t, rot.T)
+        shape_R = s_t_rot @ s_s.T  # (q, r), Eq. 3
+        # Residual (Eq. 4): what each unit source vector loses in the target space,
+        #   res_i = s_i^s - S_t^T R[:, i].
+        # The paper writes delta_i = delta_t - delta_s, the *negative* of this; adding that back
+        # would remove the missing component twice over. We add back the part that is missing.
+        res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
+        shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
+
+        a_s = source.appearance_model
+        a_t = target.appearance_model
+        appearance_R = a_t.components.astype(np.float64) @ a_s.components.astype(np.float64).T
+
+        src_shape = tgt_shape = src_app = tgt_app = None
+        a_op: np.ndarray | None
+        if method == "substitute":
+            p_op = None  # the source's parameters are used as they are
+            basis = _rotate_rows(s_s, rot) / scale * g
+            res = None
+            a_op = None
+            app_model = AppearanceModel(
+                mean=a_t.mean,
+                components=a_s.components,
+                eigenvalues=a_s.eigenvalues,
+                param_mean=a_s.param_mean,
+                param_std=a_s.param_std,
+                channels=a_t.channels,
+            )
+            if k is not None:
+                src_shape = _Limits.of(ss.param_mean, ss.param_std, k, ellipsoid)
+                src_app = _Limits.of(a_s.param_mean, a_s.param_std, k, ellipsoid)
+        else:
+            p_op = shape_R / scale
+            basis = s_t * g
+            w = residual_weight if method == "map-residual" else 0.0
+            res = shape_residual * (w * g) if w > 0 else None
+            extra = 0
+            if appearance_residual > 0:
+                app_model, coords = _extend_appearance(a_t, a_s, appearance_R)
+                extra = coords.shape[0]
+                a_op = np.vstack([appearance_R, appearance_residual * coords])
+            else:
+                app_model, a_op = a_t, appearance_R
+            if k is not None:
+                tgt_shape = _Limits.of(st.param_mean, st.param_std, k, ellipsoid)
+                tgt_app = _Limits.of(a_t.param_mean, a_t.param_std, k, ellipsoid, extra)
+                if res is not None:
+                    src_shape = _Limits.of(ss.param_mean, ss.param_std, k, ellipsoid)
+
+        return cls(
+            source=source,
+            target=target,
+            method=method,
+            shape_R=shape_R,
+            appearance_R=appearance_R,
+            scale=scale,
+            rotation=rot,
+            shape_residual=shape_residual,
+            appearance_model=app_model,
+            residual_weight=float(residual_weight),
+            appearance_residual=float(appearance_residual),
+            k=None if k is None else float(k),
+            ellipsoid=bool(ellipsoid),
+            gain=float(gain),
+            region_gains=region_gains,
+            appearance_gain=float(appearance_gain),
+            _p_op=None if p_op is None else np.ascontiguousarray(p_op),
+            _basis=np.ascontiguousarray(basis),
+            _res=None if res is None else np.ascontiguousarray(res),
+            _mean=np.ascontiguousarray(st.mean.ravel(), dtype=np.float64),
+            _a_op=None if a_op is None else np.ascontiguousarray(a_op),
+            _src_shape_limits=src_shape,
+            _tgt_shape_limits=tgt_shape,
+            _src_app_limits=src_app,
+            _tgt_app_limits=tgt_app,
+        )
+
+    def replace(self, **options) -> Mapping:
+        """A mapping between the same models with some options changed (e.g. ``gain=1.5``)."""
+        current = {
+            "method": self.method,
+            "residual_weight": self.residual_weight,
+            "appearance_residual": self.appearance_residual,
+            "k": self.k,
+            "ellipsoid": self.ellipsoid,
+            "gain": self.gain,
+            "region_gains": self.region_gains,
+            "appearance_gain": self.appearance_gain,
+        }
+        unknown = set(options) - set(current)
+        if unknown:
+            raise TypeError(f"unknown mapping options: {', '.join(sorted(unknown))}")
+        current.update(options)
+        return Mapping.between(self.source, self.target, **current)
+
+    def __repr__(self) -> str:
+        s, t = self.source, self.target
+        opts = f"k={self.k}, ellipsoid={self.ellipsoid}, gain={self.gain:g}"
+        if self.method == "map-residual":
+            opts += f", residual_weight={self.residual_weight:g}"
+        if self.region_gains:
+            opts += f", region_gains={self.region_gains}"
+        if self.appearance_gain != 1.0:
+            opts += f", appearance_gain={self.appearance_gain:g}"
+        if self.appearance_residual:
+            opts += f", appearance_residual={self.appearance_residual:g}"
+        return (f"Mapping({self.method!r}, source {s.shape_model.n_params}/"
+                f"{s.appearance_model.n_params} -> target {t.shape_model.n_params}/"
+                f"{t.appearance_model.n_params} shape/appearance parameters, {opts})")
+
+    # -- per frame ---------------------------------------------------------------------------
+    def apply_shape(self, p_s: np.ndarray) -> np.ndarray:
+        """The target shape ``(n, 2)`` in target reference-frame coordinates for source ``p_s``."""
+        p = np.array(p_s, dtype=np.float64)  # a copy: the limits clamp in place
+        if self._src_shape_limits is not None:
+            p = self._src_shape_limits(p)
+        if self._p_op is None:  # substitute: the source's own parameters on rotated vectors
+            d = p @ self._basis
+        else:
+            q = self._p_op @ p
+            if self._tgt_shape_limits is not None:
+                q = self._tgt_shape_limits(q)
+            d = q @ self._basis
+            if self._res is not None:
+                d += p @ self._res
+        d += self._mean
+        return d.reshape(-1, 2)
+
+    def apply_appearance(self, lam_s: np.ndarray) -> np.ndarray:
+        """Parameters of :attr:`appearance_model` for source appearance parameters ``lam_s``."""
+        if self._a_op is None:  # substitute
+            lam = np.array(lam_s, dtype=np.float64)
+            if self._src_app_limits is not None:
+                lam = self._src_app_limits(lam)
+        else:
+            lam = self._a_op @ np.asarray(lam_s, dtype=np.float64)
+            if self._tgt_app_limits is not None:
+                lam = self._tgt_app_limits(lam)
+        if self.appearance_gain != 1.0:
+            lam *= self.appearance_gain
+        return lam
+
+    def apply(self, p_s: np.ndarray, lam_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Map one frame's source parameters.
+
+        Parameters
+        ----------
+        p_s : (r,) source shape parameters
+        lam_s : (l_s,) source appearance parameters
+
+        Returns
+        -------
+        shape : (n, 2) float64
+            The target shape in target reference-frame coordinates (pose it with a similarity,
+            e.g. the target scene's own, to get image coordinates).
+        lam : (l,) float64
+            Parameters of :attr:`appearance_model` (the target's appearance model unless the
+            method is ``"substitute"`` or appearance residuals are on).
+        """
+        return self.apply_shape(p_s), self.apply_appearance(lam_s)
+
+
+def _extend_appearance(
+    a_t: AppearanceModel, a_s: AppearanceModel, appearance_R: np.ndarray
+) -> tuple[AppearanceModel, np.ndarray]:
+    """The target appearance model extended by an orthonormal basis of the appearance residuals.
+
+    Returns the extended model and ``coords`` (k, l_s): the residual of source vector ``i`` is
+    ``E^T coords[:, i]`` with ``E`` the new rows.
+    """
+    comps_t = a_t.components.astype(np.float64)
+    res = a_s.components.astype(np.float64) - appearance_R.T @ comps_t  # (l_s, N*C)
+    u, sv, vt = np.linalg.svd(res, full_matrices=False)  # res = u diag(sv) vt
+    keep = sv > 1e-6 * max(1.0, sv.max(initial=0.0))
+    e = vt[keep]  # (k, N*C) orthonormal, orthogonal to the target's vectors
+    coords = (u[:, keep] * sv[keep]).T  # (k, l_s)
+    # Variance along the new directions, from the source's parameter variance.
+    var = (coords**2) @ a_s.eigenvalues
+    model = AppearanceModel(
+        mean=a_t.mean,
+        components=np.vstack([a_t.components, e.astype(np.float32)]),
+        eigenvalues=np.concatenate([a_t.eigenvalues, var]),
+        param_mean=np.concatenate([a_t.param_mean, np.zeros(len(var))]),
+        param_std=np.concatenate([a_t.param_std, np.sqrt(var)]),
+        channels=a_t.channels,
+    )
+    return model, coords

@@ -1,0 +1,128 @@
+"""The live loop: track the source, map each frame onto every target, composite the targets.
+
+Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)`` pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import AamcloneError
+from ..model import AAM
+from ..render import TargetScene
+from ._mapping import Mapping
+from ._motion import HeadMotion
+
+
+@dataclass
+class Target:
+    """One cloning target: its model, the mapping onto it and the scene it is composited into."""
+
+    name: str
+    model: AAM
+    mapping: Mapping
+    scene: TargetScene
+    motion: HeadMotion | None
+    last: np.ndarray = field(repr=False)  # the last composite (held while the source is lost)
+
+
+@dataclass
+class CloneFrame:
+    """What one source frame produced."""
+
+    status: str
+    source_points: np.ndarray
+    p: np.ndarray | None
+    lam: np.ndarray | None
+    outputs: list[np.ndarray]
+    track_ms: float
+
+
+class CloneSession:
+    """Clone a tracked source face onto several targets, frame by frame.
+
+    Parameters
+    ----------
+    source : AAM
+        The source's model (it tracks the source and defines ``p_s``, ``lam_s``).
+    targets : list of (name, AAM)
+        Target models on the source's reference frame, each with a portrait (the frame its face
+        is composited into).
+    tracker : Tracker
+        Tracks the source (built on ``source``).
+    method : {"substitute", "map", "map-residual"}
+    k : float or None
+        Hold mapped parameters within ``±k σ`` of the target's training data (None: no limit).
+    ellipsoid : bool
+        Ellipsoidal (Mahalanobis) limit instead of a per-parameter box.
+    residual_weight : float
+        Weight of Eq. 4's residuals for ``map-residual``.
+    gain, region_gains, appearance_gain :
+        Exaggerate (> 1) or attenuate (< 1) the expression, globally or per region.
+    head_motion : float or None
+        How much of the source's head motion (relative to its first tracked frame) the targets
+        follow: 1 fully, 0.5 damped, None or 0 a still head.
+    """
+
+    def __init__(
+        self,
+        source: AAM,
+        targets: list[tuple[str, AAM]],
+        tracker,
+        method: str = "map-residual",
+        *,
+        k: float | None = 3.0,
+        ellipsoid: bool = False,
+        residual_weight: float = 1.0,
+        gain: float = 1.0,
+        region_gains: dict[str, float] | None = None,
+        appearance_gain: float = 1.0,
+        head_motion: float | None = 1.0,
+    ) -> None:
+        self.source = source
+        self.tracker = tracker
+        self.targets: list[Target] = []
+        for name, model in targets:
+            if model.portrait is None:
+                raise AamcloneError(
+                    f"target {name}: the model has no portrait frame to composite into; "
+                    "rebuild it with this version of aamclone"
+                )
+            mapping = Mapping.between(
+                source,
+                model,
+                method,
+                residual_weight=residual_weight,
+                k=k,
+                ellipsoid=ellipsoid,
+                gain=gain,
+                region_gains=region_gains,
+                appearance_gain=appearance_gain,
+            )
+            image, points = model.portrait
+            scene = TargetScene.from_image(
+                model, image, points, appearance_model=mapping.appearance_model
+            )
+            motion = None
+            if head_motion:
+                motion = HeadMotion(source.frame.points.mean(axis=0), damping=head_motion)
+            self.targets.append(Target(name, model, mapping, scene, motion, scene.image.copy()))
+
+    def process(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
+        """Track ``image`` and render every target; targets hold their last frame when lost."""
+        res = self.tracker.track(image, time_s)
+        if res.status == "lost":
+            return CloneFrame(res.status, res.points, None, None,
+                              [t.last for t in self.targets], res.fit_ms)
+        # The source's parameters in the source model (pose apart), and its RGB appearance.
+        pose, p = self.source.shape_model.fit(res.points, iterations=2)
+        lam = self.source.appearance_model.project(self.source.sample(image, res.points))
+        outputs = []
+        for t in self.targets:
+            shape, lam_t = t.mapping.apply(p, lam)
+            target_pose = None if t.motion is None else t.motion.target_pose(pose, t.scene.pose)
+            t.scene.render(shape, lam_t, target_pose, out=t.last)
+            outputs.append(t.last)
+        return CloneFrame(res.status, res.points, p, lam, outputs, res.fit_ms)

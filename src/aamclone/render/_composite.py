@@ -1,0 +1,652 @@
+"""Put a rendered target face into a full frame of that target: a video of the target, not a mask.
+
+A :class:`TargetScene` is prepared once per target from one real frame (image + landmarks):
+
+* the target AAM is fitted to that frame (``AAM.project``), giving the frame's pose;
+* an *extended mesh* is laid over the frame: the ``n`` face points, a ring of points around the
+  face (its convex hull pushed outward), an outer ring and the image border. Every frame, the
+  face points go to the new (cloned) shape, the ring follows the pose change fully and the face
+  outline's deformation partly, and the outer ring and the border stay put. The whole frame is
+  warped piecewise-affinely from the original to the new mesh, so jaw, neck and hair follow the
+  face (an opening mouth moves the chin) while the far background stays still. Only triangles
+  with a moving vertex are drawn; everything else is the original frame, unchanged.
+* the target AAM's face (``A0 + A lam``) is rendered at the new shape and alpha-blended over the
+  warped frame with a feathered mask, its colour matched once to the real face at the seam.
+
+Speed (about 2.5 ms a 512x512 frame on one slow core): the background warp's map is computed on
+a 4x coarser grid and interpolated (piecewise affine maps are linear inside the large ring
+triangles), then resampled by ``cv2.remap`` in fixed point; the face uses the warp package's
+rasteriser with the appearance image in uint8; the appearance ``A0 + A lam`` is one pass over
+precomputed component images; blending touches only the face's bounding box.
+
+Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, x right, y down, ``(0, 0)`` at the
+centre of the top-left pixel; images are ``(H, W, C)`` uint8 (RGB for colour models); a pose is a
+``(2, 3)`` similarity from reference-frame pixels to image pixels. Model shapes (what
+``Mapping.apply`` returns) are in reference-frame pixels.
+
+A scene keeps preallocated work buffers: use one scene from one thread at a time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numba import njit
+from scipy.spatial import ConvexHull
+
+from ..model import (
+    AAM,
+    AAMParams,
+    AppearanceModel,
+    apply_transform,
+    compose,
+    invert_similarity,
+    prepare_image,
+)
+from ..warp import (
+    ReferenceFrame,
+    _kernels,  # the warp's rasteriser and per-pixel affine map, reused (background, face)
+    delaunay_triangles,
+    render_from_frame,
+)
+from ._blend import alpha_blend, feather_mask
+
+__all__ = ["TargetScene", "render_clone"]
+
+
+@dataclass
+class _Workspace:
+    face: np.ndarray  # (H, W, C) uint8, the rendered face (only its bounding box is used)
+    coverage: np.ndarray  # (H, W) uint8
+    alpha: np.ndarray  # (H, W) uint8
+    tri_index: np.ndarray  # (H, W) int32, the face triangle of each pixel
+    map_x: np.ndarray  # (H, W) float32, where each face pixel samples the appearance image
+    map_y: np.ndarray  # (H, W) float32
+    affines: np.ndarray  # (t, 2, 3) float64, per face triangle
+    appearance: np.ndarray  # (h * w * C,) float32, the appearance laid out on the model frame
+    appearance_u8: np.ndarray  # (h, w, C) uint8, the same rounded
+    lam: np.ndarray  # (l,) float32
+    points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
+
+    @classmethod
+    def make(cls, size, channels, n_triangles, frame_shape, n_params, mesh_points):
+        h, w = size
+        fh, fw = frame_shape
+        return cls(
+            face=np.zeros((h, w, channels), dtype=np.uint8),
+            coverage=np.zeros((h, w), dtype=np.uint8),
+            alpha=np.zeros((h, w), dtype=np.uint8),
+            tri_index=np.full((h, w), -1, dtype=np.int32),
+            map_x=np.zeros((h, w), dtype=np.float32),
+            map_y=np.zeros((h, w), dtype=np.float32),
+            affines=np.zeros((n_triangles, 2, 3)),
+            appearance=np.zeros(fh * fw * channels, dtype=np.float32),
+            appearance_u8=np.zeros((fh, fw, channels), dtype=np.uint8),
+            lam=np.zeros(n_params, dtype=np.float32),
+            points=np.array(mesh_points, dtype=np.float64),
+        )
+
+
+@njit(cache=True)
+def _linear_combination(mean, components, weights, acc, out):
+    """``out = round(clip(mean + weights @ components))`` as uint8 (``acc`` float32 scratch).
+
+    Without BLAS: BLAS would start threads for this (1, l) x (l, M) product, which on a busy
+    machine costs milliseconds; one streaming pass per component costs ~0.02 ms.
+    """
+    m = acc.shape[0]
+    for j in range(m):
+        acc[j] = mean[j]
+    for i in range(components.shape[0]):
+        w = weights[i]
+        if w == 0.0:
+            continue
+        row = components[i]
+        for j in range(m):
+            acc[j] += w * row[j]
+    for j in range(m):
+        out[j] = np.uint8(min(max(acc[j] + 0.5, 0.0), 255.0))
+
+
+@njit(cache=True)
+def _triangle_affines(src, dst, triangles, out):
+    """Per-triangle affine maps ``out`` (t, 2, 3) taking ``src`` triangles onto ``dst`` ones.
+
+    Closed form of ``aamclone.warp``'s ``triangle_affines`` (degenerate triangles: zeros), for
+    the per-frame path where numpy's batched solve costs more than the warp itself.
+    """
+    for t in range(triangles.shape[0]):
+        a, b, c = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+        e1x, e1y = src[b, 0] - src[a, 0], src[b, 1] - src[a, 1]
+        e2x, e2y = src[c, 0] - src[a, 0], src[c, 1] - src[a, 1]
+        det = e1x * e2y - e2x * e1y
+        if abs(det) < 1e-12:
+            out[t] = 0.0
+            continue
+        # inverse of [[e1x, e2x], [e1y, e2y]]
+        i00, i01, i10, i11 = e2y / det, -e2x / det, -e1y / det, e1x / det
+        f1x, f1y = dst[b, 0] - dst[a, 0], dst[b, 1] - dst[a, 1]
+        f2x, f2y = dst[c, 0] - dst[a, 0], dst[c, 1] - dst[a, 1]
+        l00 = f1x * i00 + f2x * i10
+        l01 = f1x * i01 + f2x * i11
+        l10 = f1y * i00 + f2y * i10
+        l11 = f1y * i01 + f2y * i11
+        out[t, 0, 0], out[t, 0, 1] = l00, l01
+        out[t, 1, 0], out[t, 1, 1] = l10, l11
+        out[t, 0, 2] = dst[a, 0] - l00 * src[a, 0] - l01 * src[a, 1]
+        out[t, 1, 2] = dst[a, 1] - l10 * src[a, 0] - l11 * src[a, 1]
+
+
+@njit(cache=True)
+def _coarse_displacement(tri_index, affines, step, eps, disp):
+    """Displacement of the piecewise affine warp at the coarse pixels; their moving box.
+
+    Coarse pixel ``(c, r)`` sits at full-resolution ``(s c + (s - 1) / 2, s r + (s - 1) / 2)``
+    (cv2.resize's pixel-centre convention); ``affines`` (t, 2, 3) map a full-resolution
+    destination position to its source position. ``disp[r, c] = source - destination`` (0 where
+    no triangle covers the pixel). Returns the inclusive box ``(r0, r1, c0, c1)`` of the pixels
+    that move by more than ``eps`` (``r0 > r1`` when nothing moves).
+    """
+    h, w = tri_index.shape
+    half = (step - 1) / 2.0
+    r0, r1, c0, c1 = h, -1, w, -1
+    for r in range(h):
+        y = step * r + half
+        for c in range(w):
+            t = tri_index[r, c]
+            if t < 0:
+                disp[r, c, 0] = 0.0
+                disp[r, c, 1] = 0.0
+                continue
+            x = step * c + half
+            dx = affines[t, 0, 0] * x + affines[t, 0, 1] * y + affines[t, 0, 2] - x
+            dy = affines[t, 1, 0] * x + affines[t, 1, 1] * y + affines[t, 1, 2] - y
+            disp[r, c, 0] = dx
+            disp[r, c, 1] = dy
+            if abs(dx) > eps or abs(dy) > eps:
+                r0 = min(r0, r)
+                r1 = max(r1, r)
+                c0 = min(c0, c)
+                c1 = max(c1, c)
+    return r0, r1, c0, c1
+
+
+class _GridWarp:
+    """The whole-frame piecewise affine warp, computed on a coarse grid and interpolated.
+
+    A piecewise affine map is linear inside each triangle, so bilinear interpolation of its
+    values at every ``step``-th pixel is exact away from triangle edges and within a fraction of
+    a pixel near them -- the ring triangles are tens of pixels wide. The coarse triangles are
+    found with the warp's own rasteriser; the upsampled map goes straight to ``cv2.remap`` in
+    fixed point. Only the bounding box of the pixels that move is resampled; the rest of the
+    frame is the original, bit for bit.
+    """
+
+    #: Displacements below this (pixels) count as still; cv2.remap resolves 1/32 px.
+    EPS = 1.0 / 64.0
+
+    def __init__(self, points: np.ndarray, triangles: np.ndarray, size: tuple[int, int],
+                 step: int) -> None:
+        h, w = size
+        self.step, self.size = int(step), (h, w)
+        self.points = np.ascontiguousarray(points, dtype=np.float64)  # original positions
+        self.triangles = np.ascontiguousarray(triangles, dtype=np.int32)
+        hc, wc = -(-h // step), -(-w // step)
+        self.tri_index = np.empty((hc, wc), dtype=np.int32)
+        self.affines = np.zeros((len(self.triangles), 2, 3))
+        self.disp = np.empty((hc, wc, 2), dtype=np.float32)
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        self.identity = np.ascontiguousarray(np.dstack([xs, ys]))
+        self.map = np.empty((h, w, 2), dtype=np.float32)
+        self.map_xy = np.empty((h, w, 2), dtype=np.int16)
+        self.map_frac = np.empty((h, w), dtype=np.uint16)
+
+    def __call__(self, image: np.ndarray, points: np.ndarray, out: np.ndarray) -> None:
+        """Warp ``image`` from the mesh's original positions to ``points`` into ``out``.
+
+        Pixels that do not move are copied from ``image`` unchanged.
+        """
+        s, (h, w) = self.step, self.size
+        # Destination mesh in coarse pixel coordinates (inverse of x = s c + (s - 1) / 2).
+        coarse_pts = (points - (s - 1) / 2.0) / s
+        self.tri_index.fill(-1)
+        _kernels.scan_triangles(coarse_pts, self.triangles, 0, 0, self.tri_index)
+        _triangle_affines(points, self.points, self.triangles, self.affines)  # dest -> source
+        r0, r1, c0, c1 = _coarse_displacement(self.tri_index, self.affines, s, self.EPS,
+                                              self.disp)
+        if r0 > r1:
+            np.copyto(out, image)
+            return
+        # Interpolation reaches one coarse pixel beyond the moving ones.
+        y0, y1 = max((r0 - 1) * s, 0), min((r1 + 2) * s, h)
+        x0, x1 = max((c0 - 1) * s, 0), min((c1 + 2) * s, w)
+        # cv2.resize has the coarse pixel-centre convention assumed above (bilinear, edges
+        # replicated); the map is displacement + pixel grid, in fixed point for cv2.remap
+        # (what it converts float maps to internally anyway; faster with the conversion).
+        cv2.resize(self.disp, (w, h), dst=self.map, interpolation=cv2.INTER_LINEAR)
+        roi = cv2.add(self.map[y0:y1, x0:x1], self.identity[y0:y1, x0:x1],
+                      dst=self.map[y0:y1, x0:x1])
+        m1, m2 = cv2.convertMaps(roi, None, cv2.CV_16SC2, dstmap1=self.map_xy[y0:y1, x0:x1],
+                                 dstmap2=self.map_frac[y0:y1, x0:x1])
+        cv2.remap(image, m1, m2, cv2.INTER_LINEAR, dst=out[y0:y1, x0:x1],
+                  borderMode=cv2.BORDER_REPLICATE)
+        # The still rest (often nothing: in a close-up the whole frame moves a little).
+        out[:y0] = image[:y0]
+        out[y1:] = image[y1:]
+        out[y0:y1, :x0] = image[y0:y1, :x0]
+        out[y0:y1, x1:] = image[y0:y1, x1:]
+
+
+@dataclass(frozen=True, eq=False)
+class TargetScene:
+    """One target frame prepared for compositing cloned faces into it; see :meth:`from_image`.
+
+    Attributes
+    ----------
+    aam : AAM
+        The target's model.
+    image : (H, W, C) uint8
+        The target frame (read-only), in the model's channels.
+    points : (n, 2) float64
+        The frame's landmarks.
+    params : AAMParams
+        The target model fitted to the frame; ``params.transform`` is the scene's :attr:`pose`.
+    mesh : ReferenceFrame
+        The moving part of the extended mesh at its original positions in the image (frame size
+        = image size): face points first, then the ring, then the fixed points those triangles
+        use.
+    appearance_model : AppearanceModel
+        The model whose parameters :meth:`render` takes (the target's, unless replaced with
+        :meth:`with_appearance`).
+    colour_gain : (C,) float64
+        Per-channel gain folded into the rendered appearance (1 without colour matching).
+    ring_follow : float
+        How much of the face outline's deformation the ring follows (0..1).
+    feather : float
+        Feather radius as a fraction of the face width.
+    """
+
+    aam: AAM
+    image: np.ndarray
+    points: np.ndarray
+    params: AAMParams
+    mesh: ReferenceFrame
+    appearance_model: AppearanceModel
+    colour_gain: np.ndarray
+    ring_follow: float
+    feather: float
+    _background: _GridWarp | None = field(repr=False)  # None: exact full-resolution warp
+    _image_f32: np.ndarray | None = field(repr=False)
+    _to_model: np.ndarray = field(repr=False)  # inverse of the frame's pose (image -> frame)
+    _ring: np.ndarray = field(repr=False)  # (K, 2) original ring points
+    _ring_weights: np.ndarray = field(repr=False)  # (K, n) outline interpolation
+    _face_width: float = field(repr=False)  # face width in reference-frame pixels
+    _app_mean: np.ndarray = field(repr=False)  # (h * w * C,) float32
+    _app_components: np.ndarray = field(repr=False)  # (l, h * w * C) float32
+    _work: _Workspace = field(repr=False)
+
+    # -- construction ------------------------------------------------------------------------
+    @classmethod
+    def from_image(
+        cls,
+        aam: AAM,
+        image: np.ndarray,
+        points: np.ndarray,
+        *,
+        ring: float = 0.4,
+        outer: float = 1.0,
+        n_ring: int = 16,
+        ring_follow: float = 0.6,
+        feather: float = 0.02,
+        colour_match: bool = True,
+        appearance_model: AppearanceModel | None = None,
+        warp_step: int = 4,
+    ) -> TargetScene:
+        """Prepare a target frame.
+
+        Parameters
+        ----------
+        aam : AAM
+            The target's model.
+        image : (H, W, 3) uint8
+            A real frame of the target (RGB; converted to the model's channels).
+        points : (n, 2)
+            Its landmarks (e.g. from the dlib landmarker).
+        ring, outer : float
+            Distances of the moving ring and of the fixed outer ring beyond the face's convex
+            hull, in face widths. Outer-ring points outside the image are dropped (the border
+            points hold the frame there).
+        n_ring : int
+            Points per ring.
+        ring_follow : float in [0, 1]
+            Fraction of the face outline's (non-rigid) displacement the ring follows; the pose
+            change it follows fully.
+        feather : float
+            Feather radius of the face mask as a fraction of the face width (0: a hard edge).
+        colour_match : bool
+            Fold a per-channel gain into the rendered appearance that matches the model's
+            reconstruction of this frame to the real face near the mesh border.
+        appearance_model : AppearanceModel, optional
+            Render with this appearance basis instead of the target's (e.g.
+            ``Mapping.appearance_model``); it must live on the target's reference frame.
+        warp_step : int
+            The background warp is computed every ``warp_step`` pixels and interpolated (see
+            ``_GridWarp``); 1 warps every pixel exactly with ``render_from_frame`` (slower).
+        """
+        image = np.ascontiguousarray(prepare_image(image, aam.channels))
+        if image.dtype != np.uint8:
+            raise ValueError(f"image must be uint8, got {image.dtype}")
+        points = np.asarray(points, dtype=np.float64)
+        if points.shape != (aam.n_points, 2):
+            raise ValueError(f"points must be ({aam.n_points}, 2), got {points.shape}")
+        if not 0.0 <= ring_follow <= 1.0:
+            raise ValueError(f"ring_follow must be in [0, 1], got {ring_follow}")
+        if not 0 < ring < outer:
+            raise ValueError(f"need 0 < ring < outer, got ring={ring}, outer={outer}")
+        h, w = image.shape[:2]
+        params = aam.project(image, points)
+        pose = params.transform
+
+        # -- the extended mesh ----------------------------------------------------------------
+        hull = ConvexHull(points)
+        hull_idx = hull.vertices  # counter-clockwise in (x, y)
+        centre = points.mean(axis=0)
+        width = float(np.ptp(points[:, 0]))
+        along, weights = _resample_outline(points, hull_idx, n_ring)
+        out_dir = along - centre
+        out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
+        ring_pts = along + ring * width * out_dir
+        outer_pts = along + outer * width * out_dir
+        inside = (
+            (outer_pts[:, 0] > 1) & (outer_pts[:, 0] < w - 2)
+            & (outer_pts[:, 1] > 1) & (outer_pts[:, 1] < h - 2)
+        )
+        fixed = np.vstack([outer_pts[inside], _border_points(w, h)])
+        n, k = len(points), len(ring_pts)
+        original = np.vstack([points, ring_pts, fixed])
+        # Triangulate with the face points where the model's mesh puts them (the reference
+        # frame's topology), so the face triangles are the model's own and stay valid as
+        # the expression changes.
+        layout = original.copy()
+        layout[:n] = apply_transform(pose, aam.frame.points)
+        tri = delaunay_triangles(layout)
+        moving = (tri < n + k).any(axis=1)
+        tri = tri[moving]
+        used_fixed = np.unique(tri[tri >= n + k])
+        remap = np.full(len(original), -1, dtype=np.int64)
+        remap[: n + k] = np.arange(n + k)
+        remap[used_fixed] = n + k + np.arange(len(used_fixed))
+        mesh_pts = np.vstack([original[: n + k], original[used_fixed]])
+        mesh = ReferenceFrame(mesh_pts, remap[tri].astype(np.int32), (h, w))
+
+        # -- colour match at the seam ---------------------------------------------------------
+        c = aam.channels
+        gain = np.ones(c)
+        if colour_match:
+            gain = _colour_gain(aam, image, points, params)
+
+        app = aam.appearance_model if appearance_model is None else appearance_model
+        app_mean, app_comps = _appearance_images(aam, app, gain)
+        face_width_frame = float(np.ptp(aam.frame.points[:, 0]))
+        work = _Workspace.make((h, w), c, len(aam.frame.triangles), aam.frame.shape,
+                               app.n_params, mesh_pts)
+        image.setflags(write=False)
+        return cls(
+            aam=aam,
+            image=image,
+            points=points,
+            params=params,
+            mesh=mesh,
+            appearance_model=app,
+            colour_gain=gain,
+            ring_follow=float(ring_follow),
+            feather=float(feather),
+            _background=None if warp_step <= 1 else _GridWarp(
+                mesh.points, mesh.triangles, (h, w), int(warp_step)
+            ),
+            _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
+            _to_model=invert_similarity(pose),
+            _ring=ring_pts,
+            _ring_weights=weights,
+            _face_width=face_width_frame,
+            _app_mean=app_mean,
+            _app_components=app_comps,
+            _work=work,
+        )
+
+    def with_appearance(self, appearance_model: AppearanceModel) -> TargetScene:
+        """The same scene rendering with another appearance basis on the target's frame.
+
+        E.g. ``scene.with_appearance(mapping.appearance_model)`` for the ``"substitute"``
+        method, whose parameters belong to the source's appearance vectors.
+        """
+        app_mean, app_comps = _appearance_images(self.aam, appearance_model, self.colour_gain)
+        work = _Workspace.make(self.size, self.aam.channels, len(self.aam.frame.triangles),
+                               self.aam.frame.shape, appearance_model.n_params,
+                               self._work.points)
+        return dataclasses.replace(
+            self,
+            appearance_model=appearance_model,
+            _app_mean=app_mean,
+            _app_components=app_comps,
+            _work=work,
+        )
+
+    def __repr__(self) -> str:
+        h, w = self.size
+        return (f"TargetScene({w}x{h}, {len(self.mesh.points)} mesh points, "
+                f"{len(self.mesh.triangles)} triangles, feather={self.feather:g}, "
+                f"ring_follow={self.ring_follow:g}, colour_gain={np.round(self.colour_gain, 3)})")
+
+    # -- per frame ---------------------------------------------------------------------------
+    @property
+    def pose(self) -> np.ndarray:
+        """The target frame's own pose (2, 3), reference frame -> image."""
+        return self.params.transform
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(height, width)`` of the frame."""
+        return self.image.shape[:2]
+
+    def extended_points(self, face: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """New positions ``(M, 2)`` of :attr:`mesh`'s points for a face at ``face`` (image px).
+
+        The returned array is the scene's work buffer (overwritten by the next call).
+        """
+        n, k = len(self.points), len(self._ring)
+        out = self._work.points
+        out[:n] = face
+        motion = compose(pose, self._to_model)  # image -> image pose change
+        rigid = apply_transform(motion, self.points)
+        out[n : n + k] = apply_transform(motion, self._ring)
+        if self.ring_follow > 0:
+            out[n : n + k] += self.ring_follow * (self._ring_weights @ (face - rigid))
+        return out
+
+    def render(
+        self,
+        shape: np.ndarray,
+        lam: np.ndarray,
+        pose: np.ndarray | None = None,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Composite a face of shape ``shape`` and appearance ``lam`` into the frame.
+
+        Parameters
+        ----------
+        shape : (n, 2)
+            The face in the target's reference-frame coordinates (``Mapping.apply``'s shape).
+        lam : (l,)
+            Parameters of :attr:`appearance_model`.
+        pose : (2, 3), optional
+            Reference frame -> image similarity; default the frame's own :attr:`pose` (use
+            :class:`~aamclone.clone.HeadMotion` to move the head).
+        out : (H, W, C) uint8, optional
+            Written in place (a new array otherwise).
+
+        Returns
+        -------
+        (H, W, C) uint8 frame.
+        """
+        work = self._work
+        h, w = self.size
+        pose = self.pose if pose is None else np.asarray(pose, dtype=np.float64)
+        if out is None:
+            out = np.empty_like(self.image)
+        elif out.shape != self.image.shape or out.dtype != np.uint8:
+            raise ValueError(f"out must be uint8 {self.image.shape}, got {out.dtype} {out.shape}")
+        face = apply_transform(pose, np.asarray(shape, dtype=np.float64))
+
+        # 1. The whole frame follows the face: only the moving triangles are redrawn.
+        moved = self.extended_points(face, pose)
+        if self._background is not None:
+            self._background(self.image, moved, out)
+        else:
+            np.copyto(out, self.image)
+            render_from_frame(self._image_f32, self.mesh, moved, out)
+
+        # 2. The model's face at the new shape, into the face's bounding box of the work
+        # buffers. This is render_from_frame's method (its rasteriser and per-pixel affine map)
+        # with the appearance image in uint8, which cv2.remap samples about twice as fast.
+        work.lam[:] = lam
+        _linear_combination(self._app_mean, self._app_components, work.lam, work.appearance,
+                            work.appearance_u8.reshape(-1))
+        x0, y0 = np.maximum(np.floor(face.min(axis=0)).astype(int) - 1, 0)
+        x1 = min(int(np.ceil(face[:, 0].max())) + 2, w)
+        y1 = min(int(np.ceil(face[:, 1].max())) + 2, h)
+        if x1 <= x0 or y1 <= y0:
+            return out  # the face is off-screen
+        frame = self.aam.frame
+        tri = work.tri_index[y0:y1, x0:x1]
+        tri.fill(-1)
+        _kernels.scan_triangles(face, frame.triangles, x0, y0, tri)
+        _triangle_affines(face, frame.points, frame.triangles, work.affines)
+        mx, my = work.map_x[y0:y1, x0:x1], work.map_y[y0:y1, x0:x1]
+        _kernels.affine_map(tri, work.affines, x0, y0, mx, my)  # -1e4 where uncovered
+        face_crop = work.face[y0:y1, x0:x1]
+        cv2.remap(work.appearance_u8, mx, my, cv2.INTER_LINEAR, dst=face_crop,
+                  borderMode=cv2.BORDER_CONSTANT)
+        cov = work.coverage[y0:y1, x0:x1]
+        cv2.compare(tri, -1, cv2.CMP_GT, dst=cov)  # 255 where a triangle covers the pixel
+
+        # 3. Feathered blend, so the face has no visible edge.
+        scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
+        radius = int(round(self.feather * self._face_width * scale))  # 0: hard edge
+        alpha = feather_mask(cov, radius, out=work.alpha[y0:y1, x0:x1])
+        alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
+        return out
+
+    def reconstruct(self, out: np.ndarray | None = None) -> np.ndarray:
+        """The frame re-rendered from its own fitted parameters (a near-identity composite)."""
+        if self.appearance_model is not self.aam.appearance_model:
+            raise ValueError("reconstruct needs the scene's own appearance model")
+        return self.render(
+            self.aam.shape_model.instance(self.params.p), self.params.lam, None, out
+        )
+
+
+def render_clone(
+    scene: TargetScene,
+    shape: np.ndarray,
+    lam: np.ndarray,
+    pose: np.ndarray | None = None,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """Composite a cloned face into the target's frame; see :meth:`TargetScene.render`.
+
+    Parameters
+    ----------
+    scene : TargetScene
+    shape : (n, 2) face shape in the target's reference-frame coordinates
+    lam : (l,) appearance parameters of ``scene.appearance_model``
+    pose : (2, 3) reference frame -> image similarity (default: the scene's own)
+    out : (H, W, C) uint8, optional
+
+    Returns
+    -------
+    (H, W, C) uint8, the size of the target frame.
+    """
+    return scene.render(shape, lam, pose, out)
+
+
+# -- helpers ---------------------------------------------------------------------------------
+def _resample_outline(
+    points: np.ndarray, hull_idx: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` points evenly spaced along the closed hull polygon, and their weights ``(k, n)``.
+
+    Row ``i`` of the weights interpolates the hull vertices on either side, so that
+    ``weights @ displacement`` is the outline's displacement at sample ``i``.
+    """
+    poly = points[hull_idx]
+    nxt = np.roll(np.arange(len(poly)), -1)
+    seg = np.linalg.norm(poly[nxt] - poly, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.arange(k) * (cum[-1] / k)
+    j = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(poly) - 1)
+    t = (s - cum[j]) / np.where(seg[j] > 0, seg[j], 1.0)
+    along = poly[j] * (1 - t)[:, None] + poly[nxt[j]] * t[:, None]
+    weights = np.zeros((k, len(points)))
+    rows = np.arange(k)
+    np.add.at(weights, (rows, hull_idx[j]), 1 - t)
+    np.add.at(weights, (rows, hull_idx[nxt[j]]), t)
+    return along, weights
+
+
+def _border_points(w: int, h: int, per_side: int = 4) -> np.ndarray:
+    """Points on the image border (corners included), ``per_side`` intervals a side."""
+    xs = np.linspace(0, w - 1, per_side + 1)
+    ys = np.linspace(0, h - 1, per_side + 1)
+    top = np.stack([xs, np.zeros_like(xs)], axis=1)
+    bottom = np.stack([xs, np.full_like(xs, h - 1)], axis=1)
+    left = np.stack([np.zeros_like(ys[1:-1]), ys[1:-1]], axis=1)
+    right = np.stack([np.full_like(ys[1:-1], w - 1), ys[1:-1]], axis=1)
+    return np.vstack([top, bottom, left, right])
+
+
+def _colour_gain(
+    aam: AAM, image: np.ndarray, points: np.ndarray, params: AAMParams, band: float = 0.06
+) -> np.ndarray:
+    """Per-channel least-squares gain from the reconstruction to the real face near the border.
+
+    ``band`` is the width of the border band as a fraction of the frame's width. The AAM
+    reconstruction is smoother (and often a little darker) than the real face; matching it where
+    the two meet hides the seam. The gain is limited to [0.8, 1.25].
+    """
+    c = aam.channels
+    real = aam.sample(image, points).reshape(-1, c).astype(np.float64)
+    recon = aam.appearance_model.instance(params.lam).reshape(-1, c).astype(np.float64)
+    inside = aam.frame.mask.astype(np.uint8)
+    dist = cv2.distanceTransform(inside, cv2.DIST_L2, 3)
+    px = aam.frame.pixels
+    near = dist[px[:, 1], px[:, 0]] <= max(2.0, band * aam.frame.shape[1])
+    num = (real[near] * recon[near]).sum(axis=0)
+    den = (recon[near] ** 2).sum(axis=0)
+    gain = np.where(den > 0, num / np.maximum(den, 1e-12), 1.0)
+    return np.clip(gain, 0.8, 1.25)
+
+
+def _appearance_images(
+    aam: AAM, model: AppearanceModel, gain: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and components laid out on the model's frame (flat), with the colour gain folded in.
+
+    ``ReferenceFrame.to_image`` is linear (outside 0, border band copies), so the image of
+    ``A0 + A lam`` is ``image(A0) + sum lam_i image(A_i)``: one matrix-vector product a frame.
+    """
+    frame, c = aam.frame, aam.channels
+    if model.mean.size != frame.n_pixels * c:
+        raise ValueError(
+            f"appearance vectors have {model.mean.size} values; the target's frame needs "
+            f"{frame.n_pixels * c}"
+        )
+    g = np.asarray(gain, dtype=np.float32)
+    mean = (frame.to_image(model.mean, c) * g).ravel()
+    comps = np.empty((model.n_params, mean.size), dtype=np.float32)
+    for i, comp in enumerate(model.components):
+        comps[i] = (frame.to_image(comp, c) * g).ravel()
+    return mean, comps

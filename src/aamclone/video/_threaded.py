@@ -1,0 +1,94 @@
+"""Pipelining: decode ahead and encode behind in threads, so the live loop only tracks and renders.
+
+PyAV releases the GIL while FFmpeg decodes and encodes, so on a 2-core machine decoding and
+encoding overlap with the (numba/OpenCV) tracking and rendering of the main thread. Queues are
+bounded: memory does not grow with the length of the video.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Iterable, Iterator
+from typing import TypeVar
+
+import numpy as np
+
+T = TypeVar("T")
+_DONE = object()
+
+
+def prefetch(items: Iterable[T], depth: int = 4) -> Iterator[T]:
+    """Iterate over ``items`` produced by a background thread, ``depth`` items ahead.
+
+    Exceptions raised by the producer are re-raised in the consumer.
+    """
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(_DONE)
+        except BaseException as exc:  # handed to the consumer
+            q.put(exc)
+
+    worker = threading.Thread(target=produce, daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = q.get()
+            if item is _DONE:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        worker.join(timeout=5)
+
+
+class ThreadedWriter:
+    """Wrap a writer (anything with ``write(frame)``) so frames are written by a worker thread.
+
+    ``write`` copies the frame (callers may reuse their buffer) and returns at once unless
+    ``depth`` frames are already waiting. ``close`` waits for the queue to drain and re-raises a
+    worker error; the wrapped writer is not closed here.
+    """
+
+    def __init__(self, writer, depth: int = 6) -> None:
+        self.writer = writer
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            frame = self._q.get()
+            if frame is _DONE:
+                return
+            if self._error is None:
+                try:
+                    self.writer.write(frame)
+                except BaseException as exc:
+                    self._error = exc
+
+    def write(self, frame: np.ndarray) -> None:
+        if self._error is not None:
+            raise self._error
+        self._q.put(np.array(frame, copy=True))
+
+    def close(self) -> None:
+        self._q.put(_DONE)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error

@@ -1,0 +1,359 @@
+"""Parameter mapping (Eq. 3), residual recovery (Eq. 4), substitution, gains, head motion.
+
+Models are built from real video frames (``../shared/data/videos``) with dlib landmarks (a
+detector's pseudo-labels, not ground truth): lp_d18 (the source; it opens the mouth wide) and two
+other people, lp_d10 (a woman) and lp_d0 (a man), on the source's reference frame.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from aamclone.clone import GAIN_REGIONS_68, HeadMotion, Mapping, check_compatible
+from aamclone.errors import IncompatibleModelsError
+from aamclone.landmarks import DlibLandmarker, ibug68_reference, interocular_distance
+from aamclone.model import AAM, build_aam, fit_similarity
+from aamclone.render._composite import TargetScene
+
+VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
+pytestmark = pytest.mark.skipif(not VIDEOS.is_dir(), reason="shared video data not available")
+
+N_TRAIN = 14
+
+
+def read_frames(name: str, indices) -> dict[int, np.ndarray]:
+    """RGB frames of ``videos/name.mp4`` at ``indices`` (decoded in order)."""
+    want = set(int(i) for i in indices)
+    cap = cv2.VideoCapture(str(VIDEOS / f"{name}.mp4"))
+    frames: dict[int, np.ndarray] = {}
+    i = 0
+    try:
+        while i <= max(want):
+            if i in want:
+                ok, bgr = cap.read()
+                if not ok:
+                    break
+                frames[i] = np.ascontiguousarray(bgr[:, :, ::-1])
+            elif not cap.grab():
+                break
+            i += 1
+    finally:
+        cap.release()
+    return frames
+
+
+def frame_count(name: str) -> int:
+    cap = cv2.VideoCapture(str(VIDEOS / f"{name}.mp4"))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    return n
+
+
+def mouth_opening(points: np.ndarray) -> float:
+    """Inner-lip gap / inter-ocular distance."""
+    gap = np.mean([np.linalg.norm(points[a] - points[b]) for a, b in ((61, 67), (62, 66),
+                                                                       (63, 65))])
+    return float(gap / interocular_distance(points))
+
+
+def landmarked(name: str, indices, lm) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    frames = read_frames(name, indices)
+    images, points = [], []
+    for i in sorted(frames):
+        found = lm(frames[i])
+        if found is not None:
+            images.append(frames[i])
+            points.append(found.points)
+    return images, points
+
+
+def build(images, points, frame=None) -> AAM:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # fewer than the recommended 15 images
+        if frame is None:
+            return build_aam(images, points, triangles=ibug68_reference()["triangles"],
+                             scheme="ibug68")
+        return build_aam(images, points, frame=frame, scheme="ibug68")
+
+
+def make_data() -> dict:
+    """The source model, its widest-open-mouth frame, and two target models on its frame."""
+    lm = DlibLandmarker()
+    # Source: every 4th frame of lp_d18, to find its widest-open mouth.
+    s_img, s_pts = landmarked("lp_d18", range(0, frame_count("lp_d18"), 4), lm)
+    openings = np.array([mouth_opening(p) for p in s_pts])
+    pick = np.linspace(0, len(s_img) - 1, N_TRAIN).round().astype(int)
+    source = build([s_img[i] for i in pick], [s_pts[i] for i in pick])
+    best = int(np.argmax(openings))
+    targets = {}
+    for name in ("lp_d10", "lp_d0"):
+        idx = np.linspace(0, frame_count(name) - 1, N_TRAIN).round().astype(int)
+        t_img, t_pts = landmarked(name, idx, lm)
+        targets[name] = (build(t_img, t_pts, frame=source.frame), t_img, t_pts)
+    return {
+        "lm": lm,
+        "source": source,
+        "best_image": s_img[best],
+        "best_points": s_pts[best],
+        "best_opening": float(openings[best]),
+        "targets": targets,
+    }
+
+
+@pytest.fixture(scope="module")
+def data():
+    return make_data()
+
+
+# -- the mapping's algebra ------------------------------------------------------------------------
+def test_self_mapping_is_identity(data):
+    src = data["source"]
+    params = src.project(data["best_image"], data["best_points"])
+    for method in ("map", "map-residual"):
+        m = Mapping.between(src, src, method, k=None)
+        np.testing.assert_allclose(m.shape_R, np.eye(src.shape_model.n_params), atol=1e-10)
+        np.testing.assert_allclose(m.appearance_R, np.eye(src.appearance_model.n_params),
+                                   atol=1e-5)
+        assert m.scale == pytest.approx(1.0) and np.allclose(m.rotation, np.eye(2))
+        np.testing.assert_allclose(m.shape_residual, 0, atol=1e-10)
+        shape, lam = m.apply(params.p, params.lam)
+        np.testing.assert_allclose(shape, src.shape_model.instance(params.p), atol=1e-9)
+        np.testing.assert_allclose(lam, params.lam, rtol=1e-4, atol=1e-3)
+        assert m.appearance_model is src.appearance_model
+
+
+def test_residual_weight_one_reproduces_normalised_displacement(data):
+    src = data["source"]
+    p = src.project(data["best_image"], data["best_points"]).p
+    d_src = (src.shape_model.instance(p) - src.shape_model.mean)
+    for tgt, _, _ in data["targets"].values():
+        m = Mapping.between(src, tgt, "map-residual", residual_weight=1.0, k=None)
+        shape, _ = m.apply(p, np.zeros(src.appearance_model.n_params))
+        # The source's displacement, in the target's orientation and relative to its size.
+        sim = fit_similarity(tgt.shape_model.mean, src.shape_model.mean)
+        lin = sim[:, :2]
+        expected = d_src @ np.linalg.inv(lin).T
+        np.testing.assert_allclose(shape - tgt.shape_model.mean, expected, atol=1e-9)
+        # Eq. 3 alone loses some of it; the residual is what the target space cannot express.
+        plain, _ = m.replace(method="map").apply(p, np.zeros(src.appearance_model.n_params))
+        lost = np.linalg.norm(expected - (plain - tgt.shape_model.mean))
+        assert lost > 1e-3
+        # Residuals are orthogonal to the target's (rotated) vectors.
+        rot_res = (m.shape_residual.reshape(len(p), -1, 2) @ m.rotation.T).reshape(len(p), -1)
+        s_t_rot = (tgt.shape_model.components.reshape(-1, 68, 2) @ m.rotation.T).reshape(
+            tgt.shape_model.n_params, -1)
+        np.testing.assert_allclose(s_t_rot @ rot_res.T, 0, atol=1e-9)
+
+
+def test_residual_weight_interpolates(data):
+    src = data["source"]
+    tgt = data["targets"]["lp_d0"][0]
+    p = src.project(data["best_image"], data["best_points"]).p
+    lam = np.zeros(src.appearance_model.n_params)
+    s0 = Mapping.between(src, tgt, "map-residual", residual_weight=0.0, k=None).apply(p, lam)[0]
+    s1 = Mapping.between(src, tgt, "map-residual", residual_weight=1.0, k=None).apply(p, lam)[0]
+    sh = Mapping.between(src, tgt, "map-residual", residual_weight=0.5, k=None).apply(p, lam)[0]
+    eq3 = Mapping.between(src, tgt, "map", k=None).apply(p, lam)[0]
+    np.testing.assert_allclose(s0, eq3, atol=1e-12)
+    np.testing.assert_allclose(sh, 0.5 * (s0 + s1), atol=1e-9)
+
+
+def test_substitute_uses_target_means_and_source_vectors(data):
+    src = data["source"]
+    tgt = data["targets"]["lp_d10"][0]
+    params = src.project(data["best_image"], data["best_points"])
+    m = Mapping.between(src, tgt, "substitute", k=None)
+    shape, lam = m.apply(params.p, params.lam)
+    app = m.appearance_model
+    assert app.mean is tgt.appearance_model.mean
+    assert app.components is src.appearance_model.components
+    np.testing.assert_allclose(lam, params.lam)
+    expected = (src.shape_model.instance(params.p) - src.shape_model.mean) @ np.linalg.inv(
+        fit_similarity(tgt.shape_model.mean, src.shape_model.mean)[:, :2]).T
+    np.testing.assert_allclose(shape - tgt.shape_model.mean, expected, atol=1e-9)
+
+
+def test_appearance_residual_recovers_source_appearance_displacement(data):
+    src = data["source"]
+    tgt = data["targets"]["lp_d10"][0]
+    lam_s = src.project(data["best_image"], data["best_points"]).lam
+    m = Mapping.between(src, tgt, "map-residual", appearance_residual=1.0, k=None)
+    _, lam = m.apply(np.zeros(src.shape_model.n_params), lam_s)
+    app = m.appearance_model
+    assert app.n_params > tgt.appearance_model.n_params
+    got = app.instance(lam).astype(np.float64) - tgt.appearance_model.mean
+    want = lam_s @ src.appearance_model.components.astype(np.float64)
+    np.testing.assert_allclose(got, want, atol=1e-2 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("ellipsoid", [False, True])
+def test_clamping_holds(data, ellipsoid):
+    src = data["source"]
+    tgt = data["targets"]["lp_d0"][0]
+    params = src.project(data["best_image"], data["best_points"])
+    p = params.p * 4.0  # well beyond the training range
+    lam = params.lam * 4.0
+    k = 2.0
+    m = Mapping.between(src, tgt, "map", k=k, ellipsoid=ellipsoid)
+    free = Mapping.between(src, tgt, "map", k=None)
+    shape, lam_t = m.apply(p, lam)
+    q = tgt.shape_model.project(shape)
+    q_free = tgt.shape_model.project(free.apply(p, lam)[0])
+    sm, am = tgt.shape_model, tgt.appearance_model
+    # Exactly the models' own clamp of the unclamped mapping.
+    np.testing.assert_allclose(q, sm.clamp(q_free, k, ellipsoid), atol=1e-9)
+    np.testing.assert_allclose(lam_t, am.clamp(free.apply(p, lam)[1], k, ellipsoid), atol=1e-9)
+    for x, model in ((q, sm), (lam_t, am)):
+        z = (x - model.param_mean) / model.param_std
+        if ellipsoid:
+            assert np.sqrt((z**2).sum()) <= k + 1e-9
+        else:
+            assert np.all(np.abs(z) <= k + 1e-9)
+    assert not np.allclose(q, q_free)  # the clamp did something
+
+
+def test_mismatched_models_raise(data):
+    src = data["source"]
+    _, t_img, t_pts = data["targets"]["lp_d10"]
+    own_frame = build(t_img, t_pts)  # its own reference frame
+    with pytest.raises(IncompatibleModelsError, match="reference frame"):
+        Mapping.between(src, own_frame)
+    keep = np.r_[17:68]  # no jaw: 51 points
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fewer = build_aam(t_img, [p[keep] for p in t_pts], scheme="ibug68")
+    with pytest.raises(IncompatibleModelsError, match="number of points 68 vs 51"):
+        Mapping.between(src, fewer)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        grey = build_aam(t_img, t_pts, frame=src.frame, grey=True, scheme="ibug68")
+    with pytest.raises(IncompatibleModelsError, match="colour channels 3 vs 1"):
+        check_compatible(src, grey)
+    with pytest.raises(ValueError, match="unknown mapping method"):
+        Mapping.between(src, data["targets"]["lp_d10"][0], "copy")
+
+
+def test_region_and_global_gains(data):
+    src = data["source"]
+    tgt = data["targets"]["lp_d10"][0]
+    params = src.project(data["best_image"], data["best_points"])
+    base = Mapping.between(src, tgt, "map-residual")
+    s1, lam1 = base.apply(params.p, params.lam)
+    d1 = s1 - tgt.shape_model.mean
+    gained = base.replace(gain=0.5, region_gains={"mouth": 3.0}, appearance_gain=2.0)
+    s2, lam2 = gained.apply(params.p, params.lam)
+    d2 = s2 - tgt.shape_model.mean
+    mouth = GAIN_REGIONS_68["mouth"]
+    rest = np.setdiff1d(np.arange(68), mouth)
+    np.testing.assert_allclose(d2[mouth], 1.5 * d1[mouth], atol=1e-9)
+    np.testing.assert_allclose(d2[rest], 0.5 * d1[rest], atol=1e-9)
+    np.testing.assert_allclose(lam2, 2.0 * lam1)
+    with pytest.raises(ValueError, match="unknown region"):
+        base.replace(region_gains={"ears": 2.0})
+
+
+def test_region_gains_need_68_points(data):
+    _, t_img, t_pts = data["targets"]["lp_d10"]
+    keep = np.r_[17:68]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a = build_aam(t_img, [p[keep] for p in t_pts])
+        b = build_aam(t_img[::-1], [p[keep] for p in t_pts[::-1]], frame=a.frame)
+    Mapping.between(a, b, gain=1.5)  # a global gain is fine
+    with pytest.raises(ValueError, match="68-point"):
+        Mapping.between(a, b, region_gains={"mouth": 2.0})
+
+
+def test_mapping_is_fast(data):
+    src = data["source"]
+    tgt = data["targets"]["lp_d10"][0]
+    params = src.project(data["best_image"], data["best_points"])
+    m = Mapping.between(src, tgt, "map-residual")
+    m.apply(params.p, params.lam)
+    n = 2000
+    t = time.perf_counter()
+    for _ in range(n):
+        m.apply(params.p, params.lam)
+    per_frame = (time.perf_counter() - t) / n
+    # Goal 20 us; generous here because the test machine is shared (see benchmarks/).
+    assert per_frame < 200e-6
+
+
+# -- real video: mouth opening transfers ----------------------------------------------------------
+def test_wide_open_mouth_transfers(data):
+    src, lm = data["source"], data["lm"]
+    params = src.project(data["best_image"], data["best_points"])
+    assert data["best_opening"] > 0.4  # the source really opens wide
+    report = {}
+    rows = []
+    for name, (tgt, t_img, t_pts) in data["targets"].items():
+        base = mouth_opening(tgt.shape_model.mean)
+        # Composite into the target frame whose mouth is most closed.
+        j = int(np.argmin([mouth_opening(p) for p in t_pts]))
+        scene = TargetScene.from_image(tgt, t_img[j], t_pts[j])
+        got = {}
+        row = [t_img[j]]
+        for method in ("substitute", "map", "map-residual"):
+            m = Mapping.between(src, tgt, method)
+            shape, lam = m.apply(params.p, params.lam)
+            frame = scene.with_appearance(m.appearance_model).render(shape, lam)
+            row.append(frame)
+            if method == "substitute":
+                continue
+            found = lm(frame)
+            assert found is not None, f"{name} {method}: no face in the composite"
+            got[method] = (mouth_opening(shape), mouth_opening(found.points))
+        rows.append(np.hstack([cv2.resize(im, (320, 320)) for im in row]))
+        report[name] = (base, mouth_opening(t_pts[j]), got)
+        for method, (on_shape, on_render) in got.items():
+            assert on_shape > base + 0.15, (name, method, base, on_shape)
+            assert on_render > base + 0.15, (name, method, base, on_render)
+        assert got["map-residual"][0] > got["map"][0]
+        assert got["map-residual"][1] > got["map"][1]
+    print(report)
+    # The paper's Figure 4: target frame | (A) substitute | (B) map | (C) map-residual, and the
+    # source frame that drove them.
+    src_tile = cv2.resize(data["best_image"], (320, 320))
+    figure = np.vstack(rows + [np.hstack([src_tile] + [np.zeros_like(src_tile)] * 3)])
+    cv2.imwrite("/tmp/aamclone_figure4.png", figure[:, :, ::-1])
+
+
+# -- head motion ------------------------------------------------------------------------------
+def _pose(scale, angle, tx, ty):
+    c, s = scale * np.cos(angle), scale * np.sin(angle)
+    return np.array([[c, -s, tx], [s, c, ty]])
+
+
+def test_head_motion_damping():
+    centre = np.array([80.0, 90.0])
+    ref = _pose(2.0, 0.1, 100.0, 50.0)
+    moved = _pose(2.2, 0.3, 130.0, 40.0)
+    target = _pose(1.5, -0.05, 20.0, 30.0)
+    full = HeadMotion(centre, 1.0)
+    full.relative(ref)  # the first pose becomes the reference
+    d = full.relative(moved)
+    np.testing.assert_allclose(ref[:, :2] @ d[:, :2], moved[:, :2], atol=1e-12)
+    np.testing.assert_allclose(ref[:, :2] @ d[:, 2] + ref[:, 2], moved[:, 2], atol=1e-9)
+    still = HeadMotion(centre, 0.0, reference=ref)
+    np.testing.assert_allclose(still.target_pose(moved, target), target, atol=1e-12)
+    half = HeadMotion(centre, 0.5, reference=ref)
+    dh = half.relative(moved)
+    angle = np.arctan2(d[1, 0], d[0, 0])
+    scale = np.hypot(d[0, 0], d[1, 0])
+    assert np.arctan2(dh[1, 0], dh[0, 0]) == pytest.approx(0.5 * angle)
+    assert np.hypot(dh[0, 0], dh[1, 0]) == pytest.approx(1 + 0.5 * (scale - 1))
+    # The centre's shift is halved too.
+    shift_full = d[:, :2] @ centre + d[:, 2] - centre
+    shift_half = dh[:, :2] @ centre + dh[:, 2] - centre
+    np.testing.assert_allclose(shift_half, 0.5 * shift_full, atol=1e-9)
+    # Transfer to the target: its own pose moved by the same face-relative motion.
+    np.testing.assert_allclose(full.target_pose(moved, target)[:, :2],
+                               target[:, :2] @ d[:, :2], atol=1e-12)
+    with pytest.raises(ValueError):
+        HeadMotion(centre, 1.5)

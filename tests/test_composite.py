@@ -1,0 +1,250 @@
+"""Compositing a rendered face into a full frame of the target (render/_composite, _blend).
+
+Real data: a model of lp_d10 (512x512) from 14 frames with dlib landmarks (pseudo-labels, not
+ground truth); the target's own open-mouth expression is rendered into its closed-mouth frame.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from aamclone.clone import HeadMotion, Mapping
+from aamclone.landmarks import DlibLandmarker, ibug68_reference, interocular_distance
+from aamclone.model import apply_transform, build_aam
+from aamclone.render._blend import alpha_blend, feather_mask, ramp_mask
+from aamclone.render._composite import TargetScene, render_clone
+
+VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
+pytestmark = pytest.mark.skipif(not VIDEOS.is_dir(), reason="shared video data not available")
+
+PNG = Path("/tmp/aamclone_composite.png")
+
+
+def read_frames(name: str, indices) -> list[np.ndarray]:
+    want = sorted(set(int(i) for i in indices))
+    cap = cv2.VideoCapture(str(VIDEOS / f"{name}.mp4"))
+    out, i = [], 0
+    try:
+        while want and i <= want[-1]:
+            if i in want:
+                ok, bgr = cap.read()
+                if not ok:
+                    break
+                out.append(np.ascontiguousarray(bgr[:, :, ::-1]))
+            elif not cap.grab():
+                break
+            i += 1
+    finally:
+        cap.release()
+    return out
+
+
+def mouth_opening(points: np.ndarray) -> float:
+    gap = np.mean([np.linalg.norm(points[a] - points[b]) for a, b in ((61, 67), (62, 66),
+                                                                       (63, 65))])
+    return float(gap / interocular_distance(points))
+
+
+def hull_mask(points: np.ndarray, shape, grow: int = 0) -> np.ndarray:
+    mask = np.zeros(shape[:2], dtype=np.uint8)
+    cv2.fillConvexPoly(mask, cv2.convexHull(points.astype(np.float32)).astype(np.int32), 255)
+    if grow > 0:
+        mask = cv2.dilate(mask, np.ones((2 * grow + 1,) * 2, np.uint8))
+    return mask > 0
+
+
+def gradient(image: np.ndarray) -> np.ndarray:
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    return np.hypot(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))
+
+
+@pytest.fixture(scope="module")
+def setup():
+    lm = DlibLandmarker()
+    frames = read_frames("lp_d10", np.linspace(0, 447, 14).round())
+    found = [(f, lm(f)) for f in frames]
+    images = [f for f, p in found if p is not None]
+    points = [p.points for f, p in found if p is not None]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        aam = build_aam(images, points, triangles=ibug68_reference()["triangles"],
+                        scheme="ibug68")
+    openings = [mouth_opening(p) for p in points]
+    closed, wide = int(np.argmin(openings)), int(np.argmax(openings))
+    scene = TargetScene.from_image(aam, images[closed], points[closed])
+    expr = aam.project(images[wide], points[wide])  # the target's own open mouth
+    return {"lm": lm, "aam": aam, "scene": scene, "images": images, "points": points,
+            "closed": closed, "wide": wide, "expr": expr}
+
+
+def test_composite_size_face_changed_background_still(setup):
+    scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
+    real = scene.image
+    shape = aam.shape_model.instance(expr.p)
+    out = render_clone(scene, shape, expr.lam)
+    assert out.shape == real.shape and out.dtype == np.uint8
+    face = hull_mask(setup["points"][setup["closed"]], real.shape)
+    diff = np.abs(out.astype(np.int16) - real).max(axis=2)
+    assert diff[face].mean() > 10  # the face changed (the mouth opened)
+    # The far background (the top corners, away from the head) stays still.
+    for corner in (diff[:48, :48], diff[:48, -48:]):
+        assert corner.mean() < 0.5
+    # The mouth opening moves the chin (and the neck below it) down.
+    pts = setup["points"][setup["closed"]]
+    chin = pts[8].round().astype(int)
+    below = (slice(chin[1] + 5, min(chin[1] + 40, real.shape[0])),
+             slice(chin[0] - 30, chin[0] + 30))
+    assert diff[below].mean() > 3
+    # Pixels that the warp does not move are bit-identical: the top rows above the hair.
+    assert np.array_equal(out[:3], real[:3])
+
+
+def test_reconstruction_matches_the_real_frame(setup):
+    scene = setup["scene"]
+    real = scene.image
+    rec = scene.reconstruct()
+    face = hull_mask(setup["points"][setup["closed"]], real.shape)
+    diff = np.abs(rec.astype(np.int16) - real).mean(axis=2)
+    assert diff[face].mean() < 8  # the AAM reconstruction of a training frame is close
+    assert diff[~hull_mask(setup["points"][setup["closed"]], real.shape, grow=30)].mean() < 1.0
+
+
+def test_no_visible_seam(setup):
+    scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
+    real = scene.image
+    shape = aam.shape_model.instance(expr.p)
+    soft = scene.render(shape, expr.lam)
+    hard_scene = TargetScene.from_image(aam, real, setup["points"][setup["closed"]],
+                                        feather=0.0, colour_match=False)
+    hard = hard_scene.render(shape, expr.lam)
+    # The border of the pasted face: a 2 px band around the outline of its mesh; compared with
+    # the same band around the real face's outline in the real frame (the jaw line is a real
+    # edge, so the real frame's gradient there is the level to match).
+    def band(points):
+        inside = hull_mask(points, real.shape).astype(np.uint8)
+        k = np.ones((5, 5), np.uint8)
+        return (cv2.dilate(inside, k) - cv2.erode(inside, k)) > 0
+
+    new_band = band(apply_transform(scene.pose, shape))
+    g_real = gradient(real)[band(setup["points"][setup["closed"]])].mean()
+    g_soft = gradient(soft)[new_band].mean()
+    g_hard = gradient(hard)[new_band].mean()
+    print(f"seam gradient: real {g_real:.1f}, feathered {g_soft:.1f}, hard {g_hard:.1f}")
+    assert g_soft < 1.3 * g_real
+    assert g_soft < g_hard
+    # Save for a look: real frame | composite | hard paste | reconstruction.
+    grid = np.hstack([real, soft, hard, scene.reconstruct()])
+    cv2.imwrite(str(PNG), grid[:, :, ::-1])
+    assert PNG.is_file()
+
+
+def test_grid_warp_matches_exact_warp(setup):
+    scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
+    exact = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],
+                                   warp_step=1)
+    shape = aam.shape_model.instance(expr.p)
+    a = scene.render(shape, expr.lam).astype(np.int16)
+    b = exact.render(shape, expr.lam).astype(np.int16)
+    d = np.abs(a - b).max(axis=2)
+    assert d.mean() < 0.5 and np.mean(d > 8) < 0.01
+
+
+def test_head_motion_moves_the_face(setup):
+    scene, expr, aam, lm = setup["scene"], setup["expr"], setup["aam"], setup["lm"]
+    shape = aam.shape_model.instance(expr.p)
+    centre = aam.frame.points.mean(axis=0)
+    motion = HeadMotion(centre, damping=0.5)
+    ref = np.array([[1.0, 0, 100.0], [0, 1.0, 80.0]])
+    motion.relative(ref)
+    moved_src = ref.copy()
+    moved_src[0, 2] += 20.0  # the source moves 20 frame px to the right
+    pose = motion.target_pose(moved_src, scene.pose)
+    a = lm(scene.render(shape, expr.lam))
+    b = lm(scene.render(shape, expr.lam, pose=pose))
+    shift = (b.points - a.points).mean(axis=0)
+    expected = 0.5 * 20.0 * np.hypot(*scene.pose[:, 0])  # damped, in image px
+    assert shift[0] == pytest.approx(expected, abs=3.0)
+    assert abs(shift[1]) < 3.0
+
+
+def test_substitute_appearance_and_checks(setup):
+    scene, aam, expr = setup["scene"], setup["aam"], setup["expr"]
+    m = Mapping.between(aam, aam, "substitute", k=None)
+    sub = scene.with_appearance(m.appearance_model)
+    shape, lam = m.apply(expr.p, expr.lam)
+    a = sub.render(shape, lam)
+    b = scene.render(aam.shape_model.instance(expr.p), expr.lam)
+    assert np.abs(a.astype(np.int16) - b).max() <= 1  # self-substitution is the identity
+    with pytest.raises(ValueError):
+        TargetScene.from_image(aam, scene.image, setup["points"][0][:60])
+    with pytest.raises(ValueError):
+        scene.render(shape, lam, out=np.zeros((10, 10, 3), np.uint8))
+
+
+def test_composite_is_fast(setup):
+    scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
+    shape = aam.shape_model.instance(expr.p)
+    out = np.empty_like(scene.image)
+    scene.render(shape, expr.lam, out=out)
+    times = []
+    for _ in range(30):
+        t = time.perf_counter()
+        scene.render(shape, expr.lam, out=out)
+        times.append(time.perf_counter() - t)
+    # Goal < 3 ms on a quiet machine (benchmarks/bench_clone.py); generous on a shared one.
+    assert np.median(times) < 0.03
+
+
+# -- primitives -------------------------------------------------------------------------------
+def test_feather_mask_stays_inside_coverage():
+    cov = np.zeros((80, 90), np.uint8)
+    cv2.circle(cov, (45, 40), 30, 255, -1)
+    for fn in (lambda c: feather_mask(c, 5), lambda c: ramp_mask(c, 8)):
+        alpha = fn(cov)
+        assert alpha.dtype == np.uint8
+        assert np.all(alpha[cov == 0] == 0)
+        assert alpha[40, 45] == 255
+        assert 0 < alpha[40, 45 - 27] < 255  # a ramp near the border
+    np.testing.assert_array_equal(feather_mask(cov, 0), cov)
+
+
+def test_alpha_blend_rounds_like_float():
+    rng = np.random.default_rng(0)
+    dst = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    src = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    alpha = rng.integers(0, 256, (20, 30), dtype=np.uint8)
+    a = alpha[:, :, None] / 255.0
+    want = np.floor(src * a + dst * (1 - a) + 0.5)
+    got = alpha_blend(dst.copy(), src, alpha)
+    assert np.abs(got.astype(int) - want).max() <= 1
+    with pytest.raises(ValueError):
+        alpha_blend(dst, src[:5], alpha)
+
+
+def test_face_render_matches_render_from_frame(setup):
+    from aamclone.model import AAMParams
+    from aamclone.render._composite import _triangle_affines
+    from aamclone.warp._frame import triangle_affines
+
+    scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
+    frame = aam.frame
+    face = apply_transform(scene.pose, aam.shape_model.instance(expr.p))
+    got = np.zeros((len(frame.triangles), 2, 3))
+    _triangle_affines(face, frame.points, frame.triangles, got)
+    np.testing.assert_allclose(got, triangle_affines(face, frame.points, frame.triangles),
+                               atol=1e-9)
+    # The scene's face (no feather, no colour gain) is AAM.render's face to within rounding.
+    plain = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],
+                                   feather=0.0, colour_match=False)
+    composite = plain.render(aam.shape_model.instance(expr.p), expr.lam)
+    ref = np.zeros_like(scene.image)
+    cov = aam.render(AAMParams(scene.pose, expr.p, expr.lam), ref)
+    inside = cov > 0
+    d = np.abs(composite.astype(np.int16) - ref)[inside]
+    assert d.max() <= 2 and d.mean() < 0.3
