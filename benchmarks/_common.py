@@ -31,7 +31,8 @@ def print_table(title: str, header: list[str], rows: list[list[object]]) -> None
     line = "  ".join("-" * w for w in widths)
     print(line)
     for j, r in enumerate(cells):
-        print("  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+        pairs = enumerate(zip(r, widths, strict=True))
+        print("  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in pairs))
         if j == 0:
             print(line)
     print(line)

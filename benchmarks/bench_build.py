@@ -13,7 +13,6 @@ import time
 import warnings
 
 from _common import DATA, print_table
-
 from aamclone.landmarks import get_landmarker
 from aamclone.model import build_from_media
 from aamclone.video import count_frames, open_frames
