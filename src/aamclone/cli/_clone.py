@@ -44,7 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "source and all targets in one video")
     p.add_argument("--max-frames", type=int, help="stop after this many frames")
     p.add_argument("--crf", type=int, default=20, help="H.264 quality (lower is better; 20)")
-    p.add_argument("--preset", default="veryfast", help="x264 preset (default veryfast)")
+    p.add_argument("--preset", default="ultrafast",
+                   help="x264 preset (default ultrafast, for real time; 'veryfast' or slower "
+                   "for smaller files)")
     add_tracking_options(p)
     p.set_defaults(run=run)
 
@@ -139,8 +141,9 @@ def run(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         frames = stack.enter_context(open_frames(args.source))
         tracker = make_tracker(source_model, args, frames.fps)
-        session = CloneSession(source_model, targets, tracker, args.method,
-                               **mapping_kwargs(args))
+        session = stack.enter_context(
+            CloneSession(source_model, targets, tracker, args.method, **mapping_kwargs(args))
+        )
         audio = frames.path if frames.path is not None and frames.has_audio else None
         writers = []
         if args.layout == "separate":
@@ -152,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
             sizes = [probe.shape[1::-1]]
         for path, size in zip(paths, sizes, strict=True):
             vw = stack.enter_context(VideoWriter(path, frames.fps, tuple(size), audio_from=audio,
-                                                 crf=args.crf, preset=args.preset))
+                                                 crf=args.crf, preset=args.preset, threads=1))
             writers.append(ThreadedWriter(vw))
         total = frames.n_frames
         if args.max_frames:

@@ -61,19 +61,18 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
 
 
 def make_tracker(model, args: argparse.Namespace, fps: float):
-    """A Tracker for ``model`` configured from the shared tracking options."""
-    from ..fit import Tracker
+    """The package's default tracker for ``model``, configured from the shared options."""
+    from ..fit import default_tracker
     from ..landmarks import get_landmarker
 
-    landmarker = get_landmarker("dlib")
-    if model.scheme != landmarker.scheme:
+    scheme = get_landmarker("dlib").scheme
+    if model.scheme != scheme:
         raise IncompatibleModelsError(
             f"the model's landmark scheme is {model.scheme!r}; automatic tracking needs a "
-            f"{landmarker.scheme!r} model (build one from video with 'aamclone build')"
+            f"{scheme!r} model (build one from video with 'aamclone build')"
         )
-    return Tracker(
+    return default_tracker(
         model,
-        landmarker,
         fitter=args.fitter,
         init=args.init,
         redetect_every=args.redetect_every,

@@ -5,6 +5,8 @@ Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,6 +66,9 @@ class CloneSession:
     head_motion : float or None
         How much of the source's head motion (relative to its first tracked frame) the targets
         follow: 1 fully, 0.5 damped, None or 0 a still head.
+    workers : int, optional
+        Threads that render the targets (default: one per core, at most one per target). The
+        rendering kernels release the GIL, and each target has its own buffers.
     """
 
     def __init__(
@@ -80,6 +85,7 @@ class CloneSession:
         region_gains: dict[str, float] | None = None,
         appearance_gain: float = 1.0,
         head_motion: float | None = 1.0,
+        workers: int | None = None,
     ) -> None:
         self.source = source
         self.tracker = tracker
@@ -109,6 +115,26 @@ class CloneSession:
             if head_motion:
                 motion = HeadMotion(source.frame.points.mean(axis=0), damping=head_motion)
             self.targets.append(Target(name, model, mapping, scene, motion, scene.image.copy()))
+        if workers is None:
+            workers = min(os.cpu_count() or 1, len(self.targets))
+        self._pool = ThreadPoolExecutor(workers) if workers > 1 else None
+
+    def close(self) -> None:
+        """Stop the rendering threads."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> CloneSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _render(self, t: Target, p: np.ndarray, lam: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        shape, lam_t = t.mapping.apply(p, lam)
+        target_pose = None if t.motion is None else t.motion.target_pose(pose, t.scene.pose)
+        return t.scene.render(shape, lam_t, target_pose, out=t.last)
 
     def process(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
         """Track ``image`` and render every target; targets hold their last frame when lost."""
@@ -119,10 +145,8 @@ class CloneSession:
         # The source's parameters in the source model (pose apart), and its RGB appearance.
         pose, p = self.source.shape_model.fit(res.points, iterations=2)
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
-        outputs = []
-        for t in self.targets:
-            shape, lam_t = t.mapping.apply(p, lam)
-            target_pose = None if t.motion is None else t.motion.target_pose(pose, t.scene.pose)
-            t.scene.render(shape, lam_t, target_pose, out=t.last)
-            outputs.append(t.last)
+        if self._pool is None:
+            outputs = [self._render(t, p, lam, pose) for t in self.targets]
+        else:
+            outputs = list(self._pool.map(lambda t: self._render(t, p, lam, pose), self.targets))
         return CloneFrame(res.status, res.points, p, lam, outputs, res.fit_ms)

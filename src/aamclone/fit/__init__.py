@@ -9,7 +9,15 @@ centre of the top-left pixel; images are RGB uint8 ``(H, W, 3)`` or grey ``(H, W
 """
 
 from ._lk import FitResult, LucasKanadeFitter, ProjectOutFitter, SimultaneousFitter, to_grey
-from ._tracker import LOST, REDETECTED, TRACKED, OneEuroFilter, Tracker, TrackResult
+from ._tracker import (
+    LOST,
+    REDETECTED,
+    TRACKED,
+    OneEuroFilter,
+    Tracker,
+    TrackResult,
+    default_tracker,
+)
 
 __all__ = [
     "LOST",
@@ -22,5 +30,6 @@ __all__ = [
     "SimultaneousFitter",
     "TrackResult",
     "Tracker",
+    "default_tracker",
     "to_grey",
 ]

@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def compose_vertices(points, delta, pair_vertex, pair_corner, pair_minv, pair_tri, triangles, out):
     """Push the base-mesh vertices displaced by ``-delta`` through the current warp.
 
@@ -109,7 +109,7 @@ def _similarity(src, dst, out):
     out[1, 2] = mty - (b * msx + a * msy)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def project_points(points, mean, components, p, iterations, transform, shape):
     """Closest model shape to image ``points``: the compiled loop of ``ShapeModel.fit``.
 
@@ -170,7 +170,7 @@ def project_points(points, mean, components, p, iterations, transform, shape):
         shape[i, 1] = transform[1, 0] * x + transform[1, 1] * y + transform[1, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def gauss_newton_terms_tri(
     pixel_tri, pixel_bary, triangles, gx, gy, err, acc, vx, vy, wxx, wxy, wyy
 ):

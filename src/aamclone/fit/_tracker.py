@@ -302,3 +302,15 @@ class Tracker:
             n_iterations=iterations,
             residual=result.residual,
         )
+
+
+def default_tracker(aam: AAM, **options: Any) -> Tracker:
+    """A :class:`Tracker` with the package's 68-point dlib landmarker, as the commands use it.
+
+    The landmarker runs without its per-frame detector check (``verify=False``, ~1.5 ms saved a
+    frame): the AAM fit's quality tells when the face is lost, and the detector then searches
+    the whole frame. ``options`` go to :class:`Tracker`.
+    """
+    from ..landmarks import get_landmarker
+
+    return Tracker(aam, get_landmarker("dlib", verify=False), **options)

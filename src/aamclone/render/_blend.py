@@ -68,7 +68,7 @@ def ramp_mask(coverage: np.ndarray, width: float, out: np.ndarray | None = None)
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _blend_kernel(dst, src, alpha, c):
     # c is passed as 1 or 3 literally by the caller's dispatch below so that the channel loop
     # has a constant trip count in each compiled variant (numba unrolls it: ~2x faster).
@@ -89,12 +89,12 @@ def _blend_kernel(dst, src, alpha, c):
                 d[x, k] = (v + (v >> 8) + 1) >> 8
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _blend3(dst, src, alpha):
     _blend_kernel(dst, src, alpha, 3)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _blend_any(dst, src, alpha):
     _blend_kernel(dst, src, alpha, dst.shape[2])
 

@@ -90,7 +90,7 @@ class _Workspace:
         )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _linear_combination(mean, components, weights, acc, out):
     """``out = round(clip(mean + weights @ components))`` as uint8 (``acc`` float32 scratch).
 
@@ -111,7 +111,7 @@ def _linear_combination(mean, components, weights, acc, out):
         out[j] = np.uint8(min(max(acc[j] + 0.5, 0.0), 255.0))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _triangle_affines(src, dst, triangles, out):
     """Per-triangle affine maps ``out`` (t, 2, 3) taking ``src`` triangles onto ``dst`` ones.
 
@@ -140,7 +140,7 @@ def _triangle_affines(src, dst, triangles, out):
         out[t, 1, 2] = dst[a, 1] - l10 * src[a, 0] - l11 * src[a, 1]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _coarse_displacement(tri_index, affines, step, eps, disp):
     """Displacement of the piecewise affine warp at the coarse pixels; their moving box.
 

@@ -9,6 +9,7 @@ from pathlib import Path
 from types import TracebackType
 
 import av
+import cv2
 import numpy as np
 
 from .._atomic import atomic_output
@@ -152,6 +153,9 @@ class VideoWriter:
         libx264 constant rate factor (0 lossless ... 51; 18 is visually lossless).
     preset
         libx264 preset (``"ultrafast"`` ... ``"veryslow"``).
+    threads
+        libx264 threads (0: FFmpeg's choice). 1 is the cheapest per frame when several writers
+        run at once, each in its own thread (see ``ThreadedWriter``).
 
     Examples
     --------
@@ -168,6 +172,7 @@ class VideoWriter:
         audio_from: str | os.PathLike | None = None,
         crf: int = 18,
         preset: str = "veryfast",
+        threads: int = 0,
     ) -> None:
         self.path = Path(path)
         self.size = (int(size[0]), int(size[1]))
@@ -178,7 +183,7 @@ class VideoWriter:
         self.fps = float(fps)
         self._rate = _exact_rate(fps)
         self._coded = (self.size[0] + self.size[0] % 2, self.size[1] + self.size[1] % 2)
-        self._crf, self._preset = int(crf), str(preset)
+        self._crf, self._preset, self._threads = int(crf), str(preset), int(threads)
         self.n_written = 0
         self._closed = False
         self._audio: _AudioCopy | None = None
@@ -224,6 +229,8 @@ class VideoWriter:
         stream.pix_fmt = "yuv420p"
         stream.options = {"crf": str(self._crf), "preset": self._preset}
         stream.codec_context.time_base = 1 / self._rate
+        if self._threads > 0:
+            stream.codec_context.thread_count = self._threads
         return stream
 
     def write(self, rgb: np.ndarray) -> None:
@@ -238,7 +245,9 @@ class VideoWriter:
         if self._coded != self.size:
             pad = ((0, self._coded[1] - height), (0, self._coded[0] - width), (0, 0))
             rgb = np.pad(rgb, pad, mode="edge")
-        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        # OpenCV's SIMD RGB -> I420 conversion is several times cheaper than swscale's.
+        yuv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV_I420)
+        frame = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
         frame.pts = self.n_written
         frame.time_base = 1 / self._rate
         try:

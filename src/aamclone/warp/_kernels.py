@@ -1,4 +1,4 @@
-"""Compiled kernels of the piecewise affine warp (numba, cached on disk).
+"""Compiled kernels of the piecewise affine warp (numba, cached on disk, GIL released).
 
 Convention: points are ``(n, 2)`` float arrays of ``(x, y)`` pixels, ``(0, 0)`` at the centre of
 the top-left pixel; images are indexed ``[y, x]`` (or ``[y, x, c]``).
@@ -22,7 +22,7 @@ from numba import njit
 _EPS = 1e-6
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _edge(points, i, j, px, py):
     # Canonical edge function of the directed edge (i -> j) at (px, py), evaluated with the lower
     # vertex first so that the two triangles sharing the edge get exactly opposite values.
@@ -33,7 +33,7 @@ def _edge(points, i, j, px, py):
     return -((bx - ax) * (py - ay) - (by - ay) * (px - ax))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _owns_tie(points, i, j, sign):
     # A pixel centre exactly on edge (i, j) belongs to the triangle that contains the point moved
     # by an infinitesimal (1, epsilon): decided by the sign of the edge function's gradient along
@@ -50,7 +50,7 @@ def _owns_tie(points, i, j, sign):
     return sign * s * g > 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _inside(points, i, j, sign, x, y):
     v = _edge(points, i, j, x, y) * sign
     if v > 0.0:
@@ -60,7 +60,7 @@ def _inside(points, i, j, sign, x, y):
     return _owns_tie(points, i, j, sign)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scan_triangles(points, triangles, x_lo, y_lo, tri_index):
     """Write into ``tri_index`` (H, W) the triangle covering each pixel centre (-1 stays -1).
 
@@ -120,7 +120,7 @@ def scan_triangles(points, triangles, x_lo, y_lo, tri_index):
                 tri_index[r, x - x_lo] = t
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _covers(points, a, b, c, sign, x, y):
     return (
         _inside(points, b, c, sign, x, y)
@@ -129,7 +129,7 @@ def _covers(points, a, b, c, sign, x, y):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def affine_map(tri_index, affines, x_lo, y_lo, map_x, map_y):
     """For each covered pixel, the position its triangle's affine sends it to.
 
@@ -149,7 +149,7 @@ def affine_map(tri_index, affines, x_lo, y_lo, map_x, map_y):
                 map_y[r, col] = affines[t, 1, 0] * x + affines[t, 1, 1] * y + affines[t, 1, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def barycentric_map(pixel_tri, pixel_bary, triangles, points, map_x, map_y):
     """Position in the image (``points``) of each reference pixel, from its barycentric coordinates.
 
@@ -167,7 +167,7 @@ def barycentric_map(pixel_tri, pixel_bary, triangles, points, map_x, map_y):
         map_y[0, i] = wa * points[a, 1] + wb * points[b, 1] + wc * points[c, 1]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def copy_covered(patch, tri_index, out, coverage, clip):
     """Copy ``patch`` (H, W, C) float32 into ``out`` where ``tri_index >= 0``; mark ``coverage``.
 

@@ -1,0 +1,103 @@
+"""Benchmark: the whole live loop, end to end (decode, track, map, render, composite, encode).
+
+Run: ``python benchmarks/bench_pipeline.py [--frames N]``. The source is lp_d6.mp4 (480x480,
+30 fps); targets are six other people of ../shared/data/videos, their models built first (not
+timed). For 1 and 6 targets, throughput in frames per second over N frames (median of 3 runs),
+without and with H.264 encoding, for:
+
+- ``aamclone``: what ``aamclone clone`` does: decoding in a thread ahead, targets rendered by a
+  thread pool, one x264 encoder thread per target (preset ultrafast, 1 thread each);
+- ``sequential``: the same work on one thread (no prefetch, no pool, encoders inline, x264's
+  own threading, preset veryfast) -- the baseline, measured in the same run.
+
+Goals (issue 5): >= 60 fps for one target and >= 30 fps for six, on this 2-core machine; the
+project is judged with encoding included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from _common import DATA, print_table
+from aamclone.clone import CloneSession
+from aamclone.fit import default_tracker
+from aamclone.model import build_from_media
+from aamclone.video import VideoWriter, open_frames
+from aamclone.video._threaded import ThreadedWriter, prefetch
+
+SOURCE = "lp_d6.mp4"
+TARGETS = ["lp_d10.mp4", "lp_d0.mp4", "lp_d3.mp4", "lp_d9.mp4", "lp_d19.mp4", "lp_d20.mp4"]
+
+
+def run_once(source, targets, n_frames, encode, pipelined, tmp: Path) -> float:
+    """Frames per second of one pass over the first ``n_frames`` source frames."""
+    tracker = default_tracker(source, init="landmarker")
+    session = CloneSession(source, targets, tracker, "map-residual",
+                           workers=None if pipelined else 1)
+    writers, raw = [], []
+    with open_frames(DATA / "videos" / SOURCE) as frames:
+        if encode:
+            for i, t in enumerate(session.targets):
+                vw = VideoWriter(tmp / f"out{i}.mp4", frames.fps, t.scene.image.shape[1::-1],
+                                 preset="ultrafast" if pipelined else "veryfast",
+                                 threads=1 if pipelined else 0, crf=20)
+                raw.append(vw)
+                writers.append(ThreadedWriter(vw) if pipelined else vw)
+        stream = prefetch(frames) if pipelined else iter(frames)
+        t0 = time.perf_counter()
+        n = 0
+        for frame in stream:
+            if n >= n_frames:
+                break
+            result = session.process(frame.image, frame.time_s)
+            for w, img in zip(writers, result.outputs, strict=False):
+                w.write(img)
+            n += 1
+        if pipelined:
+            for w in writers:
+                w.close()
+        for vw in raw:
+            vw.close()
+        elapsed = time.perf_counter() - t0
+    session.close()
+    return n / elapsed
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        source, _, _ = build_from_media(DATA / "videos" / SOURCE)
+        targets = [(Path(t).stem, build_from_media(DATA / "videos" / t, frame=source.frame)[0])
+                   for t in TARGETS]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n_targets, goal in ((1, 60), (6, 30)):
+            for encode in (False, True):
+                fps = {}
+                for pipelined in (True, False):
+                    runs = [run_once(source, targets[:n_targets], args.frames, encode, pipelined,
+                                     Path(tmp)) for _ in range(args.repeat)]
+                    fps[pipelined] = float(np.median(runs))
+                rows.append([f"{n_targets} target{'s' if n_targets > 1 else ''}",
+                             "yes" if encode else "no", fps[True], fps[False],
+                             fps[True] / fps[False], f">= {goal} fps"])
+    print(f"source {SOURCE} (480x480), {args.frames} frames, targets 480-512 px square, "
+          f"median of {args.repeat} runs")
+    print_table("end to end: decode, track, map, render, composite [, encode] -- frames/s",
+                ["targets", "H.264", "aamclone", "sequential", "x sequential", "goal"], rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

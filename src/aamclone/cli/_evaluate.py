@@ -1,0 +1,239 @@
+"""``aamclone evaluate``: how well clones follow the source, measured on the rendered frames.
+
+The source is tracked once; each frame's tracking result drives one
+:class:`~aamclone.clone.CloneSession` per method (the frames are exactly those ``aamclone clone``
+writes). Every ``--every``-th source frame and its clones go to
+:func:`~aamclone.clone.evaluate_clone`, which runs the dlib landmarker and face embedding on the
+images themselves; the target's real frames (its model's training frames when the model records
+them, else its portrait) are the identity and sharpness reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import atomic_output
+from .._progress import Progress
+from ..errors import AamcloneError, MediaError
+from ..video import open_frames, read_frames
+from ._clone import add_mapping_options, load_targets, mapping_kwargs
+from ._compare import ReplayTracker, chosen_methods, make_sessions, method_choice
+from ._track import add_tracking_options, load_or_build, make_tracker
+
+#: Summary table columns: (heading, width, value of a CloneEvaluation as text).
+_SUMMARY = (
+    ("mouth r", 8, lambda e: _num(e.features["mouth_opening"].correlation, 2)),
+    ("mouth amp", 10, lambda e: _num(e.features["mouth_opening"].amplitude_ratio, 2)),
+    ("width r", 8, lambda e: _num(e.features["mouth_width"].correlation, 2)),
+    ("eyes r", 7, lambda e: _num(e.features["eye_opening"].correlation, 2)),
+    ("brows r", 8, lambda e: _num(e.features["brow_height"].correlation, 2)),
+    ("d target", 9, lambda e: _num(e.distance_to_target, 3)),
+    ("d source", 9, lambda e: _num(e.distance_to_source, 3)),
+    ("as target", 10, lambda e: _num(100 * e.recognised_as_target, 0, "%")),
+    ("sharpness", 10, lambda e: _num(e.sharpness_ratio, 2)),
+    ("no face", 8, lambda e: f"{len(e.no_face_frames)}/{e.n_frames}"),
+)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="expression fidelity, identity and image quality of a clone, from rendered frames",
+        description=(
+            "Clone SOURCE onto each target with each method and measure the rendered frames "
+            "(every EVERY-th of the first MAX_FRAMES) with the dlib landmarker and face "
+            "embedding: per expression feature (mouth opening and width, eye opening, brow "
+            "height) the correlation with the source over time and the amplitude ratio; "
+            "identity (embedding distance to the target's real frames and to the source, "
+            "share recognised as the target); sharpness relative to the target's real frames; "
+            "frames where no face is found. Prints a table per target and method and a "
+            "summary."
+        ),
+    )
+    p.add_argument("source", help="source video (or folder of frames)")
+    p.add_argument("--target", action="append", required=True, metavar="T",
+                   help="target .aam, video or photo folder (repeat for several targets)")
+    p.add_argument("--source-model", help="the source's .aam (default: build from SOURCE)")
+    add_mapping_options(p)
+    method_choice(p, "evaluate this method")
+    p.add_argument("--max-frames", type=int, default=150,
+                   help="clone the first MAX_FRAMES frames (default 150)")
+    p.add_argument("--every", type=int, default=5,
+                   help="evaluate every EVERY-th frame, from frame 0 (default 5)")
+    p.add_argument("--json", metavar="FILE", help="also write every number to this JSON file")
+    p.add_argument("--no-identity", action="store_true",
+                   help="skip the face embeddings (identity numbers are then missing; faster)")
+    add_tracking_options(p)
+    p.set_defaults(run=run)
+
+
+def _num(x: float, digits: int, suffix: str = "") -> str:
+    return "-" if x is None or not math.isfinite(x) else f"{x:.{digits}f}{suffix}"
+
+
+def summary_table(results: dict[str, dict[str, object]]) -> str:
+    """One row per (target, method) of ``{target: {method: CloneEvaluation}}``."""
+    wt = max([6] + [len(t) for t in results]) + 2
+    wm = max([6] + [len(m) for r in results.values() for m in r]) + 2
+    head = f"{'target':<{wt}}{'method':<{wm}}" + "".join(f"{h:>{w}}" for h, w, _ in _SUMMARY)
+    lines = [head, "-" * len(head)]
+    for target, per_method in results.items():
+        for method, ev in per_method.items():
+            lines.append(f"{target:<{wt}}{method:<{wm}}"
+                         + "".join(f"{f(ev):>{w}}" for _, w, f in _SUMMARY))
+    return "\n".join(lines)
+
+
+def _finite(obj):
+    """The same structure with NaN and infinities as None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def real_frames(name: str, model) -> tuple[list[np.ndarray], str]:
+    """Real images of a target: its model's training frames when readable, else its portrait."""
+    info = model.info or {}
+    where, indices = info.get("source"), info.get("frames")
+    if where and indices and Path(where).exists():
+        try:
+            frames = read_frames(where, indices)
+            return [f.image for f in frames], f"{len(frames)} training frames of {where}"
+        except MediaError as exc:
+            warnings.warn(f"target {name}: {exc}; using its portrait instead", stacklevel=2)
+    if model.portrait is None:
+        raise AamcloneError(f"target {name}: the model has no real frame to compare with")
+    return [model.portrait[0]], "the model's portrait"
+
+
+class _Memo:
+    """dlib landmarks and embeddings, computed once per image (by identity) and reused.
+
+    The source frames and the targets' real frames are the same arrays for every (target,
+    method) pair; the images are kept referenced so that their ids stay unique.
+    """
+
+    def __init__(self) -> None:
+        from ..landmarks import get_landmarker
+
+        self.landmarker = get_landmarker("dlib")
+        self._points: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self._embeddings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def points(self, image: np.ndarray) -> np.ndarray | None:
+        hit = self._points.get(id(image))
+        if hit is None or hit[0] is not image:
+            found = self.landmarker(image)
+            hit = (image, None if found is None else found.points)
+            self._points[id(image)] = hit
+        return hit[1]
+
+    def embedding(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        hit = self._embeddings.get(id(image))
+        if hit is None or hit[0] is not image:
+            hit = (image, self.landmarker.embedding(image, points))
+            self._embeddings[id(image)] = hit
+        return hit[1]
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..clone import evaluate_clone, format_evaluation
+
+    if args.every < 1:
+        raise AamcloneError(f"--every must be at least 1, got {args.every}")
+    if args.max_frames < 1:
+        raise AamcloneError(f"--max-frames must be at least 1, got {args.max_frames}")
+    methods = chosen_methods(args)
+    source_model = load_or_build(args.source_model, args.source)
+    targets = load_targets(args.target, source_model)
+    names = [n for n, _ in targets]
+    src_name = Path(args.source).name
+
+    source_frames: list[np.ndarray] = []
+    indices: list[int] = []
+    clones = {m: [[] for _ in targets] for m in methods}
+    counts = {"tracked": 0, "redetected": 0, "lost": 0}
+    with open_frames(args.source) as frames:
+        tracker = make_tracker(source_model, args, frames.fps)
+        replay = ReplayTracker(tracker)
+        sessions = make_sessions(source_model, targets, replay, methods, args)
+        total = min(frames.n_frames or args.max_frames, args.max_frames)
+        with Progress(total, f"cloning ({len(methods)} method(s))") as bar:
+            for n, frame in enumerate(frames):
+                if n >= args.max_frames:
+                    break
+                replay.result = tracker.track(frame.image, frame.time_s)
+                counts[replay.result.status] += 1
+                keep = n % args.every == 0
+                for m, session in sessions.items():
+                    outputs = session.process(frame.image, frame.time_s).outputs
+                    if keep:
+                        for k, o in enumerate(outputs):
+                            clones[m][k].append(o.copy())  # sessions reuse their buffers
+                if keep:
+                    source_frames.append(np.array(frame.image))
+                    indices.append(frame.index)
+                bar.update(note=replay.result.status)
+    if not source_frames:
+        raise MediaError(f"{args.source}: no frames")
+    n_seen = sum(counts.values())
+
+    memo = _Memo()
+    refs = [real_frames(n, m) for n, m in targets]
+    results: dict[str, dict] = {n: {} for n in names}
+    with Progress(len(targets) * len(methods), "evaluating") as bar:
+        for k, name in enumerate(names):
+            for m in methods:
+                results[name][m] = evaluate_clone(
+                    source_frames, clones[m][k], refs[k][0], landmarker=memo.points,
+                    embedder=memo.embedding, identity=not args.no_identity)
+                bar.update()
+
+    print(f"{src_name}: {n_seen} frames cloned ({counts['tracked']} tracked, "
+          f"{counts['redetected']} redetected, {counts['lost']} lost); evaluated every "
+          f"{args.every}th: {len(indices)} frames (clone frame i is video frame "
+          f"{args.every} x i)")
+    for k, name in enumerate(names):
+        print(f"\ntarget {name}: reference = {refs[k][1]}")
+        for m in methods:
+            print()
+            print(format_evaluation(results[name][m], title=f"{src_name} -> {name}, {m}"))
+    print("\nsummary (r: correlation with the source over time; amp: amplitude ratio; "
+          "d: embedding distance)")
+    print(summary_table(results))
+
+    if args.json:
+        doc = {
+            "source": str(args.source),
+            "targets": {n: {"reference": refs[k][1]} for k, n in enumerate(names)},
+            "methods": methods,
+            "frames_cloned": n_seen,
+            "tracking": counts,
+            "every": args.every,
+            "evaluated_frames": indices,
+            "options": mapping_kwargs(args),
+            "results": {
+                n: {m: {**ev.as_dict(),
+                        "no_face_video_frames": [indices[i] for i in ev.no_face_frames],
+                        "per_frame": {k: v.tolist() for k, v in ev.per_frame.items()}}
+                    for m, ev in per.items()}
+                for n, per in results.items()
+            },
+        }
+        out = Path(args.json)
+        with atomic_output(out) as tmp:
+            tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
+        print(f"wrote {out}")
+    return 0
