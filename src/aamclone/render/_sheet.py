@@ -86,24 +86,20 @@ def model_sheet(model: AAM, n_modes: int = 3, k: float = 3.0, zoom: float = 2.0)
     lo = np.floor(sm.mean.min(axis=0)) - 4
     draw_mesh(mesh, (sm.mean - lo) * zoom, model.frame.triangles)
     rows = [[_label(mesh, "base shape s0"), _label(base, "base appearance A0")]]
-    for i in range(min(n_modes, sm.n_params)):
-        sd = np.sqrt(sm.eigenvalues[i])
-        row = []
-        for sign in (-1, 0, 1):
-            p = np.zeros(sm.n_params)
-            p[i] = sign * k * sd
-            tag = "s0" if sign == 0 else f"{'+' if sign > 0 else '-'}{k:g} sd"
-            row.append(_label(face(p=p), f"shape mode {i + 1}: {tag}"))
-        rows.append(row)
-    for i in range(min(n_modes, am.n_params)):
-        sd = np.sqrt(am.eigenvalues[i])
-        row = []
-        for sign in (-1, 0, 1):
-            lam = np.zeros(am.n_params)
-            lam[i] = sign * k * sd
-            tag = "A0" if sign == 0 else f"{'+' if sign > 0 else '-'}{k:g} sd"
-            row.append(_label(face(lam=lam), f"appearance mode {i + 1}: {tag}"))
-        rows.append(row)
+    for kind, n_params, eig in (
+        ("shape", sm.n_params, sm.eigenvalues),
+        ("appearance", am.n_params, am.eigenvalues),
+    ):
+        for i in range(min(n_modes, n_params)):
+            row = []
+            for sign in (-1, 0, 1):
+                v = np.zeros(n_params)
+                v[i] = sign * k * np.sqrt(eig[i])
+                base_tag = "s0" if kind == "shape" else "A0"
+                tag = base_tag if sign == 0 else f"{'+' if sign > 0 else '-'}{k:g} sd"
+                img = face(p=v) if kind == "shape" else face(lam=v)
+                row.append(_label(img, f"{kind} mode {i + 1}: {tag}"))
+            rows.append(row)
     sheet = grid(rows)
     title = np.full((26, sheet.shape[1], 3), 255, np.uint8)
     text = (
