@@ -17,7 +17,7 @@ from ..model import AAM, build_from_media, load_aam
 from ..render import grid
 from ..video import VideoWriter, open_frames
 from ..video._threaded import ThreadedWriter, prefetch
-from ._track import add_tracking_options, load_or_build, make_tracker
+from ._track import add_tracking_options, load_or_build, make_tracker, stop_on_interrupt
 
 METHODS = ("substitute", "map", "map-residual")
 
@@ -163,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
         counts = {"tracked": 0, "redetected": 0, "lost": 0}
         t0 = time.perf_counter()
         n = 0
-        with Progress(total, "cloning") as bar:
+        live = frames.n_frames is None  # a camera: Ctrl-C ends the recording, keeping it
+        with Progress(total, "cloning") as bar, stop_on_interrupt(live):
             for frame in prefetch(frames):
                 if args.max_frames and n >= args.max_frames:
                     break

@@ -29,6 +29,8 @@ from ._track import add_tracking_options, load_or_build, make_tracker
 #: Paper labels of the methods (Figure 4 A, B, C).
 METHOD_LABELS = {"substitute": "(A) substitute", "map": "(B) map, Eq. 3",
                  "map-residual": "(C) map-residual, Eq. 4"}
+_SHORT_LABELS = {"substitute": "(A) substitute", "map": "(B) map",
+                 "map-residual": "(C) map-residual"}
 
 # Weights of the expression features (clone.FEATURES order) when picking varied frames: the
 # mouth is what differs most between the methods; eyes and brows count half.
@@ -229,9 +231,15 @@ def crop(image: np.ndarray, centre: np.ndarray, half: float, size: int) -> np.nd
     return cv2.resize(np.ascontiguousarray(part), (size, size), interpolation=interp)
 
 
-def _fit_text(text: str, width: int, scale: float) -> tuple[str, float]:
-    """Shrink the font (down to 0.35) and then cut the text until it fits ``width`` pixels."""
+def _fit_text(texts: str | list[str], width: int, scale: float) -> tuple[str, float]:
+    """The first of ``texts`` that fits ``width`` pixels at ``scale``; else the last one, in a
+    smaller font (down to 0.35), cut short if it still does not fit."""
     font = cv2.FONT_HERSHEY_SIMPLEX
+    texts = [texts] if isinstance(texts, str) else list(texts)
+    for text in texts:
+        if cv2.getTextSize(text, font, scale, 1)[0][0] <= width:
+            return text, scale
+    text = texts[-1]
     while scale > 0.35 and cv2.getTextSize(text, font, scale, 1)[0][0] > width:
         scale -= 0.05
     while len(text) > 1 and cv2.getTextSize(text, font, scale, 1)[0][0] > width:
@@ -239,8 +247,15 @@ def _fit_text(text: str, width: int, scale: float) -> tuple[str, float]:
     return text, scale
 
 
-def caption(tile: np.ndarray, text: str, tint=(255, 255, 255)) -> np.ndarray:
-    """``tile`` with a caption bar above it."""
+def method_caption(name: str, method: str, level: int) -> str:
+    """A method tile's caption: 0 long, 1 short, 2 shortest (the tint tells the target)."""
+    return (f"{name} {METHOD_LABELS[method]}", f"{name} {_SHORT_LABELS[method]}",
+            _SHORT_LABELS[method])[level]
+
+
+def caption(tile: np.ndarray, text: str | list[str], tint=(255, 255, 255)) -> np.ndarray:
+    """``tile`` with a caption bar above it: the first of ``text`` (a list: longest first) that
+    fits."""
     bar = np.empty((_CAPTION_H, tile.shape[1], 3), np.uint8)
     bar[:] = tint
     text, scale = _fit_text(text, tile.shape[1] - 8, 0.48)
@@ -248,16 +263,20 @@ def caption(tile: np.ndarray, text: str, tint=(255, 255, 255)) -> np.ndarray:
     return np.concatenate([bar, tile], axis=0)
 
 
-def text_tile(lines: list[str], size: int, tint=(255, 255, 255)) -> np.ndarray:
-    """A ``size`` x ``size`` tile with lines of text."""
+def text_tile(lines: list, size: int, tint=(255, 255, 255)) -> np.ndarray:
+    """A ``size`` x ``size`` tile with a bold first line and the others in one smaller font."""
     tile = np.empty((size, size, 3), np.uint8)
     tile[:] = tint
-    y = 26
-    for i, line in enumerate(lines):
-        text, scale = _fit_text(line, size - 12, 0.55 if i == 0 else 0.45)
-        cv2.putText(tile, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, scale, _TEXT,
-                    2 if i == 0 else 1, cv2.LINE_AA)
-        y += 26 if i == 0 else 20
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    head, scale = _fit_text(lines[0], size - 12, 0.55)  # a str or candidates, longest first
+    cv2.putText(tile, head, (6, 26), font, scale, _TEXT, 2 if scale >= 0.45 else 1, cv2.LINE_AA)
+    body = [_fit_text(line, size - 12, 0.45) for line in lines[1:]]
+    scale = min((b[1] for b in body), default=0.45)
+    step = int(round(44 * scale))
+    for i, line in enumerate(lines[1:]):
+        text, _ = _fit_text(line, size - 12, scale)
+        cv2.putText(tile, text, (6, 26 + step + 4 + i * step), font, scale, _TEXT, 1,
+                    cv2.LINE_AA)
     return tile
 
 
@@ -270,7 +289,7 @@ def title_bar(text: str, width: int) -> np.ndarray:
 
 def _model_facts(name: str, model) -> list[str]:
     info = model.info or {}
-    lines = [name, f"{model.info.get('n_images', '?')} training frames",
+    lines = [name, f"{info.get('n_images', '?')} training frames",
              f"{model.shape_model.n_params} shape modes",
              f"{model.appearance_model.n_params} appearance modes"]
     if info.get("source"):
@@ -328,26 +347,32 @@ def run(args: argparse.Namespace) -> int:
     boxes = [face_box(t.scene.points) for t in next(iter(sessions.values())).targets]
     tints = [_TARGET_TINTS[k % len(_TARGET_TINTS)] for k in range(len(targets))]
 
-    header = [caption(text_tile([f"source: {src.name}", f"{seen} frames tracked",
+    header = [caption(text_tile([[f"source: {src.name}", src.name], f"{seen} frames tracked",
                                  f"{source_model.shape_model.n_params} shape modes",
                                  f"{source_model.appearance_model.n_params} appearance modes",
                                  "rows: source frames"], tile, _SOURCE_TINT),
                       "source", _SOURCE_TINT)]
     for k, ((name, model), (c, half)) in enumerate(zip(targets, boxes, strict=True)):
         scene = next(iter(sessions.values())).targets[k].scene
-        cells = [caption(crop(scene.image, c, half, tile), f"{name}: real frame", tints[k])]
+        cells = [caption(crop(scene.image, c, half, tile),
+                         [f"{name}: real frame", f"{name}: real", name], tints[k])]
         if len(methods) > 1:
             from ..render import TargetScene
 
             own = TargetScene.from_image(model, scene.image, scene.points)
             cells.append(caption(crop(own.reconstruct(), c, half, tile),
-                                 f"{name}: model, no cloning", tints[k]))
+                                 [f"{name}: model, no cloning", f"{name}: model fit",
+                                  "model fit"], tints[k]))
         if len(methods) > 2:
             cells.append(caption(text_tile(_model_facts(name, model), tile, (250, 250, 250)),
                                  f"{name}: model", tints[k]))
         header.extend(cells)
     rows = [header]
 
+    # One caption style for all method tiles: the longest that fits every one of them.
+    level = next((lv for lv in range(2) if all(
+        _fit_text(method_caption(n, m, lv), tile - 8, 0.48)[1] == 0.48
+        for n in names for m in methods)), 2)
     if args.head_motion and args.head_motion > 0 and first not in picks:
         replay.result = results[first]
         for session in sessions.values():
@@ -355,8 +380,8 @@ def run(args: argparse.Namespace) -> int:
     for i in picks:
         res = results[i]
         c, half = face_box(res.points)
-        row = [caption(crop(images[i], c, half, tile), f"frame {i} ({i / fps:.2f} s)",
-                       _SOURCE_TINT)]
+        row = [caption(crop(images[i], c, half, tile),
+                       [f"frame {i} ({i / fps:.2f} s)", f"frame {i}"], _SOURCE_TINT)]
         outputs = {}
         replay.result = res
         for m, session in sessions.items():
@@ -364,7 +389,7 @@ def run(args: argparse.Namespace) -> int:
                           for k, o in enumerate(session.process(images[i], i / fps).outputs)]
         for k, name in enumerate(names):
             for m in methods:
-                row.append(caption(outputs[m][k], f"{name} {METHOD_LABELS[m]}", tints[k]))
+                row.append(caption(outputs[m][k], method_caption(name, m, level), tints[k]))
         rows.append(row)
 
     from ..render import grid

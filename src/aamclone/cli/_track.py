@@ -97,6 +97,16 @@ def load_or_build(model_path: str | None, video: str, label: str = "source"):
     return model
 
 
+@contextlib.contextmanager
+def stop_on_interrupt(enabled: bool):
+    """With ``enabled`` (live sources), Ctrl-C ends the loop normally so the outputs are kept."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        if not enabled:
+            raise
+
+
 def pose_of(transform: np.ndarray | None) -> tuple[float, float, float, float]:
     """``(scale, angle_degrees, tx, ty)`` of a frame->image similarity (NaN when None)."""
     if transform is None:
@@ -125,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         if args.max_frames:
             total = min(total or args.max_frames, args.max_frames)
         bar = stack.enter_context(Progress(total, "tracking"))
+        stack.enter_context(stop_on_interrupt(frames.n_frames is None))
         l_ = tracker.fitter.n_appearance  # the fitter's (grey) appearance parameters
         header = ["frame", "time", "status", "quality", "fit_ms"]
         header += [f"{c}{i}" for i in range(n_pts) for c in ("x", "y")]
