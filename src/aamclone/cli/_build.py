@@ -126,6 +126,7 @@ def _build_auto(args, kwargs) -> tuple[AAM, list, list, list[str]]:
             source,
             n_frames=args.frames,
             frame=frame,
+            own_frame=args.own_frame,
             on_frame=lambda i, total: (setattr(bar, "total", total), bar.update()),
             **kwargs,
         )

@@ -51,10 +51,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def add_mapping_options(p: argparse.ArgumentParser) -> None:
-    """Options of the expression mapping, shared with ``compare``."""
-    p.add_argument("--method", choices=METHODS, default="map-residual",
-                   help="substitute (Figure 4A), map (Eq. 3) or map-residual (Eq. 4, default)")
+def add_mapping_options(
+    p: argparse.ArgumentParser,
+    all_methods: str | None = None,
+    head_motion: float = 1.0,
+    head_motion_note: str = "",
+) -> None:
+    """Options of the expression mapping, shared with ``compare`` and ``evaluate``.
+
+    ``all_methods`` (a description of what the option selects) adds ``--method all``, the
+    default then; ``head_motion`` is the default of ``--head-motion``.
+    """
+    if all_methods:
+        p.add_argument("--method", choices=[*METHODS, "all"], default="all",
+                       help=f"{all_methods}: substitute (Figure 4A), map (Eq. 3), map-residual "
+                       "(Eq. 4) or all (default)")
+    else:
+        p.add_argument("--method", choices=METHODS, default="map-residual",
+                       help="substitute (Figure 4A), map (Eq. 3) or map-residual (Eq. 4, "
+                       "default)")
     p.add_argument("--gain", type=float, default=1.0,
                    help="expression gain: >1 exaggerates, <1 attenuates (default 1)")
     p.add_argument("--mouth-gain", type=float, help="extra gain on the mouth region")
@@ -67,9 +82,9 @@ def add_mapping_options(p: argparse.ArgumentParser) -> None:
                    help="clamp on the Mahalanobis distance instead of per parameter")
     p.add_argument("--residual-weight", type=float, default=1.0,
                    help="weight of Eq. 4's shape residuals in map-residual (0..1, default 1)")
-    p.add_argument("--head-motion", type=float, default=1.0,
+    p.add_argument("--head-motion", type=float, default=head_motion,
                    help="how much of the source's head motion the targets follow "
-                   "(1 full, 0.5 damped, 0 still; default 1)")
+                   f"(1 full, 0.5 damped, 0 still; default {head_motion:g}{head_motion_note})")
 
 
 def mapping_kwargs(args: argparse.Namespace) -> dict:
@@ -146,12 +161,12 @@ def run(args: argparse.Namespace) -> int:
         )
         audio = frames.path if frames.path is not None and frames.has_audio else None
         writers = []
+        tile_h = _even(min(frames.size[1], 512))  # tile height of combined layouts
         if args.layout == "separate":
             sizes = [t.scene.image.shape[1::-1] for t in session.targets]
         else:
-            h = _even(min(frames.size[1], 512))
             probe = compose_layout(np.zeros((frames.size[1], frames.size[0], 3), np.uint8),
-                                   [t.scene.image for t in session.targets], args.layout, h)
+                                   [t.scene.image for t in session.targets], args.layout, tile_h)
             sizes = [probe.shape[1::-1]]
         for path, size in zip(paths, sizes, strict=True):
             vw = stack.enter_context(VideoWriter(path, frames.fps, tuple(size), audio_from=audio,
@@ -175,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
                         w.write(img)
                 else:
                     writers[0].write(compose_layout(frame.image, result.outputs, args.layout,
-                                                    sizes[0][1]))
+                                                    tile_h))
                 n += 1
                 bar.update(note=result.status)
         for w in writers:

@@ -15,6 +15,7 @@ map`` and ``(C) map-residual``, each a crop around the target's face of the comp
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 from pathlib import Path
 
@@ -71,35 +72,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frames", type=int,
                    help="choose among the first MAX_FRAMES frames only (default: all)")
     p.add_argument("--tile", type=int, default=200, help="tile size in pixels (default 200)")
-    add_mapping_options(p)
-    method_choice(p, "show only this method")
-    retune(p, "head_motion", default=0.0,
-           help="how much of the source's head motion the targets follow (1 full, 0 still; "
-           "default 0 here, so that the columns compare expression only)")
+    add_mapping_options(p, all_methods="show only this method", head_motion=0.0,
+                        head_motion_note=" here, so that the columns compare expression only")
     add_tracking_options(p)
     p.set_defaults(run=run)
 
 
 # -- option helpers shared with ``evaluate`` ---------------------------------------------------
-def retune(p: argparse.ArgumentParser, dest: str, **changes) -> None:
-    """Change attributes (default, help, choices) of the option of ``p`` stored in ``dest``."""
-    for action in p._actions:
-        if action.dest == dest:
-            for key, value in changes.items():
-                setattr(action, key, value)
-            if "default" in changes:
-                p.set_defaults(**{dest: changes["default"]})
-            return
-    raise KeyError(dest)
-
-
-def method_choice(p: argparse.ArgumentParser, what: str) -> None:
-    """Turn the mapping options' ``--method`` into ``--method {...,all}`` (default all)."""
-    retune(p, "method", choices=(*METHODS, "all"), default="all",
-           help=f"{what}: substitute (Figure 4A), map (Eq. 3), map-residual (Eq. 4) or all "
-           "(default)")
-
-
 def chosen_methods(args: argparse.Namespace) -> list[str]:
     return list(METHODS) if args.method in (None, "all") else [args.method]
 
@@ -140,12 +119,13 @@ class ReplayTracker:
         return getattr(self.tracker, name)
 
 
-def make_sessions(source_model, targets, replay, methods, args):
-    """One CloneSession per method, all driven by ``replay``."""
+def make_sessions(source_model, targets, replay, methods, args, stack: contextlib.ExitStack):
+    """One CloneSession per method, all driven by ``replay``; ``stack`` closes them."""
     from ..clone import CloneSession
 
     kwargs = mapping_kwargs(args)
-    return {m: CloneSession(source_model, targets, replay, m, **kwargs) for m in methods}
+    return {m: stack.enter_context(CloneSession(source_model, targets, replay, m, **kwargs))
+            for m in methods}
 
 
 # -- choosing frames ---------------------------------------------------------------------------
@@ -299,6 +279,11 @@ def _model_facts(name: str, model) -> list[str]:
 
 # -- the command -------------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     from ..clone import face_features
 
     if args.tile < 64:
@@ -316,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
     tracker = make_tracker(source_model, args, fps0)
     replay = ReplayTracker(tracker)
     # Sessions first: mismatched models fail before the (long) tracking pass.
-    sessions = make_sessions(source_model, targets, replay, methods, args)
+    sessions = make_sessions(source_model, targets, replay, methods, args, stack)
 
     if args.frames:
         wanted = sorted(set(args.frames))

@@ -11,6 +11,7 @@ them, else its portrait) are the identity and sharpness reference.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import warnings
@@ -23,21 +24,21 @@ from .._progress import Progress
 from ..errors import AamcloneError, MediaError
 from ..video import open_frames, read_frames
 from ._clone import add_mapping_options, load_targets, mapping_kwargs
-from ._compare import ReplayTracker, chosen_methods, make_sessions, method_choice
+from ._compare import ReplayTracker, chosen_methods, make_sessions
 from ._track import add_tracking_options, load_or_build, make_tracker
 
-#: Summary table columns: (heading, width, value of a CloneEvaluation as text).
+#: Summary table columns: (heading, value of a CloneEvaluation as text).
 _SUMMARY = (
-    ("mouth r", 8, lambda e: _num(e.features["mouth_opening"].correlation, 2)),
-    ("mouth amp", 10, lambda e: _num(e.features["mouth_opening"].amplitude_ratio, 2)),
-    ("width r", 8, lambda e: _num(e.features["mouth_width"].correlation, 2)),
-    ("eyes r", 7, lambda e: _num(e.features["eye_opening"].correlation, 2)),
-    ("brows r", 8, lambda e: _num(e.features["brow_height"].correlation, 2)),
-    ("d target", 9, lambda e: _num(e.distance_to_target, 3)),
-    ("d source", 9, lambda e: _num(e.distance_to_source, 3)),
-    ("as target", 10, lambda e: _num(100 * e.recognised_as_target, 0, "%")),
-    ("sharpness", 10, lambda e: _num(e.sharpness_ratio, 2)),
-    ("no face", 8, lambda e: f"{len(e.no_face_frames)}/{e.n_frames}"),
+    ("mouth-open r", lambda e: _num(e.features["mouth_opening"].correlation, 2)),
+    ("mouth-open amp", lambda e: _num(e.features["mouth_opening"].amplitude_ratio, 2)),
+    ("width r", lambda e: _num(e.features["mouth_width"].correlation, 2)),
+    ("eyes r", lambda e: _num(e.features["eye_opening"].correlation, 2)),
+    ("brows r", lambda e: _num(e.features["brow_height"].correlation, 2)),
+    ("d target", lambda e: _num(e.distance_to_target, 3)),
+    ("d source", lambda e: _num(e.distance_to_source, 3)),
+    ("as target", lambda e: _num(100 * e.recognised_as_target, 0, "%")),
+    ("sharpness", lambda e: _num(e.sharpness_ratio, 2)),
+    ("no face", lambda e: f"{len(e.no_face_frames)}/{e.n_frames}"),
 )
 
 
@@ -60,8 +61,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--target", action="append", required=True, metavar="T",
                    help="target .aam, video or photo folder (repeat for several targets)")
     p.add_argument("--source-model", help="the source's .aam (default: build from SOURCE)")
-    add_mapping_options(p)
-    method_choice(p, "evaluate this method")
+    add_mapping_options(p, all_methods="evaluate this method")
     p.add_argument("--max-frames", type=int, default=150,
                    help="clone the first MAX_FRAMES frames (default 150)")
     p.add_argument("--every", type=int, default=5,
@@ -81,12 +81,13 @@ def summary_table(results: dict[str, dict[str, object]]) -> str:
     """One row per (target, method) of ``{target: {method: CloneEvaluation}}``."""
     wt = max([6] + [len(t) for t in results]) + 2
     wm = max([6] + [len(m) for r in results.values() for m in r]) + 2
-    head = f"{'target':<{wt}}{'method':<{wm}}" + "".join(f"{h:>{w}}" for h, w, _ in _SUMMARY)
+    head = f"{'target':<{wt}}{'method':<{wm}}" + "".join(f"{h:>{len(h) + 2}}"
+                                                          for h, _ in _SUMMARY)
     lines = [head, "-" * len(head)]
     for target, per_method in results.items():
         for method, ev in per_method.items():
             lines.append(f"{target:<{wt}}{method:<{wm}}"
-                         + "".join(f"{f(ev):>{w}}" for _, w, f in _SUMMARY))
+                         + "".join(f"{f(ev):>{len(h) + 2}}" for h, f in _SUMMARY))
     return "\n".join(lines)
 
 
@@ -165,10 +166,11 @@ def run(args: argparse.Namespace) -> int:
     indices: list[int] = []
     clones = {m: [[] for _ in targets] for m in methods}
     counts = {"tracked": 0, "redetected": 0, "lost": 0}
-    with open_frames(args.source) as frames:
+    with contextlib.ExitStack() as stack:
+        frames = stack.enter_context(open_frames(args.source))
         tracker = make_tracker(source_model, args, frames.fps)
         replay = ReplayTracker(tracker)
-        sessions = make_sessions(source_model, targets, replay, methods, args)
+        sessions = make_sessions(source_model, targets, replay, methods, args, stack)
         total = min(frames.n_frames or args.max_frames, args.max_frames)
         with Progress(total, f"cloning ({len(methods)} method(s))") as bar:
             for n, frame in enumerate(frames):

@@ -206,10 +206,15 @@ def build_from_media(
     frame: ReferenceFrame | None = None,
     landmarker: Landmarker | None = None,
     grey: bool = False,
+    own_frame: bool = False,
     on_frame: Callable[[int, int | None], None] | None = None,
     **build_kwargs,
 ) -> tuple[AAM, Selection, list[np.ndarray]]:
     """Build a model from a video file or a folder of photos with automatic landmarks.
+
+    The model shares ``frame`` (default: the canonical 68-point frame, so that every model
+    built this way can be mapped onto every other); ``own_frame=True`` makes a frame from this
+    person's base shape instead (the model then maps onto no other).
 
     Returns
     -------
@@ -254,10 +259,15 @@ def build_from_media(
         "frames_seen": seen,
         "rejected": rejected,
     }
+    if own_frame and frame is not None:
+        raise ValueError("give either frame or own_frame=True, not both")
+    if not own_frame and frame is None:
+        frame = canonical_frame()
     model = build_aam(
         images,
         shapes,
-        frame=frame if frame is not None else canonical_frame(),
+        frame=frame,
+        triangles=ibug68_reference()["triangles"] if frame is None else None,
         grey=grey,
         scheme=landmarker.scheme,
         info=info,

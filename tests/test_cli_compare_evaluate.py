@@ -1,0 +1,201 @@
+"""The ``compare`` (Figure-4-like sheet) and ``evaluate`` commands on real video.
+
+Source lp_d18.mp4 (7 s, 480x480; mouth wide open around frames 64-84 and 116-152), targets
+lp_d10 and lp_d0. Landmarks and embeddings are dlib's (pseudo-labels, not ground truth).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from aamclone.cli import main
+from aamclone.cli._compare import pick_frames
+from aamclone.clone import FEATURES
+from aamclone.landmarks import get_landmarker, interocular_distance
+from aamclone.model import build_from_media, save_aam
+from aamclone.video import read_frames, read_image
+
+GAP, CAPTION, TITLE = 6, 22, 30  # render.grid's gap; compare's caption bar and title heights
+METHODS = ("substitute", "map", "map-residual")
+
+
+@pytest.fixture(scope="module")
+def videos(data_dir):
+    return data_dir / "videos"
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory, videos):
+    folder = tmp_path_factory.mktemp("compare_models")
+    out = {}
+    for name, n in (("d18", 15), ("d10", 12), ("d0", 12)):
+        model, _, _ = build_from_media(videos / f"lp_{name}.mp4", n_frames=n)
+        save_aam(model, folder / f"{name}.aam")
+        out[name] = str(folder / f"{name}.aam")
+    return out
+
+
+def source_args(videos, models, *targets):
+    return [str(videos / "lp_d18.mp4"), "--source-model", models["d18"],
+            *[a for t in targets for a in ("--target", models[t])]]
+
+
+def tile_runs(profile: np.ndarray, min_len: int) -> int:
+    """Number of runs of True at least ``min_len`` long."""
+    edges = np.diff(np.concatenate([[0], profile.astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return int(((ends - starts) >= min_len).sum())
+
+
+def check_grid(sheet: np.ndarray, n_rows: int, n_cols: int, tile: int) -> None:
+    """The sheet is a title over ``n_rows`` x ``n_cols`` captioned tiles on white."""
+    cell_h = tile + CAPTION
+    assert sheet.shape == (TITLE + GAP + n_rows * (cell_h + GAP), GAP + n_cols * (tile + GAP), 3)
+    body = sheet[TITLE:]
+    ink = body.min(axis=2) < 250
+    # Independently of the arithmetic: count the tiles between white gaps.
+    assert tile_runs(ink.any(axis=0), tile // 2) == n_cols
+    assert tile_runs(ink.any(axis=1), tile // 2) == n_rows
+
+
+def inner_lip_gap(points: np.ndarray) -> float:
+    gaps = [np.linalg.norm(points[a] - points[b]) for a, b in ((61, 67), (62, 66), (63, 65))]
+    return float(np.mean(gaps) / interocular_distance(points))
+
+
+def test_pick_frames_spreads_expressions():
+    # Mouth openings 0 (most frames), 0.3 and 0.6: all three levels are picked, in frame order.
+    feats = {i: np.array([0.0, 1.0, 0.3, 0.5]) for i in range(100)}
+    for i in range(40, 50):
+        feats[i] = np.array([0.3, 1.0, 0.3, 0.5])
+    for i in range(70, 80):
+        feats[i] = np.array([0.6, 1.0, 0.3, 0.5])
+    feats[90] = np.full(4, np.nan)  # no face: never picked
+    picks = pick_frames(feats, 3, min_gap=5)
+    assert picks == sorted(picks) and len(picks) == 3
+    assert {feats[i][0] for i in picks} == {0.0, 0.3, 0.6}
+    assert 90 not in pick_frames(feats, 10, min_gap=5)
+    assert pick_frames({}, 3) == []
+
+
+def test_compare_chooses_varied_frames(videos, models, tmp_path, capsys):
+    out = tmp_path / "fig.png"
+    rc = main(["compare", *source_args(videos, models, "d10", "d0"), "-o", str(out),
+               "--n-frames", "3", "--tile", "120"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    check_grid(read_image(out), 1 + 3, 1 + 3 * 2, 120)
+    picks = [int(v) for v in re.search(r"frames ([\d, ]+) of 216", text).group(1).split(",")]
+    assert len(picks) == 3 and picks == sorted(picks)
+    # The automatic choice spans closed to wide open: measured 95, 122, 204 (dlib gaps 0.17,
+    # 0.50, 0.01 inter-ocular distances).
+    lm = get_landmarker("dlib")
+    gaps = [inner_lip_gap(lm(f.image).points) for f in read_frames(videos / "lp_d18.mp4", picks)]
+    assert max(gaps) > 0.4 and min(gaps) < 0.1, gaps
+
+
+def test_compare_given_frames_one_method(videos, models, tmp_path, capsys):
+    out = tmp_path / "fig.png"
+    rc = main(["compare", *source_args(videos, models, "d10", "d0"), "-o", str(out),
+               "--frames", "125,10", "--method", "map-residual", "--tile", "96"])
+    assert rc == 0
+    assert "frames 10, 125 of 126" in capsys.readouterr().out  # tracked up to the last asked
+    check_grid(read_image(out), 1 + 2, 1 + 1 * 2, 96)
+
+
+def test_compare_errors(videos, models, tmp_path, capsys, data_dir):
+    out = tmp_path / "fig.png"
+
+    def fails(*args, needle):
+        rc = main(["compare", *args, "-o", str(out)])
+        err = capsys.readouterr().err
+        assert rc == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        assert needle in err, err
+        assert not out.exists()
+
+    fails(*source_args(videos, models, "d10"), "--frames", "5,400", needle="no frame 400")
+    fails(*source_args(videos, models), "--target", str(tmp_path / "nope.aam"),
+          needle="no such model file")
+    fails(str(tmp_path / "none.mp4"), "--source-model", models["d18"], "--target",
+          models["d10"], needle="none.mp4")
+    imm = tmp_path / "imm.aam"
+    images = sorted((data_dir / "imm_frontal" / "images").glob("01_0*.jpg"))
+    assert main(["build", *map(str, images), "--landmarks", str(data_dir / "imm_frontal" / "asf"),
+                 "-o", str(imm), "--no-sheet"]) == 0
+    capsys.readouterr()
+    fails(*source_args(videos, models), "--target", str(imm), needle="landmark scheme")
+    with pytest.raises(SystemExit):  # argparse: bad frame list
+        main(["compare", *source_args(videos, models, "d10"), "-o", str(out), "--frames", "a"])
+    assert not out.exists()
+
+
+def test_evaluate_tables_and_json(videos, models, tmp_path, capsys):
+    js = tmp_path / "ev.json"
+    rc = main(["evaluate", *source_args(videos, models, "d10", "d0"), "--max-frames", "130",
+               "--every", "13", "--json", str(js)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    print(text)
+    for name in ("d10", "d0"):
+        for m in METHODS:
+            assert f"lp_d18.mp4 -> {name}, {m}\n" in text
+    summary = text[text.index("summary"):text.index("wrote")].splitlines()
+    assert all(h in summary[1] for h in ("mouth-open r", "mouth-open amp", "width r", "eyes r",
+                                          "brows r", "d target", "d source", "as target",
+                                          "sharpness", "no face"))
+    rows = [r.split() for r in summary[3:] if r.strip()]
+    assert [(r[0], r[1]) for r in rows] == [(n, m) for n in ("d10", "d0") for m in METHODS]
+    assert all(r[-1] == "0/10" for r in rows)  # a face found in every clone frame
+
+    doc = json.loads(js.read_text())
+    assert doc["evaluated_frames"] == list(range(0, 130, 13)) and doc["frames_cloned"] == 130
+    assert set(doc["results"]) == {"d10", "d0"}
+    for name in ("d10", "d0"):
+        assert doc["targets"][name]["reference"].startswith("12 training frames")
+        assert set(doc["results"][name]) == set(METHODS)
+        for m in METHODS:
+            r = doc["results"][name][m]
+            assert r["n_frames"] == 10 and set(r["features"]) == set(FEATURES)
+            assert len(r["per_frame"]["clone_features"]) == 10
+            mouth = r["features"]["mouth_opening"]
+            # Frames 65, 78 and 117 open the mouth. Measured (all methods): mouth-opening
+            # correlation 0.79-0.83, amplitude ratio 0.60-1.08 (d0 map lowest); recognised as
+            # the target 100%; distance to target 0.29-0.39 vs to source 0.85-0.91; sharpness
+            # ratio 0.09-0.18.
+            assert mouth["correlation"] > 0.6, (name, m, mouth)
+            assert mouth["amplitude_ratio"] > 0.4, (name, m, mouth)
+            assert r["recognised_as_target"] > 0.8, (name, m)
+            assert r["distance_to_target"] < r["distance_to_source"]
+            assert 0.02 < r["sharpness_ratio"] < 1.0
+
+
+def test_evaluate_one_method_without_identity(videos, models, tmp_path, capsys):
+    rc = main(["evaluate", *source_args(videos, models, "d0"), "--method", "map",
+               "--max-frames", "12", "--every", "4", "--no-identity"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "lp_d18.mp4 -> d0, map\n" in text and "substitute" not in text
+    assert "evaluated every 4th: 3 frames" in text
+
+
+def test_evaluate_errors(videos, models, tmp_path, capsys):
+    js = tmp_path / "ev.json"
+
+    def fails(*args, needle):
+        rc = main(["evaluate", *args, "--json", str(js)])
+        err = capsys.readouterr().err
+        assert rc == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        assert needle in err, err
+        assert not js.exists()
+
+    fails(*source_args(videos, models, "d10"), "--every", "0", needle="--every")
+    fails(*source_args(videos, models), "--target", str(tmp_path / "nope.mp4"),
+          needle="no such target")
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"not a video" * 50)
+    fails(str(bad), "--source-model", models["d18"], "--target", models["d10"],
+          needle="bad.mp4")
