@@ -5,8 +5,9 @@ Run: ``python benchmarks/bench_pipeline.py [--frames N]``. The source is lp_d6.m
 timed). For 1 and 6 targets, throughput in frames per second over N frames (median of 3 runs),
 without and with H.264 encoding, for:
 
-- ``aamclone``: what ``aamclone clone`` does: decoding in a thread ahead, targets rendered by a
-  thread pool, one x264 encoder thread per target (preset ultrafast, 1 thread each);
+- ``aamclone``: what ``aamclone clone`` does (``CloneSession.stream``): decoding in a thread
+  ahead, targets rendered by a thread pool while the next frame is tracked, BLAS held to one
+  thread, one x264 encoder thread per target (preset ultrafast, 1 thread each);
 - ``sequential``: the same work on one thread (no prefetch, no pool, encoders inline, x264's
   own threading, preset veryfast) -- the baseline, measured in the same run.
 
@@ -17,6 +18,7 @@ project is judged with encoding included.
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 import tempfile
 import time
@@ -29,8 +31,7 @@ from _common import DATA, print_table
 from aamclone.clone import CloneSession
 from aamclone.fit import default_tracker
 from aamclone.model import build_from_media
-from aamclone.video import VideoWriter, open_frames
-from aamclone.video._threaded import ThreadedWriter, prefetch
+from aamclone.video import Prefetch, ThreadedWriter, VideoWriter, open_frames
 
 SOURCE = "lp_d6.mp4"
 TARGETS = ["lp_d10.mp4", "lp_d0.mp4", "lp_d3.mp4", "lp_d9.mp4", "lp_d19.mp4", "lp_d20.mp4"]
@@ -40,7 +41,7 @@ def run_once(source, targets, n_frames, encode, pipelined, tmp: Path) -> float:
     """Frames per second of one pass over the first ``n_frames`` source frames."""
     tracker = default_tracker(source, init="landmarker")
     session = CloneSession(source, targets, tracker, "map-residual",
-                           workers=None if pipelined else 1)
+                           workers=None if pipelined else 0)
     writers, raw = [], []
     with open_frames(DATA / "videos" / SOURCE) as frames:
         if encode:
@@ -50,16 +51,20 @@ def run_once(source, targets, n_frames, encode, pipelined, tmp: Path) -> float:
                                  threads=1 if pipelined else 0, crf=20)
                 raw.append(vw)
                 writers.append(ThreadedWriter(vw) if pipelined else vw)
-        stream = prefetch(frames) if pipelined else iter(frames)
         t0 = time.perf_counter()
         n = 0
-        for frame in stream:
-            if n >= n_frames:
-                break
-            result = session.process(frame.image, frame.time_s)
-            for w, img in zip(writers, result.outputs, strict=False):
-                w.write(img)
-            n += 1
+        if pipelined:
+            with Prefetch(frames) as decoded:
+                for _, result in session.stream(itertools.islice(decoded, n_frames)):
+                    for w, img in zip(writers, result.outputs, strict=False):
+                        w.write(img)
+                    n += 1
+        else:
+            for frame in itertools.islice(frames, n_frames):
+                result = session.process(frame.image, frame.time_s)
+                for w, img in zip(writers, result.outputs, strict=False):
+                    w.write(img)
+                n += 1
         if pipelined:
             for w in writers:
                 w.close()

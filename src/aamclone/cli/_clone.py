@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import math
 import time
 from pathlib import Path
@@ -15,8 +16,7 @@ from .._progress import Progress
 from ..errors import AamcloneError
 from ..model import AAM, build_from_media, load_aam
 from ..render import grid
-from ..video import VideoWriter, open_frames
-from ..video._threaded import ThreadedWriter, prefetch
+from ..video import Prefetch, ThreadedWriter, VideoWriter, open_frames
 from ._track import add_tracking_options, load_or_build, make_tracker, stop_on_interrupt
 
 METHODS = ("substitute", "map", "map-residual")
@@ -179,11 +179,11 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         n = 0
         live = frames.n_frames is None  # a camera: Ctrl-C ends the recording, keeping it
-        with Progress(total, "cloning") as bar, stop_on_interrupt(live):
-            for frame in prefetch(frames):
-                if args.max_frames and n >= args.max_frames:
-                    break
-                result = session.process(frame.image, frame.time_s)
+        with Progress(total, "cloning") as bar, stop_on_interrupt(live), \
+                Prefetch(frames) as decoded:
+            if args.max_frames:
+                decoded = itertools.islice(decoded, args.max_frames)
+            for frame, result in session.stream(decoded):
                 counts[result.status] += 1
                 if args.layout == "separate":
                     for w, img in zip(writers, result.outputs, strict=True):

@@ -5,8 +5,10 @@ Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)
 
 from __future__ import annotations
 
+import contextlib
 import os
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +42,7 @@ class CloneFrame:
     lam: np.ndarray | None
     outputs: list[np.ndarray]
     track_ms: float
+    pose: np.ndarray | None = None
 
 
 class CloneSession:
@@ -67,8 +70,9 @@ class CloneSession:
         How much of the source's head motion (relative to its first tracked frame) the targets
         follow: 1 fully, 0.5 damped, None or 0 a still head.
     workers : int, optional
-        Threads that render the targets (default: one per core, at most one per target). The
-        rendering kernels release the GIL, and each target has its own buffers.
+        Threads that render the targets (default: one per core, at most one per target; 0
+        renders on the calling thread). The rendering kernels release the GIL, and each target
+        has its own buffers.
     """
 
     def __init__(
@@ -116,8 +120,9 @@ class CloneSession:
                 motion = HeadMotion(source.frame.points.mean(axis=0), damping=head_motion)
             self.targets.append(Target(name, model, mapping, scene, motion, scene.image.copy()))
         if workers is None:
-            workers = min(os.cpu_count() or 1, len(self.targets))
-        self._pool = ThreadPoolExecutor(workers) if workers > 1 else None
+            workers = max(1, min(os.cpu_count() or 1, len(self.targets)))
+        # Even one worker helps: it renders frame i while the caller tracks frame i + 1.
+        self._pool = ThreadPoolExecutor(workers) if workers > 0 else None
 
     def close(self) -> None:
         """Stop the rendering threads."""
@@ -136,17 +141,79 @@ class CloneSession:
         target_pose = None if t.motion is None else t.motion.target_pose(pose, t.scene.pose)
         return t.scene.render(shape, lam_t, target_pose, out=t.last)
 
-    def process(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
-        """Track ``image`` and render every target; targets hold their last frame when lost."""
+    def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
+        """Track ``image`` and compute the source's parameters (nothing is rendered yet)."""
         res = self.tracker.track(image, time_s)
         if res.status == "lost":
-            return CloneFrame(res.status, res.points, None, None,
-                              [t.last for t in self.targets], res.fit_ms)
+            return CloneFrame(res.status, res.points, None, None, [], res.fit_ms)
         # The source's parameters in the source model (pose apart), and its RGB appearance.
         pose, p = self.source.shape_model.fit(res.points, iterations=2)
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
+        return CloneFrame(res.status, res.points, p, lam, [], res.fit_ms, pose)
+
+    def render(self, frame: CloneFrame) -> list[Future]:
+        """Start rendering every target for an analysed frame; futures of the output frames.
+
+        The outputs are the targets' own buffers: consume (copy or encode) them before the
+        next :meth:`render`. Lost frames give each target's last output again.
+        """
+        if frame.p is None:
+            return [_done(t.last) for t in self.targets]
         if self._pool is None:
-            outputs = [self._render(t, p, lam, pose) for t in self.targets]
-        else:
-            outputs = list(self._pool.map(lambda t: self._render(t, p, lam, pose), self.targets))
-        return CloneFrame(res.status, res.points, p, lam, outputs, res.fit_ms)
+            return [_done(self._render(t, frame.p, frame.lam, frame.pose)) for t in self.targets]
+        return [
+            self._pool.submit(self._render, t, frame.p, frame.lam, frame.pose)
+            for t in self.targets
+        ]
+
+    def process(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
+        """Track ``image`` and render every target (:meth:`analyse` then :meth:`render`)."""
+        frame = self.analyse(image, time_s)
+        frame.outputs = [f.result() for f in self.render(frame)]
+        return frame
+
+    def stream(self, frames) -> Iterator[tuple[object, CloneFrame]]:
+        """Clone a stream of :class:`~aamclone.video.Frame`, overlapping work across frames.
+
+        While the targets of frame ``i`` render in the worker threads, frame ``i + 1`` is
+        tracked on the calling thread. Yields ``(frame, result)`` in order; ``result.outputs``
+        are valid until the next item is requested.
+        """
+        pending = None
+        with single_threaded_libraries():
+            for item in frames:
+                analysed = self.analyse(item.image, item.time_s)
+                if pending is not None:
+                    prev_item, prev, futures = pending
+                    prev.outputs = [f.result() for f in futures]
+                    yield prev_item, prev
+                pending = (item, analysed, self.render(analysed))
+            if pending is not None:
+                prev_item, prev, futures = pending
+                prev.outputs = [f.result() for f in futures]
+                yield prev_item, prev
+
+
+def _done(value) -> Future:
+    f: Future = Future()
+    f.set_result(value)
+    return f
+
+
+@contextlib.contextmanager
+def single_threaded_libraries():
+    """Keep BLAS and OpenCV on one thread each while the session's own threads run.
+
+    BLAS's spinning worker threads and OpenCV's pool would take the cores that the rendering
+    threads need (measured on 2 cores, 6 targets: 33 -> 27 ms a frame for BLAS alone).
+    """
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        cv2.setNumThreads(cv_threads)

@@ -9,11 +9,14 @@ audio; ``read_image`` / ``write_image`` handle stills. Failures raise
 
 from ._frames import DEFAULT_FPS, Frame, FrameSource, count_frames, open_frames, read_frames
 from ._image import IMAGE_SUFFIXES, image_size, read_image, write_image
+from ._threaded import Prefetch, ThreadedWriter
 from ._writer import VideoWriter
 
 __all__ = [
     "DEFAULT_FPS",
     "IMAGE_SUFFIXES",
+    "Prefetch",
+    "ThreadedWriter",
     "Frame",
     "FrameSource",
     "VideoWriter",

@@ -18,42 +18,60 @@ T = TypeVar("T")
 _DONE = object()
 
 
-def prefetch(items: Iterable[T], depth: int = 4) -> Iterator[T]:
+class Prefetch:
     """Iterate over ``items`` produced by a background thread, ``depth`` items ahead.
 
-    Exceptions raised by the producer are re-raised in the consumer.
+    Use it as a context manager, inside the ``with`` of the source it reads: leaving the block
+    stops the producer and waits for it, so the source is never closed under a decoding
+    thread. Exceptions raised by the producer are re-raised in the consumer.
     """
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
 
-    def produce() -> None:
+    def __init__(self, items: Iterable[T], depth: int = 4) -> None:
+        self._items = items
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._produce, daemon=True)
+        self._thread.start()
+
+    def _produce(self) -> None:
         try:
-            for item in items:
-                while not stop.is_set():
+            for item in self._items:
+                while not self._stop.is_set():
                     try:
-                        q.put(item, timeout=0.1)
+                        self._q.put(item, timeout=0.05)
                         break
                     except queue.Full:
                         continue
-                if stop.is_set():
+                if self._stop.is_set():
                     return
-            q.put(_DONE)
+            self._q.put(_DONE)
         except BaseException as exc:  # handed to the consumer
-            q.put(exc)
+            self._q.put(exc)
 
-    worker = threading.Thread(target=produce, daemon=True)
-    worker.start()
-    try:
+    def __iter__(self) -> Iterator[T]:
         while True:
-            item = q.get()
+            item = self._q.get()
             if item is _DONE:
                 return
             if isinstance(item, BaseException):
                 raise item
             yield item
-    finally:
-        stop.set()
-        worker.join(timeout=5)
+
+    def close(self) -> None:
+        """Stop the producer and wait until it has let go of the source."""
+        self._stop.set()
+        while self._thread.is_alive():
+            try:  # unblock a producer waiting on a full queue
+                self._q.get_nowait()
+            except queue.Empty:
+                pass
+            self._thread.join(timeout=0.05)
+
+    def __enter__(self) -> Prefetch:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class ThreadedWriter:

@@ -1,0 +1,56 @@
+"""Decode-ahead and encode-behind threads: early exits are safe, errors reach the caller."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aamclone.errors import MediaError
+from aamclone.video import Prefetch, ThreadedWriter, VideoWriter, count_frames, open_frames
+
+
+def test_prefetch_stops_cleanly_before_the_source_closes(data_dir):
+    # Leaving early must not close the container under the decoding thread (it used to crash).
+    for _ in range(3):
+        with open_frames(data_dir / "videos" / "lp_d3.mp4") as frames, Prefetch(frames) as it:
+            got = []
+            for f in it:
+                got.append(f.index)
+                if len(got) == 7:
+                    break
+        assert got == list(range(7))
+
+
+def test_prefetch_passes_on_errors():
+    def items():
+        yield 1
+        raise MediaError("broken stream")
+
+    with Prefetch(items()) as it, pytest.raises(MediaError, match="broken stream"):
+        list(it)
+
+
+def test_threaded_writer_writes_copies_in_order(tmp_path):
+    path = tmp_path / "t.mp4"
+    buf = np.zeros((64, 64, 3), np.uint8)
+    with VideoWriter(path, 25, (64, 64), crf=0) as vw:
+        w = ThreadedWriter(vw)
+        for i in range(10):
+            buf[:] = i * 20  # the caller reuses its buffer
+            w.write(buf)
+        w.close()
+    with open_frames(path) as frames:
+        means = [f.image.mean() for f in frames]
+    assert count_frames(path) == 10
+    assert np.allclose(means, np.arange(10) * 20, atol=2)
+
+
+def test_threaded_writer_reports_worker_errors():
+    class Failing:
+        def write(self, frame):
+            raise MediaError("disk full")
+
+    w = ThreadedWriter(Failing())
+    w.write(np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(MediaError, match="disk full"):
+        w.close()
