@@ -27,25 +27,15 @@ from aamclone.clone import Mapping
 from aamclone.landmarks import DlibLandmarker, ibug68_reference
 from aamclone.model import apply_transform, build_aam
 from aamclone.render._composite import TargetScene
+from aamclone.video import read_frames as _read_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
 
 
 def read_frames(name: str, indices) -> list[np.ndarray]:
-    want = sorted(set(int(i) for i in indices))
-    cap = cv2.VideoCapture(str(VIDEOS / f"{name}.mp4"))
-    out, i = [], 0
-    while want and i <= want[-1]:
-        if i in want:
-            ok, bgr = cap.read()
-            if not ok:
-                break
-            out.append(np.ascontiguousarray(bgr[:, :, ::-1]))
-        elif not cap.grab():
-            break
-        i += 1
-    cap.release()
-    return out
+    """Frames of ``videos/<name>.mp4`` (RGB), at the sorted distinct ``indices``."""
+    want = sorted({int(i) for i in indices})
+    return [f.image for f in _read_frames(VIDEOS / f"{name}.mp4", want)]
 
 
 def median_time(fn, n: int, warmup: int = 3) -> float:

@@ -19,30 +19,17 @@ from aamclone.landmarks import DlibLandmarker, ibug68_reference, interocular_dis
 from aamclone.model import apply_transform, build_aam
 from aamclone.render._blend import alpha_blend, feather_mask, ramp_mask
 from aamclone.render._composite import TargetScene, render_clone
+from aamclone.video import read_frames as _read_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
-pytestmark = pytest.mark.skipif(not VIDEOS.is_dir(), reason="shared video data not available")
 
 PNG = Path("/tmp/aamclone_composite.png")
 
 
 def read_frames(name: str, indices) -> list[np.ndarray]:
-    want = sorted(set(int(i) for i in indices))
-    cap = cv2.VideoCapture(str(VIDEOS / f"{name}.mp4"))
-    out, i = [], 0
-    try:
-        while want and i <= want[-1]:
-            if i in want:
-                ok, bgr = cap.read()
-                if not ok:
-                    break
-                out.append(np.ascontiguousarray(bgr[:, :, ::-1]))
-            elif not cap.grab():
-                break
-            i += 1
-    finally:
-        cap.release()
-    return out
+    """Frames of ``videos/<name>.mp4`` (RGB), at the sorted distinct ``indices``."""
+    want = sorted({int(i) for i in indices})
+    return [f.image for f in _read_frames(VIDEOS / f"{name}.mp4", want)]
 
 
 def mouth_opening(points: np.ndarray) -> float:

@@ -8,7 +8,6 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
@@ -23,28 +22,15 @@ from aamclone.clone import (
 from aamclone.landmarks import DlibLandmarker, ibug68_reference
 from aamclone.model import build_aam
 from aamclone.render._composite import TargetScene
+from aamclone.video import read_frames as _read_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
-pytestmark = pytest.mark.skipif(not VIDEOS.is_dir(), reason="shared video data not available")
 
 
 def read_frames(name: str, indices) -> list[np.ndarray]:
-    want = sorted(set(int(i) for i in indices))
-    cap = cv2.VideoCapture(str(VIDEOS / f"{name}.mp4"))
-    out, i = [], 0
-    try:
-        while want and i <= want[-1]:
-            if i in want:
-                ok, bgr = cap.read()
-                if not ok:
-                    break
-                out.append(np.ascontiguousarray(bgr[:, :, ::-1]))
-            elif not cap.grab():
-                break
-            i += 1
-    finally:
-        cap.release()
-    return out
+    """Frames of ``videos/<name>.mp4`` (RGB), at the sorted distinct ``indices``."""
+    want = sorted({int(i) for i in indices})
+    return [f.image for f in _read_frames(VIDEOS / f"{name}.mp4", want)]
 
 
 @pytest.fixture(scope="module")

@@ -109,6 +109,20 @@ def _similarity(src, dst, out):
     out[1, 2] = mty - (b * msx + a * msy)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _instance(mean, components, p, inst):
+    # inst = s0 + S p, as (n, 2) points (components rows interleave x and y).
+    n = mean.shape[0]
+    for i in range(n):
+        inst[i, 0] = mean[i, 0]
+        inst[i, 1] = mean[i, 1]
+    for j in range(components.shape[0]):
+        pj = p[j]
+        for i in range(n):
+            inst[i, 0] += pj * components[j, 2 * i]
+            inst[i, 1] += pj * components[j, 2 * i + 1]
+
+
 @njit(cache=True, nogil=True)
 def project_points(points, mean, components, p, iterations, transform, shape):
     """Closest model shape to image ``points``: the compiled loop of ``ShapeModel.fit``.
@@ -133,14 +147,7 @@ def project_points(points, mean, components, p, iterations, transform, shape):
     aligned = np.empty((n, 2))
     t = np.empty((2, 3))
     for _ in range(iterations):
-        for i in range(n):
-            inst[i, 0] = mean[i, 0]
-            inst[i, 1] = mean[i, 1]
-        for j in range(m):
-            pj = p[j]
-            for i in range(n):
-                inst[i, 0] += pj * components[j, 2 * i]
-                inst[i, 1] += pj * components[j, 2 * i + 1]
+        _instance(mean, components, p, inst)
         _similarity(points, inst, t)
         for i in range(n):
             x = points[i, 0]
@@ -154,14 +161,7 @@ def project_points(points, mean, components, p, iterations, transform, shape):
                     components[j, 2 * i] * aligned[i, 0] + components[j, 2 * i + 1] * aligned[i, 1]
                 )
             p[j] = acc
-    for i in range(n):
-        inst[i, 0] = mean[i, 0]
-        inst[i, 1] = mean[i, 1]
-    for j in range(m):
-        pj = p[j]
-        for i in range(n):
-            inst[i, 0] += pj * components[j, 2 * i]
-            inst[i, 1] += pj * components[j, 2 * i + 1]
+    _instance(mean, components, p, inst)
     _similarity(inst, points, transform)
     for i in range(n):
         x = inst[i, 0]
