@@ -44,6 +44,11 @@ class Progress:
         sys.stderr.write(text[:120].ljust(100))
         sys.stderr.flush()
 
+    def step(self, count: int, total: int | None) -> None:
+        """Callback form ``(count, total)``, e.g. ``build_from_media(on_frame=bar.step)``."""
+        self.total = total
+        self.update()
+
     def close(self) -> None:
         if self.enabled:
             self._draw("")

@@ -127,7 +127,7 @@ def _build_auto(args, kwargs) -> tuple[AAM, list, list, list[str]]:
             n_frames=args.frames,
             frame=frame,
             own_frame=args.own_frame,
-            on_frame=lambda i, total: (setattr(bar, "total", total), bar.update()),
+            on_frame=bar.step,
             **kwargs,
         )
     skipped = ", ".join(f"{v} {k}" for k, v in selection.rejected.items() if v)

@@ -118,7 +118,7 @@ def load_targets(specs: list[str], source: AAM) -> list[tuple[str, AAM]]:
             with Progress(None, f"building target {name}") as bar:
                 model, _, _ = build_from_media(
                     path, frame=source.frame,
-                    on_frame=lambda i, total: (setattr(bar, "total", total), bar.update()))
+                    on_frame=bar.step)
         targets.append((name, model))
     return targets
 

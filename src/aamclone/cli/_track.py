@@ -92,7 +92,7 @@ def load_or_build(model_path: str | None, video: str, label: str = "source"):
                             "from a live camera)")
     with Progress(None, f"building the {label} model from {Path(video).name}") as bar:
         model, _, _ = build_from_media(
-            video, on_frame=lambda i, total: (setattr(bar, "total", total), bar.update())
+            video, on_frame=bar.step
         )
     return model
 
