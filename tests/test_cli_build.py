@@ -93,3 +93,16 @@ def test_build_with_shared_reference(data_dir, tmp_path):
     ma, mb = load_aam(tmp_path / "a.aam"), load_aam(tmp_path / "b.aam")
     assert ma.frame.same_as(mb.frame)
     assert np.array_equal(ma.frame.points, mb.frame.points)
+
+
+def test_help_and_version_do_not_load_the_heavy_modules():
+    # Only the chosen command's module is imported: --help answers without numba or dlib.
+    code = (
+        "import sys; from aamclone.cli import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "print('numba' in sys.modules, 'dlib' in sys.modules)"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert "build" in res.stdout and "evaluate" in res.stdout
+    assert res.stdout.strip().endswith("False False")

@@ -10,27 +10,34 @@ from collections.abc import Sequence
 from .. import __version__
 from ..errors import AamcloneError
 
-# Sub-commands register themselves here: name -> module with add_parser(subparsers) and run(args).
-_COMMANDS = ("build", "show", "track", "clone", "compare", "evaluate")
+# Each command lives in the module ``_<name>`` with ``add_parser(subparsers)`` and a ``run``.
+# Only the module of the command being run is imported (the others pull in numba and dlib, about
+# a second), so ``aamclone --help`` and ``--version`` answer at once.
+_COMMANDS = {
+    "build": "build a person's AAM from their video or photos",
+    "show": "draw a model's base shape, base appearance and first modes at ±3σ",
+    "track": "track a face through a video with its AAM",
+    "clone": "clone a source video's expressions onto target faces",
+    "compare": "a Figure-4 sheet: source frames and, per target, the three methods",
+    "evaluate": "expression fidelity, identity and image quality of clones",
+}
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="aamclone",
         description="Real-time expression cloning with Active Appearance Models.",
     )
     parser.add_argument("--version", action="version", version=f"aamclone {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
     import importlib
 
-    for name in _COMMANDS:
-        try:
-            module = importlib.import_module(f"._{name}", __package__)
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.endswith(f"_{name}"):
-                continue  # command not built into this version
-            raise
-        module.add_parser(sub)
+    for name, help_text in _COMMANDS.items():
+        if name == chosen:
+            importlib.import_module(f"._{name}", __package__).add_parser(sub)
+        else:
+            sub.add_parser(name, help=help_text)
     return parser
 
 
@@ -40,7 +47,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 ok, 1 expected failure, 130 interrupted)."""
-    args = _parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = _parser(argv).parse_args(argv)
     warnings.showwarning = _show_warning
     try:
         return int(args.run(args) or 0)
