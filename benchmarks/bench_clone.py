@@ -23,10 +23,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from _common import median_ms
 from aamclone.clone import Mapping
 from aamclone.landmarks import DlibLandmarker, ibug68_reference
 from aamclone.model import apply_transform, build_aam
-from aamclone.render._composite import TargetScene
+from aamclone.render import TargetScene
 from aamclone.video import read_frames as _read_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
@@ -40,14 +41,7 @@ def read_frames(name: str, indices) -> list[np.ndarray]:
 
 def median_time(fn, n: int, warmup: int = 3) -> float:
     """Median seconds of ``fn()`` over ``n`` calls (timed one by one)."""
-    for _ in range(warmup):
-        fn()
-    times = np.empty(n)
-    for i in range(n):
-        t = time.perf_counter()
-        fn()
-        times[i] = time.perf_counter() - t
-    return float(np.median(times))
+    return median_ms(fn, repeat=n, warmup=warmup) / 1e3
 
 
 def median_time_batched(fn, n: int, batch: int = 200) -> float:

@@ -33,11 +33,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "which its model is built on the fly on the source's reference frame."
         ),
     )
-    p.add_argument("source", help="source video (or folder of frames, or camera index)")
-    p.add_argument("--target", action="append", required=True, metavar="T",
-                   help="target .aam, video or photo folder (repeat for several targets)")
-    p.add_argument("-o", "--output", required=True, help="output video (.mp4)")
-    p.add_argument("--source-model", help="the source's .aam (default: build from SOURCE)")
+    add_source_and_targets(p, "source video (or folder of frames, or camera index)",
+                           "output video (.mp4)")
     add_mapping_options(p)
     p.add_argument("--layout", choices=["separate", "side-by-side", "grid"], default="separate",
                    help="separate: one file per target (default); side-by-side / grid: the "
@@ -49,6 +46,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "for smaller files)")
     add_tracking_options(p)
     p.set_defaults(run=run)
+
+
+def add_source_and_targets(p: argparse.ArgumentParser, source_help: str,
+                           output_help: str | None) -> None:
+    """SOURCE, --target (repeatable), -o (if ``output_help``) and --source-model."""
+    p.add_argument("source", help=source_help)
+    p.add_argument("--target", action="append", required=True, metavar="T",
+                   help="target .aam, video or photo folder (repeat for several targets)")
+    if output_help:
+        p.add_argument("-o", "--output", required=True, help=output_help)
+    p.add_argument("--source-model", help="the source's .aam (default: build from SOURCE)")
 
 
 def add_mapping_options(

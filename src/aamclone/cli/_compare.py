@@ -24,7 +24,13 @@ import numpy as np
 
 from ..errors import AamcloneError, MediaError, NoFaceError
 from ..video import open_frames, read_frames, write_image
-from ._clone import METHODS, add_mapping_options, load_targets, mapping_kwargs
+from ._clone import (
+    METHODS,
+    add_mapping_options,
+    add_source_and_targets,
+    load_targets,
+    mapping_kwargs,
+)
 from ._track import add_tracking_options, load_or_build, make_tracker
 
 #: Paper labels of the methods (Figure 4 A, B, C).
@@ -58,11 +64,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "the composited frame."
         ),
     )
-    p.add_argument("source", help="source video or folder of frames")
-    p.add_argument("--target", action="append", required=True, metavar="T",
-                   help="target .aam, video or photo folder (repeat for several targets)")
-    p.add_argument("-o", "--output", required=True, help="PNG (or JPEG) to write")
-    p.add_argument("--source-model", help="the source's .aam (default: build from SOURCE)")
+    add_source_and_targets(p, "source video or folder of frames", "PNG (or JPEG) to write")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--frames", type=frame_list, metavar="I,J,...",
                        help="source frame indices to show (counted from 0)")

@@ -23,7 +23,7 @@ from .._atomic import atomic_output
 from .._progress import Progress
 from ..errors import AamcloneError, MediaError
 from ..video import open_frames, read_frames
-from ._clone import add_mapping_options, load_targets, mapping_kwargs
+from ._clone import add_mapping_options, add_source_and_targets, load_targets, mapping_kwargs
 from ._compare import ReplayTracker, chosen_methods, make_sessions
 from ._track import add_tracking_options, load_or_build, make_tracker
 
@@ -57,10 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "summary."
         ),
     )
-    p.add_argument("source", help="source video (or folder of frames)")
-    p.add_argument("--target", action="append", required=True, metavar="T",
-                   help="target .aam, video or photo folder (repeat for several targets)")
-    p.add_argument("--source-model", help="the source's .aam (default: build from SOURCE)")
+    add_source_and_targets(p, "source video (or folder of frames)", None)
     add_mapping_options(p, all_methods="evaluate this method")
     p.add_argument("--max-frames", type=int, default=150,
                    help="clone the first MAX_FRAMES frames (default 150)")
