@@ -44,3 +44,27 @@ def imm1_model(imm1):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return build_aam(images[:9], shapes[:9])
+
+
+@pytest.fixture(scope="session")
+def videos(data_dir) -> Path:
+    return data_dir / "videos"
+
+
+@pytest.fixture(scope="session")
+def clone_models(tmp_path_factory, videos) -> dict[str, tuple[str, object]]:
+    """Saved models (path, AAM) of lp_d18 (source) and lp_d10, lp_d0 (targets), canonical frame.
+
+    Built once for every command-line test module that needs them.
+    """
+    from aamclone.model import build_from_media, save_aam
+
+    folder = tmp_path_factory.mktemp("clone_models")
+    out = {}
+    for name, n in (("d18", 15), ("d10", 12), ("d0", 12)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # 12 frames: fewer than recommended
+            model, _, _ = build_from_media(videos / f"lp_{name}.mp4", n_frames=n)
+        save_aam(model, folder / f"{name}.aam")
+        out[name] = (str(folder / f"{name}.aam"), model)
+    return out

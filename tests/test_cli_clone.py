@@ -12,25 +12,13 @@ import pytest
 
 from aamclone.cli import main
 from aamclone.landmarks import get_landmarker, interocular_distance
-from aamclone.model import build_from_media, save_aam
 from aamclone.video import count_frames, open_frames, read_frames
 
 
 @pytest.fixture(scope="module")
-def videos(data_dir):
-    return data_dir / "videos"
-
-
-@pytest.fixture(scope="module")
-def models(tmp_path_factory, videos):
+def models(clone_models):
     """Paths and models: the source (lp_d18) and two targets, on the canonical frame."""
-    folder = tmp_path_factory.mktemp("clone_models")
-    out = {}
-    for name, n in (("d18", 15), ("d10", 12), ("d0", 12)):
-        model, _, _ = build_from_media(videos / f"lp_{name}.mp4", n_frames=n)
-        save_aam(model, folder / f"{name}.aam")
-        out[name] = (str(folder / f"{name}.aam"), model)
-    return out
+    return clone_models
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,6 @@ from aamclone.cli import main
 from aamclone.cli._compare import pick_frames
 from aamclone.clone import FEATURES
 from aamclone.landmarks import get_landmarker, interocular_distance
-from aamclone.model import build_from_media, save_aam
 from aamclone.video import read_frames, read_image
 
 GAP, CAPTION, TITLE = 6, 22, 30  # render.grid's gap; compare's caption bar and title heights
@@ -24,19 +23,9 @@ METHODS = ("substitute", "map", "map-residual")
 
 
 @pytest.fixture(scope="module")
-def videos(data_dir):
-    return data_dir / "videos"
-
-
-@pytest.fixture(scope="module")
-def models(tmp_path_factory, videos):
-    folder = tmp_path_factory.mktemp("compare_models")
-    out = {}
-    for name, n in (("d18", 15), ("d10", 12), ("d0", 12)):
-        model, _, _ = build_from_media(videos / f"lp_{name}.mp4", n_frames=n)
-        save_aam(model, folder / f"{name}.aam")
-        out[name] = str(folder / f"{name}.aam")
-    return out
+def models(clone_models):
+    """Model paths of the source (lp_d18) and the two targets."""
+    return {name: path for name, (path, _) in clone_models.items()}
 
 
 def source_args(videos, models, *targets):

@@ -9,16 +9,12 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.model import build_from_media, save_aam
 from aamclone.video import count_frames
 
 
 @pytest.fixture(scope="module")
-def d18_model(tmp_path_factory, data_dir):
-    path = tmp_path_factory.mktemp("models") / "d18.aam"
-    model, _, _ = build_from_media(data_dir / "videos" / "lp_d18.mp4", n_frames=15)
-    save_aam(model, path)
-    return path, model
+def d18_model(clone_models):
+    return clone_models["d18"]
 
 
 def test_track_writes_csv_and_overlay(data_dir, tmp_path, d18_model, capsys):
