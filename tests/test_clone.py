@@ -128,12 +128,35 @@ def test_self_mapping_is_identity(data):
         assert m.appearance_model is src.appearance_model
 
 
+def test_target_reference_maps_the_targets_base_expression_onto_its_mean(data):
+    """With reference="target", displacements are measured from the source's rendition of the
+    target's base expression: that expression maps onto the target's mean shape, and a source
+    frame moves the target by its displacement from there."""
+    src = data["source"]
+    zeros = np.zeros(src.appearance_model.n_params)
+    p = src.project(data["best_image"], data["best_points"]).p
+    for tgt, _, _ in data["targets"].values():
+        m = Mapping.between(src, tgt, "map-residual", k=None)
+        assert m.reference == "target" and np.abs(m.reference_p).max() > 0
+        assert np.all(np.abs(m.reference_p - src.shape_model.param_mean)
+                      <= 2 * src.shape_model.param_std + 1e-9)
+        base, _ = m.apply(m.reference_p, zeros)
+        np.testing.assert_allclose(base, tgt.shape_model.mean, atol=1e-9)
+        mean = Mapping.between(src, tgt, "map-residual", k=None, reference="mean")
+        shape, _ = m.apply(p, zeros)
+        shifted, _ = mean.apply(p - m.reference_p, zeros)
+        np.testing.assert_allclose(shape, shifted, atol=1e-9)
+    same = Mapping.between(src, src, "map-residual", k=None)
+    np.testing.assert_allclose(same.reference_p, 0, atol=1e-9)
+
+
 def test_residual_weight_one_reproduces_normalised_displacement(data):
     src = data["source"]
     p = src.project(data["best_image"], data["best_points"]).p
     d_src = (src.shape_model.instance(p) - src.shape_model.mean)
     for tgt, _, _ in data["targets"].values():
-        m = Mapping.between(src, tgt, "map-residual", residual_weight=1.0, k=None)
+        m = Mapping.between(src, tgt, "map-residual", residual_weight=1.0, k=None,
+                            reference="mean")
         shape, _ = m.apply(p, np.zeros(src.appearance_model.n_params))
         # The source's displacement, in the target's orientation and relative to its size.
         sim = fit_similarity(tgt.shape_model.mean, src.shape_model.mean)
@@ -168,7 +191,7 @@ def test_substitute_uses_target_means_and_source_vectors(data):
     src = data["source"]
     tgt = data["targets"]["lp_d10"][0]
     params = src.project(data["best_image"], data["best_points"])
-    m = Mapping.between(src, tgt, "substitute", k=None)
+    m = Mapping.between(src, tgt, "substitute", k=None, reference="mean")
     shape, lam = m.apply(params.p, params.lam)
     app = m.appearance_model
     assert app.mean is tgt.appearance_model.mean
@@ -311,17 +334,20 @@ def test_wide_open_mouth_transfers(data):
             got[method] = (mouth_opening(shape), mouth_opening(found.points))
         rows.append(np.hstack([cv2.resize(im, (320, 320)) for im in row]))
         report[name] = (base, mouth_opening(t_pts[j]), got)
-        for method, (on_shape, on_render) in got.items():
-            assert on_shape > base + 0.15, (name, method, base, on_shape)
-            assert on_render > base + 0.15, (name, method, base, on_render)
-        assert got["map-residual"][0] > got["map"][0]
-        assert got["map-residual"][1] > got["map"][1]
     print(report)
     # The paper's Figure 4: target frame | (A) substitute | (B) map | (C) map-residual, and the
     # source frame that drove them.
     src_tile = cv2.resize(data["best_image"], (320, 320))
     figure = np.vstack(rows + [np.hstack([src_tile] + [np.zeros_like(src_tile)] * 3)])
     cv2.imwrite("/tmp/aamclone_figure4.png", figure[:, :, ::-1])
+    for name, (base, closed, got) in report.items():
+        for method, (on_shape, on_render) in got.items():
+            assert on_shape > base + 0.15, (name, method, base, on_shape)
+            # The rendered mouth (read by dlib off the pixels) shows most of that opening.
+            assert on_render > closed + 0.25, (name, method, closed, on_render)
+            assert on_render > 0.65 * on_shape, (name, method, on_shape, on_render)
+        assert got["map-residual"][0] > got["map"][0]
+        assert got["map-residual"][1] > got["map"][1]
 
 
 # -- head motion ------------------------------------------------------------------------------

@@ -108,7 +108,7 @@ def test_no_visible_seam(setup):
     shape = aam.shape_model.instance(expr.p)
     soft = scene.render(shape, expr.lam)
     hard_scene = TargetScene.from_image(aam, real, setup["points"][setup["closed"]],
-                                        feather=0.0, colour_match=False)
+                                        feather=0.0, colour_match=False, renderer="aam")
     hard = hard_scene.render(shape, expr.lam)
     # The border of the pasted face: a 2 px band around the outline of its mesh; compared with
     # the same band around the real face's outline in the real frame (the jaw line is a real
@@ -133,8 +133,11 @@ def test_no_visible_seam(setup):
 
 def test_grid_warp_matches_exact_warp(setup):
     scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
+    # The paper's renderer: a smooth face, so that the difference is the background warp's.
+    scene = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],
+                                   renderer="aam")
     exact = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],
-                                   warp_step=1)
+                                   warp_step=1, renderer="aam")
     shape = aam.shape_model.instance(expr.p)
     a = scene.render(shape, expr.lam).astype(np.int16)
     b = exact.render(shape, expr.lam).astype(np.int16)
@@ -162,6 +165,8 @@ def test_head_motion_moves_the_face(setup):
 
 def test_substitute_appearance_and_checks(setup):
     scene, aam, expr = setup["scene"], setup["aam"], setup["expr"]
+    scene = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],
+                                   renderer="aam")
     m = Mapping.between(aam, aam, "substitute", k=None)
     sub = scene.with_appearance(m.appearance_model)
     shape, lam = m.apply(expr.p, expr.lam)
@@ -216,19 +221,19 @@ def test_alpha_blend_rounds_like_float():
 
 def test_face_render_matches_render_from_frame(setup):
     from aamclone.model import AAMParams
-    from aamclone.render._composite import _triangle_affines
+    from aamclone.warp import triangle_affines_into
     from aamclone.warp._frame import triangle_affines
 
     scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
     frame = aam.frame
     face = apply_transform(scene.pose, aam.shape_model.instance(expr.p))
     got = np.zeros((len(frame.triangles), 2, 3))
-    _triangle_affines(face, frame.points, frame.triangles, got)
+    triangle_affines_into(face, frame.points, frame.triangles, got)
     np.testing.assert_allclose(got, triangle_affines(face, frame.points, frame.triangles),
                                atol=1e-9)
     # The scene's face (no feather, no colour gain) is AAM.render's face to within rounding.
     plain = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],
-                                   feather=0.0, colour_match=False)
+                                   feather=0.0, colour_match=False, renderer="aam")
     composite = plain.render(aam.shape_model.instance(expr.p), expr.lam)
     ref = np.zeros_like(scene.image)
     cov = aam.render(AAMParams(scene.pose, expr.p, expr.lam), ref)

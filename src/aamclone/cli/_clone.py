@@ -90,6 +90,9 @@ def add_mapping_options(
                    help="clamp on the Mahalanobis distance instead of per parameter")
     p.add_argument("--residual-weight", type=float, default=1.0,
                    help="weight of Eq. 4's shape residuals in map-residual (0..1, default 1)")
+    p.add_argument("--renderer", choices=("texture", "aam"), default="texture",
+                   help="texture: the target's real pixels with its own mouths and eyes "
+                   "(default); aam: the paper's rendering A0 + A lam")
     p.add_argument("--head-motion", type=float, default=head_motion,
                    help="how much of the source's head motion the targets follow "
                    f"(1 full, 0.5 damped, 0 still; default {head_motion:g}{head_motion_note})")
@@ -106,6 +109,7 @@ def mapping_kwargs(args: argparse.Namespace) -> dict:
         region_gains=regions or None,
         appearance_gain=args.appearance_gain,
         head_motion=args.head_motion if args.head_motion > 0 else None,
+        renderer=args.renderer,
     )
 
 

@@ -346,7 +346,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
         if len(methods) > 1:
             from ..render import TargetScene
 
-            own = TargetScene.from_image(model, scene.image, scene.points)
+            own = TargetScene.from_image(model, scene.image, scene.points, renderer="aam")
             cells.append(caption(crop(own.reconstruct(), c, half, tile),
                                  [f"{name}: model, no cloning", f"{name}: model fit",
                                   "model fit"], tints[k]))

@@ -20,6 +20,7 @@ _COMMANDS = {
     "clone": "clone a source video's expressions onto target faces",
     "compare": "a Figure-4 sheet: source frames and, per target, the three methods",
     "evaluate": "expression fidelity, identity and image quality of clones",
+    "reenact": "self-reenactment: a clip's second half cloned onto a model of its first half",
 }
 
 

@@ -1,5 +1,6 @@
 """Expression cloning: parameter mapping between models (Eq. 3), residual recovery (Eq. 4),
-substitution (the paper's Figure 4 A), head motion transfer and evaluation of rendered clones.
+substitution (the paper's Figure 4 A), head motion transfer, evaluation of rendered clones and
+self-reenactment.
 
 Convention: model shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixels; a pose is a
 ``(2, 3)`` similarity from reference-frame to image pixels; images are RGB uint8.
@@ -16,6 +17,7 @@ from ._evaluate import (
 )
 from ._mapping import METHODS, Mapping, check_compatible
 from ._motion import HeadMotion, similarity_about
+from ._reenact import ReenactmentResult, align_face, face_ssim, format_reenactment, self_reenactment
 from ._regions import GAIN_REGIONS_68, vertex_gains
 from ._session import CloneFrame, CloneSession, Target
 
@@ -28,13 +30,18 @@ __all__ = [
     "CloneSession",
     "FeatureAgreement",
     "HeadMotion",
+    "ReenactmentResult",
     "Mapping",
     "Target",
+    "align_face",
     "check_compatible",
     "evaluate_clone",
     "face_features",
     "face_sharpness",
+    "face_ssim",
     "format_evaluation",
+    "format_reenactment",
+    "self_reenactment",
     "similarity_about",
     "vertex_gains",
 ]

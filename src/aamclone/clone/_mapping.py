@@ -140,8 +140,12 @@ class Mapping:
         ``"map-residual"``; the target's mean with the source's vectors for ``"substitute"``; the
         target's vectors extended with the orthonormalised appearance residuals when
         ``appearance_residual > 0``. Render with ``appearance_model.instance(lam)``.
-    residual_weight, appearance_residual, k, ellipsoid, gain, region_gains, appearance_gain
+    residual_weight, appearance_residual, k, ellipsoid, gain, region_gains, appearance_gain,
+    reference
         The options given to :meth:`between`.
+    reference_p : (r,) float64
+        The source parameters that displacements are measured from (zeros for
+        ``reference="mean"``; the source's rendition of the target's base for ``"target"``).
     """
 
     source: AAM
@@ -160,6 +164,8 @@ class Mapping:
     gain: float
     region_gains: dict[str, float] | None
     appearance_gain: float
+    reference: str
+    reference_p: np.ndarray
     # Precomputed per-frame operators (see apply).
     _p_op: np.ndarray | None = field(repr=False)
     _basis: np.ndarray = field(repr=False)
@@ -186,6 +192,7 @@ class Mapping:
         gain: float = 1.0,
         region_gains: dict[str, float] | None = None,
         appearance_gain: float = 1.0,
+        reference: str = "target",
     ) -> Mapping:
         """Precompute the mapping from ``source`` parameters to ``target`` shapes/parameters.
 
@@ -215,6 +222,14 @@ class Mapping:
             regions ``jaw``, ``brows``, ``nose``, ``eyes``, ``mouth`` (68-point models only).
         appearance_gain : float
             Gain on the mapped appearance parameters (after clamping).
+        reference : {"target", "mean"}
+            The expression the source's displacements are measured from. ``"mean"`` is the
+            paper's: the source's mean shape, which assumes that the two models' mean
+            expressions are alike (Section 5 names this limitation). ``"target"`` (default):
+            the source's own rendition of the *target's* base expression (the target's mean
+            shape projected onto the source model, within ``±2 σ``), so that a source frame
+            showing the target's mean expression maps onto the target's mean, and a mouth that
+            the target's data mostly shows closed is not over-closed (or under-opened).
 
         Raises
         ------
@@ -232,6 +247,8 @@ class Mapping:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
         if k is not None and k <= 0:
             raise ValueError(f"k must be positive (or None for no clamping), got {k}")
+        if reference not in ("target", "mean"):
+            raise ValueError(f"reference must be 'target' or 'mean', got {reference!r}")
         region_gains = dict(region_gains) if region_gains else None
         g = np.repeat(vertex_gains(target.n_points, gain, region_gains), 2)  # (2n,) x and y
 
@@ -243,6 +260,14 @@ class Mapping:
         rot = sim[:, :2] / scale
         s_s = ss.components.astype(np.float64)  # (r, 2n)
         s_t = st.components.astype(np.float64)  # (q, 2n)
+        p_ref = np.zeros(ss.n_params)
+        if reference == "target":
+            from ..model import apply_transform
+
+            aligned = apply_transform(sim, st.mean)
+            p_ref = s_s @ (aligned - ss.mean).ravel()
+            lim = 2.0 * ss.param_std
+            p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
         s_t_rot = _rotate_rows(s_t, rot.T)
         shape_R = s_t_rot @ s_s.T  # (q, r), Eq. 3
         # Residual (Eq. 4): what each unit source vector loses in the target space,
@@ -309,6 +334,8 @@ class Mapping:
             gain=float(gain),
             region_gains=region_gains,
             appearance_gain=float(appearance_gain),
+            reference=reference,
+            reference_p=p_ref,
             _p_op=None if p_op is None else np.ascontiguousarray(p_op),
             _basis=np.ascontiguousarray(basis),
             _res=None if res is None else np.ascontiguousarray(res),
@@ -331,6 +358,7 @@ class Mapping:
             "gain": self.gain,
             "region_gains": self.region_gains,
             "appearance_gain": self.appearance_gain,
+            "reference": self.reference,
         }
         unknown = set(options) - set(current)
         if unknown:
@@ -359,6 +387,7 @@ class Mapping:
         p = np.array(p_s, dtype=np.float64)  # a copy: the limits clamp in place
         if self._src_shape_limits is not None:
             p = self._src_shape_limits(p)
+        p -= self.reference_p
         if self._p_op is None:  # substitute: the source's own parameters on rotated vectors
             d = p @ self._basis
         else:

@@ -73,6 +73,9 @@ class CloneSession:
         Threads that render the targets (default: one per core, at most one per target; 0
         renders on the calling thread). The rendering kernels release the GIL, and each target
         has its own buffers.
+    renderer : {"texture", "aam"}
+        How the targets' faces are drawn (see :class:`~aamclone.render.TargetScene`): from the
+        target's real pixels and exemplars (default) or the paper's ``A0 + A lam``.
     """
 
     def __init__(
@@ -90,6 +93,7 @@ class CloneSession:
         appearance_gain: float = 1.0,
         head_motion: float | None = 1.0,
         workers: int | None = None,
+        renderer: str = "texture",
     ) -> None:
         self.source = source
         self.tracker = tracker
@@ -113,7 +117,8 @@ class CloneSession:
             )
             image, points = model.portrait
             scene = TargetScene.from_image(
-                model, image, points, appearance_model=mapping.appearance_model
+                model, image, points, appearance_model=mapping.appearance_model,
+                renderer=renderer,
             )
             motion = None
             if head_motion:

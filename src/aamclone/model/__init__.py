@@ -7,6 +7,7 @@ takes them into an image.
 
 from ._aam import AAM, MIN_IMAGES, RECOMMENDED_MIN_IMAGES, AAMParams, build_aam, prepare_image
 from ._appearance import AppearanceModel, build_appearance_model
+from ._exemplars import Exemplars, build_exemplars
 from ._io import load_aam, save_aam
 from ._procrustes import (
     apply_transform,
@@ -26,10 +27,12 @@ __all__ = [
     "AAMParams",
     "CANONICAL_PIXELS",
     "AppearanceModel",
+    "Exemplars",
     "ShapeModel",
     "apply_transform",
     "build_aam",
     "build_appearance_model",
+    "build_exemplars",
     "build_from_media",
     "canonical_frame",
     "choose_frames",

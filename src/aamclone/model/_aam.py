@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import TrainingDataError
 from ..warp import ReferenceFrame, render_from_frame, warp_to_frame
 from ._appearance import AppearanceModel, build_appearance_model
+from ._exemplars import Exemplars, build_exemplars
 from ._procrustes import apply_transform, fit_similarity, generalized_procrustes
 from ._shape import ShapeModel, build_shape_model
 
@@ -56,6 +57,9 @@ class AAM:
     portrait : (image, points) or None
         One real training image (RGB uint8) with its landmarks: the training image nearest the
         base shape. Cloning composites this person's rendered face into it.
+    exemplars : Exemplars or None
+        The training frames' real textures at native resolution (the renderer takes the mouth
+        and eyes of a clone from them).
     """
 
     frame: ReferenceFrame
@@ -64,6 +68,7 @@ class AAM:
     scheme: str = "custom"
     info: dict = field(default_factory=dict)
     portrait: tuple[np.ndarray, np.ndarray] | None = None
+    exemplars: Exemplars | None = None
 
     def __post_init__(self) -> None:
         n = self.shape_model.n_points
@@ -75,6 +80,8 @@ class AAM:
                 f"appearance vectors have {self.appearance_model.mean.size} values, "
                 f"the frame needs {expected}"
             )
+        if self.exemplars is not None and self.exemplars.n_points != n:
+            raise ValueError(f"exemplars have {self.exemplars.n_points} points, the model {n}")
 
     @property
     def n_points(self) -> int:
@@ -176,6 +183,8 @@ def build_aam(
     grey: bool = False,
     scheme: str = "custom",
     info: dict | None = None,
+    exemplars: bool = True,
+    portrait_scores: Sequence[float] | None = None,
 ) -> AAM:
     """Build a person-specific AAM from images and their landmarks.
 
@@ -199,6 +208,12 @@ def build_aam(
         Grey-level appearance instead of RGB.
     scheme : str
         Landmark scheme name stored with the model.
+    exemplars : bool
+        Keep the training images' real textures at native resolution (:class:`Exemplars`), for
+        rendering clones with real detail.
+    portrait_scores : sequence of float, optional
+        A quality score per image (e.g. sharpness): the portrait is then the best-scoring of
+        the images whose shape is nearly as close to the base as the nearest one's.
     """
     k = len(images)
     if k != len(shapes):
@@ -252,11 +267,21 @@ def build_aam(
     # The portrait: the training image whose shape is nearest the base (Mahalanobis distance).
     train_p = np.stack([shape_model.project(s) for s in aligned])
     sd = np.sqrt(np.maximum(shape_model.eigenvalues, 1e-12))
-    nearest = int(np.argmin(((train_p / sd) ** 2).sum(axis=1))) if base is None else int(base)
+    dist = np.sqrt(((train_p / sd) ** 2).sum(axis=1))
+    nearest = int(np.argmin(dist)) if base is None else int(base)
+    if base is None and portrait_scores is not None:
+        scores = np.asarray(portrait_scores, dtype=np.float64)
+        if scores.shape != (k,):
+            raise TrainingDataError(f"{len(scores)} portrait scores for {k} images")
+        near = np.flatnonzero(dist <= dist.min() + 1.0)  # within one sd of the nearest
+        nearest = int(near[np.argmax(scores[near])])
     image = np.asarray(images[nearest])
     if image.ndim == 2:
         image = np.repeat(image[:, :, None], 3, axis=2)
     portrait = (np.ascontiguousarray(image[:, :, :3], dtype=np.uint8), shapes_arr[nearest].copy())
     meta = {"n_images": k, "base": "mean" if base is None else int(base), "portrait": nearest}
     meta.update(info or {})
-    return AAM(frame, shape_model, appearance_model, scheme, meta, portrait)
+    ex = None
+    if exemplars and channels == 3:
+        ex = build_exemplars(images, shapes_arr, aligned)
+    return AAM(frame, shape_model, appearance_model, scheme, meta, portrait, ex)

@@ -4,7 +4,8 @@ Layout (format version 1): arrays ``frame_points``, ``frame_triangles``, ``frame
 ``shape_mean``, ``shape_components``, ``shape_eigenvalues``, ``shape_param_mean``,
 ``shape_param_std``, ``app_mean``, ``app_components``, ``app_eigenvalues``, ``app_param_mean``,
 ``app_param_std``, optionally ``portrait_image`` (uint8 (H, W, 3)) and ``portrait_points``,
-and ``meta``: UTF-8 JSON bytes with ``format``, ``version``, ``scheme``,
+optionally ``exemplar_images`` (uint8 (k, H, W, 3)), ``exemplar_points`` and ``exemplar_shapes``
+((k, n, 2)), and ``meta``: UTF-8 JSON bytes with ``format``, ``version``, ``scheme``,
 ``channels``, ``info`` and ``sha256``, a digest of every array, so that a tampered file is
 refused.
 """
@@ -24,6 +25,7 @@ from ..errors import ModelFileError
 from ..warp import ReferenceFrame
 from ._aam import AAM
 from ._appearance import AppearanceModel
+from ._exemplars import Exemplars
 from ._shape import ShapeModel
 
 FORMAT = "aamclone-model"
@@ -43,6 +45,8 @@ _FLOAT_ARRAYS = {
     "app_param_std": 1,
 }
 _INT_ARRAYS = {"frame_triangles": 2, "frame_shape": 1}
+_EXEMPLARS = ("exemplar_images", "exemplar_points", "exemplar_shapes")
+_OPTIONAL = ("portrait_image", "portrait_points", *_EXEMPLARS)
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
@@ -76,6 +80,14 @@ def _to_arrays(model: AAM) -> dict[str, np.ndarray]:
         {}
         if model.portrait is None
         else {"portrait_image": model.portrait[0], "portrait_points": model.portrait[1]}
+    ) | (
+        {}
+        if model.exemplars is None
+        else {
+            "exemplar_images": model.exemplars.images,
+            "exemplar_points": model.exemplars.points,
+            "exemplar_shapes": model.exemplars.shapes,
+        }
     )
 
 
@@ -122,7 +134,7 @@ def load_aam(path: str | os.PathLike) -> AAM:
             missing = required - names
             if missing:
                 raise bad(f"not an aamclone model (missing {', '.join(sorted(missing))})")
-            optional = {"portrait_image", "portrait_points"} & names
+            optional = set(_OPTIONAL) & names
             arrays = {name: npz[name] for name in required | optional}
     except ModelFileError:
         raise
@@ -166,6 +178,18 @@ def load_aam(path: str | os.PathLike) -> AAM:
         ):
             raise bad("the portrait image or its points are malformed")
         portrait = (img, pts.astype(np.float64))
+
+    exemplars = None
+    if set(_EXEMPLARS) & set(arrays):
+        if not set(_EXEMPLARS) <= set(arrays):
+            raise bad("the exemplar arrays are incomplete")
+        ims, pts, shp = (arrays[k] for k in _EXEMPLARS)
+        if pts.dtype.kind != "f" or shp.dtype.kind != "f":
+            raise bad("the exemplar arrays are malformed")
+        try:
+            exemplars = Exemplars(ims, pts.astype(np.float64), shp.astype(np.float64))
+        except ValueError as exc:
+            raise bad(f"the exemplars are malformed ({exc})") from None
 
     channels = meta.get("channels")
     if channels not in (1, 3):
@@ -213,6 +237,7 @@ def load_aam(path: str | os.PathLike) -> AAM:
             str(meta.get("scheme", "custom")),
             info if isinstance(info, dict) else {},
             portrait,
+            exemplars,
         )
     except ModelFileError:
         raise

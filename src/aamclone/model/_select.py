@@ -104,21 +104,31 @@ def scan_frames(
     landmarker: Landmarker,
     max_frames: int = 1500,
     on_frame: Callable[[int, int | None], None] | None = None,
+    frame_range: tuple[int, int] | None = None,
 ) -> tuple[list[FrameStats], int, dict[str, int]]:
     """Landmark the frames of a video or image folder (streaming; at most ``max_frames`` visited).
+
+    ``frame_range = (start, stop)`` limits the scan to frames ``start <= index < stop``.
 
     Returns the statistics of every frame with a face, the number of frames visited, and counts
     of frames rejected for having no face.
     """
     stats: list[FrameStats] = []
     rejected = {"no face": 0}
+    lo, hi = (0, None) if frame_range is None else (int(frame_range[0]), int(frame_range[1]))
     with open_frames(source) as frames:
         total = frames.n_frames
+        if total and frame_range is not None:
+            total = max(0, min(total, hi) - lo)
         stride = max(1, math.ceil(total / max_frames)) if total else 1
         previous = None
         seen = 0
         for frame in frames:
-            if frame.index % stride:
+            if frame.index < lo:
+                continue
+            if hi is not None and frame.index >= hi:
+                break
+            if (frame.index - lo) % stride:
                 continue
             seen += 1
             found = landmarker(frame.image, previous.box if previous is not None else None)
@@ -208,13 +218,15 @@ def build_from_media(
     grey: bool = False,
     own_frame: bool = False,
     on_frame: Callable[[int, int | None], None] | None = None,
+    frame_range: tuple[int, int] | None = None,
     **build_kwargs,
 ) -> tuple[AAM, Selection, list[np.ndarray]]:
     """Build a model from a video file or a folder of photos with automatic landmarks.
 
     The model shares ``frame`` (default: the canonical 68-point frame, so that every model
     built this way can be mapped onto every other); ``own_frame=True`` makes a frame from this
-    person's base shape instead (the model then maps onto no other).
+    person's base shape instead (the model then maps onto no other). ``frame_range = (start,
+    stop)`` builds from those frames of a video only.
 
     Returns
     -------
@@ -235,7 +247,8 @@ def build_from_media(
 
     source = Path(source) if not isinstance(source, int) else source
     landmarker = landmarker or get_landmarker("dlib")
-    stats, seen, rejected = scan_frames(source, landmarker, on_frame=on_frame)
+    stats, seen, rejected = scan_frames(source, landmarker, on_frame=on_frame,
+                                        frame_range=frame_range)
     if not stats:
         raise NoFaceError(f"{source}: no face found in any of {seen} frames")
     # Neighbouring video frames are near-duplicates; neighbouring photos are not.
@@ -271,6 +284,7 @@ def build_from_media(
         grey=grey,
         scheme=landmarker.scheme,
         info=info,
+        portrait_scores=[stats[i].sharpness for i in picks],
         **build_kwargs,
     )
     return model, Selection(indices, [stats[i] for i in picks], seen, rejected), images

@@ -48,11 +48,18 @@ from ..model import (
 )
 from ..warp import (
     ReferenceFrame,
-    _kernels,  # the warp's rasteriser and per-pixel affine map, reused (background, face)
+    affine_map,
     delaunay_triangles,
     render_from_frame,
+    scan_triangles,
+    triangle_affines_into,
 )
 from ._blend import alpha_blend, feather_mask
+from ._texture import RealTexture
+
+#: How a scene draws the face: the target's real pixels with exemplar mouths and eyes
+#: (``"texture"``, see :class:`~aamclone.render.RealTexture`) or the paper's ``A0 + A lam``.
+RENDERERS = ("texture", "aam")
 
 __all__ = ["TargetScene", "render_clone"]
 
@@ -109,35 +116,6 @@ def _linear_combination(mean, components, weights, acc, out):
             acc[j] += w * row[j]
     for j in range(m):
         out[j] = np.uint8(min(max(acc[j] + 0.5, 0.0), 255.0))
-
-
-@njit(cache=True, nogil=True)
-def _triangle_affines(src, dst, triangles, out):
-    """Per-triangle affine maps ``out`` (t, 2, 3) taking ``src`` triangles onto ``dst`` ones.
-
-    Closed form of ``aamclone.warp``'s ``triangle_affines`` (degenerate triangles: zeros), for
-    the per-frame path where numpy's batched solve costs more than the warp itself.
-    """
-    for t in range(triangles.shape[0]):
-        a, b, c = triangles[t, 0], triangles[t, 1], triangles[t, 2]
-        e1x, e1y = src[b, 0] - src[a, 0], src[b, 1] - src[a, 1]
-        e2x, e2y = src[c, 0] - src[a, 0], src[c, 1] - src[a, 1]
-        det = e1x * e2y - e2x * e1y
-        if abs(det) < 1e-12:
-            out[t] = 0.0
-            continue
-        # inverse of [[e1x, e2x], [e1y, e2y]]
-        i00, i01, i10, i11 = e2y / det, -e2x / det, -e1y / det, e1x / det
-        f1x, f1y = dst[b, 0] - dst[a, 0], dst[b, 1] - dst[a, 1]
-        f2x, f2y = dst[c, 0] - dst[a, 0], dst[c, 1] - dst[a, 1]
-        l00 = f1x * i00 + f2x * i10
-        l01 = f1x * i01 + f2x * i11
-        l10 = f1y * i00 + f2y * i10
-        l11 = f1y * i01 + f2y * i11
-        out[t, 0, 0], out[t, 0, 1] = l00, l01
-        out[t, 1, 0], out[t, 1, 1] = l10, l11
-        out[t, 0, 2] = dst[a, 0] - l00 * src[a, 0] - l01 * src[a, 1]
-        out[t, 1, 2] = dst[a, 1] - l10 * src[a, 0] - l11 * src[a, 1]
 
 
 @njit(cache=True, nogil=True)
@@ -213,8 +191,8 @@ class _GridWarp:
         # Destination mesh in coarse pixel coordinates (inverse of x = s c + (s - 1) / 2).
         coarse_pts = (points - (s - 1) / 2.0) / s
         self.tri_index.fill(-1)
-        _kernels.scan_triangles(coarse_pts, self.triangles, 0, 0, self.tri_index)
-        _triangle_affines(points, self.points, self.triangles, self.affines)  # dest -> source
+        scan_triangles(coarse_pts, self.triangles, 0, 0, self.tri_index)
+        triangle_affines_into(points, self.points, self.triangles, self.affines)  # dest -> source
         r0, r1, c0, c1 = _coarse_displacement(self.tri_index, self.affines, s, self.EPS,
                                               self.disp)
         if r0 > r1:
@@ -278,6 +256,9 @@ class TargetScene:
     colour_gain: np.ndarray
     ring_follow: float
     feather: float
+    renderer: str
+    _texture: RealTexture | None = field(repr=False)
+    _interp: int = field(repr=False)  # cv2 interpolation of the real-texture base
     _background: _GridWarp | None = field(repr=False)  # None: exact full-resolution warp
     _image_f32: np.ndarray | None = field(repr=False)
     _to_model: np.ndarray = field(repr=False)  # inverse of the frame's pose (image -> frame)
@@ -304,6 +285,7 @@ class TargetScene:
         colour_match: bool = True,
         appearance_model: AppearanceModel | None = None,
         warp_step: int = 4,
+        renderer: str = "texture",
     ) -> TargetScene:
         """Prepare a target frame.
 
@@ -335,7 +317,14 @@ class TargetScene:
         warp_step : int
             The background warp is computed every ``warp_step`` pixels and interpolated (see
             ``_GridWarp``); 1 warps every pixel exactly with ``render_from_frame`` (slower).
+        renderer : {"texture", "aam"}
+            ``"texture"`` (default): the face is this frame's own pixels warped to the cloned
+            shape, with mouth and eyes from the model's exemplars (:class:`RealTexture`), at
+            native resolution; the appearance parameters are not used. ``"aam"``: the paper's
+            ``A0 + A lam`` rendering. Models without exemplars (or grey ones) render ``"aam"``.
         """
+        if renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
         image = np.ascontiguousarray(prepare_image(image, aam.channels))
         if image.dtype != np.uint8:
             raise ValueError(f"image must be uint8, got {image.dtype}")
@@ -393,6 +382,12 @@ class TargetScene:
         face_width_frame = float(np.ptp(aam.frame.points[:, 0]))
         work = _Workspace.make((h, w), c, len(aam.frame.triangles), aam.frame.shape,
                                app.n_params, mesh_pts)
+        texture = None
+        if renderer == "texture" and aam.exemplars is not None and c == 3:
+            texture = RealTexture(aam.frame, aam.exemplars, image, points,
+                                  (app.mean, app.components))
+        else:
+            renderer = "aam"
         image.setflags(write=False)
         return cls(
             aam=aam,
@@ -404,6 +399,9 @@ class TargetScene:
             colour_gain=gain,
             ring_follow=float(ring_follow),
             feather=float(feather),
+            renderer=renderer,
+            _texture=texture,
+            _interp=cv2.INTER_CUBIC,
             _background=None if warp_step <= 1 else _GridWarp(
                 mesh.points, mesh.triangles, (h, w), int(warp_step)
             ),
@@ -430,6 +428,8 @@ class TargetScene:
         return dataclasses.replace(
             self,
             appearance_model=appearance_model,
+            _texture=None if self._texture is None else self._texture.copy(
+                (appearance_model.mean, appearance_model.components)),
             _app_mean=app_mean,
             _app_components=app_comps,
             _work=work,
@@ -509,12 +509,8 @@ class TargetScene:
             np.copyto(out, self.image)
             render_from_frame(self._image_f32, self.mesh, moved, out)
 
-        # 2. The model's face at the new shape, into the face's bounding box of the work
-        # buffers. This is render_from_frame's method (its rasteriser and per-pixel affine map)
-        # with the appearance image in uint8, which cv2.remap samples about twice as fast.
-        work.lam[:] = lam
-        _linear_combination(self._app_mean, self._app_components, work.lam, work.appearance,
-                            work.appearance_u8.reshape(-1))
+        # 2. The face at the new shape, into the face's bounding box of the work buffers, by
+        # render_from_frame's method (its rasteriser and per-pixel affine map) in uint8.
         x0, y0 = np.maximum(np.floor(face.min(axis=0)).astype(int) - 1, 0)
         x1 = min(int(np.ceil(face[:, 0].max())) + 2, w)
         y1 = min(int(np.ceil(face[:, 1].max())) + 2, h)
@@ -523,13 +519,27 @@ class TargetScene:
         frame = self.aam.frame
         tri = work.tri_index[y0:y1, x0:x1]
         tri.fill(-1)
-        _kernels.scan_triangles(face, frame.triangles, x0, y0, tri)
-        _triangle_affines(face, frame.points, frame.triangles, work.affines)
+        scan_triangles(face, frame.triangles, x0, y0, tri)
         mx, my = work.map_x[y0:y1, x0:x1], work.map_y[y0:y1, x0:x1]
-        _kernels.affine_map(tri, work.affines, x0, y0, mx, my)  # -1e4 where uncovered
         face_crop = work.face[y0:y1, x0:x1]
-        cv2.remap(work.appearance_u8, mx, my, cv2.INTER_LINEAR, dst=face_crop,
-                  borderMode=cv2.BORDER_CONSTANT)
+        if self._texture is None:
+            # The paper's A0 + A lam, laid out on the reference frame.
+            work.lam[:] = lam
+            _linear_combination(self._app_mean, self._app_components, work.lam,
+                                work.appearance, work.appearance_u8.reshape(-1))
+            triangle_affines_into(face, frame.points, frame.triangles, work.affines)
+            affine_map(tri, work.affines, x0, y0, mx, my)  # -1e4 where uncovered
+            cv2.remap(work.appearance_u8, mx, my, cv2.INTER_LINEAR, dst=face_crop,
+                      borderMode=cv2.BORDER_CONSTANT)
+        else:
+            # The frame's own face, warped from its landmarks in one resampling ...
+            triangle_affines_into(face, self.points, frame.triangles, work.affines)
+            affine_map(tri, work.affines, x0, y0, mx, my)
+            cv2.remap(self.image, mx, my, self._interp, dst=face_crop,
+                      borderMode=cv2.BORDER_CONSTANT)
+            # ... with the exemplars' mouth and eyes where the clone calls for them.
+            self._texture.draw(face, np.asarray(shape, dtype=np.float64), lam, pose, tri,
+                               x0, y0, face_crop)
         cov = work.coverage[y0:y1, x0:x1]
         cv2.compare(tri, -1, cv2.CMP_GT, dst=cov)  # 255 where a triangle covers the pixel
 
@@ -539,6 +549,11 @@ class TargetScene:
         alpha = feather_mask(cov, radius, out=work.alpha[y0:y1, x0:x1])
         alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
         return out
+
+    @property
+    def texture(self) -> RealTexture | None:
+        """The real-texture renderer's state (None with the ``"aam"`` renderer)."""
+        return self._texture
 
     def reconstruct(self, out: np.ndarray | None = None) -> np.ndarray:
         """The frame re-rendered from its own fitted parameters (a near-identity composite)."""

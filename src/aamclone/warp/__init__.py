@@ -6,12 +6,16 @@ of the top-left pixel.
 
 from ._frame import ReferenceFrame, delaunay_triangles, orient_triangles, triangle_areas
 from ._impl import render_from_frame, warp_to_frame
+from ._kernels import affine_map, scan_triangles, triangle_affines_into
 
 __all__ = [
     "ReferenceFrame",
+    "affine_map",
     "delaunay_triangles",
     "orient_triangles",
     "render_from_frame",
+    "scan_triangles",
+    "triangle_affines_into",
     "triangle_areas",
     "warp_to_frame",
 ]

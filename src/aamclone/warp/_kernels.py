@@ -183,3 +183,32 @@ def copy_covered(patch, tri_index, out, coverage, clip):
                     v = min(max(v + 0.5, 0.0), 255.0)
                 out[r, col, ch] = v
             coverage[r, col] = 255
+
+
+@njit(cache=True, nogil=True)
+def triangle_affines_into(src, dst, triangles, out):
+    """Per-triangle affine maps ``out`` (t, 2, 3) taking ``src`` triangles onto ``dst`` ones.
+
+    Closed form (degenerate triangles: zeros), for the per-frame paths, where numpy's batched
+    solve costs more than the warp itself.
+    """
+    for t in range(triangles.shape[0]):
+        a, b, c = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+        e1x, e1y = src[b, 0] - src[a, 0], src[b, 1] - src[a, 1]
+        e2x, e2y = src[c, 0] - src[a, 0], src[c, 1] - src[a, 1]
+        det = e1x * e2y - e2x * e1y
+        if abs(det) < 1e-12:
+            out[t] = 0.0
+            continue
+        # inverse of [[e1x, e2x], [e1y, e2y]]
+        i00, i01, i10, i11 = e2y / det, -e2x / det, -e1y / det, e1x / det
+        f1x, f1y = dst[b, 0] - dst[a, 0], dst[b, 1] - dst[a, 1]
+        f2x, f2y = dst[c, 0] - dst[a, 0], dst[c, 1] - dst[a, 1]
+        l00 = f1x * i00 + f2x * i10
+        l01 = f1x * i01 + f2x * i11
+        l10 = f1y * i00 + f2y * i10
+        l11 = f1y * i01 + f2y * i11
+        out[t, 0, 0], out[t, 0, 1] = l00, l01
+        out[t, 1, 0], out[t, 1, 1] = l10, l11
+        out[t, 0, 2] = dst[a, 0] - l00 * src[a, 0] - l01 * src[a, 1]
+        out[t, 1, 2] = dst[a, 1] - l10 * src[a, 0] - l11 * src[a, 1]

@@ -1,0 +1,348 @@
+"""Self-reenactment: does a clone look like real video of the person?
+
+A model is built from the first part of a person's clip (the target) and driven by the rest of
+the same clip (the source, with its own model, as ``aamclone clone`` does). Each clone frame
+should reproduce the real frame that drove it, so it is compared with that frame, side by side
+with two references measured the same way:
+
+* a **still photo** of the person (the clip's first frame): what a clone that does nothing scores;
+* the **next real frame**: what real video scores against itself.
+
+Every image is similarity-aligned onto the real frame on its own eye corners and nose (dlib
+landmarks on the image itself), and compared by SSIM (grey, Gaussian window sigma 1.5) inside the
+real face's outline (the hull of its 68 points). ``gap_closed = (clone - still) / (next - still)``
+on the mean SSIMs: 0 is no better than a photo, 1 is as good as real video. Also: the sharpness
+ratio (variance of the Laplacian in the face, clone over real) and the correlation over time of
+the expression features (mouth opening, eye opening, brow height) between clone and real frames.
+
+Convention: images are RGB uint8 ``(H, W, 3)``; landmarks ``(68, 2)`` float ``(x, y)`` pixels.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ._evaluate import FEATURES, face_features, face_sharpness
+
+__all__ = ["ReenactmentResult", "align_face", "face_ssim", "format_reenactment",
+           "self_reenactment"]
+
+#: Landmarks the alignment uses: eye corners and the nose (iBUG 68).
+ALIGN_POINTS = (36, 39, 42, 45, 27, 28, 29, 30, 31, 33, 35)
+
+
+def face_ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray, sigma: float = 1.5) -> float:
+    """Mean SSIM of grey images ``a`` and ``b`` (same size) over the pixels where ``mask``."""
+    a = a.astype(np.float32)
+    b = b.astype(np.float32)
+    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
+
+    def blur(x: np.ndarray) -> np.ndarray:
+        return cv2.GaussianBlur(x, (0, 0), sigma)
+
+    ma, mb = blur(a), blur(b)
+    va = blur(a * a) - ma * ma
+    vb = blur(b * b) - mb * mb
+    cov = blur(a * b) - ma * mb
+    s = ((2 * ma * mb + c1) * (2 * cov + c2)) / ((ma * ma + mb * mb + c1) * (va + vb + c2))
+    m = mask.astype(bool)
+    return float(s[m].mean()) if m.any() else float("nan")
+
+
+def align_face(image: np.ndarray, points: np.ndarray, onto: np.ndarray,
+               size: tuple[int, int]) -> np.ndarray:
+    """``image`` warped by the similarity that takes its eye corners and nose onto ``onto``'s.
+
+    ``size`` is the ``(height, width)`` of the result; uncovered pixels are black.
+    """
+    idx = list(ALIGN_POINTS)
+    m, _ = cv2.estimateAffinePartial2D(np.asarray(points, np.float32)[idx],
+                                       np.asarray(onto, np.float32)[idx], method=cv2.LMEDS)
+    if m is None:
+        m = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    h, w = size
+    return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT)
+
+
+def _face_mask(points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    mask = np.zeros(size, dtype=np.uint8)
+    hull = cv2.convexHull(np.round(points).astype(np.int32))
+    cv2.fillConvexPoly(mask, hull, 1)
+    return mask
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3 or a[ok].std() == 0 or b[ok].std() == 0:
+        return float("nan")
+    return float(np.corrcoef(a[ok], b[ok])[0, 1])
+
+
+@dataclass
+class ReenactmentResult:
+    """What :func:`self_reenactment` measured on one clip.
+
+    Attributes
+    ----------
+    name : str
+    split : int
+        First frame of the driving part (frames before it built the target model).
+    frames : list of int
+        The evaluated frames (clip indices).
+    ssim_clone, ssim_still, ssim_next : float
+        Mean face SSIM against the real frames.
+    gap_closed : float
+        ``(ssim_clone - ssim_still) / (ssim_next - ssim_still)``.
+    sharpness_ratio : float
+        Mean clone face sharpness / mean real face sharpness.
+    correlations : dict
+        Feature name -> correlation over time of the clone's and the real frames' feature.
+    amplitudes : dict
+        Feature name -> ``std(clone) / std(real)``.
+    no_face : int
+        Evaluated clone frames in which no face was found (left out of the means).
+    fps : float
+        Tracking + cloning speed of the run (frames a second, this machine).
+    per_frame : dict
+        ``ssim`` (T, 3) clone / still / next; ``sharpness`` (T, 2) clone / real; ``features``
+        (T, 2, 4) clone / real.
+    sheet : (H, W, 3) uint8
+        Rows: real / clone / still photo (aligned), a few frames across the driving part.
+    """
+
+    name: str
+    split: int
+    frames: list[int]
+    ssim_clone: float
+    ssim_still: float
+    ssim_next: float
+    gap_closed: float
+    sharpness_ratio: float
+    correlations: dict[str, float]
+    amplitudes: dict[str, float]
+    no_face: int
+    fps: float
+    per_frame: dict[str, np.ndarray] = field(repr=False)
+    sheet: np.ndarray = field(repr=False)
+
+    def as_dict(self) -> dict:
+        """Plain JSON-friendly numbers."""
+        return {k: v for k, v in vars(self).items() if k not in ("per_frame", "sheet")}
+
+
+def self_reenactment(
+    video: str | os.PathLike,
+    *,
+    split: float = 0.5,
+    every: int = 3,
+    max_frames: int = 300,
+    method: str = "map-residual",
+    renderer: str = "texture",
+    head_motion: float | None = 1.0,
+    landmarker: Callable | None = None,
+    sheet_frames: int = 6,
+    on_frame: Callable[[int, int | None], None] | None = None,
+    **mapping_options,
+) -> ReenactmentResult:
+    """Build from the first ``split`` of ``video``, drive with the rest, compare with real frames.
+
+    Parameters
+    ----------
+    video : path
+        A clip of one person.
+    split : float in (0, 1)
+        Fraction of the clip that builds the target model.
+    every : int
+        Evaluate every ``every``-th driving frame (each needs the landmarker on four images).
+    max_frames : int
+        Drive with at most this many frames after the split.
+    method, renderer, head_motion, mapping_options
+        As for :class:`~aamclone.clone.CloneSession`.
+    landmarker : callable, optional
+        ``image -> Landmarks or None`` (default: the dlib landmarker, detector on every image).
+    sheet_frames : int
+        Columns of the sheet.
+    on_frame : callable, optional
+        Progress: ``on_frame(done, total)``.
+    """
+    import time
+
+    from ..errors import AamcloneError, TrainingDataError
+    from ..fit import default_tracker
+    from ..landmarks import get_landmarker
+    from ..model import build_from_media
+    from ..video import open_frames, read_frames
+    from ._session import CloneSession
+
+    if not 0.1 <= split <= 0.9:
+        raise ValueError(f"split must be in [0.1, 0.9], got {split}")
+    video = Path(video)
+    with open_frames(video) as frames:
+        n = frames.count()
+    cut = int(round(n * split))
+    if cut < 20 or n - cut < 20:
+        raise TrainingDataError(f"{video}: {n} frames is too short to split for self-reenactment")
+    stop = min(n, cut + max_frames)
+    target, _, _ = build_from_media(video, frame_range=(0, cut))
+    source, _, _ = build_from_media(video, frame=target.frame, frame_range=(cut, n))
+    find = landmarker or get_landmarker("dlib")
+
+    def points(image: np.ndarray) -> np.ndarray | None:
+        found = find(image)
+        return None if found is None else getattr(found, "points", found)
+
+    wanted = set(range(cut, stop - 1, max(1, every)))
+    real: dict[int, np.ndarray] = {}
+    clones: dict[int, np.ndarray] = {}
+    t0 = time.perf_counter()
+    done = 0
+    with CloneSession(source, [(video.stem, target)], default_tracker(source), method,
+                      renderer=renderer, head_motion=head_motion, workers=0,
+                      **mapping_options) as session, open_frames(video) as frames:
+        for frame in frames:
+            if frame.index < cut:
+                continue
+            if frame.index >= stop:
+                break
+            res = session.process(frame.image, frame.time_s)
+            if frame.index in wanted or frame.index - 1 in wanted:
+                real[frame.index] = frame.image
+            if frame.index in wanted:
+                clones[frame.index] = res.outputs[0].copy()
+            done += 1
+            if on_frame is not None:
+                on_frame(done, stop - cut)
+    fps = done / max(time.perf_counter() - t0, 1e-9)
+    if not clones:
+        raise AamcloneError(f"{video}: nothing was cloned")
+
+    still = read_frames(video, [0])[0].image
+    still_pts = points(still)
+    if still_pts is None:
+        raise AamcloneError(f"{video}: no face in the first frame (the still photo)")
+    evaluated, ssim, sharp, feats, sheet_cols = [], [], [], [], []
+    no_face = 0
+    for i in sorted(clones):
+        if i + 1 not in real:
+            continue
+        r_pts = points(real[i])
+        n_pts = points(real[i + 1])
+        c_pts = points(clones[i])
+        if r_pts is None or n_pts is None:
+            continue  # the reference itself has no face: not the clone's fault
+        if c_pts is None:
+            no_face += 1
+            continue
+        size = real[i].shape[:2]
+        mask = _face_mask(r_pts, size)
+        g_real = _grey(real[i])
+        aligned = [align_face(im, p, r_pts, size)
+                   for im, p in ((clones[i], c_pts), (still, still_pts), (real[i + 1], n_pts))]
+        ssim.append([face_ssim(_grey(a), g_real, mask) for a in aligned])
+        # Sharpness on each image as it is (aligning resamples, which blurs).
+        sharp.append([face_sharpness(clones[i], c_pts), face_sharpness(real[i], r_pts)])
+        feats.append([face_features(c_pts), face_features(r_pts)])
+        evaluated.append(i)
+        sheet_cols.append((i, real[i], aligned[0], aligned[1], r_pts))
+    if not evaluated:
+        raise AamcloneError(f"{video}: no evaluable frame (no face found in the clones)")
+    ssim_a = np.array(ssim)
+    sharp_a = np.array(sharp)
+    feat_a = np.array(feats)
+    m_clone, m_still, m_next = (float(v) for v in ssim_a.mean(axis=0))
+    gap = (m_clone - m_still) / (m_next - m_still) if m_next > m_still else float("nan")
+    corr = {f: _corr(feat_a[:, 0, k], feat_a[:, 1, k]) for k, f in enumerate(FEATURES)}
+    amp = {f: float(np.nanstd(feat_a[:, 0, k]) / max(np.nanstd(feat_a[:, 1, k]), 1e-9))
+           for k, f in enumerate(FEATURES)}
+    picks = np.unique(np.linspace(0, len(sheet_cols) - 1, min(sheet_frames, len(sheet_cols)))
+                      .round().astype(int))
+    sheet = _sheet([sheet_cols[k] for k in picks], video.stem, ssim_a[picks])
+    return ReenactmentResult(
+        name=video.stem,
+        split=cut,
+        frames=evaluated,
+        ssim_clone=m_clone,
+        ssim_still=m_still,
+        ssim_next=m_next,
+        gap_closed=float(gap),
+        sharpness_ratio=float(np.nanmean(sharp_a[:, 0]) / max(np.nanmean(sharp_a[:, 1]), 1e-9)),
+        correlations=corr,
+        amplitudes=amp,
+        no_face=no_face,
+        fps=fps,
+        per_frame={"ssim": ssim_a, "sharpness": sharp_a, "features": feat_a},
+        sheet=sheet,
+    )
+
+
+def _sheet(cols, name: str, ssim: np.ndarray, tile: int = 220) -> np.ndarray:
+    """Rows real / clone / still, one column per frame, cropped around the real face."""
+    rows: list[list[np.ndarray]] = [[], [], []]
+    for (i, real, clone, still, pts), s in zip(cols, ssim, strict=True):
+        c = pts.mean(axis=0)
+        half = 0.75 * max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]))
+        box = np.array([[c[0] - half, c[1] - half * 1.05], [c[0] + half, c[1] + half * 0.95]])
+        m = cv2.getAffineTransform(
+            np.float32([box[0], [box[1][0], box[0][1]], [box[0][0], box[1][1]]]),
+            np.float32([[0, 0], [tile, 0], [0, tile]]))
+        for r, (im, label) in enumerate(((real, f"real {i}"), (clone, f"clone {s[0]:.3f}"),
+                                         (still, f"still {s[1]:.3f}"))):
+            t = cv2.warpAffine(im, m, (tile, tile), flags=cv2.INTER_AREA)
+            cv2.putText(t, label, (6, tile - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3,
+                        cv2.LINE_AA)
+            cv2.putText(t, label, (6, tile - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                        (255, 255, 255), 1, cv2.LINE_AA)
+            rows[r].append(t)
+    body = np.vstack([np.hstack(r) for r in rows])
+    bar = np.full((28, body.shape[1], 3), 255, np.uint8)
+    cv2.putText(bar, f"{name}: rows real / clone / still photo (SSIM in the face)", (6, 19),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.vstack([bar, body])
+
+
+def _num(x: float, digits: int = 3) -> str:
+    return "-" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def format_reenactment(results: list[ReenactmentResult]) -> str:
+    """A table, one row per clip and a median row."""
+    head = (f"{'clip':<14}{'frames':>7}{'SSIM clone':>11}{'still':>7}{'next':>7}{'gap':>7}"
+            f"{'sharp':>7}{'mouth r':>8}{'mouth amp':>10}{'eyes r':>7}{'brows r':>8}"
+            f"{'no face':>8}{'fps':>6}")
+    lines = [head]
+
+    def row(name, n, r):
+        return (f"{name:<14}{n:>7}{_num(r['ssim_clone']):>11}{_num(r['ssim_still']):>7}"
+                f"{_num(r['ssim_next']):>7}{_num(r['gap_closed'], 2):>7}"
+                f"{_num(r['sharpness_ratio'], 2):>7}{_num(r['mouth_r'], 2):>8}"
+                f"{_num(r['mouth_amp'], 2):>10}{_num(r['eyes_r'], 2):>7}"
+                f"{_num(r['brows_r'], 2):>8}{r['no_face']:>8}{_num(r['fps'], 0):>6}")
+
+    table = []
+    for res in results:
+        d = dict(ssim_clone=res.ssim_clone, ssim_still=res.ssim_still, ssim_next=res.ssim_next,
+                 gap_closed=res.gap_closed, sharpness_ratio=res.sharpness_ratio,
+                 mouth_r=res.correlations["mouth_opening"],
+                 mouth_amp=res.amplitudes["mouth_opening"],
+                 eyes_r=res.correlations["eye_opening"],
+                 brows_r=res.correlations["brow_height"], no_face=str(res.no_face), fps=res.fps)
+        table.append(d)
+        lines.append(row(res.name, len(res.frames), d))
+    if len(results) > 1:
+        med = {k: float(np.nanmedian([d[k] for d in table])) for k in table[0]
+               if k != "no_face"}
+        med["no_face"] = str(sum(r.no_face for r in results))
+        lines.append(row("median", sum(len(r.frames) for r in results), med))
+    return "\n".join(lines)

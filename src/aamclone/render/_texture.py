@@ -1,0 +1,281 @@
+"""Real-texture faces: the target's own pixels warped to the cloned shape, real mouths and eyes.
+
+The paper renders ``A0 + A lam`` (Eq. 2). That PCA image is soft and, where the linearity
+assumption fails (eyes, teeth, glasses), doubled. A scene with real texture renders a clone from
+real pixels of the target instead, at native resolution and in one (bicubic) resampling:
+
+* the **base** is the scene's own frame (the target's portrait), warped piecewise-affinely from its
+  landmarks to the cloned shape: skin, glasses and hair keep their detail, and the face meets the
+  warped background without a seam, since both are the same image;
+* the **mouth** and each **eye** come from the target's exemplars (its real training frames,
+  :class:`~aamclone.model.Exemplars`) nearest the clone in that region, each warped straight from
+  its own pixels by its own landmarks: a mouth opens onto the target's own teeth, a blink closes
+  the target's own lids, the eyes look where the appearance parameters say. Nearness adds the
+  region's shape distance and its appearance distance (the candidate's real pixels against the
+  appearance model's ``A0 + A lam`` there), so gaze and teeth count, which landmarks do not show.
+  The few nearest are blended with weights that fall off fast and are smoothed over frames (a
+  change of exemplar is a short cross-fade); each exemplar is colour-matched to the base around
+  the region, whose mask is feathered. Where the base itself is nearest, it is used unchanged.
+
+Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left
+pixel; model shapes are in the model's reference-frame pixels; images RGB uint8.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numba import njit
+
+from ..model import Exemplars, apply_transform, fit_similarity, prepare_image
+from ..warp import ReferenceFrame, affine_map, triangle_affines_into, warp_to_frame
+
+#: Regions of the iBUG 68-point scheme taken from exemplars: (landmarks that choose the
+#: exemplar, landmarks the mask is drawn around, horizontal and vertical growth of that polygon
+#: about its centre, feather as a fraction of the inter-ocular distance). Eyes are chosen by the
+#: lids (and the appearance): the brows move skin above the mask, which the base follows.
+IBUG68_REGIONS = {
+    "mouth": (tuple(range(48, 68)), tuple(range(48, 60)), 1.3, 1.5, 0.06),
+    "right_eye": (tuple(range(36, 42)), tuple(range(36, 42)), 1.5, 2.7, 0.05),
+    "left_eye": (tuple(range(42, 48)), tuple(range(42, 48)), 1.5, 2.7, 0.05),
+}
+
+#: Softness of the choice. A candidate's squared distance to the clone, per region, is its
+#: shape distance (RMS point distance, inter-ocular distances) over SHAPE_SCALE plus its
+#: appearance distance (RMS, grey levels) over APPEARANCE_SCALE, squared; one unit farther than
+#: the nearest candidate gives weight exp(-1/2).
+SHAPE_SCALE = 0.01
+APPEARANCE_SCALE = 6.0
+#: At most this many exemplars are blended per region.
+NEAREST = 2
+#: Weights are smoothed over frames (exponentially, this much of the new frame's).
+SMOOTHING = 0.5
+
+
+@dataclass
+class _Region:
+    name: str
+    outline: np.ndarray  # landmarks the mask is drawn around
+    growth: tuple[float, float]
+    feather: float  # fraction of the IOD
+    choose: np.ndarray  # landmarks that choose the exemplar
+    candidates: np.ndarray  # (K + 1, 2 * len(choose)) centred shapes / IOD; row 0 = the base
+    app_index: np.ndarray  # indices into appearance vectors of the region's frame pixels
+    app_candidates: np.ndarray  # (K + 1, len(app_index)) the candidates' real values there
+    gains: np.ndarray  # (K, 3) colour gain of each exemplar to the base around the region
+    weights: np.ndarray | None = None  # (K + 1,) last frame's smoothed weights
+
+
+@njit(cache=True, nogil=True)
+def _accumulate(acc, patch, tri, gain):
+    """``acc += gain * patch`` where a triangle covers the pixel (``gain`` (3,))."""
+    h, w = tri.shape
+    for y in range(h):
+        for x in range(w):
+            if tri[y, x] < 0:
+                continue
+            for c in range(3):
+                acc[y, x, c] += gain[c] * patch[y, x, c]
+
+
+@njit(cache=True, nogil=True)
+def _finish(dst, acc, alpha, tri, total):
+    """``dst = dst (1 - a total) + a acc`` with ``a = alpha / 255`` where covered (in place)."""
+    h, w = tri.shape
+    for y in range(h):
+        for x in range(w):
+            a = alpha[y, x] / 255.0
+            if a <= 0.0 or tri[y, x] < 0:
+                continue
+            keep = 1.0 - a * total
+            for c in range(3):
+                v = dst[y, x, c] * keep + a * acc[y, x, c]
+                dst[y, x, c] = np.uint8(min(max(v + 0.5, 0.0), 255.0))
+
+
+class RealTexture:
+    """Exemplar mouths and eyes for one scene; see the module docstring.
+
+    Parameters
+    ----------
+    frame : ReferenceFrame
+        The model's reference frame.
+    exemplars : Exemplars
+        The target's exemplars.
+    image : (H, W, 3) uint8
+        The scene's frame (the base).
+    points : (n, 2)
+        Its landmarks.
+    appearance : (mean, components), optional
+        The RGB appearance basis of the parameters given to :meth:`draw` ((N * 3,) and
+        (l, N * 3) over ``frame``'s pixels); without it exemplars are chosen by shape alone.
+    regions : dict, optional
+        Region definitions (default :data:`IBUG68_REGIONS` for 68-point models; other schemes
+        get the base only).
+    """
+
+    def __init__(self, frame: ReferenceFrame, exemplars: Exemplars, image: np.ndarray,
+                 points: np.ndarray, appearance: tuple[np.ndarray, np.ndarray] | None = None,
+                 regions: dict | None = None) -> None:
+        n = len(frame.points)
+        if exemplars.n_points != n:
+            raise ValueError(f"exemplars have {exemplars.n_points} points, the frame {n}")
+        if regions is None:
+            regions = IBUG68_REGIONS if n == 68 else {}
+        self.frame = frame
+        fp = frame.points
+        self._unit = (float(np.linalg.norm(fp[36:42].mean(0) - fp[42:48].mean(0))) if n == 68
+                      else float(np.ptp(fp[:, 0])) / 2.5)  # frame pixels per IOD
+        base_shape = apply_transform(fit_similarity(points, fp), points)
+        base_low = warp_to_frame(prepare_image(image, 3), points, frame).reshape(-1)
+        lows = [warp_to_frame(exemplars.images[k], exemplars.points[k], frame).reshape(-1)
+                for k in range(len(exemplars))]
+        # An exemplar that is the base frame itself (the portrait is a training frame) adds
+        # nothing; drop it.
+        keep = [k for k in range(len(exemplars))
+                if np.abs(exemplars.shapes[k] - base_shape).max() > 0.02 * self._unit
+                or np.abs(lows[k] - base_low).mean() > 1.0]
+        self.images = exemplars.images[keep]
+        self.points = np.ascontiguousarray(exemplars.points[keep])
+        shapes = exemplars.shapes[keep]
+        low = np.stack([base_low] + [lows[k] for k in keep])  # (K + 1, N * 3)
+        px = frame.pixels
+        self.regions: list[_Region] = []
+        for name, (choose, outline, gx, gy, feather) in regions.items():
+            if not keep:
+                break
+            inner = self._mask(fp, np.asarray(outline), gx, gy, frame.shape)
+            outer = self._mask(fp, np.asarray(outline), gx * 1.35, gy * 1.35, frame.shape)
+            inside = inner[px[:, 1], px[:, 0]]
+            ring = outer[px[:, 1], px[:, 0]] & ~inside
+            app_index = (np.flatnonzero(inside)[:, None] * 3 + np.arange(3)).ravel()
+            gains = np.ones((len(keep), 3))
+            if ring.sum() > 10:
+                ring_index = (np.flatnonzero(ring)[:, None] * 3 + np.arange(3)).ravel()
+                ring_vals = low[:, ring_index].reshape(len(low), -1, 3).mean(axis=1)
+                gains = np.clip(ring_vals[0] / np.maximum(ring_vals[1:], 1.0), 0.7, 1.4)
+            idx = np.asarray(choose)
+            cand = np.concatenate([base_shape[None, idx], shapes[:, idx]], axis=0)
+            cand = (cand - cand.mean(axis=1, keepdims=True)).reshape(len(cand), -1) / self._unit
+            self.regions.append(_Region(
+                name, np.asarray(outline), (gx, gy), feather, idx, cand, app_index,
+                np.ascontiguousarray(low[:, app_index]), gains))
+        self._app_parts: list[tuple[np.ndarray, np.ndarray]] = []
+        self.set_appearance(appearance)
+        self._affines = np.zeros((len(frame.triangles), 2, 3))
+        self.last_choice: dict[str, list[tuple[int, float]]] = {}
+
+    @staticmethod
+    def _mask(points, outline, gx, gy, shape) -> np.ndarray:
+        poly = points[outline]
+        c = poly.mean(axis=0)
+        poly = (poly - c) * (gx, gy) + c
+        m = np.zeros(shape, dtype=np.uint8)
+        cv2.fillConvexPoly(m, cv2.convexHull(np.round(poly).astype(np.int32)), 1)
+        return m.astype(bool)
+
+    def set_appearance(self, appearance: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Use this appearance basis ``(mean, components)`` for the parameters of :meth:`draw`."""
+        self._app = appearance
+        self._app_parts = []
+        if appearance is not None:
+            mean, comps = appearance
+            mean = np.asarray(mean, np.float32)
+            comps = np.asarray(comps, np.float32)
+            self._app_parts = [(mean[r.app_index], np.ascontiguousarray(comps[:, r.app_index]))
+                               for r in self.regions]
+
+    def copy(self, appearance: tuple[np.ndarray, np.ndarray] | None = None) -> RealTexture:
+        """The same precomputation with its own state (for another scene or thread), with
+        another appearance basis if given."""
+        other = object.__new__(RealTexture)
+        other.__dict__.update(self.__dict__)
+        other.regions = [dataclasses.replace(r, weights=None) for r in self.regions]
+        other._affines = np.zeros_like(self._affines)
+        other.last_choice = {}
+        if appearance is not None:
+            other.set_appearance(appearance)
+        return other
+
+    def reset(self) -> None:
+        """Forget the smoothing over frames (an unrelated stream of frames follows)."""
+        for r in self.regions:
+            r.weights = None
+
+    # -- choosing ----------------------------------------------------------------------------
+    def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None) -> np.ndarray:
+        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
+        r = self.regions[k]
+        q = shape[r.choose]
+        q = (q - q.mean(axis=0)).ravel() / self._unit
+        d2 = ((r.candidates - q) ** 2).sum(axis=1) / len(r.choose) / SHAPE_SCALE**2
+        if lam is not None and self._app_parts:
+            mean, comps = self._app_parts[k]
+            want = mean + np.asarray(lam, np.float32) @ comps
+            d2 += ((r.app_candidates - want) ** 2).mean(axis=1) / APPEARANCE_SCALE**2
+        return d2
+
+    def choose(self, k: int, shape: np.ndarray, lam: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Exemplar indices and weights for region ``k``, and the base's weight (smoothed)."""
+        r = self.regions[k]
+        d2 = self.distances(k, shape, lam)
+        order = np.argsort(d2)[:NEAREST]
+        w = np.zeros(len(d2))
+        w[order] = np.exp(-(d2[order] - d2[order[0]]) / 2)
+        w /= w.sum()
+        if r.weights is not None:
+            w = SMOOTHING * w + (1 - SMOOTHING) * r.weights
+        w[w < 0.02] = 0.0
+        w /= w.sum()
+        r.weights = w
+        nz = np.flatnonzero(w[1:])
+        return nz.astype(np.int64), w[1:][nz], float(w[0])
+
+    # -- drawing -----------------------------------------------------------------------------
+    def draw(self, face: np.ndarray, shape: np.ndarray, lam: np.ndarray | None,
+             pose: np.ndarray, tri: np.ndarray, x0: int, y0: int, out: np.ndarray) -> None:
+        """Blend the exemplar regions into ``out``, the face's box at ``(x0, y0)`` of the frame.
+
+        ``face`` (n, 2) is the clone's shape in frame pixels, ``shape`` the same in the model
+        frame, ``pose`` the similarity between them, ``tri`` the face's triangle index over the
+        box (from ``scan_triangles``).
+        """
+        h, w = tri.shape
+        scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
+        for k, r in enumerate(self.regions):
+            idx, wts, base_w = self.choose(k, shape, lam)
+            self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
+            if len(idx) == 0 or base_w > 0.98:
+                continue
+            poly = shape[r.outline]
+            c = poly.mean(axis=0)
+            poly = apply_transform(pose, (poly - c) * r.growth + c)
+            sigma = r.feather * self._unit * scale
+            pad = 2.5 * sigma + 2
+            bx0 = max(int(np.floor(poly[:, 0].min() - pad)) - x0, 0)
+            by0 = max(int(np.floor(poly[:, 1].min() - pad)) - y0, 0)
+            bx1 = min(int(np.ceil(poly[:, 0].max() + pad)) - x0 + 1, w)
+            by1 = min(int(np.ceil(poly[:, 1].max() + pad)) - y0 + 1, h)
+            if bx1 <= bx0 or by1 <= by0:
+                continue
+            bh, bw = by1 - by0, bx1 - bx0
+            sub = tri[by0:by1, bx0:bx1]
+            alpha = np.zeros((bh, bw), dtype=np.uint8)
+            shifted = np.round((poly - (x0 + bx0, y0 + by0)) * 16).astype(np.int32)
+            cv2.fillConvexPoly(alpha, cv2.convexHull(shifted), 255, cv2.LINE_AA, 4)
+            if sigma > 0.3:
+                cv2.GaussianBlur(alpha, (0, 0), sigma, dst=alpha)
+            acc = np.zeros((bh, bw, 3), dtype=np.float32)
+            mx = np.empty((bh, bw), dtype=np.float32)
+            my = np.empty((bh, bw), dtype=np.float32)
+            for j, wt in zip(idx, wts, strict=True):
+                triangle_affines_into(face, self.points[j], self.frame.triangles, self._affines)
+                affine_map(sub, self._affines, x0 + bx0, y0 + by0, mx, my)
+                patch = cv2.remap(self.images[j], mx, my, cv2.INTER_CUBIC,
+                                  borderMode=cv2.BORDER_REPLICATE)
+                _accumulate(acc, patch, sub, (wt * r.gains[j]).astype(np.float32))
+            _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, float(wts.sum()))
