@@ -77,7 +77,9 @@ def test_compare_chooses_varied_frames(videos, models, tmp_path, capsys):
                "--n-frames", "3", "--tile", "120"])
     assert rc == 0
     text = capsys.readouterr().out
-    check_grid(read_image(out), 1 + 3, 1 + 3 * 2, 120)
+    # Per target: each method with the real-texture renderer, then with the paper's AAM one.
+    check_grid(read_image(out), 1 + 3, 1 + 3 * 2 * 2, 120)
+    assert "x 3 method(s) x 2 renderers" in text
     picks = [int(v) for v in re.search(r"frames ([\d, ]+) of 216", text).group(1).split(",")]
     assert len(picks) == 3 and picks == sorted(picks)
     # The automatic choice spans closed to wide open: measured 95, 122, 204 (dlib gaps 0.17,
@@ -90,7 +92,8 @@ def test_compare_chooses_varied_frames(videos, models, tmp_path, capsys):
 def test_compare_given_frames_one_method(videos, models, tmp_path, capsys):
     out = tmp_path / "fig.png"
     rc = main(["compare", *source_args(videos, models, "d10", "d0"), "-o", str(out),
-               "--frames", "125,10", "--method", "map-residual", "--tile", "96"])
+               "--frames", "125,10", "--method", "map-residual", "--tile", "96",
+               "--renderer", "texture"])
     assert rc == 0
     assert "frames 10, 125 of 126" in capsys.readouterr().out  # tracked up to the last asked
     check_grid(read_image(out), 1 + 2, 1 + 1 * 2, 96)

@@ -19,7 +19,7 @@ from aamclone.clone import GAIN_REGIONS_68, HeadMotion, Mapping, check_compatibl
 from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import DlibLandmarker, ibug68_reference, interocular_distance
 from aamclone.model import AAM, build_aam, fit_similarity
-from aamclone.render._composite import TargetScene
+from aamclone.render import TargetScene
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
 pytestmark = pytest.mark.skipif(not VIDEOS.is_dir(), reason="shared video data not available")

@@ -21,7 +21,7 @@ from aamclone.clone import (
 )
 from aamclone.landmarks import DlibLandmarker, ibug68_reference
 from aamclone.model import build_aam
-from aamclone.render._composite import TargetScene
+from aamclone.render import TargetScene
 from aamclone.video import read_frames as _read_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"

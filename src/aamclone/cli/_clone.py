@@ -64,11 +64,13 @@ def add_mapping_options(
     all_methods: str | None = None,
     head_motion: float = 1.0,
     head_motion_note: str = "",
+    both_renderers: bool = False,
 ) -> None:
     """Options of the expression mapping, shared with ``compare`` and ``evaluate``.
 
     ``all_methods`` (a description of what the option selects) adds ``--method all``, the
-    default then; ``head_motion`` is the default of ``--head-motion``.
+    default then; ``head_motion`` is the default of ``--head-motion``; ``both_renderers`` adds
+    ``--renderer both``, the default then.
     """
     if all_methods:
         p.add_argument("--method", choices=[*METHODS, "all"], default="all",
@@ -90,9 +92,14 @@ def add_mapping_options(
                    help="clamp on the Mahalanobis distance instead of per parameter")
     p.add_argument("--residual-weight", type=float, default=1.0,
                    help="weight of Eq. 4's shape residuals in map-residual (0..1, default 1)")
-    p.add_argument("--renderer", choices=("texture", "aam"), default="texture",
-                   help="texture: the target's real pixels with its own mouths and eyes "
-                   "(default); aam: the paper's rendering A0 + A lam")
+    if both_renderers:
+        p.add_argument("--renderer", choices=("texture", "aam", "both"), default="both",
+                       help="texture: the target's real pixels with its own mouths and eyes; "
+                       "aam: the paper's rendering A0 + A lam; both (default): a column each")
+    else:
+        p.add_argument("--renderer", choices=("texture", "aam"), default="texture",
+                       help="texture: the target's real pixels with its own mouths and eyes "
+                       "(default); aam: the paper's rendering A0 + A lam")
     p.add_argument("--head-motion", type=float, default=head_motion,
                    help="how much of the source's head motion the targets follow "
                    f"(1 full, 0.5 damped, 0 still; default {head_motion:g}{head_motion_note})")

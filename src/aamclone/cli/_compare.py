@@ -75,7 +75,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="choose among the first MAX_FRAMES frames only (default: all)")
     p.add_argument("--tile", type=int, default=200, help="tile size in pixels (default 200)")
     add_mapping_options(p, all_methods="show only this method", head_motion=0.0,
-                        head_motion_note=" here, so that the columns compare expression only")
+                        head_motion_note=" here, so that the columns compare expression only",
+                        both_renderers=True)
     add_tracking_options(p)
     p.set_defaults(run=run)
 
@@ -121,13 +122,24 @@ class ReplayTracker:
         return getattr(self.tracker, name)
 
 
-def make_sessions(source_model, targets, replay, methods, args, stack: contextlib.ExitStack):
-    """One CloneSession per method, all driven by ``replay``; ``stack`` closes them."""
+def chosen_renderers(args: argparse.Namespace) -> list[str]:
+    return ["texture", "aam"] if args.renderer == "both" else [args.renderer]
+
+
+def make_sessions(source_model, targets, replay, methods, args, stack: contextlib.ExitStack,
+                  renderers: list[str] | None = None):
+    """One CloneSession per method (per ``(method, renderer)`` when ``renderers`` is given),
+    all driven by ``replay``; ``stack`` closes them."""
     from ..clone import CloneSession
 
     kwargs = mapping_kwargs(args)
-    return {m: stack.enter_context(CloneSession(source_model, targets, replay, m, **kwargs))
-            for m in methods}
+    if renderers is None:
+        return {m: stack.enter_context(CloneSession(source_model, targets, replay, m, **kwargs))
+                for m in methods}
+    kwargs.pop("renderer")
+    return {(m, r): stack.enter_context(CloneSession(source_model, targets, replay, m,
+                                                     renderer=r, **kwargs))
+            for m in methods for r in renderers}
 
 
 # -- choosing frames ---------------------------------------------------------------------------
@@ -229,10 +241,11 @@ def _fit_text(texts: str | list[str], width: int, scale: float) -> tuple[str, fl
     return text, scale
 
 
-def method_caption(name: str, method: str, level: int) -> str:
+def method_caption(name: str, method: str, level: int, renderer: str | None = None) -> str:
     """A method tile's caption: 0 long, 1 short, 2 shortest (the tint tells the target)."""
-    return (f"{name} {METHOD_LABELS[method]}", f"{name} {_SHORT_LABELS[method]}",
-            _SHORT_LABELS[method])[level]
+    r = "" if renderer is None else (" texture" if renderer == "texture" else " AAM")
+    return (f"{name} {METHOD_LABELS[method]}{r}", f"{name} {_SHORT_LABELS[method]}{r}",
+            f"{_SHORT_LABELS[method]}{r}")[level]
 
 
 def caption(tile: np.ndarray, text: str | list[str], tint=(255, 255, 255)) -> np.ndarray:
@@ -303,7 +316,10 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     tracker = make_tracker(source_model, args, fps0)
     replay = ReplayTracker(tracker)
     # Sessions first: mismatched models fail before the (long) tracking pass.
-    sessions = make_sessions(source_model, targets, replay, methods, args, stack)
+    renderers = chosen_renderers(args)
+    sessions = make_sessions(source_model, targets, replay, methods, args, stack, renderers)
+    columns = list(sessions)  # (method, renderer)
+    tag = len(renderers) > 1
 
     if args.frames:
         wanted = sorted(set(args.frames))
@@ -343,23 +359,25 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
         scene = next(iter(sessions.values())).targets[k].scene
         cells = [caption(crop(scene.image, c, half, tile),
                          [f"{name}: real frame", f"{name}: real", name], tints[k])]
-        if len(methods) > 1:
+        if len(columns) > 1:
             from ..render import TargetScene
 
             own = TargetScene.from_image(model, scene.image, scene.points, renderer="aam")
             cells.append(caption(crop(own.reconstruct(), c, half, tile),
                                  [f"{name}: model, no cloning", f"{name}: model fit",
                                   "model fit"], tints[k]))
-        if len(methods) > 2:
+        if len(columns) > 2:
             cells.append(caption(text_tile(_model_facts(name, model), tile, (250, 250, 250)),
                                  f"{name}: model", tints[k]))
+        while len(cells) < len(columns):
+            cells.append(caption(np.full((tile, tile, 3), 250, np.uint8), "", tints[k]))
         header.extend(cells)
     rows = [header]
 
     # One caption style for all method tiles: the longest that fits every one of them.
     level = next((lv for lv in range(2) if all(
-        _fit_text(method_caption(n, m, lv), tile - 8, 0.48)[1] == 0.48
-        for n in names for m in methods)), 2)
+        _fit_text(method_caption(n, m, lv, r if tag else None), tile - 8, 0.48)[1] == 0.48
+        for n in names for m, r in columns)), 2)
     if args.head_motion and args.head_motion > 0 and first not in picks:
         replay.result = results[first]
         for session in sessions.values():
@@ -375,19 +393,21 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
             outputs[m] = [crop(o, *boxes[k], tile)
                           for k, o in enumerate(session.process(images[i], i / fps).outputs)]
         for k, name in enumerate(names):
-            for m in methods:
-                row.append(caption(outputs[m][k], method_caption(name, m, level), tints[k]))
+            for m, r in columns:
+                row.append(caption(outputs[m, r][k],
+                                   method_caption(name, m, level, r if tag else None), tints[k]))
         rows.append(row)
 
     from ..render import grid
 
     sheet = grid(rows)
     title = (f"{src.name} cloned onto {', '.join(names)}: "
-             + ", ".join(METHOD_LABELS[m] for m in methods))
+             + ", ".join(METHOD_LABELS[m] for m in methods)
+             + (" (each: real-texture renderer, then the paper's AAM rendering)" if tag else ""))
     sheet = np.concatenate([title_bar(title, sheet.shape[1]), sheet], axis=0)
     out = Path(args.output)
     write_image(out, sheet)
     print(f"frames {', '.join(map(str, picks))} of {seen}; {len(names)} target(s) x "
-          f"{len(methods)} method(s)")
+          f"{len(methods)} method(s)" + (f" x {len(renderers)} renderers" if tag else ""))
     print(f"wrote {out} ({sheet.shape[1]}x{sheet.shape[0]})")
     return 0

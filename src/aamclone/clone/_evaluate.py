@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..landmarks import interocular_distance
+from ..landmarks import eye_opening, interocular_distance, mouth_opening
 
 __all__ = [
     "FEATURES",
@@ -47,10 +47,6 @@ FEATURES = ("mouth_opening", "mouth_width", "eye_opening", "brow_height")
 
 #: dlib's face-verification threshold on the embedding distance.
 DLIB_SAME_PERSON = 0.6
-
-_INNER_LIP_PAIRS = ((61, 67), (62, 66), (63, 65))
-# Each eye: (outer corner, inner corner, (upper, lower) lid pairs).
-_EYES = ((36, 39, ((37, 41), (38, 40))), (42, 45, ((43, 47), (44, 46))))
 
 
 def face_features(points: np.ndarray) -> np.ndarray:
@@ -69,20 +65,12 @@ def face_features(points: np.ndarray) -> np.ndarray:
     if not iod > 0:
         return np.full(len(FEATURES), np.nan)
 
-    def dist(a: int, b: int) -> float:
-        return float(np.hypot(*(p[a] - p[b])))
-
-    mouth_open = np.mean([dist(a, b) for a, b in _INNER_LIP_PAIRS]) / iod
-    mouth_width = dist(48, 54) / iod
-    eyes = []
-    for outer, inner, lids in _EYES:
-        width = dist(outer, inner)
-        eyes.append(np.mean([dist(a, b) for a, b in lids]) / width if width > 0 else np.nan)
+    mouth_width = float(np.hypot(*(p[48] - p[54]))) / iod
     brows = [
         np.hypot(*(p[17:22].mean(axis=0) - p[36:42].mean(axis=0))),
         np.hypot(*(p[22:27].mean(axis=0) - p[42:48].mean(axis=0))),
     ]
-    return np.array([mouth_open, mouth_width, np.mean(eyes), np.mean(brows) / iod])
+    return np.array([mouth_opening(p), mouth_width, eye_opening(p), np.mean(brows) / iod])
 
 
 def face_sharpness(image: np.ndarray, points: np.ndarray, shrink: float = 0.1) -> float:

@@ -43,6 +43,7 @@ class CloneFrame:
     outputs: list[np.ndarray]
     track_ms: float
     pose: np.ndarray | None = None
+    image: np.ndarray | None = field(default=None, repr=False)  # the source frame itself
 
 
 class CloneSession:
@@ -76,6 +77,9 @@ class CloneSession:
     renderer : {"texture", "aam"}
         How the targets' faces are drawn (see :class:`~aamclone.render.TargetScene`): from the
         target's real pixels and exemplars (default) or the paper's ``A0 + A lam``.
+    appearance_detail : float
+        With the texture renderer, the weight of the appearance model's change added to the
+        real pixels (see :class:`~aamclone.render.TargetScene`).
     """
 
     def __init__(
@@ -94,6 +98,7 @@ class CloneSession:
         head_motion: float | None = 1.0,
         workers: int | None = None,
         renderer: str = "texture",
+        appearance_detail: float = 1.0,
     ) -> None:
         self.source = source
         self.tracker = tracker
@@ -118,7 +123,7 @@ class CloneSession:
             image, points = model.portrait
             scene = TargetScene.from_image(
                 model, image, points, appearance_model=mapping.appearance_model,
-                renderer=renderer,
+                renderer=renderer, appearance_detail=appearance_detail,
             )
             motion = None
             if head_motion:
@@ -141,10 +146,12 @@ class CloneSession:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _render(self, t: Target, p: np.ndarray, lam: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        shape, lam_t = t.mapping.apply(p, lam)
-        target_pose = None if t.motion is None else t.motion.target_pose(pose, t.scene.pose)
-        return t.scene.render(shape, lam_t, target_pose, out=t.last)
+    def _render(self, t: Target, frame: CloneFrame) -> np.ndarray:
+        shape, lam_t = t.mapping.apply(frame.p, frame.lam)
+        target_pose = (None if t.motion is None
+                       else t.motion.target_pose(frame.pose, t.scene.pose))
+        source = None if frame.image is None else (frame.image, frame.source_points)
+        return t.scene.render(shape, lam_t, target_pose, out=t.last, source=source)
 
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
         """Track ``image`` and compute the source's parameters (nothing is rendered yet)."""
@@ -154,7 +161,7 @@ class CloneSession:
         # The source's parameters in the source model (pose apart), and its RGB appearance.
         pose, p = self.source.shape_model.fit(res.points, iterations=2)
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
-        return CloneFrame(res.status, res.points, p, lam, [], res.fit_ms, pose)
+        return CloneFrame(res.status, res.points, p, lam, [], res.fit_ms, pose, image)
 
     def render(self, frame: CloneFrame) -> list[Future]:
         """Start rendering every target for an analysed frame; futures of the output frames.
@@ -165,11 +172,8 @@ class CloneSession:
         if frame.p is None:
             return [_done(t.last) for t in self.targets]
         if self._pool is None:
-            return [_done(self._render(t, frame.p, frame.lam, frame.pose)) for t in self.targets]
-        return [
-            self._pool.submit(self._render, t, frame.p, frame.lam, frame.pose)
-            for t in self.targets
-        ]
+            return [_done(self._render(t, frame)) for t in self.targets]
+        return [self._pool.submit(self._render, t, frame) for t in self.targets]
 
     def process(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
         """Track ``image`` and render every target (:meth:`analyse` then :meth:`render`)."""

@@ -31,8 +31,10 @@ __all__ = [
     "IBUG68_OUTLINE",
     "IBUG68_REGIONS",
     "eye_centres",
+    "eye_opening",
     "ibug68_reference",
     "interocular_distance",
+    "mouth_opening",
     "polygon_area",
     "triangle_areas",
     "triangulation_problems",
@@ -111,6 +113,34 @@ def interocular_distance(points: np.ndarray) -> np.ndarray | float:
     centres = eye_centres(points)
     d = np.linalg.norm(centres[..., 1, :] - centres[..., 0, :], axis=-1)
     return float(d) if d.ndim == 0 else d
+
+
+_INNER_LIP_PAIRS = ((61, 67), (62, 66), (63, 65))
+# Each eye: (outer corner, inner corner, (upper, lower) lid pairs).
+_EYE_LIDS = ((36, 39, ((37, 41), (38, 40))), (42, 45, ((43, 47), (44, 46))))
+
+
+def mouth_opening(points: np.ndarray) -> float:
+    """The inner-lip gap (mean of the three vertical inner-lip distances) over the IOD.
+
+    ``points`` (68, 2) iBUG landmarks; scale-free (any position, size and in-plane rotation).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    iod = interocular_distance(p)
+    if not iod > 0:
+        return float("nan")
+    return float(np.mean([np.hypot(*(p[a] - p[b])) for a, b in _INNER_LIP_PAIRS]) / iod)
+
+
+def eye_opening(points: np.ndarray) -> float:
+    """Eyelid gap over eye width, the mean of both eyes (about 0.3 open, under 0.1 closed)."""
+    p = np.asarray(points, dtype=np.float64)
+    eyes = []
+    for outer, inner, lids in _EYE_LIDS:
+        width = float(np.hypot(*(p[outer] - p[inner])))
+        gap = np.mean([np.hypot(*(p[a] - p[b])) for a, b in lids])
+        eyes.append(gap / width if width > 0 else np.nan)
+    return float(np.mean(eyes))
 
 
 def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

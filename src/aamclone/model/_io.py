@@ -134,8 +134,8 @@ def load_aam(path: str | os.PathLike) -> AAM:
             missing = required - names
             if missing:
                 raise bad(f"not an aamclone model (missing {', '.join(sorted(missing))})")
-            optional = set(_OPTIONAL) & names
-            arrays = {name: npz[name] for name in required | optional}
+            # Every array counts in the checksum; arrays this version does not know are ignored.
+            arrays = {name: npz[name] for name in names}
     except ModelFileError:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
@@ -154,6 +154,7 @@ def load_aam(path: str | os.PathLike) -> AAM:
         )
     if meta.get("sha256") != _digest(arrays):
         raise bad("checksum mismatch: the file was modified or damaged")
+    arrays = {k: v for k, v in arrays.items() if k in required or k in _OPTIONAL}
 
     for name, ndim in {**_FLOAT_ARRAYS, **_INT_ARRAYS}.items():
         a = arrays[name]

@@ -19,7 +19,13 @@ import cv2
 import numpy as np
 
 from ..errors import NoFaceError, TrainingDataError
-from ..landmarks import Landmarker, get_landmarker, ibug68_reference, interocular_distance
+from ..landmarks import (
+    Landmarker,
+    eye_opening,
+    get_landmarker,
+    ibug68_reference,
+    interocular_distance,
+)
 from ..video import open_frames, read_frames
 from ..warp import ReferenceFrame, warp_to_frame
 from ._aam import AAM, build_aam
@@ -210,6 +216,20 @@ def choose_frames(
     return [ok[c] for c in chosen], rejected
 
 
+def _portrait_scores(stats: list[FrameStats], scheme: str) -> list[float]:
+    """Sharpness, with frames whose eyes are narrower than usual for the person ruled out.
+
+    The portrait is the frame every clone is drawn from: it should be sharp and have the
+    person's ordinary open eyes (68-point landmarks; other schemes: sharpness alone).
+    """
+    sharp = np.array([s.sharpness for s in stats], dtype=np.float64)
+    if scheme != "ibug68":
+        return sharp.tolist()
+    eyes = np.array([eye_opening(s.points) for s in stats])
+    ok = eyes >= 0.9 * np.nanmedian(eyes)
+    return np.where(ok, sharp, sharp * 1e-3).tolist()
+
+
 def build_from_media(
     source: str | os.PathLike,
     n_frames: int = 18,
@@ -284,7 +304,7 @@ def build_from_media(
         grey=grey,
         scheme=landmarker.scheme,
         info=info,
-        portrait_scores=[stats[i].sharpness for i in picks],
+        portrait_scores=_portrait_scores([stats[i] for i in picks], landmarker.scheme),
         **build_kwargs,
     )
     return model, Selection(indices, [stats[i] for i in picks], seen, rejected), images

@@ -47,12 +47,12 @@ from ..model import (
     prepare_image,
 )
 from ..warp import (
+    GridWarp,
     ReferenceFrame,
-    affine_map,
     delaunay_triangles,
+    rasterise,
     render_from_frame,
-    scan_triangles,
-    triangle_affines_into,
+    sample_mesh,
 )
 from ._blend import alpha_blend, feather_mask
 from ._texture import RealTexture
@@ -75,6 +75,7 @@ class _Workspace:
     affines: np.ndarray  # (t, 2, 3) float64, per face triangle
     appearance: np.ndarray  # (h * w * C,) float32, the appearance laid out on the model frame
     appearance_u8: np.ndarray  # (h, w, C) uint8, the same rounded
+    delta: np.ndarray  # (H, W, C) float32, the appearance change warped into the frame
     lam: np.ndarray  # (l,) float32
     points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
 
@@ -92,9 +93,23 @@ class _Workspace:
             affines=np.zeros((n_triangles, 2, 3)),
             appearance=np.zeros(fh * fw * channels, dtype=np.float32),
             appearance_u8=np.zeros((fh, fw, channels), dtype=np.uint8),
+            delta=np.zeros((h, w, channels), dtype=np.float32),
             lam=np.zeros(n_params, dtype=np.float32),
             points=np.array(mesh_points, dtype=np.float64),
         )
+
+
+@njit(cache=True, nogil=True)
+def _add_clipped(dst, delta, tri):
+    """``dst = clip(dst + delta)`` (uint8) where a triangle covers the pixel."""
+    h, w = tri.shape
+    for y in range(h):
+        for x in range(w):
+            if tri[y, x] < 0:
+                continue
+            for c in range(dst.shape[2]):
+                dst[y, x, c] = np.uint8(min(max(dst[y, x, c] + delta[y, x, c] + 0.5, 0.0),
+                                            255.0))
 
 
 @njit(cache=True, nogil=True)
@@ -102,7 +117,8 @@ def _linear_combination(mean, components, weights, acc, out):
     """``out = round(clip(mean + weights @ components))`` as uint8 (``acc`` float32 scratch).
 
     Without BLAS: BLAS would start threads for this (1, l) x (l, M) product, which on a busy
-    machine costs milliseconds; one streaming pass per component costs ~0.02 ms.
+    machine costs milliseconds; one streaming pass per component costs ~0.02 ms. With an empty
+    ``out`` only ``acc`` is computed.
     """
     m = acc.shape[0]
     for j in range(m):
@@ -114,108 +130,8 @@ def _linear_combination(mean, components, weights, acc, out):
         row = components[i]
         for j in range(m):
             acc[j] += w * row[j]
-    for j in range(m):
+    for j in range(out.shape[0]):
         out[j] = np.uint8(min(max(acc[j] + 0.5, 0.0), 255.0))
-
-
-@njit(cache=True, nogil=True)
-def _coarse_displacement(tri_index, affines, step, eps, disp):
-    """Displacement of the piecewise affine warp at the coarse pixels; their moving box.
-
-    Coarse pixel ``(c, r)`` sits at full-resolution ``(s c + (s - 1) / 2, s r + (s - 1) / 2)``
-    (cv2.resize's pixel-centre convention); ``affines`` (t, 2, 3) map a full-resolution
-    destination position to its source position. ``disp[r, c] = source - destination`` (0 where
-    no triangle covers the pixel). Returns the inclusive box ``(r0, r1, c0, c1)`` of the pixels
-    that move by more than ``eps`` (``r0 > r1`` when nothing moves).
-    """
-    h, w = tri_index.shape
-    half = (step - 1) / 2.0
-    r0, r1, c0, c1 = h, -1, w, -1
-    for r in range(h):
-        y = step * r + half
-        for c in range(w):
-            t = tri_index[r, c]
-            if t < 0:
-                disp[r, c, 0] = 0.0
-                disp[r, c, 1] = 0.0
-                continue
-            x = step * c + half
-            dx = affines[t, 0, 0] * x + affines[t, 0, 1] * y + affines[t, 0, 2] - x
-            dy = affines[t, 1, 0] * x + affines[t, 1, 1] * y + affines[t, 1, 2] - y
-            disp[r, c, 0] = dx
-            disp[r, c, 1] = dy
-            if abs(dx) > eps or abs(dy) > eps:
-                r0 = min(r0, r)
-                r1 = max(r1, r)
-                c0 = min(c0, c)
-                c1 = max(c1, c)
-    return r0, r1, c0, c1
-
-
-class _GridWarp:
-    """The whole-frame piecewise affine warp, computed on a coarse grid and interpolated.
-
-    A piecewise affine map is linear inside each triangle, so bilinear interpolation of its
-    values at every ``step``-th pixel is exact away from triangle edges and within a fraction of
-    a pixel near them -- the ring triangles are tens of pixels wide. The coarse triangles are
-    found with the warp's own rasteriser; the upsampled map goes straight to ``cv2.remap`` in
-    fixed point. Only the bounding box of the pixels that move is resampled; the rest of the
-    frame is the original, bit for bit.
-    """
-
-    #: Displacements below this (pixels) count as still; cv2.remap resolves 1/32 px.
-    EPS = 1.0 / 64.0
-
-    def __init__(self, points: np.ndarray, triangles: np.ndarray, size: tuple[int, int],
-                 step: int) -> None:
-        h, w = size
-        self.step, self.size = int(step), (h, w)
-        self.points = np.ascontiguousarray(points, dtype=np.float64)  # original positions
-        self.triangles = np.ascontiguousarray(triangles, dtype=np.int32)
-        hc, wc = -(-h // step), -(-w // step)
-        self.tri_index = np.empty((hc, wc), dtype=np.int32)
-        self.affines = np.zeros((len(self.triangles), 2, 3))
-        self.disp = np.empty((hc, wc, 2), dtype=np.float32)
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-        self.identity = np.ascontiguousarray(np.dstack([xs, ys]))
-        self.map = np.empty((h, w, 2), dtype=np.float32)
-        self.map_xy = np.empty((h, w, 2), dtype=np.int16)
-        self.map_frac = np.empty((h, w), dtype=np.uint16)
-
-    def __call__(self, image: np.ndarray, points: np.ndarray, out: np.ndarray) -> None:
-        """Warp ``image`` from the mesh's original positions to ``points`` into ``out``.
-
-        Pixels that do not move are copied from ``image`` unchanged.
-        """
-        s, (h, w) = self.step, self.size
-        # Destination mesh in coarse pixel coordinates (inverse of x = s c + (s - 1) / 2).
-        coarse_pts = (points - (s - 1) / 2.0) / s
-        self.tri_index.fill(-1)
-        scan_triangles(coarse_pts, self.triangles, 0, 0, self.tri_index)
-        triangle_affines_into(points, self.points, self.triangles, self.affines)  # dest -> source
-        r0, r1, c0, c1 = _coarse_displacement(self.tri_index, self.affines, s, self.EPS,
-                                              self.disp)
-        if r0 > r1:
-            np.copyto(out, image)
-            return
-        # Interpolation reaches one coarse pixel beyond the moving ones.
-        y0, y1 = max((r0 - 1) * s, 0), min((r1 + 2) * s, h)
-        x0, x1 = max((c0 - 1) * s, 0), min((c1 + 2) * s, w)
-        # cv2.resize has the coarse pixel-centre convention assumed above (bilinear, edges
-        # replicated); the map is displacement + pixel grid, in fixed point for cv2.remap
-        # (what it converts float maps to internally anyway; faster with the conversion).
-        cv2.resize(self.disp, (w, h), dst=self.map, interpolation=cv2.INTER_LINEAR)
-        roi = cv2.add(self.map[y0:y1, x0:x1], self.identity[y0:y1, x0:x1],
-                      dst=self.map[y0:y1, x0:x1])
-        m1, m2 = cv2.convertMaps(roi, None, cv2.CV_16SC2, dstmap1=self.map_xy[y0:y1, x0:x1],
-                                 dstmap2=self.map_frac[y0:y1, x0:x1])
-        cv2.remap(image, m1, m2, cv2.INTER_LINEAR, dst=out[y0:y1, x0:x1],
-                  borderMode=cv2.BORDER_REPLICATE)
-        # The still rest (often nothing: in a close-up the whole frame moves a little).
-        out[:y0] = image[:y0]
-        out[y1:] = image[y1:]
-        out[y0:y1, :x0] = image[y0:y1, :x0]
-        out[y0:y1, x1:] = image[y0:y1, x1:]
 
 
 @dataclass(frozen=True, eq=False)
@@ -245,6 +161,12 @@ class TargetScene:
         How much of the face outline's deformation the ring follows (0..1).
     feather : float
         Feather radius as a fraction of the face width.
+    renderer : {"texture", "aam"}
+        How the face is drawn (see :meth:`from_image`).
+    appearance_detail : float
+        With the texture renderer: the weight of the appearance model's change from this
+        frame's own parameters, ``A (lam - lam_frame)``, added to the real pixels (shading and
+        creases that come with the expression; 0 leaves the real pixels as they are).
     """
 
     aam: AAM
@@ -257,9 +179,12 @@ class TargetScene:
     ring_follow: float
     feather: float
     renderer: str
+    appearance_detail: float
+    _lam_frame: np.ndarray = field(repr=False)  # this frame in the appearance basis
+    _detail_components: np.ndarray | None = field(repr=False)  # low-passed, for the detail
     _texture: RealTexture | None = field(repr=False)
     _interp: int = field(repr=False)  # cv2 interpolation of the real-texture base
-    _background: _GridWarp | None = field(repr=False)  # None: exact full-resolution warp
+    _background: GridWarp | None = field(repr=False)  # None: exact full-resolution warp
     _image_f32: np.ndarray | None = field(repr=False)
     _to_model: np.ndarray = field(repr=False)  # inverse of the frame's pose (image -> frame)
     _ring: np.ndarray = field(repr=False)  # (K, 2) original ring points
@@ -286,6 +211,7 @@ class TargetScene:
         appearance_model: AppearanceModel | None = None,
         warp_step: int = 4,
         renderer: str = "texture",
+        appearance_detail: float = 1.0,
     ) -> TargetScene:
         """Prepare a target frame.
 
@@ -316,12 +242,15 @@ class TargetScene:
             ``Mapping.appearance_model``); it must live on the target's reference frame.
         warp_step : int
             The background warp is computed every ``warp_step`` pixels and interpolated (see
-            ``_GridWarp``); 1 warps every pixel exactly with ``render_from_frame`` (slower).
+            ``GridWarp``); 1 warps every pixel exactly with ``render_from_frame`` (slower).
         renderer : {"texture", "aam"}
             ``"texture"`` (default): the face is this frame's own pixels warped to the cloned
             shape, with mouth and eyes from the model's exemplars (:class:`RealTexture`), at
-            native resolution; the appearance parameters are not used. ``"aam"``: the paper's
-            ``A0 + A lam`` rendering. Models without exemplars (or grey ones) render ``"aam"``.
+            native resolution; the appearance parameters choose the exemplars (and add
+            ``appearance_detail`` of their change). ``"aam"``: the paper's ``A0 + A lam``
+            rendering. Models without exemplars (or grey ones) render ``"aam"``.
+        appearance_detail : float
+            See the attribute.
         """
         if renderer not in RENDERERS:
             raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
@@ -400,9 +329,13 @@ class TargetScene:
             ring_follow=float(ring_follow),
             feather=float(feather),
             renderer=renderer,
+            appearance_detail=float(appearance_detail),
+            _lam_frame=_project(app, aam, image, points),
+            _detail_components=None if texture is None or appearance_detail <= 0
+            else _low_pass(aam.frame, app_comps, c),
             _texture=texture,
             _interp=cv2.INTER_CUBIC,
-            _background=None if warp_step <= 1 else _GridWarp(
+            _background=None if warp_step <= 1 else GridWarp(
                 mesh.points, mesh.triangles, (h, w), int(warp_step)
             ),
             _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
@@ -428,6 +361,9 @@ class TargetScene:
         return dataclasses.replace(
             self,
             appearance_model=appearance_model,
+            _lam_frame=_project(appearance_model, self.aam, self.image, self.points),
+            _detail_components=None if self._detail_components is None
+            else _low_pass(self.aam.frame, app_comps, self.aam.channels),
             _texture=None if self._texture is None else self._texture.copy(
                 (appearance_model.mean, appearance_model.components)),
             _app_mean=app_mean,
@@ -473,6 +409,7 @@ class TargetScene:
         lam: np.ndarray,
         pose: np.ndarray | None = None,
         out: np.ndarray | None = None,
+        source: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
         """Composite a face of shape ``shape`` and appearance ``lam`` into the frame.
 
@@ -487,6 +424,10 @@ class TargetScene:
             :class:`~aamclone.clone.HeadMotion` to move the head).
         out : (H, W, C) uint8, optional
             Written in place (a new array otherwise).
+        source : (image, points), optional
+            The driving frame (RGB) and its landmarks. With the texture renderer, a mouth
+            opened wider than any of the target's exemplars shows takes its inside (teeth,
+            tongue) from here, colour-matched, rather than from stretched lips.
 
         Returns
         -------
@@ -517,9 +458,7 @@ class TargetScene:
         if x1 <= x0 or y1 <= y0:
             return out  # the face is off-screen
         frame = self.aam.frame
-        tri = work.tri_index[y0:y1, x0:x1]
-        tri.fill(-1)
-        scan_triangles(face, frame.triangles, x0, y0, tri)
+        tri = rasterise(face, frame.triangles, x0, y0, work.tri_index[y0:y1, x0:x1])
         mx, my = work.map_x[y0:y1, x0:x1], work.map_y[y0:y1, x0:x1]
         face_crop = work.face[y0:y1, x0:x1]
         if self._texture is None:
@@ -527,19 +466,25 @@ class TargetScene:
             work.lam[:] = lam
             _linear_combination(self._app_mean, self._app_components, work.lam,
                                 work.appearance, work.appearance_u8.reshape(-1))
-            triangle_affines_into(face, frame.points, frame.triangles, work.affines)
-            affine_map(tri, work.affines, x0, y0, mx, my)  # -1e4 where uncovered
-            cv2.remap(work.appearance_u8, mx, my, cv2.INTER_LINEAR, dst=face_crop,
-                      borderMode=cv2.BORDER_CONSTANT)
+            sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
+                        face_crop, work.affines, mx, my)
         else:
-            # The frame's own face, warped from its landmarks in one resampling ...
-            triangle_affines_into(face, self.points, frame.triangles, work.affines)
-            affine_map(tri, work.affines, x0, y0, mx, my)
-            cv2.remap(self.image, mx, my, self._interp, dst=face_crop,
-                      borderMode=cv2.BORDER_CONSTANT)
+            # The frame's own face, warped from its landmarks in one (bicubic) resampling ...
+            sample_mesh(self.image, self.points, face, frame.triangles, tri, x0, y0, face_crop,
+                        work.affines, mx, my, self._interp)
+            if self.appearance_detail > 0:
+                # ... plus the appearance model's change from the frame's own parameters ...
+                work.lam[:] = (np.asarray(lam) - self._lam_frame) * self.appearance_detail
+                _linear_combination(self._zero_mean, self._detail_components, work.lam,
+                                    work.appearance, work.appearance_u8.reshape(-1)[:0])
+                fh, fw = frame.shape
+                delta = work.delta[y0:y1, x0:x1]
+                sample_mesh(work.appearance.reshape(fh, fw, -1), frame.points, face,
+                            frame.triangles, tri, x0, y0, delta, work.affines, mx, my)
+                _add_clipped(face_crop, delta, tri)
             # ... with the exemplars' mouth and eyes where the clone calls for them.
             self._texture.draw(face, np.asarray(shape, dtype=np.float64), lam, pose, tri,
-                               x0, y0, face_crop)
+                               x0, y0, face_crop, source)
         cov = work.coverage[y0:y1, x0:x1]
         cv2.compare(tri, -1, cv2.CMP_GT, dst=cov)  # 255 where a triangle covers the pixel
 
@@ -549,6 +494,10 @@ class TargetScene:
         alpha = feather_mask(cov, radius, out=work.alpha[y0:y1, x0:x1])
         alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
         return out
+
+    @property
+    def _zero_mean(self) -> np.ndarray:
+        return np.zeros_like(self._app_mean)
 
     @property
     def texture(self) -> RealTexture | None:
@@ -643,6 +592,31 @@ def _colour_gain(
     den = (recon[near] ** 2).sum(axis=0)
     gain = np.where(den > 0, num / np.maximum(den, 1e-12), 1.0)
     return np.clip(gain, 0.8, 1.25)
+
+
+#: Blur (reference-frame pixels) of the appearance change added to real pixels: it carries
+#: shading and creases, not the PCA's soft copies of eyelashes and glasses rims.
+DETAIL_SIGMA = 2.0
+
+
+def _low_pass(frame: ReferenceFrame, components: np.ndarray, channels: int) -> np.ndarray:
+    """Components laid out on ``frame`` (flat), blurred within the mesh (normalised)."""
+    h, w = frame.shape
+    mask = frame.mask.astype(np.float32)
+    norm = cv2.GaussianBlur(mask, (0, 0), DETAIL_SIGMA)
+    norm = np.where(norm > 1e-3, norm, 1.0)[:, :, None]
+    out = np.empty_like(components)
+    for i, comp in enumerate(components):
+        img = comp.reshape(h, w, channels) * mask[:, :, None]
+        blurred = cv2.GaussianBlur(img, (0, 0), DETAIL_SIGMA).reshape(h, w, channels)
+        out[i] = (blurred / norm * mask[:, :, None]).ravel()
+    return out
+
+
+def _project(model: AppearanceModel, aam: AAM, image: np.ndarray, points: np.ndarray
+             ) -> np.ndarray:
+    """Parameters (l,) float32 of ``image`` (face at ``points``) in the appearance basis."""
+    return np.asarray(model.project(aam.sample(image, points)), dtype=np.float32)
 
 
 def _appearance_images(

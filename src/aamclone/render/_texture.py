@@ -13,8 +13,8 @@ real pixels of the target instead, at native resolution and in one (bicubic) res
   the target's own lids, the eyes look where the appearance parameters say. Nearness adds the
   region's shape distance and its appearance distance (the candidate's real pixels against the
   appearance model's ``A0 + A lam`` there), so gaze and teeth count, which landmarks do not show.
-  The few nearest are blended with weights that fall off fast and are smoothed over frames (a
-  change of exemplar is a short cross-fade); each exemplar is colour-matched to the base around
+  One exemplar is used at a time per region, changed only when another is clearly nearer, with a
+  short cross-fade over frames (a blend of two different eyes is a ghost); each exemplar is colour-matched to the base around
   the region, whose mask is feathered. Where the base itself is nearest, it is used unchanged.
 
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left
@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image
-from ..warp import ReferenceFrame, affine_map, triangle_affines_into, warp_to_frame
+from ..warp import ReferenceFrame, sample_mesh, warp_to_frame
 
 #: Regions of the iBUG 68-point scheme taken from exemplars: (landmarks that choose the
 #: exemplar, landmarks the mask is drawn around, horizontal and vertical growth of that polygon
@@ -49,10 +49,17 @@ IBUG68_REGIONS = {
 #: the nearest candidate gives weight exp(-1/2).
 SHAPE_SCALE = 0.01
 APPEARANCE_SCALE = 6.0
-#: At most this many exemplars are blended per region.
-NEAREST = 2
+#: A region changes exemplar only when another candidate is nearer by this much (squared
+#: distance units): no flicker between near-equals.
+SWITCH_MARGIN = 1.0
 #: Weights are smoothed over frames (exponentially, this much of the new frame's).
 SMOOTHING = 0.5
+#: When even the nearest exemplar's mouth is this far from the clone's (shape distance in
+#: SHAPE_SCALE units), the inside of the mouth starts to come from the driving frame; beyond
+#: the second value it comes from there alone.
+SOURCE_MOUTH = (3.0, 6.0)
+#: iBUG 68 inner lips, the polygon of the mouth's inside.
+_INNER_LIPS = np.arange(60, 68)
 
 
 @dataclass
@@ -67,6 +74,7 @@ class _Region:
     app_candidates: np.ndarray  # (K + 1, len(app_index)) the candidates' real values there
     gains: np.ndarray  # (K, 3) colour gain of each exemplar to the base around the region
     weights: np.ndarray | None = None  # (K + 1,) last frame's smoothed weights
+    winner: int | None = None  # the candidate the weights move towards
 
 
 @njit(cache=True, nogil=True)
@@ -167,6 +175,8 @@ class RealTexture:
         self.set_appearance(appearance)
         self._affines = np.zeros((len(frame.triangles), 2, 3))
         self.last_choice: dict[str, list[tuple[int, float]]] = {}
+        self._source_mouth: float | None = None  # weight of the driving frame's inner mouth
+        self._has_mouth = n == 68
 
     @staticmethod
     def _mask(points, outline, gx, gy, shape) -> np.ndarray:
@@ -193,9 +203,10 @@ class RealTexture:
         another appearance basis if given."""
         other = object.__new__(RealTexture)
         other.__dict__.update(self.__dict__)
-        other.regions = [dataclasses.replace(r, weights=None) for r in self.regions]
+        other.regions = [dataclasses.replace(r, weights=None, winner=None) for r in self.regions]
         other._affines = np.zeros_like(self._affines)
         other.last_choice = {}
+        other._source_mouth = None
         if appearance is not None:
             other.set_appearance(appearance)
         return other
@@ -204,18 +215,26 @@ class RealTexture:
         """Forget the smoothing over frames (an unrelated stream of frames follows)."""
         for r in self.regions:
             r.weights = None
+            r.winner = None
+        self._source_mouth = None
 
     # -- choosing ----------------------------------------------------------------------------
-    def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None) -> np.ndarray:
-        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
+    def shape_distances(self, k: int, shape: np.ndarray) -> np.ndarray:
+        """Squared shape distances (K + 1,) of region ``k``'s candidates (base first), in
+        SHAPE_SCALE units."""
         r = self.regions[k]
         q = shape[r.choose]
         q = (q - q.mean(axis=0)).ravel() / self._unit
-        d2 = ((r.candidates - q) ** 2).sum(axis=1) / len(r.choose) / SHAPE_SCALE**2
+        return ((r.candidates - q) ** 2).sum(axis=1) / len(r.choose) / SHAPE_SCALE**2
+
+    def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None) -> np.ndarray:
+        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
+        d2 = self.shape_distances(k, shape)
         if lam is not None and self._app_parts:
             mean, comps = self._app_parts[k]
             want = mean + np.asarray(lam, np.float32) @ comps
-            d2 += ((r.app_candidates - want) ** 2).mean(axis=1) / APPEARANCE_SCALE**2
+            d2 += (((self.regions[k].app_candidates - want) ** 2).mean(axis=1)
+                   / APPEARANCE_SCALE**2)
         return d2
 
     def choose(self, k: int, shape: np.ndarray, lam: np.ndarray | None = None
@@ -223,10 +242,22 @@ class RealTexture:
         """Exemplar indices and weights for region ``k``, and the base's weight (smoothed)."""
         r = self.regions[k]
         d2 = self.distances(k, shape, lam)
-        order = np.argsort(d2)[:NEAREST]
+        if r.name == "mouth":
+            lo, hi = SOURCE_MOUTH
+            d = float(np.sqrt(self.shape_distances(k, shape).min()))
+            target = float(np.clip((d - lo) / (hi - lo), 0.0, 1.0))
+            prev = self._source_mouth
+            self._source_mouth = target if prev is None else (
+                SMOOTHING * target + (1 - SMOOTHING) * prev)
+        # One winner at a time (a blend of two different eyes or mouths is a blurred ghost):
+        # the nearest candidate, but the current one is kept unless another is clearly nearer
+        # (hysteresis); the smoothing over frames turns a change into a short cross-fade.
+        best = int(np.argmin(d2))
+        if r.winner is not None and d2[r.winner] <= d2[best] + SWITCH_MARGIN:
+            best = r.winner
+        r.winner = best
         w = np.zeros(len(d2))
-        w[order] = np.exp(-(d2[order] - d2[order[0]]) / 2)
-        w /= w.sum()
+        w[best] = 1.0
         if r.weights is not None:
             w = SMOOTHING * w + (1 - SMOOTHING) * r.weights
         w[w < 0.02] = 0.0
@@ -237,12 +268,14 @@ class RealTexture:
 
     # -- drawing -----------------------------------------------------------------------------
     def draw(self, face: np.ndarray, shape: np.ndarray, lam: np.ndarray | None,
-             pose: np.ndarray, tri: np.ndarray, x0: int, y0: int, out: np.ndarray) -> None:
+             pose: np.ndarray, tri: np.ndarray, x0: int, y0: int, out: np.ndarray,
+             source: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Blend the exemplar regions into ``out``, the face's box at ``(x0, y0)`` of the frame.
 
         ``face`` (n, 2) is the clone's shape in frame pixels, ``shape`` the same in the model
         frame, ``pose`` the similarity between them, ``tri`` the face's triangle index over the
-        box (from ``scan_triangles``).
+        box (from ``scan_triangles``); ``source`` (image, points) is the driving frame,
+        whose inner mouth is used when no exemplar's mouth is near the clone's.
         """
         h, w = tri.shape
         scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
@@ -272,10 +305,57 @@ class RealTexture:
             acc = np.zeros((bh, bw, 3), dtype=np.float32)
             mx = np.empty((bh, bw), dtype=np.float32)
             my = np.empty((bh, bw), dtype=np.float32)
+            patch = np.empty((bh, bw, 3), dtype=np.uint8)
             for j, wt in zip(idx, wts, strict=True):
-                triangle_affines_into(face, self.points[j], self.frame.triangles, self._affines)
-                affine_map(sub, self._affines, x0 + bx0, y0 + by0, mx, my)
-                patch = cv2.remap(self.images[j], mx, my, cv2.INTER_CUBIC,
-                                  borderMode=cv2.BORDER_REPLICATE)
+                sample_mesh(self.images[j], self.points[j], face, self.frame.triangles, sub,
+                            x0 + bx0, y0 + by0, patch, self._affines, mx, my, cv2.INTER_CUBIC,
+                            cv2.BORDER_REPLICATE)
                 _accumulate(acc, patch, sub, (wt * r.gains[j]).astype(np.float32))
             _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, float(wts.sum()))
+        if source is not None and self._has_mouth and (self._source_mouth or 0.0) > 0.02:
+            self._draw_source_mouth(face, pose, tri, x0, y0, out, source, self._source_mouth)
+
+    def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
+        """The driving frame's inner mouth (inside the clone's inner lips), colour-matched to
+        the clone's lips, blended in with ``weight``."""
+        image, points = source
+        h, w = tri.shape
+        poly = face[_INNER_LIPS]
+        scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
+        sigma = 0.02 * self._unit * scale
+        lips = face[48:60]
+        pad = 3 * sigma + 3
+        bx0 = max(int(np.floor(lips[:, 0].min() - pad)) - x0, 0)
+        by0 = max(int(np.floor(lips[:, 1].min() - pad)) - y0, 0)
+        bx1 = min(int(np.ceil(lips[:, 0].max() + pad)) - x0 + 1, w)
+        by1 = min(int(np.ceil(lips[:, 1].max() + pad)) - y0 + 1, h)
+        if bx1 - bx0 < 3 or by1 - by0 < 3:
+            return
+        bh, bw = by1 - by0, bx1 - bx0
+        sub = tri[by0:by1, bx0:bx1]
+        inner = np.zeros((bh, bw), dtype=np.uint8)
+        shifted = np.round((poly - (x0 + bx0, y0 + by0)) * 16).astype(np.int32)
+        cv2.fillPoly(inner, [shifted], 255, cv2.LINE_AA, 4)
+        if inner.max() == 0:
+            return
+        patch = np.empty((bh, bw, 3), dtype=np.uint8)
+        mx = np.empty((bh, bw), dtype=np.float32)
+        my = np.empty((bh, bw), dtype=np.float32)
+        sample_mesh(prepare_image(image, 3), np.asarray(points, np.float64), face,
+                    self.frame.triangles, sub, x0 + bx0, y0 + by0, patch, self._affines, mx,
+                    my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
+        # Colour: the source's lips against the clone's (already drawn) lips.
+        lip_mask = np.zeros((bh, bw), dtype=np.uint8)
+        cv2.fillPoly(lip_mask, [np.round((lips - (x0 + bx0, y0 + by0)) * 16).astype(np.int32)],
+                     255, cv2.LINE_AA, 4)
+        ring = (lip_mask > 128) & (inner < 128) & (sub >= 0)
+        gain = np.ones(3, dtype=np.float32)
+        if ring.sum() > 8:
+            region = out[by0:by1, bx0:bx1]
+            gain = np.clip(region[ring].mean(axis=0) / np.maximum(patch[ring].mean(axis=0), 1.0),
+                           0.75, 1.33).astype(np.float32)
+        if sigma > 0.3:
+            cv2.GaussianBlur(inner, (0, 0), sigma, dst=inner)
+        acc = np.zeros((bh, bw, 3), dtype=np.float32)
+        _accumulate(acc, patch, sub, gain * np.float32(weight))
+        _finish(out[by0:by1, bx0:bx1], acc, inner, sub, float(weight))

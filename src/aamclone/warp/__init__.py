@@ -7,13 +7,17 @@ of the top-left pixel.
 from ._frame import ReferenceFrame, delaunay_triangles, orient_triangles, triangle_areas
 from ._impl import render_from_frame, warp_to_frame
 from ._kernels import affine_map, scan_triangles, triangle_affines_into
+from ._mesh import GridWarp, rasterise, sample_mesh
 
 __all__ = [
+    "GridWarp",
     "ReferenceFrame",
     "affine_map",
     "delaunay_triangles",
     "orient_triangles",
+    "rasterise",
     "render_from_frame",
+    "sample_mesh",
     "scan_triangles",
     "triangle_affines_into",
     "triangle_areas",

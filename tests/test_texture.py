@@ -1,0 +1,182 @@
+"""Real-texture rendering (render/_texture), exemplars in models, self-reenactment (clone/_reenact).
+
+Real data: models of lp_d10 and lp_d0 built from their videos with dlib landmarks (pseudo-labels,
+not ground truth), and lp_d18 / lp_d0 clips for self-reenactment.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from aamclone.cli import main
+from aamclone.clone import face_sharpness, face_ssim, self_reenactment
+from aamclone.landmarks import get_landmarker, mouth_opening
+from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
+from aamclone.render import TargetScene
+
+
+@pytest.fixture(scope="module")
+def target(clone_models):
+    return clone_models["d10"][1]
+
+
+def own_shape(model, points):
+    """The landmarks ``points`` aligned into the model's reference frame."""
+    return apply_transform(fit_similarity(points, model.frame.points), points)
+
+
+def face_box(points, pad=0.15):
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    d = (hi - lo) * pad
+    (x0, y0), (x1, y1) = np.floor(lo - d).astype(int), np.ceil(hi + d).astype(int)
+    return slice(max(y0, 0), y1), slice(max(x0, 0), x1)
+
+
+def test_exemplars_are_the_training_frames_at_native_resolution(target, tmp_path):
+    ex = target.exemplars
+    assert ex is not None and len(ex) == target.info["n_images"]
+    image, points = target.portrait
+    face_w = np.ptp(points[:, 0])
+    # Crops keep the footage's pixels: the face is as wide in the crop as in the frame.
+    crop_w = np.ptp(ex.points[:, :, 0], axis=1)
+    assert np.all(crop_w > 0.8 * face_w)
+    assert np.all(ex.points.min(axis=(0, 1)) >= 0)
+    assert np.all(ex.points[..., 0].max() < ex.images.shape[2])
+    assert np.all(ex.points[..., 1].max() < ex.images.shape[1])
+    # One exemplar is the portrait itself, pixel for pixel (a whole-pixel crop).
+    ys, xs = face_box(points, pad=0.0)
+    k = target.info["portrait"]
+    shift = np.round(ex.points[k] - points).astype(int)
+    assert np.abs(ex.points[k] - points - shift[0]).max() < 1e-9
+    dx, dy = shift[0]
+    crop = ex.images[k][ys.start + dy: ys.stop + dy, xs.start + dx: xs.stop + dx]
+    assert np.array_equal(crop, image[ys, xs])
+    # They survive the model file bit for bit.
+    path = save_aam(target, tmp_path / "t.aam")
+    back = load_aam(path).exemplars
+    assert np.array_equal(back.images, ex.images)
+    np.testing.assert_array_equal(back.points, ex.points)
+    np.testing.assert_array_equal(back.shapes, ex.shapes)
+
+
+def test_texture_renderer_keeps_the_portraits_detail(target):
+    image, points = target.portrait
+    shape = own_shape(target, points)
+    lam = target.project(image, points).lam
+    real = face_sharpness(image, points)
+    textured = TargetScene.from_image(target, image, points)
+    aam = TargetScene.from_image(target, image, points, renderer="aam")
+    assert textured.renderer == "texture" and aam.renderer == "aam"
+    a = textured.render(shape, lam)
+    b = aam.render(shape, lam)
+    sharp_texture, sharp_aam = face_sharpness(a, points), face_sharpness(b, points)
+    print(f"face sharpness: real {real:.0f}, texture {sharp_texture:.0f}, aam {sharp_aam:.0f}")
+    assert sharp_texture > 0.85 * real
+    assert sharp_aam < 0.75 * real
+    ys, xs = face_box(points, pad=0.0)
+    diff = np.abs(a[ys, xs].astype(int) - image[ys, xs]).mean()
+    assert diff < 3.0  # the frame redrawn at its own shape is the frame
+    # Nearest to its own shape, the base is used as it is: no exemplar region is blended in.
+    assert all(not v for v in textured.texture.last_choice.values())
+
+
+def test_an_open_mouth_comes_from_the_targets_own_exemplar(target):
+    image, points = target.portrait
+    ex = target.exemplars
+    opening = [mouth_opening(s) for s in ex.shapes]
+    wide = int(np.argmax(opening))
+    assert opening[wide] > mouth_opening(points) + 0.1
+    scene = TargetScene.from_image(target, image, points)
+    frame = None
+    for _ in range(4):  # the choice is smoothed over frames: let it settle
+        frame = scene.render(ex.shapes[wide], np.zeros(target.appearance_model.n_params))
+    chosen = scene.texture.last_choice["mouth"]
+    assert chosen and max(w for _, w in chosen) > 0.5
+    found = get_landmarker("dlib")(frame)
+    assert found is not None
+    on_render = mouth_opening(found.points)
+    print(f"mouth opening: exemplar {opening[wide]:.3f}, rendered {on_render:.3f}")
+    assert on_render > 0.6 * opening[wide]
+
+
+def test_a_mouth_wider_than_any_exemplar_opens_onto_the_driving_mouth(clone_models, videos):
+    from aamclone.video import read_frames
+
+    target = clone_models["d0"][1]
+    image, points = target.portrait
+    scene = TargetScene.from_image(target, image, points)
+    # The target's widest exemplar mouth, opened a good deal further.
+    ex = target.exemplars
+    wide = ex.shapes[int(np.argmax([mouth_opening(s) for s in ex.shapes]))].copy()
+    lower = np.r_[5:12, 55:60, 64:68]
+    wide[lower, 1] += 0.25 * np.ptp(wide[:, 1])
+    # A driving frame with an open mouth: lp_d18's widest.
+    lm = get_landmarker("dlib")
+    frames = read_frames(videos / "lp_d18.mp4", list(range(60, 160, 8)))
+    found = [(f.image, lm(f.image)) for f in frames]
+    src_img, src_lm = max(found, key=lambda x: mouth_opening(x[1].points))
+    lam = np.zeros(target.appearance_model.n_params)
+    for _ in range(4):
+        without = scene.render(wide, lam).copy()
+    scene.texture.reset()
+    for _ in range(4):
+        with_source = scene.render(wide, lam, source=(src_img, src_lm.points))
+    face = apply_transform(scene.pose, wide)
+    inner = np.zeros(image.shape[:2], np.uint8)
+    import cv2
+
+    cv2.fillPoly(inner, [np.round(face[60:68]).astype(np.int32)], 1)
+    inside = inner > 0
+    changed = np.abs(with_source.astype(int) - without)[inside].mean()
+    outside = np.abs(with_source.astype(int) - without)[~inside].mean()
+    print(f"inner mouth changed by {changed:.1f} grey levels, elsewhere {outside:.2f}")
+    assert changed > 10 and outside < 0.5
+
+
+def test_face_ssim_is_one_for_equal_images_and_lower_for_a_shift(target):
+    import cv2
+
+    image, points = target.portrait
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    mask = np.zeros(grey.shape, np.uint8)
+    cv2.fillConvexPoly(mask, cv2.convexHull(points.astype(np.int32)), 1)
+    assert face_ssim(grey, grey, mask) == pytest.approx(1.0)
+    shifted = np.roll(grey, 3, axis=1)
+    assert face_ssim(grey, shifted, mask) < 0.9
+
+
+def test_self_reenactment_beats_a_still_photo(videos):
+    res = self_reenactment(videos / "lp_d18.mp4", max_frames=90, every=6)
+    print(res.as_dict())
+    assert len(res.frames) >= 10 and res.no_face == 0
+    assert res.ssim_next > res.ssim_clone > res.ssim_still
+    assert 0 < res.gap_closed < 1
+    assert res.correlations["mouth_opening"] > 0.8
+    assert 0.4 < res.sharpness_ratio < 1.5
+    assert res.sheet.ndim == 3 and res.sheet.shape[0] > 3 * 200
+    assert res.per_frame["ssim"].shape == (len(res.frames), 3)
+
+
+def test_reenact_command(videos, tmp_path, capsys):
+    out = tmp_path / "sheets"
+    js = tmp_path / "r.json"
+    code = main(["reenact", str(videos / "lp_d0.mp4"), "--max-frames", "40", "--every", "8",
+                 "--sheets", str(out), "--json", str(js)])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "SSIM clone" in text and "lp_d0" in text
+    assert (out / "lp_d0_reenact.png").is_file()
+    data = json.loads(js.read_text())
+    assert data["results"][0]["name"] == "lp_d0"
+    assert data["results"][0]["ssim_clone"] > data["results"][0]["ssim_still"]
+
+
+def test_reenact_reports_a_missing_clip(tmp_path, capsys):
+    code = main(["reenact", str(tmp_path / "nope.mp4")])
+    captured = capsys.readouterr()
+    assert code == 1
+    assert "nope.mp4" in captured.out + captured.err
+    assert "Traceback" not in captured.err
