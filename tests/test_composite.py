@@ -17,8 +17,8 @@ import pytest
 from aamclone.clone import HeadMotion, Mapping
 from aamclone.landmarks import DlibLandmarker, ibug68_reference, interocular_distance
 from aamclone.model import apply_transform, build_aam
-from aamclone.render._blend import alpha_blend, feather_mask, ramp_mask
 from aamclone.render import TargetScene, render_clone
+from aamclone.render._blend import alpha_blend, feather_mask, ramp_mask
 from aamclone.video import read_frames as _read_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
