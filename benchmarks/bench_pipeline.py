@@ -9,7 +9,9 @@ without and with H.264 encoding, for:
   ahead, targets rendered by a thread pool while the next frame is tracked, BLAS held to one
   thread, one x264 encoder thread per target (preset ultrafast, 1 thread each);
 - ``sequential``: the same work on one thread (no prefetch, no pool, encoders inline, x264's
-  own threading, preset veryfast) -- the baseline, measured in the same run.
+  own threading, preset veryfast) -- the baseline, measured in the same run;
+- ``aamclone, AAM renderer``: the first with the paper's ``A0 + A lam`` rendering instead of the
+  default real-texture renderer (what the real texture costs).
 
 Goals (issue 5): >= 60 fps for one target and >= 30 fps for six, on this 2-core machine; the
 project is judged with encoding included.
@@ -37,11 +39,12 @@ SOURCE = "lp_d6.mp4"
 TARGETS = ["lp_d10.mp4", "lp_d0.mp4", "lp_d3.mp4", "lp_d9.mp4", "lp_d19.mp4", "lp_d20.mp4"]
 
 
-def run_once(source, targets, n_frames, encode, pipelined, tmp: Path) -> float:
+def run_once(source, targets, n_frames, encode, pipelined, tmp: Path,
+             renderer: str = "texture") -> float:
     """Frames per second of one pass over the first ``n_frames`` source frames."""
     tracker = default_tracker(source, init="landmarker")
     session = CloneSession(source, targets, tracker, "map-residual",
-                           workers=None if pipelined else 0)
+                           workers=None if pipelined else 0, renderer=renderer)
     writers, raw = [], []
     with open_frames(DATA / "videos" / SOURCE) as frames:
         if encode:
@@ -90,17 +93,19 @@ def main() -> int:
         for n_targets, goal in ((1, 60), (6, 30)):
             for encode in (False, True):
                 fps = {}
-                for pipelined in (True, False):
-                    runs = [run_once(source, targets[:n_targets], args.frames, encode, pipelined,
-                                     Path(tmp)) for _ in range(args.repeat)]
-                    fps[pipelined] = float(np.median(runs))
+                for key in ((True, "texture"), (False, "texture"), (True, "aam")):
+                    runs = [run_once(source, targets[:n_targets], args.frames, encode, key[0],
+                                     Path(tmp), key[1]) for _ in range(args.repeat)]
+                    fps[key] = float(np.median(runs))
+                main_fps, seq = fps[True, "texture"], fps[False, "texture"]
                 rows.append([f"{n_targets} target{'s' if n_targets > 1 else ''}",
-                             "yes" if encode else "no", fps[True], fps[False],
-                             fps[True] / fps[False], f">= {goal} fps"])
+                             "yes" if encode else "no", main_fps, seq, main_fps / seq,
+                             fps[True, "aam"], f">= {goal} fps"])
     print(f"source {SOURCE} (480x480), {args.frames} frames, targets 480-512 px square, "
           f"median of {args.repeat} runs")
     print_table("end to end: decode, track, map, render, composite [, encode] -- frames/s",
-                ["targets", "H.264", "aamclone", "sequential", "x sequential", "goal"], rows)
+                ["targets", "H.264", "aamclone", "sequential", "x sequential",
+                 "aamclone, AAM renderer", "goal"], rows)
     return 0
 
 

@@ -13,9 +13,11 @@ real pixels of the target instead, at native resolution and in one (bicubic) res
   the target's own lids, the eyes look where the appearance parameters say. Nearness adds the
   region's shape distance and its appearance distance (the candidate's real pixels against the
   appearance model's ``A0 + A lam`` there), so gaze and teeth count, which landmarks do not show.
-  One exemplar is used at a time per region, changed only when another is clearly nearer, with a
-  short cross-fade over frames (a blend of two different eyes is a ghost); each exemplar is colour-matched to the base around
-  the region, whose mask is feathered. Where the base itself is nearest, it is used unchanged.
+  One exemplar is used at a time per region, changed only when another is clearly nearer, with
+  a short cross-fade over frames (a blend of two different eyes is a ghost); each exemplar is
+  colour-matched to the base around the region, whose mask is feathered. Where the base itself
+  is nearest, it is used unchanged; a mouth opened wider than any exemplar shows takes its
+  inside (teeth, tongue) from the driving frame, colour-matched to the clone's lips.
 
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left
 pixel; model shapes are in the model's reference-frame pixels; images RGB uint8.
