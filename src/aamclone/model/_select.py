@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -159,28 +160,68 @@ def scan_frames(
     return stats, seen, rejected
 
 
+#: Head turn beyond the person's own most frontal range (the 20th percentile of the clip's
+#: turns) that a training frame may have; and the turn no training frame may exceed.
+TURN_SPREAD = 0.2
+TURN_HARD_LIMIT = 0.7
+
+
+def head_pitch(points: np.ndarray) -> float:
+    """A signed measure of the head's nod (68-point scheme): where the nose tip lies between the
+    eye line and the mouth, relative to the middle (0 about level; tilting up or down moves it)."""
+    eyes = (points[36:42].mean(axis=0) + points[42:48].mean(axis=0)) / 2
+    mouth = points[48:60].mean(axis=0)
+    axis = mouth - eyes
+    t = float(np.dot(points[30] - eyes, axis) / max(np.dot(axis, axis), 1e-9))
+    return t - 0.5
+
+
+def _signed_turn(points: np.ndarray) -> float:
+    left, right, nose = points[0], points[16], points[30]
+    axis = right - left
+    return float(np.dot(nose - left, axis) / max(np.dot(axis, axis), 1e-9)) - 0.5
+
+
+def _without_pose(features: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """``features`` (k, d) with their linear dependence on ``pose`` (k, p) removed."""
+    if len(features) <= pose.shape[1] + 2:
+        return features
+    x = np.hstack([pose - pose.mean(axis=0), np.ones((len(pose), 1))])
+    coef, *_ = np.linalg.lstsq(x, features, rcond=None)
+    return features - x[:, :-1] @ coef[:-1]
+
+
 def choose_frames(
     stats: list[FrameStats],
     n: int = 18,
     min_quality: float = 0.6,
-    max_turn: float = 0.35,
+    max_turn: float | None = None,
     min_gap: int = 3,
 ) -> tuple[list[int], dict[str, int]]:
     """Pick up to ``n`` frames covering the range of expression (indices into ``stats``).
 
-    Frames whose landmark quality is below ``min_quality``, whose head turn exceeds
-    ``max_turn``, or whose sharpness is below half the median are skipped. Farthest-point
-    sampling in a joint space (aligned, IOD-normalised shape; appearance descriptor reduced by
-    PCA and scaled to the same total variance) starts from the frame nearest the median shape;
-    frames within ``min_gap`` frames of a chosen one are not taken (near duplicates).
+    The limits are relative to what the clip offers. A frame is skipped when its landmark
+    quality is below ``min_quality`` and below 0.7 of the clip's median quality; when its head
+    turn exceeds ``max_turn`` (default: the person's most frontal range -- the clip's 20th
+    percentile of turn -- plus :data:`TURN_SPREAD`, at least 0.35, and never beyond
+    :data:`TURN_HARD_LIMIT`); or when its sharpness is below half the median. Farthest-point
+    sampling then works in a joint space of aligned, IOD-normalised shape and an appearance
+    descriptor (reduced by PCA, scaled to the same total variance), both with their linear
+    dependence on head turn and nod removed, so that pose does not pass for expression. It
+    starts from the frame nearest the median shape; frames within ``min_gap`` frames of a chosen
+    one are not taken (near duplicates).
     """
     rejected = {"poor landmark fit": 0, "head turned": 0, "blurred": 0}
     if not stats:
         return [], rejected
     sharp_floor = 0.5 * float(np.median([s.sharpness for s in stats]))
+    quality_floor = min(min_quality, 0.7 * float(np.median([s.quality for s in stats])))
+    if max_turn is None:
+        frontal = float(np.percentile([s.turn for s in stats], 20))
+        max_turn = min(TURN_HARD_LIMIT, max(0.35, frontal + TURN_SPREAD))
     ok = []
     for i, s in enumerate(stats):
-        if s.quality < min_quality:
+        if s.quality < quality_floor:
             rejected["poor landmark fit"] += 1
         elif s.turn > max_turn:
             rejected["head turned"] += 1
@@ -192,7 +233,9 @@ def choose_frames(
         return [], rejected
     shapes = np.stack([_normalised_shape(stats[i].points) for i in ok])
     desc = np.stack([stats[i].descriptor for i in ok])
-    desc = desc - desc.mean(axis=0)
+    pose = np.array([[_signed_turn(stats[i].points), head_pitch(stats[i].points)] for i in ok])
+    shapes = _without_pose(shapes, pose)
+    desc = _without_pose(desc - desc.mean(axis=0), pose)
     if len(ok) > 2:
         u, s, _ = np.linalg.svd(desc, full_matrices=False)
         desc = u[:, :10] * s[:10]
@@ -214,6 +257,18 @@ def choose_frames(
         chosen.append(nxt)
         dist = np.minimum(dist, np.linalg.norm(feats - feats[nxt], axis=1))
     return [ok[c] for c in chosen], rejected
+
+
+#: What to try, by the main reason frames were refused.
+_HINTS = {
+    "no face": "the face may be too small (under about 80 pixels tall), dark, blurred or turned "
+               "away; try a closer or brighter clip, or a folder of photos",
+    "head turned": "the head is turned in almost every frame; give a clip in which the person "
+                   "faces the camera at least part of the time",
+    "blurred": "most frames are blurred (motion or focus); give a sharper clip",
+    "poor landmark fit": "the landmarks fit the face poorly (small, occluded or in profile); "
+                         "try a clip with a larger, unobstructed face",
+}
 
 
 def _portrait_scores(stats: list[FrameStats], scheme: str) -> list[float]:
@@ -277,10 +332,16 @@ def build_from_media(
     rejected.update(more)
     if len(picks) < MIN_IMAGES:
         why = ", ".join(f"{v} {k}" for k, v in rejected.items() if v) or "too few frames"
+        main = max(rejected, key=rejected.get) if any(rejected.values()) else None
+        hint = f"; {_HINTS[main]}" if main in _HINTS else ""
         raise TrainingDataError(
             f"{source}: only {len(picks)} usable frames of {seen} ({why}); "
-            f"a model needs at least {MIN_IMAGES}"
+            f"a model needs at least {MIN_IMAGES}{hint}"
         )
+    if rejected.get("head turned", 0) > 0.5 * len(stats):
+        warnings.warn(
+            f"{source}: the head turns a lot: {rejected['head turned']} of {len(stats)} frames "
+            "were left out as turned; the model covers the more frontal ones", stacklevel=2)
     picks = sorted(picks, key=lambda i: stats[i].index)
     indices = [stats[i].index for i in picks]
     images = [f.image for f in read_frames(source, indices)]
