@@ -68,3 +68,25 @@ def clone_models(tmp_path_factory, videos) -> dict[str, tuple[str, object]]:
         save_aam(model, folder / f"{name}.aam")
         out[name] = (str(folder / f"{name}.aam"), model)
     return out
+
+
+def make_hd_clip(src: Path, dst: Path, **options) -> Path:
+    """``scripts/make_hd_clip.py``'s HD version of a shared clip (see that script)."""
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_hd_clip.py"
+    spec = importlib.util.spec_from_file_location("make_hd_clip", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.make_hd_clip(src, dst, **options)
+
+
+@pytest.fixture(scope="session")
+def hd_clips(tmp_path_factory, videos) -> dict[str, Path]:
+    """lp_d3's first 150 frames in a 1920x1080 frame at a third of its height, as it is and
+    with the head turned 25 degrees by warping."""
+    folder = tmp_path_factory.mktemp("hd")
+    return {
+        "hd": make_hd_clip(videos / "lp_d3.mp4", folder / "hd.mp4", frames=150),
+        "hd_yaw": make_hd_clip(videos / "lp_d3.mp4", folder / "hd_yaw.mp4", frames=150, yaw=25),
+    }

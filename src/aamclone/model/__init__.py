@@ -28,6 +28,7 @@ __all__ = [
     "CANONICAL_PIXELS",
     "AppearanceModel",
     "Exemplars",
+    "FrameStats",
     "ShapeModel",
     "apply_transform",
     "build_aam",
@@ -41,6 +42,7 @@ __all__ = [
     "compose",
     "fit_similarity",
     "generalized_procrustes",
+    "head_turn",
     "invert_similarity",
     "load_aam",
     "prepare_image",
@@ -53,7 +55,8 @@ __all__ = [
 
 # Building from media needs the landmarker and video readers (dlib, PyAV): import them only when
 # asked for, so the model core stays light.
-_LAZY = {"CANONICAL_PIXELS", "build_from_media", "canonical_frame", "choose_frames", "scan_frames"}
+_LAZY = {"CANONICAL_PIXELS", "FrameStats", "build_from_media", "canonical_frame", "choose_frames",
+         "head_turn", "scan_frames"}
 
 
 def __getattr__(name: str):

@@ -1,0 +1,103 @@
+"""Ordinary footage: HD frames with a small face, a turned head, relative frame choice.
+
+The HD clips are made from lp_d3.mp4 by ``scripts/make_hd_clip.py`` (1920x1080, the clip at a
+third of the frame height on a still background with straight lines; the turned one warped by a
+25-degree card rotation). Landmarks are dlib's (pseudo-labels, not ground truth).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from aamclone.cli import main
+from aamclone.errors import TrainingDataError
+from aamclone.fit import default_tracker
+from aamclone.model import FrameStats, build_from_media, choose_frames, head_turn
+from aamclone.video import open_frames
+
+
+def stats_with_turns(turns, seed=0):
+    rng = np.random.default_rng(seed)
+    from aamclone.landmarks import ibug68_reference
+
+    ref = ibug68_reference()["points"] * 100 + 200
+    out = []
+    for i, t in enumerate(turns):
+        pts = ref + rng.normal(0, 1.0, ref.shape)
+        out.append(FrameStats(index=3 * i, points=pts, quality=0.95, sharpness=100.0, turn=t,
+                              descriptor=rng.normal(size=50)))
+    return out
+
+
+def test_head_turn_limit_follows_the_persons_own_frontal_range():
+    # A clip whose most frontal frames read 0.28 (a face turned 15-20 degrees throughout):
+    # the fixed limit of 0.35 refused every frame; the relative one keeps most.
+    turns = np.linspace(0.28, 0.48, 60)
+    picks, rejected = choose_frames(stats_with_turns(turns), 18)
+    assert len(picks) == 18
+    assert rejected["head turned"] < 20
+    # A frontal clip keeps the old limit: strong turns are still left out.
+    turns = np.r_[np.full(50, 0.05), np.full(10, 0.6)]
+    picks, rejected = choose_frames(stats_with_turns(turns), 18)
+    assert rejected["head turned"] == 10
+    # A profile is never a training frame.
+    turns = np.full(30, 0.85)
+    picks, rejected = choose_frames(stats_with_turns(turns), 18)
+    assert picks == [] and rejected["head turned"] == 30
+
+
+def test_models_from_hd_clips_with_a_small_and_a_turned_face(hd_clips):
+    for name, path in hd_clips.items():
+        with open_frames(path) as f:
+            assert f.size == (1920, 1080)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model, sel, _ = build_from_media(path)
+        face_h = np.ptp(model.portrait[1][:, 1])
+        print(name, sel.rejected, f"face {face_h:.0f} px tall")
+        assert len(sel.chosen) >= 15, (name, sel.rejected)
+        assert face_h < 0.2 * 1080  # a small face in a large frame
+        turns = [head_turn(s.points) for s in sel.stats]
+        if name == "hd_yaw":
+            assert np.median(turns) > 0.1  # the turned clip's chosen frames are turned
+
+
+def test_tracking_an_hd_clip_loses_nothing(hd_clips):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, _, _ = build_from_media(hd_clips["hd_yaw"])
+    tracker = default_tracker(model)
+    statuses, ms = [], []
+    with open_frames(hd_clips["hd_yaw"]) as frames:
+        for frame in frames:
+            res = tracker.track(frame.image, frame.time_s)
+            statuses.append(res.status)
+            ms.append(res.fit_ms)
+    print(f"{len(statuses)} frames: {statuses.count('lost')} lost, "
+          f"{statuses.count('redetected')} redetected, median {np.median(ms):.1f} ms")
+    assert statuses.count("lost") == 0
+    assert statuses.count("redetected") <= 2
+
+
+def test_a_clip_without_a_usable_face_says_what_to_try(tmp_path, videos):
+    # Three frames of a face are too few; the message says what the clip lacks.
+    from aamclone.video import VideoWriter, read_frames
+
+    frames = read_frames(videos / "lp_d3.mp4", [0, 1])
+    path = tmp_path / "short.mp4"
+    with VideoWriter(path, 25, frames[0].image.shape[1::-1]) as w:
+        for f in frames:
+            w.write(f.image)
+        w.write(np.full_like(frames[0].image, 128))
+    with pytest.raises(TrainingDataError, match="a model needs at least 3"):
+        build_from_media(path)
+    grey = tmp_path / "grey.mp4"
+    with VideoWriter(grey, 25, (320, 240)) as w:
+        for _ in range(5):
+            w.write(np.full((240, 320, 3), 128, np.uint8))
+    code = main(["build", str(grey), "-o", str(tmp_path / "g.aam")])
+    assert code == 1
+    assert not (tmp_path / "g.aam").exists()
