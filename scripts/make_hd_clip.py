@@ -6,9 +6,10 @@ No clip in ``../shared/data`` is HD, so tests and benchmarks make their own (not
         [--height 0.333] [--yaw 20] [--frames N] [--x 0.62]
 
 Each frame of the source clip is scaled to ``height`` of the output frame's height and placed at
-horizontal position ``x`` (a fraction of the width) on a still background: a wall in the clip's
-own edge colour with a shade gradient and a few shelf-like straight lines, and a black padding
-strip along the left edge (straight edges that must stay straight when the head moves). ``--yaw`` turns
+horizontal position ``x`` (a fraction of the width); the rest of the frame continues the clip's
+own edge pixels (its wall sideways and above, the person's clothes down to the bottom edge), with
+a few shelf-like straight lines on the wall away from the person and a black padding strip
+along the left edge (straight edges that must stay straight when the head moves). ``--yaw`` turns
 the head by warping: a homography that maps the clip as if it were a card rotated about its
 vertical axis by that many degrees (the face side nearer the camera gets wider), seen by a
 camera with a 50 degree field of view -- a stand-in for a real head turn.
@@ -39,29 +40,10 @@ def yaw_homography(w: int, h: int, degrees: float, fov: float = 50.0) -> np.ndar
     return cv2.getPerspectiveTransform(corners.astype(np.float32), proj.astype(np.float32))
 
 
-def background(first: np.ndarray, size: tuple[int, int], pad: int) -> np.ndarray:
-    """The still background (RGB uint8): a wall in ``first``'s edge colour, shaded, with a few
-    straight shelf lines and a black strip ``pad`` pixels wide at the left."""
+def hd_frame(image: np.ndarray, size: tuple[int, int], height: float, x: float, yaw: float,
+             pad: int) -> np.ndarray:
+    """One HD frame (RGB uint8, ``size`` = (width, height)) around ``image``."""
     out_w, out_h = size
-    edge = np.concatenate([first[:8].reshape(-1, 3), first[:, :8].reshape(-1, 3)])
-    colour = np.median(edge, axis=0).astype(np.float32)
-    shade = np.linspace(1.08, 0.9, out_w, dtype=np.float32)[None, :, None]
-    back = np.clip(colour[None, None, :] * shade * np.ones((out_h, 1, 1), np.float32), 0, 255)
-    back = back.astype(np.uint8)
-    dark = tuple(int(v) for v in colour * 0.55)
-    for yf in (0.18, 0.52, 0.8):  # shelves
-        y = int(yf * out_h)
-        cv2.rectangle(back, (pad, y), (int(0.3 * out_w), y + 6), dark, -1)
-        cv2.rectangle(back, (int(0.8 * out_w), y), (out_w - 1, y + 6), dark, -1)
-    cv2.rectangle(back, (int(0.12 * out_w), 0), (int(0.12 * out_w) + 5, out_h - 1), dark, -1)
-    back[:, :pad] = 0
-    return back
-
-
-def hd_frame(image: np.ndarray, back: np.ndarray, height: float, x: float,
-             yaw: float, pad: int) -> np.ndarray:
-    """One HD frame (RGB uint8, the size of ``back``) with ``image`` placed on ``back``."""
-    out_h, out_w = back.shape[:2]
     h, w = image.shape[:2]
     if yaw:
         image = cv2.warpPerspective(image, yaw_homography(w, h, yaw), (w, h),
@@ -69,11 +51,17 @@ def hd_frame(image: np.ndarray, back: np.ndarray, height: float, x: float,
     s = height * out_h / h
     small = cv2.resize(image, (int(round(w * s)), int(round(h * s))), interpolation=cv2.INTER_AREA)
     sh, sw = small.shape[:2]
-    x0 = int(round(x * out_w - sw / 2))
-    y0 = int(round(0.45 * out_h - sh / 2))
-    x0 = min(max(x0, pad), out_w - sw)
-    out = back.copy()
-    out[y0:y0 + sh, x0:x0 + sw] = small
+    x0 = min(max(int(round(x * out_w - sw / 2)), pad), out_w - sw)
+    y0 = int(round(0.4 * out_h - sh / 2))
+    out = cv2.copyMakeBorder(small, y0, out_h - sh - y0, x0, out_w - sw - x0,
+                             cv2.BORDER_REPLICATE)
+    dark = tuple(int(v) for v in np.median(small[:4].reshape(-1, 3), axis=0) * 0.55)
+    for yf in (0.12, 0.3, 0.55):  # shelves on the wall, clear of the person
+        y = int(yf * out_h)
+        cv2.rectangle(out, (pad, y), (max(pad, x0 - int(0.15 * out_w)), y + 5), dark, -1)
+        cv2.rectangle(out, (min(out_w - 1, x0 + sw + int(0.15 * out_w)), y), (out_w - 1, y + 5),
+                      dark, -1)
+    out[:, :pad] = 0
     return out
 
 
@@ -86,13 +74,10 @@ def make_hd_clip(src: str | Path, dst: str | Path, size: tuple[int, int] = (1920
     pad = int(round(0.03 * size[0])) if pad is None else int(pad)
     with open_frames(src) as reader, VideoWriter(dst, reader.fps, size, crf=20,
                                                  preset="ultrafast") as out:
-        back = None
         for k, frame in enumerate(reader):
             if frames is not None and k >= frames:
                 break
-            if back is None:
-                back = background(frame.image, size, pad)
-            out.write(hd_frame(frame.image, back, height, x, yaw, pad))
+            out.write(hd_frame(frame.image, size, height, x, yaw, pad))
     return Path(dst)
 
 

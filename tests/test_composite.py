@@ -135,9 +135,9 @@ def test_grid_warp_matches_exact_warp(setup):
     scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
     # The paper's renderer: a smooth face, so that the difference is the background warp's.
     scene = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],
-                                   renderer="aam")
+                                   renderer="aam", background="warp")
     exact = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],
-                                   warp_step=1, renderer="aam")
+                                   warp_step=1, renderer="aam", background="warp")
     shape = aam.shape_model.instance(expr.p)
     a = scene.render(shape, expr.lam).astype(np.int16)
     b = exact.render(shape, expr.lam).astype(np.int16)

@@ -101,3 +101,40 @@ def test_a_clip_without_a_usable_face_says_what_to_try(tmp_path, videos):
     code = main(["build", str(grey), "-o", str(tmp_path / "g.aam")])
     assert code == 1
     assert not (tmp_path / "g.aam").exists()
+
+
+def strip_edge(frame: np.ndarray) -> np.ndarray:
+    """Per row, the x of the left padding strip's edge (first column brighter than 40)."""
+    grey = frame.mean(axis=2)
+    return np.argmax(grey[:, :200] > 40, axis=1).astype(np.float64)
+
+
+def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone_models):
+    from aamclone.clone import CloneSession, background_change
+    from aamclone.video import read_frames
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        target, _, _ = build_from_media(hd_clips["hd"])
+    source = clone_models["d18"][1]
+    frames = [f.image for f in read_frames(videos / "lp_d18.mp4", list(range(0, 200, 4)))]
+    results = {}
+    for motion in (1.0, None):
+        outs = []
+        with CloneSession(source, [("hd", target)], default_tracker(source),
+                          head_motion=motion, workers=0) as session:
+            for i, img in enumerate(frames):
+                outs.append(session.process(img, i / 7.5).outputs[0].copy())
+        results[motion] = outs
+    pts = target.portrait[1]
+    moving = background_change(results[1.0], pts)
+    still = background_change(results[None], pts)
+    print(f"background changed: head motion on max {moving.max():.4%}, off max {still.max():.4%}")
+    assert moving.max() < 0.01
+    # Without head motion only the jaw moves the person layer: a few hair pixels beside it
+    # (measured: at most 0.004% of the background), the rest is the portrait, pixel for pixel.
+    assert still.max() < 1e-4
+    # The padding strip's edge is straight in every frame.
+    for out in results[1.0]:
+        edge = strip_edge(out)
+        assert np.ptp(edge) <= 1.0

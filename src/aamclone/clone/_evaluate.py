@@ -34,6 +34,7 @@ from ..landmarks import eye_opening, interocular_distance, mouth_opening
 
 __all__ = [
     "FEATURES",
+    "background_change",
     "CloneEvaluation",
     "FeatureAgreement",
     "evaluate_clone",
@@ -89,6 +90,41 @@ def face_sharpness(image: np.ndarray, points: np.ndarray, shrink: float = 0.1) -
     lap = cv2.Laplacian(grey, cv2.CV_32F, ksize=3)
     values = lap[mask > 0]
     return float(values.var()) if values.size > 1 else float("nan")
+
+
+def background_change(frames: Sequence[np.ndarray], points: np.ndarray, threshold: float = 12,
+                      grow: float = 1.6) -> np.ndarray:
+    """Per frame, the share of background pixels that differ from the first frame's.
+
+    The background is what lies beside and above the head: outside the head's outline grown
+    ``grow`` times about its centre, and above the chin (so that shoulders may move). The head's
+    outline is the hull of the first frame's 68 face ``points`` and of a forehead dome above the
+    brows (the jaw line mirrored about the brows, at 0.6 of its depth), so that hair counts as
+    head. A pixel counts as changed when its grey level differs from the first frame's by more
+    than ``threshold``.
+
+    Returns
+    -------
+    (T,) float64, 0 for the first frame.
+    """
+    first = cv2.cvtColor(np.ascontiguousarray(frames[0]), cv2.COLOR_RGB2GRAY).astype(np.int16)
+    p = np.asarray(points, dtype=np.float64)
+    brow = p[17:27, 1].mean()
+    dome = p[0:17].copy()
+    dome[:, 1] = brow - 0.6 * (dome[:, 1] - brow)
+    head_pts = np.vstack([p, dome])
+    c = head_pts.mean(axis=0)
+    hull = cv2.convexHull(np.round((head_pts - c) * grow + c).astype(np.int32))
+    head = np.zeros(first.shape, np.uint8)
+    cv2.fillConvexPoly(head, hull, 1)
+    region = head == 0
+    region[int(np.ceil(p[:, 1].max())):] = False
+    n = max(int(region.sum()), 1)
+    out = np.zeros(len(frames))
+    for i, f in enumerate(frames):
+        g = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY).astype(np.int16)
+        out[i] = float((np.abs(g - first)[region] > threshold).sum()) / n
+    return out
 
 
 @dataclass(frozen=True)

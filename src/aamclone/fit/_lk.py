@@ -321,6 +321,18 @@ class LucasKanadeFitter:
         z = (np.asarray(p) - self._param_mean) / std
         return float(np.sqrt(np.mean(z**2)))
 
+    def contrast_quality(self) -> float:
+        """1 when the last sampled image has a face's contrast, falling to 0 for a flat one.
+
+        A blank or flat frame can leave a moderate residual (the mean face minus a constant),
+        which alone would pass for a fit: the grey-level spread of the sampled pixels against
+        that of the model's mean face tells them apart (``min(1, spread / (0.3 * mean's))``).
+        """
+        ref = float(self._a0.std())
+        if ref <= 0:
+            return 1.0
+        return float(min(1.0, self._warped.std() / (0.3 * ref)))
+
     def quality(self, residual: float, p: np.ndarray) -> float:
         """How much a fit looks like a face the model knows, in [0, 1].
 
@@ -448,7 +460,7 @@ class LucasKanadeFitter:
             points, transform, p, _, self._lam = best
         residual = best_res
         lam = self._final_appearance()
-        q = self.quality(residual, p)
+        q = self.quality(residual, p) * self.contrast_quality()
         return FitResult(
             points=points,
             transform=transform,

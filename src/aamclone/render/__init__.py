@@ -5,17 +5,23 @@ the top-left pixel.
 """
 
 from ._blend import alpha_blend, feather_mask, ramp_mask
-from ._composite import TargetScene, render_clone
+from ._composite import RENDERERS, TargetScene, render_clone
+from ._person import background_plate, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, model_sheet
+from ._texture import RealTexture
 
 __all__ = [
+    "RENDERERS",
+    "RealTexture",
     "TargetScene",
     "alpha_blend",
+    "background_plate",
     "contact_sheet",
     "draw_mesh",
     "feather_mask",
     "grid",
     "model_sheet",
+    "person_matte",
     "ramp_mask",
     "render_clone",
 ]

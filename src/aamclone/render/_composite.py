@@ -55,6 +55,7 @@ from ..warp import (
     sample_mesh,
 )
 from ._blend import alpha_blend, feather_mask
+from ._person import background_plate, person_matte
 from ._texture import RealTexture
 
 #: How a scene draws the face: the target's real pixels with exemplar mouths and eyes
@@ -76,6 +77,7 @@ class _Workspace:
     appearance: np.ndarray  # (h * w * C,) float32, the appearance laid out on the model frame
     appearance_u8: np.ndarray  # (h, w, C) uint8, the same rounded
     delta: np.ndarray  # (H, W, C) float32, the appearance change warped into the frame
+    layer: np.ndarray  # (H, W, C + 1) uint8, the person layer (frame + matte) warped
     lam: np.ndarray  # (l,) float32
     points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
 
@@ -94,9 +96,29 @@ class _Workspace:
             appearance=np.zeros(fh * fw * channels, dtype=np.float32),
             appearance_u8=np.zeros((fh, fw, channels), dtype=np.uint8),
             delta=np.zeros((h, w, channels), dtype=np.float32),
+            layer=np.zeros((h, w, channels + 1), dtype=np.uint8),
             lam=np.zeros(n_params, dtype=np.float32),
             points=np.array(mesh_points, dtype=np.float64),
         )
+
+
+@njit(cache=True, nogil=True)
+def _over(dst, plate, layer):
+    """``dst = plate (1 - a) + layer[..., :C] a``, ``a = layer[..., C] / 255`` (uint8)."""
+    h, w, c = dst.shape
+    for y in range(h):
+        for x in range(w):
+            a = np.int32(layer[y, x, c])
+            if a == 255:
+                for k in range(c):
+                    dst[y, x, k] = layer[y, x, k]
+            elif a == 0:
+                for k in range(c):
+                    dst[y, x, k] = plate[y, x, k]
+            else:
+                for k in range(c):
+                    dst[y, x, k] = np.uint8((np.int32(plate[y, x, k]) * (255 - a)
+                                             + np.int32(layer[y, x, k]) * a + 127) // 255)
 
 
 @njit(cache=True, nogil=True)
@@ -183,6 +205,8 @@ class TargetScene:
     _lam_frame: np.ndarray = field(repr=False)  # this frame in the appearance basis
     _detail_components: np.ndarray | None = field(repr=False)  # low-passed, for the detail
     _texture: RealTexture | None = field(repr=False)
+    _layer: np.ndarray | None = field(repr=False)  # (H, W, C + 1) frame + person matte
+    _plate: np.ndarray | None = field(repr=False)  # (H, W, C) background without the person
     _interp: int = field(repr=False)  # cv2 interpolation of the real-texture base
     _background: GridWarp | None = field(repr=False)  # None: exact full-resolution warp
     _image_f32: np.ndarray | None = field(repr=False)
@@ -212,6 +236,7 @@ class TargetScene:
         warp_step: int = 4,
         renderer: str = "texture",
         appearance_detail: float = 1.0,
+        background: str = "still",
     ) -> TargetScene:
         """Prepare a target frame.
 
@@ -251,7 +276,15 @@ class TargetScene:
             rendering. Models without exemplars (or grey ones) render ``"aam"``.
         appearance_detail : float
             See the attribute.
+        background : {"still", "warp"}
+            ``"still"`` (default): the person (segmented once, see
+            :func:`~aamclone.render.person_matte`) moves with the head and face over a
+            background that stays still, pixel for pixel, uncovered parts filled from a
+            background plate. ``"warp"``: the whole frame is warped with the extended mesh
+            (the background near the head bends and is resampled with it).
         """
+        if background not in ("still", "warp"):
+            raise ValueError(f"background must be 'still' or 'warp', got {background!r}")
         if renderer not in RENDERERS:
             raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
         image = np.ascontiguousarray(prepare_image(image, aam.channels))
@@ -317,6 +350,14 @@ class TargetScene:
                                   (app.mean, app.components))
         else:
             renderer = "aam"
+        layer = plate = None
+        if background == "still" and warp_step > 1:
+            matte = person_matte(image if c == 3 else np.repeat(image, 3, axis=2), points)
+            plate = background_plate(image, matte) if c == 3 else None
+            if plate is None:
+                plate = background_plate(np.repeat(image, 3, axis=2), matte)[:, :, :1]
+            layer = np.ascontiguousarray(np.dstack([image, matte]))
+            plate = np.ascontiguousarray(plate)
         image.setflags(write=False)
         return cls(
             aam=aam,
@@ -334,6 +375,8 @@ class TargetScene:
             _detail_components=None if texture is None or appearance_detail <= 0
             else _low_pass(aam.frame, app_comps, c),
             _texture=texture,
+            _layer=layer,
+            _plate=plate,
             _interp=cv2.INTER_CUBIC,
             _background=None if warp_step <= 1 else GridWarp(
                 mesh.points, mesh.triangles, (h, w), int(warp_step)
@@ -442,9 +485,18 @@ class TargetScene:
             raise ValueError(f"out must be uint8 {self.image.shape}, got {out.dtype} {out.shape}")
         face = apply_transform(pose, np.asarray(shape, dtype=np.float64))
 
-        # 1. The whole frame follows the face: only the moving triangles are redrawn.
+        # 1. The whole frame follows the face: only the moving triangles are redrawn. With a
+        # still background, only the person layer moves, over the background plate (which is
+        # the frame itself wherever the person is not).
         moved = self.extended_points(face, pose)
-        if self._background is not None:
+        if self._layer is not None:
+            np.copyto(out, self.image)
+            box = self._background(self._layer, moved, work.layer, copy_rest=False)
+            if box is not None:
+                by0, by1, bx0, bx1 = box
+                _over(out[by0:by1, bx0:bx1], self._plate[by0:by1, bx0:bx1],
+                      work.layer[by0:by1, bx0:bx1])
+        elif self._background is not None:
             self._background(self.image, moved, out)
         else:
             np.copyto(out, self.image)

@@ -353,9 +353,11 @@ class RealTexture:
         ring = (lip_mask > 128) & (inner < 128) & (sub >= 0)
         gain = np.ones(3, dtype=np.float32)
         if ring.sum() > 8:
+            # Per channel, from lips to lips: the driving face's light and skin tone made the
+            # target's (bluish studio light on warm skin would give a lavender tongue).
             region = out[by0:by1, bx0:bx1]
             gain = np.clip(region[ring].mean(axis=0) / np.maximum(patch[ring].mean(axis=0), 1.0),
-                           0.75, 1.33).astype(np.float32)
+                           0.7, 1.4).astype(np.float32)
         if sigma > 0.3:
             cv2.GaussianBlur(inner, (0, 0), sigma, dst=inner)
         acc = np.zeros((bh, bw, 3), dtype=np.float32)

@@ -141,10 +141,13 @@ class GridWarp:
         self.map_xy = np.empty((h, w, 2), dtype=np.int16)
         self.map_frac = np.empty((h, w), dtype=np.uint16)
 
-    def __call__(self, image: np.ndarray, points: np.ndarray, out: np.ndarray) -> None:
+    def __call__(self, image: np.ndarray, points: np.ndarray, out: np.ndarray,
+                 copy_rest: bool = True) -> tuple[int, int, int, int] | None:
         """Warp ``image`` from the mesh's original positions to ``points`` into ``out``.
 
-        Pixels that do not move are copied from ``image`` unchanged.
+        Pixels that do not move are copied from ``image`` unchanged (with ``copy_rest=False``
+        they are left as they are in ``out``). Returns the box ``(y0, y1, x0, x1)`` that was
+        resampled, or None if nothing moves.
         """
         s, (h, w) = self.step, self.size
         # Destination mesh in coarse pixel coordinates (inverse of x = s c + (s - 1) / 2).
@@ -155,8 +158,9 @@ class GridWarp:
         r0, r1, c0, c1 = _coarse_displacement(self.tri_index, self.affines, s, self.EPS,
                                               self.disp)
         if r0 > r1:
-            np.copyto(out, image)
-            return
+            if copy_rest:
+                np.copyto(out, image)
+            return None
         # Interpolation reaches one coarse pixel beyond the moving ones.
         y0, y1 = max((r0 - 1) * s, 0), min((r1 + 2) * s, h)
         x0, x1 = max((c0 - 1) * s, 0), min((c1 + 2) * s, w)
@@ -171,7 +175,9 @@ class GridWarp:
         cv2.remap(image, m1, m2, cv2.INTER_LINEAR, dst=out[y0:y1, x0:x1],
                   borderMode=cv2.BORDER_REPLICATE)
         # The still rest (often nothing: in a close-up the whole frame moves a little).
-        out[:y0] = image[:y0]
-        out[y1:] = image[y1:]
-        out[y0:y1, :x0] = image[y0:y1, :x0]
-        out[y0:y1, x1:] = image[y0:y1, x1:]
+        if copy_rest:
+            out[:y0] = image[:y0]
+            out[y1:] = image[y1:]
+            out[y0:y1, :x0] = image[y0:y1, :x0]
+            out[y0:y1, x1:] = image[y0:y1, x1:]
+        return int(y0), int(y1), int(x0), int(x1)

@@ -1,0 +1,119 @@
+"""The person in a target frame, apart from the background: a matte and a clean background plate.
+
+When the cloned head moves, the person (head, hair, neck, shoulders) should move over a
+background that stays still, its straight lines straight. A :class:`TargetScene` therefore splits
+its frame once into
+
+* a **matte**: the person, segmented by GrabCut from the face's landmarks (the face for sure;
+  hair above, neck and shoulders below as probable; the frame's border as background), feathered
+  by a few pixels;
+* a **background plate**: the frame with the person filled in from the surrounding background
+  (inpainting at reduced resolution), shown where the moving person uncovers it; everywhere
+  else the plate is the frame itself, pixel for pixel.
+
+Convention: points are ``(n, 2)`` float ``(x, y)`` pixels (iBUG 68 for the face prior; other
+schemes use the points' convex hull); images RGB uint8 ``(H, W, 3)``; mattes uint8 ``(H, W)``,
+255 the person.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+__all__ = ["background_plate", "person_matte"]
+
+#: GrabCut and inpainting run on a copy at most this many pixels on its long side.
+WORK_SIDE = 360
+
+
+def _shrink(image: np.ndarray, side: int) -> tuple[np.ndarray, float]:
+    h, w = image.shape[:2]
+    s = min(1.0, side / max(h, w))
+    if s == 1.0:
+        return image, 1.0
+    return cv2.resize(image, (max(int(round(w * s)), 2), max(int(round(h * s)), 2)),
+                      interpolation=cv2.INTER_AREA), s
+
+
+def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.012) -> np.ndarray:
+    """The person in ``image`` (face at ``points``) as a feathered uint8 matte (255 inside).
+
+    ``feather`` is the blur of the matte's edge as a fraction of the face width.
+    """
+    h, w = image.shape[:2]
+    small, s = _shrink(np.ascontiguousarray(image[:, :, :3]), WORK_SIDE)
+    p = np.asarray(points, dtype=np.float64) * s
+    sh, sw = small.shape[:2]
+    face_w = float(np.ptp(p[:, 0]))
+    face_h = float(np.ptp(p[:, 1]))
+    top, bottom = float(p[:, 1].min()), float(p[:, 1].max())
+    cx = float(p[:, 0].mean())
+    mask = np.full((sh, sw), cv2.GC_PR_BGD, dtype=np.uint8)
+    # Probable person: the head with its hair, the neck and shoulders widening to the bottom.
+    head = np.array([[cx - 0.72 * face_w, bottom], [cx - 0.7 * face_w, top - 0.25 * face_h],
+                     [cx - 0.4 * face_w, top - 0.7 * face_h],
+                     [cx + 0.4 * face_w, top - 0.7 * face_h],
+                     [cx + 0.7 * face_w, top - 0.25 * face_h], [cx + 0.72 * face_w, bottom]])
+    body = np.array([[cx - 0.55 * face_w, bottom], [cx + 0.55 * face_w, bottom],
+                     [cx + 1.9 * face_w, bottom + 1.2 * face_h], [cx + 2.4 * face_w, sh + face_h],
+                     [cx - 2.4 * face_w, sh + face_h], [cx - 1.9 * face_w, bottom + 1.2 * face_h]])
+    for poly in (head, body):
+        cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], cv2.GC_PR_FGD)
+    # Sure person: the face itself (its hull, a little shrunk) and the neck under the chin.
+    hull = cv2.convexHull(np.round(p).astype(np.int32)).reshape(-1, 2).astype(np.float64)
+    c = hull.mean(axis=0)
+    cv2.fillConvexPoly(mask, np.round((hull - c) * 0.9 + c).astype(np.int32), cv2.GC_FGD)
+    # ... and the neck and upper chest below the chin: a person's clothes can look like the
+    # wall, and a moving head over a still chest would tear at the collar.
+    chest = np.array([[cx - 0.3 * face_w, bottom - 0.05 * face_h],
+                      [cx + 0.3 * face_w, bottom - 0.05 * face_h],
+                      [cx + 1.2 * face_w, bottom + 1.3 * face_h],
+                      [cx + 1.3 * face_w, sh + face_h], [cx - 1.3 * face_w, sh + face_h],
+                      [cx - 1.2 * face_w, bottom + 1.3 * face_h]])
+    cv2.fillConvexPoly(mask, np.round(chest).astype(np.int32), cv2.GC_FGD)
+    # Sure background: the top and side borders (the bottom is where shoulders leave the frame).
+    b = max(2, int(round(0.02 * max(sh, sw))))
+    mask[:b][mask[:b] != cv2.GC_FGD] = cv2.GC_BGD
+    mask[:, :b][mask[:, :b] != cv2.GC_FGD] = cv2.GC_BGD
+    mask[:, -b:][mask[:, -b:] != cv2.GC_FGD] = cv2.GC_BGD
+    bgd = np.zeros((1, 65), np.float64)
+    fgd = np.zeros((1, 65), np.float64)
+    try:
+        cv2.grabCut(small, mask, None, bgd, fgd, 3, cv2.GC_INIT_WITH_MASK)
+    except cv2.error:
+        pass  # a degenerate image (e.g. flat): keep the prior
+    person = np.where((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
+    # Keep the part connected to the face (GrabCut can pick up look-alike patches elsewhere).
+    n, labels = cv2.connectedComponents(person)
+    if n > 2:
+        face_label = labels[int(np.clip(c[1], 0, sh - 1)), int(np.clip(c[0], 0, sw - 1))]
+        if face_label > 0:
+            person = np.where(labels == face_label, 255, 0).astype(np.uint8)
+    person = cv2.resize(person, (w, h), interpolation=cv2.INTER_LINEAR)
+    sigma = max(0.8, feather * face_w / s)
+    person = cv2.GaussianBlur(person, (0, 0), sigma)
+    return person
+
+
+def background_plate(image: np.ndarray, matte: np.ndarray) -> np.ndarray:
+    """``image`` with the person's core (``matte`` near 255) filled in from around it.
+
+    The fill is inpainted from the background around a grown hole (so that it takes no person
+    colours), but written only where the matte is (almost) opaque: at the matte's soft edge and
+    outside it the plate is ``image``, pixel for pixel, so that a person layer that does not
+    move recomposes the frame exactly.
+    """
+    h, w = image.shape[:2]
+    core = matte >= 250
+    hole = (matte > 0).astype(np.uint8) * 255
+    grow = max(3, int(round(0.01 * max(h, w))))
+    hole = cv2.dilate(hole, np.ones((2 * grow + 1,) * 2, np.uint8))
+    small, s = _shrink(np.ascontiguousarray(image[:, :, :3]), WORK_SIDE)
+    small_hole = cv2.resize(hole, small.shape[1::-1], interpolation=cv2.INTER_NEAREST)
+    small_hole = cv2.dilate(small_hole, np.ones((3, 3), np.uint8))
+    filled = cv2.inpaint(small, small_hole, 5, cv2.INPAINT_TELEA)
+    filled = cv2.resize(filled, (w, h), interpolation=cv2.INTER_LINEAR)
+    plate = image[:, :, :3].copy()
+    plate[core] = filled[core]
+    return plate
