@@ -1,16 +1,21 @@
-"""Benchmark: building a person's model from a ~30-second video (issue 3: goal under a minute).
+"""Benchmark: building a person's model from a ~30-second video (goal under a minute).
 
 Run: ``python benchmarks/bench_build.py``. For each video: the whole ``build_from_media`` (decode,
 landmark every frame, select, build), against a baseline measured in the same run: landmarking
 every frame with the HOG detector + predictor (no tracking from the previous box), which is what
-a per-frame detector pipeline costs before any model is built.
+a per-frame detector pipeline costs before any model is built. The videos are two shared clips
+and a 1920x1080 version of lp_d6 (the clip at a third of the frame height, made first by
+``scripts/make_hd_clip.py``; not timed).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import sys
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 from _common import DATA, print_table
 from aamclone.landmarks import get_landmarker
@@ -27,10 +32,21 @@ def detect_every_frame(path) -> float:
     return time.perf_counter() - t0
 
 
+def hd_clip(src: Path, dst: Path) -> Path:
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_hd_clip.py"
+    spec = importlib.util.spec_from_file_location("make_hd_clip", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.make_hd_clip(src, dst)
+
+
 def main() -> int:
     rows = []
-    for name in ["lp_d6.mp4", "cap13_edit2.mp4"]:
-        path = DATA / "videos" / name
+    tmp = Path(tempfile.mkdtemp())
+    videos = [DATA / "videos" / "lp_d6.mp4", DATA / "videos" / "cap13_edit2.mp4",
+              hd_clip(DATA / "videos" / "lp_d6.mp4", tmp / "lp_d6_1080p.mp4")]
+    for path in videos:
+        name = path.name
         n = count_frames(path)
         with open_frames(path) as fr:
             dur, size = n / fr.fps, fr.size

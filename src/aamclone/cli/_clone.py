@@ -100,6 +100,12 @@ def add_mapping_options(
         p.add_argument("--renderer", choices=("texture", "aam"), default="texture",
                        help="texture: the target's real pixels with its own mouths and eyes "
                        "(default); aam: the paper's rendering A0 + A lam")
+    p.add_argument("--appearance-detail", type=float, default=1.0,
+                   help="texture renderer: weight of the appearance model's (low-passed) shading "
+                   "change added to the real pixels (default 1; 0: real pixels only)")
+    p.add_argument("--background", choices=("still", "warp"), default="still",
+                   help="still: the person moves over a background that stays still (default); "
+                   "warp: the whole frame is warped with the head")
     p.add_argument("--head-motion", type=float, default=head_motion,
                    help="how much of the source's head motion the targets follow "
                    f"(1 full, 0.5 damped, 0 still; default {head_motion:g}{head_motion_note})")
@@ -117,6 +123,8 @@ def mapping_kwargs(args: argparse.Namespace) -> dict:
         appearance_gain=args.appearance_gain,
         head_motion=args.head_motion if args.head_motion > 0 else None,
         renderer=args.renderer,
+        appearance_detail=args.appearance_detail,
+        background=args.background,
     )
 
 

@@ -80,6 +80,8 @@ class CloneSession:
     appearance_detail : float
         With the texture renderer, the weight of the appearance model's change added to the
         real pixels (see :class:`~aamclone.render.TargetScene`).
+    background : {"still", "warp"}
+        Whether the person moves over a still background or the whole frame is warped.
     """
 
     def __init__(
@@ -99,6 +101,7 @@ class CloneSession:
         workers: int | None = None,
         renderer: str = "texture",
         appearance_detail: float = 1.0,
+        background: str = "still",
     ) -> None:
         self.source = source
         self.tracker = tracker
@@ -123,7 +126,7 @@ class CloneSession:
             image, points = model.portrait
             scene = TargetScene.from_image(
                 model, image, points, appearance_model=mapping.appearance_model,
-                renderer=renderer, appearance_detail=appearance_detail,
+                renderer=renderer, appearance_detail=appearance_detail, background=background,
             )
             motion = None
             if head_motion:

@@ -77,6 +77,7 @@ class _Workspace:
     appearance: np.ndarray  # (h * w * C,) float32, the appearance laid out on the model frame
     appearance_u8: np.ndarray  # (h, w, C) uint8, the same rounded
     delta: np.ndarray  # (H, W, C) float32, the appearance change warped into the frame
+    zeros: np.ndarray  # (h * w * C,) float32 zeros (the detail has no mean)
     layer: np.ndarray  # (H, W, C + 1) uint8, the person layer (frame + matte) warped
     lam: np.ndarray  # (l,) float32
     points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
@@ -96,6 +97,7 @@ class _Workspace:
             appearance=np.zeros(fh * fw * channels, dtype=np.float32),
             appearance_u8=np.zeros((fh, fw, channels), dtype=np.uint8),
             delta=np.zeros((h, w, channels), dtype=np.float32),
+            zeros=np.zeros(fh * fw * channels, dtype=np.float32),
             layer=np.zeros((h, w, channels + 1), dtype=np.uint8),
             lam=np.zeros(n_params, dtype=np.float32),
             points=np.array(mesh_points, dtype=np.float64),
@@ -373,7 +375,7 @@ class TargetScene:
             appearance_detail=float(appearance_detail),
             _lam_frame=_project(app, aam, image, points),
             _detail_components=None if texture is None or appearance_detail <= 0
-            else _low_pass(aam.frame, app_comps, c),
+            else _low_pass(aam.frame, app_comps[:DETAIL_MODES], c),
             _texture=texture,
             _layer=layer,
             _plate=plate,
@@ -406,7 +408,7 @@ class TargetScene:
             appearance_model=appearance_model,
             _lam_frame=_project(appearance_model, self.aam, self.image, self.points),
             _detail_components=None if self._detail_components is None
-            else _low_pass(self.aam.frame, app_comps, self.aam.channels),
+            else _low_pass(self.aam.frame, app_comps[:DETAIL_MODES], self.aam.channels),
             _texture=None if self._texture is None else self._texture.copy(
                 (appearance_model.mean, appearance_model.components)),
             _app_mean=app_mean,
@@ -526,8 +528,9 @@ class TargetScene:
                         work.affines, mx, my, self._interp)
             if self.appearance_detail > 0:
                 # ... plus the appearance model's change from the frame's own parameters ...
-                work.lam[:] = (np.asarray(lam) - self._lam_frame) * self.appearance_detail
-                _linear_combination(self._zero_mean, self._detail_components, work.lam,
+                k = len(self._detail_components)
+                work.lam[:k] = (np.asarray(lam)[:k] - self._lam_frame[:k]) * self.appearance_detail
+                _linear_combination(work.zeros, self._detail_components, work.lam[:k],
                                     work.appearance, work.appearance_u8.reshape(-1)[:0])
                 fh, fw = frame.shape
                 delta = work.delta[y0:y1, x0:x1]
@@ -546,10 +549,6 @@ class TargetScene:
         alpha = feather_mask(cov, radius, out=work.alpha[y0:y1, x0:x1])
         alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
         return out
-
-    @property
-    def _zero_mean(self) -> np.ndarray:
-        return np.zeros_like(self._app_mean)
 
     @property
     def texture(self) -> RealTexture | None:
@@ -649,6 +648,8 @@ def _colour_gain(
 #: Blur (reference-frame pixels) of the appearance change added to real pixels: it carries
 #: shading and creases, not the PCA's soft copies of eyelashes and glasses rims.
 DETAIL_SIGMA = 2.0
+#: The appearance detail uses the first (largest) modes only: they carry the shading.
+DETAIL_MODES = 8
 
 
 def _low_pass(frame: ReferenceFrame, components: np.ndarray, channels: int) -> np.ndarray:

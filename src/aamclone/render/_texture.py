@@ -53,9 +53,9 @@ SHAPE_SCALE = 0.01
 APPEARANCE_SCALE = 6.0
 #: A region changes exemplar only when another candidate is nearer by this much (squared
 #: distance units): no flicker between near-equals.
-SWITCH_MARGIN = 1.0
+SWITCH_MARGIN = 2.0
 #: Weights are smoothed over frames (exponentially, this much of the new frame's).
-SMOOTHING = 0.5
+SMOOTHING = 0.6
 #: When even the nearest exemplar's mouth is this far from the clone's (shape distance in
 #: SHAPE_SCALE units), the inside of the mouth starts to come from the driving frame; beyond
 #: the second value it comes from there alone.
@@ -104,6 +104,17 @@ def _finish(dst, acc, alpha, tri, total):
             for c in range(3):
                 v = dst[y, x, c] * keep + a * acc[y, x, c]
                 dst[y, x, c] = np.uint8(min(max(v + 0.5, 0.0), 255.0))
+
+
+def _soften(mask: np.ndarray, sigma: float) -> None:
+    """Blur a uint8 mask in place, about like a Gaussian of ``sigma`` (two box blurs: O(1) a
+    pixel, several times faster than ``cv2.GaussianBlur`` for these radii)."""
+    if sigma <= 0.3:
+        return
+    half = max(int(round(sigma * 0.9)), 1)
+    box = (2 * half + 1, 2 * half + 1)
+    cv2.blur(mask, box, dst=mask)
+    cv2.blur(mask, box, dst=mask)
 
 
 class RealTexture:
@@ -161,7 +172,9 @@ class RealTexture:
             outer = self._mask(fp, np.asarray(outline), gx * 1.35, gy * 1.35, frame.shape)
             inside = inner[px[:, 1], px[:, 0]]
             ring = outer[px[:, 1], px[:, 0]] & ~inside
-            app_index = (np.flatnonzero(inside)[:, None] * 3 + np.arange(3)).ravel()
+            # Every other pixel of the region is enough to compare appearances (and twice as
+            # fast per frame).
+            app_index = (np.flatnonzero(inside)[::2, None] * 3 + np.arange(3)).ravel()
             gains = np.ones((len(keep), 3))
             if ring.sum() > 10:
                 ring_index = (np.flatnonzero(ring)[:, None] * 3 + np.arange(3)).ravel()
@@ -262,7 +275,7 @@ class RealTexture:
         w[best] = 1.0
         if r.weights is not None:
             w = SMOOTHING * w + (1 - SMOOTHING) * r.weights
-        w[w < 0.02] = 0.0
+        w[w < 0.06] = 0.0
         w /= w.sum()
         r.weights = w
         nz = np.flatnonzero(w[1:])
@@ -302,8 +315,7 @@ class RealTexture:
             alpha = np.zeros((bh, bw), dtype=np.uint8)
             shifted = np.round((poly - (x0 + bx0, y0 + by0)) * 16).astype(np.int32)
             cv2.fillConvexPoly(alpha, cv2.convexHull(shifted), 255, cv2.LINE_AA, 4)
-            if sigma > 0.3:
-                cv2.GaussianBlur(alpha, (0, 0), sigma, dst=alpha)
+            _soften(alpha, sigma)
             acc = np.zeros((bh, bw, 3), dtype=np.float32)
             mx = np.empty((bh, bw), dtype=np.float32)
             my = np.empty((bh, bw), dtype=np.float32)
@@ -358,8 +370,7 @@ class RealTexture:
             region = out[by0:by1, bx0:bx1]
             gain = np.clip(region[ring].mean(axis=0) / np.maximum(patch[ring].mean(axis=0), 1.0),
                            0.7, 1.4).astype(np.float32)
-        if sigma > 0.3:
-            cv2.GaussianBlur(inner, (0, 0), sigma, dst=inner)
+        _soften(inner, sigma)
         acc = np.zeros((bh, bw, 3), dtype=np.float32)
         _accumulate(acc, patch, sub, gain * np.float32(weight))
         _finish(out[by0:by1, bx0:bx1], acc, inner, sub, float(weight))
