@@ -105,11 +105,19 @@ class _Workspace:
 
 
 @njit(cache=True, nogil=True)
-def _over(dst, plate, layer):
-    """``dst = plate (1 - a) + layer[..., :C] a``, ``a = layer[..., C] / 255`` (uint8)."""
+def _over(dst, plate, layer, original):
+    """``dst = plate (1 - a) + layer[..., :C] a``, ``a = layer[..., C] / 255`` (uint8), except
+    where the warped ``layer`` equals the ``original`` one: there ``dst`` (the frame) stays."""
     h, w, c = dst.shape
     for y in range(h):
         for x in range(w):
+            same = True
+            for k in range(c + 1):
+                if layer[y, x, k] != original[y, x, k]:
+                    same = False
+                    break
+            if same:
+                continue
             a = np.int32(layer[y, x, c])
             if a == 255:
                 for k in range(c):
@@ -497,7 +505,7 @@ class TargetScene:
             if box is not None:
                 by0, by1, bx0, bx1 = box
                 _over(out[by0:by1, bx0:bx1], self._plate[by0:by1, bx0:bx1],
-                      work.layer[by0:by1, bx0:bx1])
+                      work.layer[by0:by1, bx0:bx1], self._layer[by0:by1, bx0:bx1])
         elif self._background is not None:
             self._background(self.image, moved, out)
         else:

@@ -36,7 +36,7 @@ def _shrink(image: np.ndarray, side: int) -> tuple[np.ndarray, float]:
                       interpolation=cv2.INTER_AREA), s
 
 
-def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.012) -> np.ndarray:
+def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.004) -> np.ndarray:
     """The person in ``image`` (face at ``points``) as a feathered uint8 matte (255 inside).
 
     ``feather`` is the blur of the matte's edge as a fraction of the face width.
@@ -97,15 +97,13 @@ def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.012) 
 
 
 def background_plate(image: np.ndarray, matte: np.ndarray) -> np.ndarray:
-    """``image`` with the person's core (``matte`` near 255) filled in from around it.
+    """``image`` with the person (``matte`` > 0, grown a little) filled in from around it.
 
-    The fill is inpainted from the background around a grown hole (so that it takes no person
-    colours), but written only where the matte is (almost) opaque: at the matte's soft edge and
-    outside it the plate is ``image``, pixel for pixel, so that a person layer that does not
-    move recomposes the frame exactly.
+    Outside the grown matte the plate is ``image``, pixel for pixel. Inside, it is inpainted
+    from the background around it (at reduced resolution), the matte's soft edge included: an
+    edge left as it was would show the person's old outline as a ghost line when they move.
     """
     h, w = image.shape[:2]
-    core = matte >= 250
     hole = (matte > 0).astype(np.uint8) * 255
     grow = max(3, int(round(0.01 * max(h, w))))
     hole = cv2.dilate(hole, np.ones((2 * grow + 1,) * 2, np.uint8))
@@ -115,5 +113,6 @@ def background_plate(image: np.ndarray, matte: np.ndarray) -> np.ndarray:
     filled = cv2.inpaint(small, small_hole, 5, cv2.INPAINT_TELEA)
     filled = cv2.resize(filled, (w, h), interpolation=cv2.INTER_LINEAR)
     plate = image[:, :, :3].copy()
-    plate[core] = filled[core]
+    inside = hole > 0
+    plate[inside] = filled[inside]
     return plate
