@@ -388,8 +388,11 @@ class TargetScene:
             _layer=layer,
             _plate=plate,
             _interp=cv2.INTER_CUBIC,
+            # A person layer over a plate may stay put where it moves less than a quarter pixel
+            # (the resampled box shrinks to the part that visibly moves).
             _background=None if warp_step <= 1 else GridWarp(
-                mesh.points, mesh.triangles, (h, w), int(warp_step)
+                mesh.points, mesh.triangles, (h, w), int(warp_step),
+                eps=0.25 if layer is not None else None,
             ),
             _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
             _to_model=invert_similarity(pose),
@@ -655,9 +658,9 @@ def _colour_gain(
 
 #: Blur (reference-frame pixels) of the appearance change added to real pixels: it carries
 #: shading and creases, not the PCA's soft copies of eyelashes and glasses rims.
-DETAIL_SIGMA = 2.0
-#: The appearance detail uses the first (largest) modes only: they carry the shading.
-DETAIL_MODES = 8
+DETAIL_SIGMA = 1.0
+#: The appearance detail uses at most this many of the first (largest) modes.
+DETAIL_MODES = 64
 
 
 def _low_pass(frame: ReferenceFrame, components: np.ndarray, channels: int) -> np.ndarray:

@@ -126,9 +126,11 @@ class GridWarp:
     EPS = 1.0 / 64.0
 
     def __init__(self, points: np.ndarray, triangles: np.ndarray, size: tuple[int, int],
-                 step: int) -> None:
+                 step: int, eps: float | None = None) -> None:
         h, w = size
         self.step, self.size = int(step), (h, w)
+        if eps is not None:
+            self.EPS = float(eps)  # a coarser "still" (e.g. a layer composited over a plate)
         self.points = np.ascontiguousarray(points, dtype=np.float64)  # original positions
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int32)
         hc, wc = -(-h // step), -(-w // step)
