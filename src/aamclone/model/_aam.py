@@ -213,7 +213,8 @@ def build_aam(
         rendering clones with real detail.
     portrait_scores : sequence of float, optional
         A quality score per image (e.g. sharpness): the portrait is then the best-scoring of
-        the images whose shape is nearly as close to the base as the nearest one's.
+        the images whose shape is nearly as close to the base as the nearest one's (within
+        half a standard deviation).
     """
     k = len(images)
     if k != len(shapes):
@@ -273,7 +274,7 @@ def build_aam(
         scores = np.asarray(portrait_scores, dtype=np.float64)
         if scores.shape != (k,):
             raise TrainingDataError(f"{len(scores)} portrait scores for {k} images")
-        near = np.flatnonzero(dist <= dist.min() + 1.0)  # within one sd of the nearest
+        near = np.flatnonzero(dist <= dist.min() + 0.5)  # nearly as near as the nearest
         nearest = int(near[np.argmax(scores[near])])
     image = np.asarray(images[nearest])
     if image.ndim == 2:

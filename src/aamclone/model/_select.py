@@ -26,6 +26,7 @@ from ..landmarks import (
     get_landmarker,
     ibug68_reference,
     interocular_distance,
+    mouth_opening,
 )
 from ..video import open_frames, read_frames
 from ..warp import ReferenceFrame, warp_to_frame
@@ -272,16 +273,19 @@ _HINTS = {
 
 
 def _portrait_scores(stats: list[FrameStats], scheme: str) -> list[float]:
-    """Sharpness, with frames whose eyes are narrower than usual for the person ruled out.
+    """Sharpness, with frames that do not look ordinary for the person ruled out.
 
-    The portrait is the frame every clone is drawn from: it should be sharp and have the
-    person's ordinary open eyes (68-point landmarks; other schemes: sharpness alone).
+    The portrait is the frame every clone is drawn from: it should be sharp and show the
+    person's ordinary face -- eyes neither narrower nor much wider than usual, the mouth no
+    more open than usual (68-point landmarks; other schemes: sharpness alone).
     """
     sharp = np.array([s.sharpness for s in stats], dtype=np.float64)
     if scheme != "ibug68":
         return sharp.tolist()
     eyes = np.array([eye_opening(s.points) for s in stats])
-    ok = eyes >= 0.9 * np.nanmedian(eyes)
+    mouths = np.array([mouth_opening(s.points) for s in stats])
+    med_eye, med_mouth = np.nanmedian(eyes), np.nanmedian(mouths)
+    ok = (eyes >= 0.9 * med_eye) & (eyes <= 1.15 * med_eye) & (mouths <= med_mouth + 0.03)
     return np.where(ok, sharp, sharp * 1e-3).tolist()
 
 
