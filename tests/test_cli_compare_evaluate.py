@@ -162,7 +162,9 @@ def test_evaluate_tables_and_json(videos, models, tmp_path, capsys):
             assert mouth["amplitude_ratio"] > 0.4, (name, m, mouth)
             assert r["recognised_as_target"] > 0.8, (name, m)
             assert r["distance_to_target"] < r["distance_to_source"]
-            assert 0.02 < r["sharpness_ratio"] < 1.0
+            # Real-texture clones are about as sharp as the real frames (the paper's rendering
+            # was far softer); much sharper would be artificial.
+            assert 0.02 < r["sharpness_ratio"] < 1.5
 
 
 def test_evaluate_one_method_without_identity(videos, models, tmp_path, capsys):

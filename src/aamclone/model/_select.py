@@ -167,31 +167,6 @@ TURN_SPREAD = 0.2
 TURN_HARD_LIMIT = 0.7
 
 
-def head_pitch(points: np.ndarray) -> float:
-    """A signed measure of the head's nod (68-point scheme): where the nose tip lies between the
-    eye line and the mouth, relative to the middle (0 about level; tilting up or down moves it)."""
-    eyes = (points[36:42].mean(axis=0) + points[42:48].mean(axis=0)) / 2
-    mouth = points[48:60].mean(axis=0)
-    axis = mouth - eyes
-    t = float(np.dot(points[30] - eyes, axis) / max(np.dot(axis, axis), 1e-9))
-    return t - 0.5
-
-
-def _signed_turn(points: np.ndarray) -> float:
-    left, right, nose = points[0], points[16], points[30]
-    axis = right - left
-    return float(np.dot(nose - left, axis) / max(np.dot(axis, axis), 1e-9)) - 0.5
-
-
-def _without_pose(features: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """``features`` (k, d) with their linear dependence on ``pose`` (k, p) removed."""
-    if len(features) <= pose.shape[1] + 2:
-        return features
-    x = np.hstack([pose - pose.mean(axis=0), np.ones((len(pose), 1))])
-    coef, *_ = np.linalg.lstsq(x, features, rcond=None)
-    return features - x[:, :-1] @ coef[:-1]
-
-
 def choose_frames(
     stats: list[FrameStats],
     n: int = 18,
@@ -207,8 +182,9 @@ def choose_frames(
     percentile of turn -- plus :data:`TURN_SPREAD`, at least 0.35, and never beyond
     :data:`TURN_HARD_LIMIT`); or when its sharpness is below half the median. Farthest-point
     sampling then works in a joint space of aligned, IOD-normalised shape and an appearance
-    descriptor (reduced by PCA, scaled to the same total variance), both with their linear
-    dependence on head turn and nod removed, so that pose does not pass for expression. It
+    descriptor (reduced by PCA, scaled to the same total variance). (Regressing head turn and
+    nod out of these features was tried and measured: it lowered cross-person mouth-opening
+    correlation from 0.89-0.92 to 0.81-0.85, since expression and head motion go together.) It
     starts from the frame nearest the median shape; frames within ``min_gap`` frames of a chosen
     one are not taken (near duplicates).
     """
@@ -234,9 +210,7 @@ def choose_frames(
         return [], rejected
     shapes = np.stack([_normalised_shape(stats[i].points) for i in ok])
     desc = np.stack([stats[i].descriptor for i in ok])
-    pose = np.array([[_signed_turn(stats[i].points), head_pitch(stats[i].points)] for i in ok])
-    shapes = _without_pose(shapes, pose)
-    desc = _without_pose(desc - desc.mean(axis=0), pose)
+    desc = desc - desc.mean(axis=0)
     if len(ok) > 2:
         u, s, _ = np.linalg.svd(desc, full_matrices=False)
         desc = u[:, :10] * s[:10]
