@@ -157,7 +157,7 @@ def test_evaluate_tables_and_json(videos, models, tmp_path, capsys):
             # Frames 65, 78 and 117 open the mouth. Measured (all methods): mouth-opening
             # correlation 0.79-0.83, amplitude ratio 0.60-1.08 (d0 map lowest); recognised as
             # the target 100%; distance to target 0.29-0.39 vs to source 0.85-0.91; sharpness
-            # ratio 0.09-0.18.
+            # ratio 0.09-0.18 with the paper's rendering, about 1 with the real texture.
             assert mouth["correlation"] > 0.6, (name, m, mouth)
             assert mouth["amplitude_ratio"] > 0.4, (name, m, mouth)
             assert r["recognised_as_target"] > 0.8, (name, m)
