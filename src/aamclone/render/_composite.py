@@ -217,7 +217,6 @@ class TargetScene:
     _texture: RealTexture | None = field(repr=False)
     _layer: np.ndarray | None = field(repr=False)  # (H, W, C + 1) frame + person matte
     _plate: np.ndarray | None = field(repr=False)  # (H, W, C) background without the person
-    _interp: int = field(repr=False)  # cv2 interpolation of the real-texture base
     _background: GridWarp | None = field(repr=False)  # None: exact full-resolution warp
     _image_f32: np.ndarray | None = field(repr=False)
     _to_model: np.ndarray = field(repr=False)  # inverse of the frame's pose (image -> frame)
@@ -362,12 +361,10 @@ class TargetScene:
             renderer = "aam"
         layer = plate = None
         if background == "still" and warp_step > 1:
-            matte = person_matte(image if c == 3 else np.repeat(image, 3, axis=2), points)
-            plate = background_plate(image, matte) if c == 3 else None
-            if plate is None:
-                plate = background_plate(np.repeat(image, 3, axis=2), matte)[:, :, :1]
+            rgb = image if c == 3 else np.repeat(image, 3, axis=2)
+            matte = person_matte(rgb, points)
+            plate = np.ascontiguousarray(background_plate(rgb, matte)[:, :, :c])
             layer = np.ascontiguousarray(np.dstack([image, matte]))
-            plate = np.ascontiguousarray(plate)
         image.setflags(write=False)
         return cls(
             aam=aam,
@@ -381,13 +378,13 @@ class TargetScene:
             feather=float(feather),
             renderer=renderer,
             appearance_detail=float(appearance_detail),
-            _lam_frame=_project(app, aam, image, points),
+            _lam_frame=(params.lam.astype(np.float32) if app is aam.appearance_model
+                        else _project(app, aam, image, points)),
             _detail_components=None if texture is None or appearance_detail <= 0
             else _low_pass(aam.frame, app_comps[:DETAIL_MODES], c),
             _texture=texture,
             _layer=layer,
             _plate=plate,
-            _interp=cv2.INTER_CUBIC,
             # A person layer over a plate may stay put where it moves less than a quarter pixel
             # (the resampled box shrinks to the part that visibly moves).
             _background=None if warp_step <= 1 else GridWarp(
@@ -536,7 +533,7 @@ class TargetScene:
         else:
             # The frame's own face, warped from its landmarks in one (bicubic) resampling ...
             sample_mesh(self.image, self.points, face, frame.triangles, tri, x0, y0, face_crop,
-                        work.affines, mx, my, self._interp)
+                        work.affines, mx, my, cv2.INTER_CUBIC)
             if self.appearance_detail > 0:
                 # ... plus the appearance model's change from the frame's own parameters ...
                 k = len(self._detail_components)

@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 from numba import njit
 
+from ..landmarks import interocular_distance
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image
 from ..warp import ReferenceFrame, sample_mesh, warp_to_frame
 
@@ -106,6 +107,18 @@ def _finish(dst, acc, alpha, tri, total):
                 dst[y, x, c] = np.uint8(min(max(v + 0.5, 0.0), 255.0))
 
 
+def _box(points: np.ndarray, pad: float, x0: int, y0: int, h: int, w: int
+         ) -> tuple[int, int, int, int]:
+    """The bounds ``(by0, by1, bx0, bx1)`` of ``points`` grown by ``pad``, relative to the box at
+    ``(x0, y0)`` of size ``(h, w)`` and clipped to it (empty when ``by1 <= by0`` or
+    ``bx1 <= bx0``)."""
+    bx0 = max(int(np.floor(points[:, 0].min() - pad)) - x0, 0)
+    by0 = max(int(np.floor(points[:, 1].min() - pad)) - y0, 0)
+    bx1 = min(int(np.ceil(points[:, 0].max() + pad)) - x0 + 1, w)
+    by1 = min(int(np.ceil(points[:, 1].max() + pad)) - y0 + 1, h)
+    return by0, by1, bx0, bx1
+
+
 def _soften(mask: np.ndarray, sigma: float) -> None:
     """Blur a uint8 mask in place, about like a Gaussian of ``sigma`` (two box blurs: O(1) a
     pixel, several times faster than ``cv2.GaussianBlur`` for these radii)."""
@@ -148,7 +161,7 @@ class RealTexture:
             regions = IBUG68_REGIONS if n == 68 else {}
         self.frame = frame
         fp = frame.points
-        self._unit = (float(np.linalg.norm(fp[36:42].mean(0) - fp[42:48].mean(0))) if n == 68
+        self._unit = (interocular_distance(fp) if n == 68
                       else float(np.ptp(fp[:, 0])) / 2.5)  # frame pixels per IOD
         base_shape = apply_transform(fit_similarity(points, fp), points)
         base_low = warp_to_frame(prepare_image(image, 3), points, frame).reshape(-1)
@@ -204,7 +217,6 @@ class RealTexture:
 
     def set_appearance(self, appearance: tuple[np.ndarray, np.ndarray] | None) -> None:
         """Use this appearance basis ``(mean, components)`` for the parameters of :meth:`draw`."""
-        self._app = appearance
         self._app_parts = []
         if appearance is not None:
             mean, comps = appearance
@@ -242,9 +254,11 @@ class RealTexture:
         q = (q - q.mean(axis=0)).ravel() / self._unit
         return ((r.candidates - q) ** 2).sum(axis=1) / len(r.choose) / SHAPE_SCALE**2
 
-    def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None) -> np.ndarray:
-        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
-        d2 = self.shape_distances(k, shape)
+    def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None,
+                  shape_d2: np.ndarray | None = None) -> np.ndarray:
+        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone
+        (``shape_d2``: :meth:`shape_distances`, when already computed)."""
+        d2 = self.shape_distances(k, shape) if shape_d2 is None else shape_d2.copy()
         if lam is not None and self._app_parts:
             mean, comps = self._app_parts[k]
             want = mean + np.asarray(lam, np.float32) @ comps
@@ -256,10 +270,11 @@ class RealTexture:
                ) -> tuple[np.ndarray, np.ndarray, float]:
         """Exemplar indices and weights for region ``k``, and the base's weight (smoothed)."""
         r = self.regions[k]
-        d2 = self.distances(k, shape, lam)
+        shape_d2 = self.shape_distances(k, shape)
+        d2 = self.distances(k, shape, lam, shape_d2)
         if r.name == "mouth":
             lo, hi = SOURCE_MOUTH
-            d = float(np.sqrt(self.shape_distances(k, shape).min()))
+            d = float(np.sqrt(shape_d2.min()))
             target = float(np.clip((d - lo) / (hi - lo), 0.0, 1.0))
             prev = self._source_mouth
             self._source_mouth = target if prev is None else (
@@ -303,11 +318,7 @@ class RealTexture:
             c = poly.mean(axis=0)
             poly = apply_transform(pose, (poly - c) * r.growth + c)
             sigma = r.feather * self._unit * scale
-            pad = 2.5 * sigma + 2
-            bx0 = max(int(np.floor(poly[:, 0].min() - pad)) - x0, 0)
-            by0 = max(int(np.floor(poly[:, 1].min() - pad)) - y0, 0)
-            bx1 = min(int(np.ceil(poly[:, 0].max() + pad)) - x0 + 1, w)
-            by1 = min(int(np.ceil(poly[:, 1].max() + pad)) - y0 + 1, h)
+            by0, by1, bx0, bx1 = _box(poly, 2.5 * sigma + 2, x0, y0, h, w)
             if bx1 <= bx0 or by1 <= by0:
                 continue
             bh, bw = by1 - by0, bx1 - bx0
@@ -338,11 +349,7 @@ class RealTexture:
         scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
         sigma = 0.02 * self._unit * scale
         lips = face[48:60]
-        pad = 3 * sigma + 3
-        bx0 = max(int(np.floor(lips[:, 0].min() - pad)) - x0, 0)
-        by0 = max(int(np.floor(lips[:, 1].min() - pad)) - y0, 0)
-        bx1 = min(int(np.ceil(lips[:, 0].max() + pad)) - x0 + 1, w)
-        by1 = min(int(np.ceil(lips[:, 1].max() + pad)) - y0 + 1, h)
+        by0, by1, bx0, bx1 = _box(lips, 3 * sigma + 3, x0, y0, h, w)
         if bx1 - bx0 < 3 or by1 - by0 < 3:
             return
         bh, bw = by1 - by0, bx1 - bx0
