@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.landmarks import get_landmarker, interocular_distance
+from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.video import count_frames, open_frames, read_frames
 
 
@@ -34,12 +34,6 @@ def clone(videos, models, out, *targets, extra=()):
 def portrait_size(model) -> tuple[int, int]:
     h, w = model.portrait[0].shape[:2]
     return (w, h)
-
-
-def inner_lip_gap(points: np.ndarray) -> float:
-    """Mean of the inner-lip gaps 61-67, 62-66, 63-65 / inter-ocular distance."""
-    gaps = [np.linalg.norm(points[a] - points[b]) for a, b in ((61, 67), (62, 66), (63, 65))]
-    return float(np.mean(gaps) / interocular_distance(points))
 
 
 def test_one_target_is_exactly_the_output(videos, models, tmp_path, capsys):
@@ -140,7 +134,7 @@ def test_wide_open_mouth_opens_the_targets_mouths(videos, models, tmp_path, lm):
     run with the models built here are in the comments at the assertions.
     """
     # The source's three widest-open frames (dlib on the real frames 100..129).
-    src = {f.index: inner_lip_gap(lm(f.image).points)
+    src = {f.index: mouth_opening(lm(f.image).points)
            for f in read_frames(videos / "lp_d18.mp4", range(100, 130))}
     widest = sorted(src, key=src.get)[-3:]
     assert sorted(widest) == [123, 124, 125] and min(src[i] for i in widest) > 0.5  # 0.53-0.57
@@ -156,7 +150,7 @@ def test_wide_open_mouth_opens_the_targets_mouths(videos, models, tmp_path, lm):
             for f in frames:
                 found = lm(f.image)
                 assert found is not None, f"{name} {method} frame {f.index}: no face"
-                gaps.append(inner_lip_gap(found.points))
+                gaps.append(mouth_opening(found.points))
             got[name, method] = (float(np.mean(gaps[:3])), float(np.mean(gaps[3:])))
     print({k: tuple(round(v, 3) for v in vals) for k, vals in got.items()})
     for name in ("d10", "d0"):

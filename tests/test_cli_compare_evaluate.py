@@ -15,7 +15,7 @@ import pytest
 from aamclone.cli import main
 from aamclone.cli._compare import pick_frames
 from aamclone.clone import FEATURES
-from aamclone.landmarks import get_landmarker, interocular_distance
+from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.video import read_frames, read_image
 
 GAP, CAPTION, TITLE = 6, 22, 30  # render.grid's gap; compare's caption bar and title heights
@@ -51,11 +51,6 @@ def check_grid(sheet: np.ndarray, n_rows: int, n_cols: int, tile: int) -> None:
     assert tile_runs(ink.any(axis=1), tile // 2) == n_rows
 
 
-def inner_lip_gap(points: np.ndarray) -> float:
-    gaps = [np.linalg.norm(points[a] - points[b]) for a, b in ((61, 67), (62, 66), (63, 65))]
-    return float(np.mean(gaps) / interocular_distance(points))
-
-
 def test_pick_frames_spreads_expressions():
     # Mouth openings 0 (most frames), 0.3 and 0.6: all three levels are picked, in frame order.
     feats = {i: np.array([0.0, 1.0, 0.3, 0.5]) for i in range(100)}
@@ -85,7 +80,7 @@ def test_compare_chooses_varied_frames(videos, models, tmp_path, capsys):
     # The automatic choice spans closed to wide open: measured 95, 122, 204 (dlib gaps 0.17,
     # 0.50, 0.01 inter-ocular distances).
     lm = get_landmarker("dlib")
-    gaps = [inner_lip_gap(lm(f.image).points) for f in read_frames(videos / "lp_d18.mp4", picks)]
+    gaps = [mouth_opening(lm(f.image).points) for f in read_frames(videos / "lp_d18.mp4", picks)]
     assert max(gaps) > 0.4 and min(gaps) < 0.1, gaps
 
 

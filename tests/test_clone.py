@@ -17,7 +17,11 @@ import pytest
 
 from aamclone.clone import GAIN_REGIONS_68, HeadMotion, Mapping, check_compatible
 from aamclone.errors import IncompatibleModelsError
-from aamclone.landmarks import DlibLandmarker, ibug68_reference, interocular_distance
+from aamclone.landmarks import (
+    DlibLandmarker,
+    ibug68_reference,
+    mouth_opening,
+)
 from aamclone.model import AAM, build_aam, fit_similarity
 from aamclone.render import TargetScene
 
@@ -53,13 +57,6 @@ def frame_count(name: str) -> int:
     n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     cap.release()
     return n
-
-
-def mouth_opening(points: np.ndarray) -> float:
-    """Inner-lip gap / inter-ocular distance."""
-    gap = np.mean([np.linalg.norm(points[a] - points[b]) for a, b in ((61, 67), (62, 66),
-                                                                       (63, 65))])
-    return float(gap / interocular_distance(points))
 
 
 def landmarked(name: str, indices, lm) -> tuple[list[np.ndarray], list[np.ndarray]]:

@@ -15,7 +15,11 @@ import numpy as np
 import pytest
 
 from aamclone.clone import HeadMotion, Mapping
-from aamclone.landmarks import DlibLandmarker, ibug68_reference, interocular_distance
+from aamclone.landmarks import (
+    DlibLandmarker,
+    ibug68_reference,
+    mouth_opening,
+)
 from aamclone.model import apply_transform, build_aam
 from aamclone.render import TargetScene, render_clone
 from aamclone.render._blend import alpha_blend, feather_mask, ramp_mask
@@ -30,12 +34,6 @@ def read_frames(name: str, indices) -> list[np.ndarray]:
     """Frames of ``videos/<name>.mp4`` (RGB), at the sorted distinct ``indices``."""
     want = sorted({int(i) for i in indices})
     return [f.image for f in _read_frames(VIDEOS / f"{name}.mp4", want)]
-
-
-def mouth_opening(points: np.ndarray) -> float:
-    gap = np.mean([np.linalg.norm(points[a] - points[b]) for a, b in ((61, 67), (62, 66),
-                                                                       (63, 65))])
-    return float(gap / interocular_distance(points))
 
 
 def hull_mask(points: np.ndarray, shape, grow: int = 0) -> np.ndarray:

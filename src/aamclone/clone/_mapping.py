@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IncompatibleModelsError
-from ..model import AAM, AppearanceModel, fit_similarity
+from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
 from ._regions import vertex_gains
 
 __all__ = ["METHODS", "Mapping", "check_compatible"]
@@ -262,8 +262,6 @@ class Mapping:
         s_t = st.components.astype(np.float64)  # (q, 2n)
         p_ref = np.zeros(ss.n_params)
         if reference == "target":
-            from ..model import apply_transform
-
             aligned = apply_transform(sim, st.mean)
             p_ref = s_s @ (aligned - ss.mean).ravel()
             lim = 2.0 * ss.param_std

@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._evaluate import FEATURES, face_features, face_sharpness
+from ._evaluate import FEATURES, _agreement, face_features, face_sharpness
 
 __all__ = ["ReenactmentResult", "align_face", "face_ssim", "format_reenactment",
            "self_reenactment"]
@@ -81,13 +81,6 @@ def _face_mask(points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 def _grey(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
-
-
-def _corr(a: np.ndarray, b: np.ndarray) -> float:
-    ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 3 or a[ok].std() == 0 or b[ok].std() == 0:
-        return float("nan")
-    return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
 @dataclass
@@ -263,9 +256,10 @@ def self_reenactment(
     feat_a = np.array(feats)
     m_clone, m_still, m_next = (float(v) for v in ssim_a.mean(axis=0))
     gap = (m_clone - m_still) / (m_next - m_still) if m_next > m_still else float("nan")
-    corr = {f: _corr(feat_a[:, 0, k], feat_a[:, 1, k]) for k, f in enumerate(FEATURES)}
-    amp = {f: float(np.nanstd(feat_a[:, 0, k]) / max(np.nanstd(feat_a[:, 1, k]), 1e-9))
-           for k, f in enumerate(FEATURES)}
+    # How each feature of the clone follows the real frames (the real ones are the reference).
+    agree = {f: _agreement(feat_a[:, 1, k], feat_a[:, 0, k]) for k, f in enumerate(FEATURES)}
+    corr = {f: a.correlation for f, a in agree.items()}
+    amp = {f: a.amplitude_ratio for f, a in agree.items()}
     picks = np.unique(np.linspace(0, len(sheet_cols) - 1, min(sheet_frames, len(sheet_cols)))
                       .round().astype(int))
     sheet = _sheet([sheet_cols[k] for k in picks], video.stem, ssim_a[picks])
