@@ -5,9 +5,10 @@ Run: ``python benchmarks/bench_pipeline.py [--frames N]``. The source is lp_d6.m
 timed). For 1 and 6 targets, throughput in frames per second over N frames (median of 3 runs),
 without and with H.264 encoding, for:
 
-- ``aamclone``: what ``aamclone clone`` does (``CloneSession.stream``): decoding in a thread
-  ahead, targets rendered by a thread pool while the next frame is tracked, BLAS held to one
-  thread, one x264 encoder thread per target (preset ultrafast, 1 thread each);
+- ``aamclone``: what ``aamclone clone`` does (``live.ClonePipeline`` with a ``VideoSink``):
+  decoding in a thread ahead, targets rendered by a thread pool while the next frame is
+  tracked, BLAS held to one thread, one x264 encoder thread per target (preset ultrafast, 1
+  thread each);
 - ``sequential``: the same work on one thread (no prefetch, no pool, encoders inline, x264's
   own threading, preset veryfast) -- the baseline, measured in the same run;
 - ``aamclone, AAM renderer``: the first with the paper's ``A0 + A lam`` rendering instead of the
@@ -32,8 +33,9 @@ import numpy as np
 from _common import DATA, print_table
 from aamclone.clone import CloneSession
 from aamclone.fit import default_tracker
+from aamclone.live import ClonePipeline, VideoSink
 from aamclone.model import build_from_media
-from aamclone.video import Prefetch, ThreadedWriter, VideoWriter, open_frames
+from aamclone.video import VideoWriter, open_frames
 
 SOURCE = "lp_d6.mp4"
 TARGETS = ["lp_d10.mp4", "lp_d0.mp4", "lp_d3.mp4", "lp_d9.mp4", "lp_d19.mp4", "lp_d20.mp4"]
@@ -45,34 +47,31 @@ def run_once(source, targets, n_frames, encode, pipelined, tmp: Path,
     tracker = default_tracker(source, init="landmarker")
     session = CloneSession(source, targets, tracker, "map-residual",
                            workers=None if pipelined else 0, renderer=renderer)
-    writers, raw = [], []
-    with open_frames(DATA / "videos" / SOURCE) as frames:
+    path = DATA / "videos" / SOURCE
+    if pipelined:
+        # What `aamclone clone` runs: the library's pipeline and H.264 sink.
+        with open_frames(path) as frames:
+            sinks = [VideoSink.for_session(session, tmp / "out.mp4", frames.fps, crf=20)] \
+                if encode else []
+            with ClonePipeline(session, sinks) as pipeline:
+                t0 = time.perf_counter()
+                stats = pipeline.run(frames, max_frames=n_frames)
+            return stats.frames / (time.perf_counter() - t0)  # the files closed included
+    writers = []
+    with open_frames(path) as frames:
         if encode:
-            for i, t in enumerate(session.targets):
-                vw = VideoWriter(tmp / f"out{i}.mp4", frames.fps, t.scene.image.shape[1::-1],
-                                 preset="ultrafast" if pipelined else "veryfast",
-                                 threads=1 if pipelined else 0, crf=20)
-                raw.append(vw)
-                writers.append(ThreadedWriter(vw) if pipelined else vw)
+            writers = [VideoWriter(tmp / f"out{i}.mp4", frames.fps, t.scene.image.shape[1::-1],
+                                   preset="veryfast", threads=0, crf=20)
+                       for i, t in enumerate(session.targets)]
         t0 = time.perf_counter()
         n = 0
-        if pipelined:
-            with Prefetch(frames) as decoded:
-                for _, result in session.stream(itertools.islice(decoded, n_frames)):
-                    for w, img in zip(writers, result.outputs, strict=False):
-                        w.write(img)
-                    n += 1
-        else:
-            for frame in itertools.islice(frames, n_frames):
-                result = session.process(frame.image, frame.time_s)
-                for w, img in zip(writers, result.outputs, strict=False):
-                    w.write(img)
-                n += 1
-        if pipelined:
-            for w in writers:
-                w.close()
-        for vw in raw:
-            vw.close()
+        for frame in itertools.islice(frames, n_frames):
+            result = session.process(frame.image, frame.time_s)
+            for w, img in zip(writers, result.outputs, strict=False):
+                w.write(img)
+            n += 1
+        for w in writers:
+            w.close()
         elapsed = time.perf_counter() - t0
     session.close()
     return n / elapsed

@@ -4,22 +4,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import itertools
-import math
-import time
 from pathlib import Path
 
-import cv2
-import numpy as np
-
 from .._progress import Progress
-from ..errors import AamcloneError
+from ..clone import METHODS
+from ..errors import AamcloneError, IncompatibleModelsError
 from ..model import AAM, build_from_media, load_aam
-from ..render import grid
-from ..video import Prefetch, ThreadedWriter, VideoWriter, open_frames
+from ..video import open_frames
+from ..warp import ReferenceFrame
 from ._track import add_tracking_options, load_or_build, make_tracker, stop_on_interrupt
-
-METHODS = ("substitute", "map", "map-residual")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -128,8 +121,12 @@ def mapping_kwargs(args: argparse.Namespace) -> dict:
     )
 
 
-def load_targets(specs: list[str], source: AAM) -> list[tuple[str, AAM]]:
-    """Load or build every target model (built ones share the source's reference frame)."""
+def load_targets(specs: list[str], source: AAM | ReferenceFrame) -> list[tuple[str, AAM]]:
+    """Load or build every target model, checked against ``source`` (the source's model, or
+    the reference frame the source will have); built ones share its reference frame."""
+    from ..clone import check_compatible
+
+    frame = source.frame if isinstance(source, AAM) else source
     targets, names = [], set()
     for spec in specs:
         path = Path(spec)
@@ -139,92 +136,58 @@ def load_targets(specs: list[str], source: AAM) -> list[tuple[str, AAM]]:
         names.add(name)
         if path.suffix.lower() == ".aam":
             model = load_aam(path)
+            try:
+                if isinstance(source, AAM):
+                    check_compatible(source, model)
+                elif not model.frame.same_as(frame):
+                    raise IncompatibleModelsError(
+                        "its reference frame is not the shared one; build it from its video or "
+                        "photos with this version of aamclone")
+            except IncompatibleModelsError as exc:
+                raise IncompatibleModelsError(f"target {path}: {exc}") from None
         else:
             if not path.exists():
                 raise AamcloneError(f"{path}: no such target (give an .aam, video or folder)")
             with Progress(None, f"building target {name}") as bar:
-                model, _, _ = build_from_media(
-                    path, frame=source.frame,
-                    on_frame=bar.step)
+                model, _, _ = build_from_media(path, frame=frame, on_frame=bar.step)
         targets.append((name, model))
     return targets
 
 
-def output_paths(output: Path, names: list[str], layout: str) -> list[Path]:
-    """Where each target's video goes (one path for combined layouts or a single target)."""
-    if layout != "separate" or len(names) == 1:
-        return [output]
-    return [output.with_name(f"{output.stem}_{n}{output.suffix or '.mp4'}") for n in names]
-
-
-def _even(x: int) -> int:
-    return x + (x % 2)
-
-
-def compose_layout(source: np.ndarray, outputs: list[np.ndarray], layout: str,
-                   height: int) -> np.ndarray:
-    """The source and the targets in one frame (side by side, or a grid), all ``height`` tall."""
-    tiles = [source, *outputs]
-    tiles = [cv2.resize(t, (int(round(t.shape[1] * height / t.shape[0])), height),
-                        interpolation=cv2.INTER_AREA) for t in tiles]
-    if layout == "side-by-side":
-        return np.concatenate(tiles, axis=1)
-    ncol = math.ceil(math.sqrt(len(tiles)))
-    return grid([tiles[i : i + ncol] for i in range(0, len(tiles), ncol)], gap=0)
-
-
 def run(args: argparse.Namespace) -> int:
     from ..clone import CloneSession
+    from ..live import ClonePipeline, VideoSink
 
-    source_model = load_or_build(args.source_model, args.source)
+    source_model = load_or_build(args.source_model, args.source, option="--source-model")
     targets = load_targets(args.target, source_model)
-    out = Path(args.output)
-    paths = output_paths(out, [n for n, _ in targets], args.layout)
     with contextlib.ExitStack() as stack:
         frames = stack.enter_context(open_frames(args.source))
         tracker = make_tracker(source_model, args, frames.fps)
-        session = stack.enter_context(
-            CloneSession(source_model, targets, tracker, args.method, **mapping_kwargs(args))
-        )
+        session = CloneSession(source_model, targets, tracker, args.method,
+                               **mapping_kwargs(args))
         audio = frames.path if frames.path is not None and frames.has_audio else None
-        writers = []
-        tile_h = _even(min(frames.size[1], 512))  # tile height of combined layouts
-        if args.layout == "separate":
-            sizes = [t.scene.image.shape[1::-1] for t in session.targets]
-        else:
-            probe = compose_layout(np.zeros((frames.size[1], frames.size[0], 3), np.uint8),
-                                   [t.scene.image for t in session.targets], args.layout, tile_h)
-            sizes = [probe.shape[1::-1]]
-        for path, size in zip(paths, sizes, strict=True):
-            vw = stack.enter_context(VideoWriter(path, frames.fps, tuple(size), audio_from=audio,
-                                                 crf=args.crf, preset=args.preset, threads=1))
-            writers.append(ThreadedWriter(vw))
+        try:
+            sink = VideoSink.for_session(session, args.output, frames.fps, args.layout,
+                                         source_size=frames.size, audio_from=audio,
+                                         crf=args.crf, preset=args.preset)
+        except BaseException:
+            session.close()
+            raise
+        pipeline = ClonePipeline(session, [sink])
         total = frames.n_frames
         if args.max_frames:
             total = min(total or args.max_frames, args.max_frames)
-        counts = {"tracked": 0, "redetected": 0, "lost": 0}
-        t0 = time.perf_counter()
-        n = 0
         live = frames.n_frames is None  # a camera: Ctrl-C ends the recording, keeping it
-        with Progress(total, "cloning") as bar, stop_on_interrupt(live), \
-                Prefetch(frames) as decoded:
-            if args.max_frames:
-                decoded = itertools.islice(decoded, args.max_frames)
-            for frame, result in session.stream(decoded):
-                counts[result.status] += 1
-                if args.layout == "separate":
-                    for w, img in zip(writers, result.outputs, strict=True):
-                        w.write(img)
-                else:
-                    writers[0].write(compose_layout(frame.image, result.outputs, args.layout,
-                                                    tile_h))
-                n += 1
-                bar.update(note=result.status)
-        for w in writers:
-            w.close()
-        elapsed = time.perf_counter() - t0
-    print(f"{n} frames in {elapsed:.1f} s ({n / max(elapsed, 1e-9):.1f} fps): "
-          f"{counts['tracked']} tracked, {counts['redetected']} redetected, {counts['lost']} lost")
-    for path in paths:
+        try:
+            with Progress(total, "cloning") as bar, stop_on_interrupt(live):
+                pipeline.run(frames, max_frames=args.max_frames,
+                             on_frame=lambda _f, r: bar.update(note=r.status))
+        except BaseException:
+            sink.abort()
+            session.close()
+            raise
+        pipeline.close()
+    print(pipeline.stats.summary())
+    for path in sink.paths:
         print(f"wrote {path}")
     return 0

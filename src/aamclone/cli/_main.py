@@ -21,6 +21,7 @@ _COMMANDS = {
     "compare": "a Figure-4 sheet: source frames and, per target, the three methods",
     "evaluate": "expression fidelity, identity and image quality of clones",
     "reenact": "self-reenactment: a clip's second half cloned onto a model of its first half",
+    "live": "clone a webcam live in a browser page, as MJPEG streams or a virtual camera",
 }
 
 

@@ -81,15 +81,29 @@ def make_tracker(model, args: argparse.Namespace, fps: float):
     )
 
 
-def load_or_build(model_path: str | None, video: str, label: str = "source"):
-    """Load ``model_path``, or build the model from ``video`` when none is given."""
+def load_or_build(model_path: str | None, video: str, label: str = "source",
+                  option: str = "--model"):
+    """Load ``model_path``, or build the model from ``video`` when none is given.
+
+    A camera has no frames to build from: its person's calibrated model (cached by an earlier
+    calibration) is used, or a calibration runs now (prompts in the terminal) and is cached.
+    """
+    from ..live import cached_model_path, calibrate_camera, load_cached
     from ..model import build_from_media, load_aam
 
     if model_path:
         return load_aam(model_path)
     if str(video).isdigit() and not Path(video).exists():
-        raise AamcloneError(f"give --model to track camera {video} (a model cannot be built "
-                            "from a live camera)")
+        cache = cached_model_path()
+        model = load_cached(cache)
+        if model is not None:
+            print(f"using the calibrated model {cache} (give {option} for another, or delete "
+                  "it to calibrate again)")
+            return model
+        try:
+            return calibrate_camera(int(video), cache)
+        except AamcloneError as exc:
+            raise AamcloneError(f"{exc}; or give {option} with the person's .aam") from None
     with Progress(None, f"building the {label} model from {Path(video).name}") as bar:
         model, _, _ = build_from_media(
             video, on_frame=bar.step

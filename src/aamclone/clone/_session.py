@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ import numpy as np
 from ..errors import AamcloneError
 from ..model import AAM
 from ..render import TargetScene
-from ._mapping import Mapping
+from ._mapping import METHODS, Mapping
 from ._motion import HeadMotion
 
 
@@ -28,8 +29,11 @@ class Target:
     model: AAM
     mapping: Mapping
     scene: TargetScene
-    motion: HeadMotion | None
+    motion: HeadMotion
     last: np.ndarray = field(repr=False)  # the last composite (held while the source is lost)
+    active: bool = True  # rendered (an inactive target keeps its last output)
+    # Scenes by appearance basis, so that switching methods back and forth is free.
+    _scenes: dict = field(default_factory=dict, repr=False)
 
 
 @dataclass
@@ -44,6 +48,9 @@ class CloneFrame:
     track_ms: float
     pose: np.ndarray | None = None
     image: np.ndarray | None = field(default=None, repr=False)  # the source frame itself
+    #: ``post(output)`` of each target when :meth:`CloneSession.process` was given ``post``
+    #: (e.g. its JPEG, encoded by the target's rendering thread).
+    extras: list | None = field(default=None, repr=False)
 
 
 class CloneSession:
@@ -106,6 +113,9 @@ class CloneSession:
         self.source = source
         self.tracker = tracker
         self.targets: list[Target] = []
+        self.head_motion = float(head_motion or 0.0)
+        self._pending: dict = {}
+        self._lock = threading.Lock()
         for name, model in targets:
             if model.portrait is None:
                 raise AamcloneError(
@@ -128,10 +138,12 @@ class CloneSession:
                 model, image, points, appearance_model=mapping.appearance_model,
                 renderer=renderer, appearance_detail=appearance_detail, background=background,
             )
-            motion = None
-            if head_motion:
-                motion = HeadMotion(source.frame.points.mean(axis=0), damping=head_motion)
-            self.targets.append(Target(name, model, mapping, scene, motion, scene.image.copy()))
+            # Always kept (damping 0: a still head), so that turning head motion on mid-session
+            # measures it from the same first frame.
+            motion = HeadMotion(source.frame.points.mean(axis=0), damping=self.head_motion)
+            target = Target(name, model, mapping, scene, motion, scene.image.copy())
+            target._scenes[id(mapping.appearance_model)] = scene
+            self.targets.append(target)
         if workers is None:
             workers = max(1, min(os.cpu_count() or 1, len(self.targets)))
         # Even one worker helps: it renders frame i while the caller tracks frame i + 1.
@@ -149,10 +161,92 @@ class CloneSession:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    # -- settings that change while it runs ---------------------------------------------------
+    #: Options :meth:`update` takes: those of :meth:`Mapping.replace`, ``head_motion`` and
+    #: ``active`` (the names of the targets to render).
+    OPTIONS = ("method", "k", "ellipsoid", "residual_weight", "gain", "region_gains",
+               "appearance_gain", "head_motion", "active")
+
+    def update(self, **options) -> None:
+        """Change settings from any thread; they take effect from the next rendered frame.
+
+        Takes the options of :meth:`Mapping.replace` (``method``, ``gain``, ``region_gains``,
+        ``k``, ...), ``head_motion`` (0..1) and ``active`` (names of the targets to render; the
+        others keep their last output). Values are checked here, so a bad one raises
+        ``ValueError`` in the caller's thread and changes nothing.
+        """
+        unknown = set(options) - set(self.OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown settings: {', '.join(sorted(unknown))}")
+        if "method" in options and options["method"] not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {options['method']!r}")
+        for key in ("gain", "appearance_gain"):
+            if key in options and not 0.0 <= float(options[key]) <= 5.0:
+                raise ValueError(f"{key} must be in [0, 5], got {options[key]}")
+        if "head_motion" in options:
+            hm = float(options["head_motion"] or 0.0)
+            if not 0.0 <= hm <= 1.0:
+                raise ValueError(f"head_motion must be in [0, 1], got {hm}")
+            options["head_motion"] = hm
+        if "k" in options and options["k"] is not None:
+            options["k"] = float(options["k"]) if float(options["k"]) > 0 else None
+        if "region_gains" in options and options["region_gains"]:
+            gains = {str(r): float(g) for r, g in dict(options["region_gains"]).items()}
+            bad = [r for r, g in gains.items() if not 0.0 <= g <= 5.0]
+            if bad:
+                raise ValueError(f"region gains must be in [0, 5]: {', '.join(bad)}")
+            options["region_gains"] = gains
+        if "active" in options:
+            names = {t.name for t in self.targets}
+            active = set(options["active"])
+            if active - names:
+                raise ValueError(f"no target named {', '.join(sorted(active - names))} "
+                                 f"(targets: {', '.join(sorted(names))})")
+            options["active"] = active
+        with self._lock:
+            self._pending.update(options)
+
+    def _apply_pending(self) -> None:
+        """Apply :meth:`update`'s changes (called between frames, when no render runs)."""
+        with self._lock:
+            pending, self._pending = self._pending, {}
+        if not pending:
+            return
+        active = pending.pop("active", None)
+        head_motion = pending.pop("head_motion", None)
+        for t in self.targets:
+            if active is not None:
+                t.active = t.name in active
+            if head_motion is not None:
+                t.motion.damping = head_motion
+            if pending:
+                t.mapping = t.mapping.replace(**pending)
+                app = t.mapping.appearance_model
+                if id(app) not in t._scenes:
+                    t._scenes[id(app)] = t.scene.with_appearance(app)
+                t.scene = t._scenes[id(app)]
+        if head_motion is not None:
+            self.head_motion = head_motion
+
+    @property
+    def settings(self) -> dict:
+        """The settings in force (those :meth:`update` takes), from the first target."""
+        m = self.targets[0].mapping if self.targets else None
+        out = {"head_motion": self.head_motion,
+               "active": [t.name for t in self.targets if t.active]}
+        if m is not None:
+            out.update(method=m.method, k=m.k, ellipsoid=m.ellipsoid,
+                       residual_weight=m.residual_weight, gain=m.gain,
+                       region_gains=dict(m.region_gains or {}),
+                       appearance_gain=m.appearance_gain)
+        return out
+
     def _render(self, t: Target, frame: CloneFrame) -> np.ndarray:
         shape, lam_t = t.mapping.apply(frame.p, frame.lam)
-        target_pose = (None if t.motion is None
-                       else t.motion.target_pose(frame.pose, t.scene.pose))
+        # The motion is followed (damping 0: the pose it gives is the portrait's) so that its
+        # reference stays the first tracked frame whatever the setting.
+        moved = t.motion.target_pose(frame.pose, t.scene.pose)
+        target_pose = None if t.motion.damping == 0.0 else moved
         source = None if frame.image is None else (frame.image, frame.source_points)
         return t.scene.render(shape, lam_t, target_pose, out=t.last, source=source)
 
@@ -166,22 +260,39 @@ class CloneSession:
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
         return CloneFrame(res.status, res.points, p, lam, [], res.fit_ms, pose, image)
 
-    def render(self, frame: CloneFrame) -> list[Future]:
+    def render(self, frame: CloneFrame, post=None) -> list[Future]:
         """Start rendering every target for an analysed frame; futures of the output frames.
 
         The outputs are the targets' own buffers: consume (copy or encode) them before the
-        next :meth:`render`. Lost frames give each target's last output again.
+        next :meth:`render`. Lost frames give each target's last output again. With ``post``,
+        the futures give ``post(output)`` instead, computed in the rendering thread.
         """
-        if frame.p is None:
-            return [_done(t.last) for t in self.targets]
-        if self._pool is None:
-            return [_done(self._render(t, frame)) for t in self.targets]
-        return [self._pool.submit(self._render, t, frame) for t in self.targets]
+        self._apply_pending()
 
-    def process(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
-        """Track ``image`` and render every target (:meth:`analyse` then :meth:`render`)."""
+        def job(t: Target):
+            out = self._render(t, frame) if t.active and frame.p is not None else t.last
+            return out if post is None else post(out)
+
+        if self._pool is None:
+            return [_done(job(t)) for t in self.targets]
+        return [self._pool.submit(job, t) if t.active and frame.p is not None
+                else _done(job(t)) for t in self.targets]
+
+    def process(self, image: np.ndarray, time_s: float | None = None,
+                post=None) -> CloneFrame:
+        """Track ``image`` and render every target (:meth:`analyse` then :meth:`render`).
+
+        With ``post``, ``frame.extras`` holds ``post(output)`` of each target, computed in the
+        targets' rendering threads (e.g. encoding them in parallel).
+        """
         frame = self.analyse(image, time_s)
-        frame.outputs = [f.result() for f in self.render(frame)]
+        if post is None:
+            frame.outputs = [f.result() for f in self.render(frame)]
+        else:
+            frame.extras = [f.result() for f in self.render(
+                frame, lambda out: (out, post(out)))]
+            frame.outputs = [o for o, _ in frame.extras]
+            frame.extras = [e for _, e in frame.extras]
         return frame
 
     def stream(self, frames) -> Iterator[tuple[object, CloneFrame]]:

@@ -296,16 +296,19 @@ def build_from_media(
     TrainingDataError
         Fewer usable frames than a model needs.
     """
+    from ..video import FrameSource
     from ._aam import MIN_IMAGES
 
-    source = Path(source) if not isinstance(source, int) else source
+    if not isinstance(source, int | FrameSource):
+        source = Path(source)
+    label = source.path if isinstance(source, FrameSource) else source
     landmarker = landmarker or get_landmarker("dlib")
     stats, seen, rejected = scan_frames(source, landmarker, on_frame=on_frame,
                                         frame_range=frame_range)
     if not stats:
-        raise NoFaceError(f"{source}: no face found in any of {seen} frames")
+        raise NoFaceError(f"{label}: no face found in any of {seen} frames")
     # Neighbouring video frames are near-duplicates; neighbouring photos are not.
-    min_gap = 1 if Path(source).is_dir() else 3
+    min_gap = 1 if isinstance(source, Path) and source.is_dir() else 3
     picks, more = choose_frames(stats, n_frames, min_gap=min_gap)
     rejected.update(more)
     if len(picks) < MIN_IMAGES:
@@ -313,19 +316,19 @@ def build_from_media(
         main = max(rejected, key=rejected.get) if any(rejected.values()) else None
         hint = f"; {_HINTS[main]}" if main in _HINTS else ""
         raise TrainingDataError(
-            f"{source}: only {len(picks)} usable frames of {seen} ({why}); "
+            f"{label}: only {len(picks)} usable frames of {seen} ({why}); "
             f"a model needs at least {MIN_IMAGES}{hint}"
         )
     if rejected.get("head turned", 0) > 0.5 * len(stats):
         warnings.warn(
-            f"{source}: the head turns a lot: {rejected['head turned']} of {len(stats)} frames "
+            f"{label}: the head turns a lot: {rejected['head turned']} of {len(stats)} frames "
             "were left out as turned; the model covers the more frontal ones", stacklevel=2)
     picks = sorted(picks, key=lambda i: stats[i].index)
     indices = [stats[i].index for i in picks]
     images = [f.image for f in read_frames(source, indices)]
     shapes = [stats[i].points for i in picks]
     info = {
-        "source": str(source),
+        "source": str(label),
         "frames": indices,
         "landmarker": type(landmarker).__name__,
         "frames_seen": seen,

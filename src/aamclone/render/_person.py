@@ -80,6 +80,9 @@ def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.004) 
     bgd = np.zeros((1, 65), np.float64)
     fgd = np.zeros((1, 65), np.float64)
     try:
+        # GrabCut seeds its colour models with k-means from OpenCV's global RNG: seeded, the
+        # same frame gives the same matte in every session (and every run of a test).
+        cv2.setRNGSeed(0)
         cv2.grabCut(small, mask, None, bgd, fgd, 3, cv2.GC_INIT_WITH_MASK)
     except cv2.error:
         pass  # a degenerate image (e.g. flat): keep the prior

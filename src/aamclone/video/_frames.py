@@ -23,6 +23,7 @@ from ._image import IMAGE_SUFFIXES, read_image
 
 __all__ = [
     "Frame",
+    "FrameList",
     "FrameSource",
     "count_frames",
     "open_frames",
@@ -283,6 +284,37 @@ class _ImageFiles(FrameSource):
 
     def read(self, indices: Sequence[int]) -> list[Frame]:
         return [self._load(i) for i in self._check_indices(indices)]
+
+
+class FrameList(FrameSource):
+    """Frames held in memory (e.g. collected from a camera or a browser), as a source.
+
+    ``name`` stands in for a path in messages; every image must be ``(H, W, 3)`` uint8 of one
+    size.
+    """
+
+    def __init__(self, images: Sequence[np.ndarray], fps: float = DEFAULT_FPS,
+                 name: str = "captured frames") -> None:
+        if not images:
+            raise MediaError(f"{name}: no frames")
+        first = np.asarray(images[0])
+        if first.ndim != 3 or first.shape[2] != 3 or first.dtype != np.uint8:
+            raise MediaError(f"{name}: frames must be (H, W, 3) uint8, got {first.dtype} "
+                             f"{first.shape}")
+        self.images = [np.ascontiguousarray(im) for im in images]
+        if any(im.shape != first.shape for im in self.images):
+            raise MediaError(f"{name}: the frames differ in size")
+        self.path = Path(name)
+        self.fps = float(fps)
+        self.size = (first.shape[1], first.shape[0])
+        self.n_frames = len(self.images)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i, image in enumerate(self.images):
+            yield Frame(i, i / self.fps, image)
+
+    def read(self, indices: Sequence[int]) -> list[Frame]:
+        return [Frame(i, i / self.fps, self.images[i]) for i in self._check_indices(indices)]
 
 
 # --- cameras ----------------------------------------------------------------------------------

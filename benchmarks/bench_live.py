@@ -1,0 +1,191 @@
+"""Benchmark: the live page in a real browser, and the virtual camera's timing.
+
+Run: ``python benchmarks/bench_live.py [--seconds 60]``. Needs Debian's ``chromium`` (``bash
+scripts/setup.sh`` installs it) and Playwright for Python.
+
+1. **Page.** ``aamclone live``'s server (in this process) with two targets (lp_d10 and lp_d3,
+   512x512) and the source model of lp_d6; headless Chromium whose fake camera plays lp_d6
+   (480x480, a ``.y4m``). The page sends a frame, waits for the clones, shows them, sends the
+   next (one frame in flight). Measured over ``--seconds`` after a warm-up: displayed frames per
+   second, round trip (frame grabbed -> clones shown) median and 95th percentile, and its slope
+   over the run (ms per s: latency building up). The **baseline**, run the same way in the same
+   process: an echo server (``--echo``: every target shows the frame sent; no cloning).
+2. **Virtual camera.** A pipeline clones lp_d6 as fast as it can into a frame hub; the virtual
+   camera (a recording pyvirtualcam backend) sends 300 frames at 30 fps. Mean interval, 95th
+   percentile jitter, and whether every frame sent is a clone.
+
+Goals (issue 10): >= 25 displayed fps; median round trip <= echo's + 1.5 x the clone work per
+frame; 95th percentile <= 150 ms; slope < 2 ms/s; vcam mean interval within 5% of 33.3 ms,
+jitter p95 <= 10 ms, frames equal to the clone's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import shutil
+import sys
+import tempfile
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from _common import DATA, print_table
+from aamclone.live import (
+    ClonePipeline,
+    FrameHub,
+    LiveConfig,
+    VirtualCamera,
+    letterbox,
+    serving,
+)
+from aamclone.model import build_from_media
+from aamclone.video import Y4MWriter, open_frames
+
+SOURCE = "lp_d6.mp4"
+TARGETS = ["lp_d10.mp4", "lp_d3.mp4"]
+
+
+def page_run(config: LiveConfig, cam: Path, seconds: float, exe: str) -> dict:
+    from playwright.sync_api import sync_playwright
+
+    with serving(config) as (_, url), sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=exe, headless=True, args=[
+            "--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream",
+            f"--use-file-for-fake-video-capture={cam}", "--no-sandbox"])
+        page = browser.new_page(viewport={"width": 1600, "height": 700})
+        page.goto(url + "/")
+        page.wait_for_function("aamStats.displayed > 30", timeout=120000)
+        n0 = page.evaluate("aamStats.displayed")
+        t0 = time.perf_counter()
+        time.sleep(seconds)
+        n1 = page.evaluate("aamStats.displayed")
+        elapsed = time.perf_counter() - t0
+        rtt = np.array(page.evaluate(f"aamStats.rtt.slice({n0}, {n1})"))
+        shown = np.array(page.evaluate(f"aamStats.shownAt.slice({n0}, {n1})")) / 1e3
+        work = np.array(page.evaluate(f"aamStats.work.slice({n0}, {n1})"))
+        errors = page.evaluate("aamStats.errors")
+        shot = Path(tempfile.gettempdir()) / f"bench_live_{'echo' if config.echo else 'clone'}.png"
+        page.screenshot(path=str(shot))
+        browser.close()
+    slope = float(np.polyfit(shown - shown[0], rtt, 1)[0]) if len(rtt) > 2 else float("nan")
+    return {"fps": (n1 - n0) / elapsed, "rtt_median": float(np.median(rtt)),
+            "rtt_p95": float(np.percentile(rtt, 95)), "slope": slope,
+            "work": float(np.median(work)), "errors": errors, "screenshot": shot}
+
+
+class _Recorder:
+    frames: list = []
+    times: list = []
+
+    def __init__(self, *, width, height, fps, fourcc, device, **kw):
+        self.shape = (height, width, 3)
+        type(self).frames, type(self).times = [], []
+
+    def send(self, frame):
+        type(self).times.append(time.perf_counter())
+        type(self).frames.append(frame.reshape(self.shape).copy())
+
+    def close(self):
+        pass
+
+    def device(self):
+        return "recording"
+
+    def native_fourcc(self):
+        return None
+
+
+def vcam_run(source, targets, n_frames: int = 300) -> dict:
+    import pyvirtualcam
+
+    from aamclone.clone import CloneSession
+    from aamclone.fit import default_tracker
+
+    pyvirtualcam.register_backend("bench-recording", _Recorder)
+    hub = FrameHub([n for n, _ in targets])
+    session = CloneSession(source, targets, default_tracker(source, init="landmarker"))
+    size = (1280, 720)
+    clones: set[bytes] = set()
+    stop = threading.Event()
+
+    class _Keep:  # every clone the hub gets, letterboxed as the camera sends it
+        def write(self, image, result):
+            clones.add(letterbox(result.outputs[0], size).tobytes())
+
+        def close(self):
+            pass
+
+    pipeline = ClonePipeline(session, [_Keep(), hub])
+    worker = threading.Thread(target=pipeline.run, args=(DATA / "videos" / SOURCE,),
+                              kwargs={"stop": stop, "loop": True, "realtime": True})
+    worker.start()
+    while hub.seq == 0:
+        time.sleep(0.01)
+    cam = VirtualCamera(hub, hub.names[0], size, 30.0, backend="bench-recording")
+    while cam.sent < n_frames:
+        time.sleep(0.05)
+    cam.close()
+    stop.set()
+    worker.join()
+    pipeline.close()
+    t = np.array(_Recorder.times[:n_frames])
+    dt = np.diff(t) * 1e3
+    sent = _Recorder.frames[:n_frames]
+    equal = sum(f.tobytes() in clones for f in sent)
+    return {"mean": float(dt.mean()), "jitter_p95": float(np.percentile(np.abs(dt - 1e3 / 30), 95)),
+            "equal": equal, "n": len(sent), "repeated": cam.repeated}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=60.0)
+    args = ap.parse_args()
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        print("bench_live: needs chromium (bash scripts/setup.sh, or apt-get install chromium)")
+        return 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        source, _, _ = build_from_media(DATA / "videos" / SOURCE)
+        targets = [(Path(t).stem, build_from_media(DATA / "videos" / t, frame=source.frame)[0])
+                   for t in TARGETS]
+        with tempfile.TemporaryDirectory() as tmp:
+            cam = Path(tmp) / "cam.y4m"
+            with open_frames(DATA / "videos" / SOURCE) as f, Y4MWriter(cam, f.fps, f.size) as w:
+                for fr in itertools.islice(f, 150):
+                    w.write(fr.image)
+            echo = page_run(LiveConfig(targets, source, echo=True), cam, args.seconds, exe)
+            live = page_run(LiveConfig(targets, source, record_dir=Path(tmp)), cam,
+                            args.seconds, exe)
+        vcam = vcam_run(source, targets)
+    bound = echo["rtt_median"] + 1.5 * live["work"]
+    rows = [
+        ["displayed fps", echo["fps"], live["fps"], ">= 25", live["fps"] >= 25],
+        ["round trip median, ms", echo["rtt_median"], live["rtt_median"],
+         f"<= {bound:.1f} (echo + 1.5 x {live['work']:.1f} ms work)",
+         live["rtt_median"] <= bound],
+        ["round trip p95, ms", echo["rtt_p95"], live["rtt_p95"], "<= 150",
+         live["rtt_p95"] <= 150],
+        ["round-trip slope, ms/s", echo["slope"], live["slope"], "< 2", live["slope"] < 2],
+        ["server work per frame, ms", echo["work"], live["work"], "", ""],
+    ]
+    print(f"source {SOURCE} 480x480 from a fake camera, targets {', '.join(TARGETS)} "
+          f"(512x512), {args.seconds:g} s each, headless Chromium on this machine")
+    print_table("the live page: echo server (baseline) vs cloning",
+                ["", "echo", "clone", "goal", "met"], rows)
+    print(f"page errors: echo {echo['errors']}, clone {live['errors']}; screenshots "
+          f"{echo['screenshot']}, {live['screenshot']}")
+    print_table("virtual camera, 300 frames at 30 fps (1280x720)",
+                ["mean interval, ms", "jitter p95, ms", "frames equal to a clone", "repeated",
+                 "goal"],
+                [[vcam["mean"], vcam["jitter_p95"], f"{vcam['equal']}/{vcam['n']}",
+                  vcam["repeated"], "33.3 +- 5%, <= 10 ms, all"]])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,115 @@
+"""``aamclone live``: a local web page that clones a webcam (or a video) live onto targets."""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+from pathlib import Path
+
+from ..errors import AamcloneError
+from ._clone import add_mapping_options, load_targets, mapping_kwargs
+from ._track import load_or_build
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "live",
+        help="clone a webcam live in a browser page, as MJPEG streams or a virtual camera",
+        description=(
+            "Serve a page at http://HOST:PORT/ that takes the browser's webcam, clones it onto "
+            "every target and shows the clones with live controls (method, gains, head motion, "
+            "clamp, targets, recording). Without --source-model the page calibrates a new "
+            "face in about 13 s (the model is cached for next time). With --source a video or "
+            "camera on this machine drives the clones instead; /mjpeg/NAME streams each "
+            "target (NAME: the target file's stem) for OBS or a browser."
+        ),
+    )
+    p.add_argument("--target", action="append", required=True, metavar="T",
+                   help="target .aam, video or photo folder (repeat for several targets)")
+    p.add_argument("--source", help="a video or camera index on this machine that drives the "
+                   "clones (default: the page's webcam)")
+    p.add_argument("--source-model", help="the source person's .aam (default: calibrate, or "
+                   "the model cached by the last calibration)")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="port (8000)")
+    p.add_argument("--record-dir", default=".", help="where the page's recordings go (.)")
+    p.add_argument("--cache", help="folder of the calibrated model (default ~/.cache/aamclone)")
+    p.add_argument("--recalibrate", action="store_true",
+                   help="ignore the cached calibration: the page calibrates again")
+    p.add_argument("--vcam", action="store_true",
+                   help="also send one target to a virtual camera (needs pyvirtualcam)")
+    p.add_argument("--vcam-size", default="1280x720", help="virtual camera size (1280x720)")
+    p.add_argument("--vcam-target", help="the target it shows (default: the first)")
+    p.add_argument("--vcam-fps", type=float, default=30.0, help="its frame rate (30)")
+    p.add_argument("--vcam-backend", help="pyvirtualcam backend (default: the system's)")
+    p.add_argument("--vcam-y4m", help="also write what the virtual camera sends to this .y4m")
+    p.add_argument("--echo", action="store_true",
+                   help="no cloning: every target shows the frame sent (a latency baseline)")
+    add_mapping_options(p)
+    p.set_defaults(run=run)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise AamcloneError(f"--vcam-size {text}: give WIDTHxHEIGHT, e.g. 1280x720") from None
+    if w < 16 or h < 16 or w % 2 or h % 2:
+        raise AamcloneError(f"--vcam-size {text}: needs even sizes of at least 16")
+    return w, h
+
+
+def check_port(host: str, port: int) -> None:
+    """Fail now, in one line, if the address cannot be served on."""
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn: TIME_WAIT is fine
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise AamcloneError(f"cannot serve on {host}:{port}: {exc.strerror or exc} (is "
+                                "another server using the port? give --port)") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from ..live import LiveConfig, LiveServer, VirtualCamera, cached_model_path, create_app
+    from ..model import canonical_frame
+
+    check_port(args.host, args.port)
+    vcam_size = parse_size(args.vcam_size)
+    source = args.source
+    if source is not None and source.isdigit() and not Path(source).exists():
+        source = int(source)
+    cache = cached_model_path(cache_dir=args.cache)
+    if args.recalibrate and cache.exists():
+        cache.unlink()
+    source_model = None
+    if args.source_model or source is not None:
+        source_model = load_or_build(args.source_model, str(args.source or ""),
+                                     option="--source-model")
+    targets = load_targets(args.target, source_model or canonical_frame())
+    options = mapping_kwargs(args)
+    options["method"] = args.method
+    config = LiveConfig(targets, source_model, source, cache, Path(args.record_dir),
+                        options, echo=args.echo)
+    server = LiveServer(config)
+    app = create_app(config, server)
+    vcam = None
+    if args.vcam:
+        name = args.vcam_target or server.names[0]
+        vcam = VirtualCamera(server.hub, name, vcam_size, args.vcam_fps, args.vcam_backend,
+                             args.vcam_y4m)
+        print(f"virtual camera {vcam.device}: target {name} at {vcam_size[0]}x{vcam_size[1]}, "
+              f"{args.vcam_fps:g} fps")
+    print(f"aamclone live: open http://{args.host}:{args.port}/ "
+          f"(targets: {', '.join(server.names)}; Ctrl-C stops)")
+    sys.stdout.flush()
+    try:
+        uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port,
+                                      log_level="warning")).run()
+    finally:
+        if vcam is not None:
+            vcam.close()
+    return 0

@@ -1,0 +1,58 @@
+"""Live cloning: the decode-track-map-render-encode loop as an object, its sinks, a web page.
+
+- :class:`ClonePipeline` runs a source (file, folder, camera, or frames pushed one by one)
+  through a :class:`~aamclone.clone.CloneSession` into sinks; its settings can be changed from
+  any thread while it runs.
+- Sinks: :class:`VideoSink` (H.264 files), :class:`FrameHub` (the newest frames, for a page,
+  MJPEG streams and the virtual camera), :class:`VirtualCamera` (pyvirtualcam).
+- :class:`Calibration`: prompted frames of a new face become its model.
+- :func:`create_app`: the FastAPI app of ``aamclone live``.
+
+Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)`` pixels.
+"""
+
+from ._calibrate import (
+    PROMPTS,
+    Calibration,
+    Prompt,
+    cached_model_path,
+    calibrate_camera,
+    load_cached,
+)
+from ._pipeline import (
+    ClonePipeline,
+    FrameHub,
+    PipelineStats,
+    Sink,
+    VideoSink,
+    compose_layout,
+    decode_jpeg,
+    encode_jpeg,
+    output_paths,
+)
+from ._server import LiveConfig, LiveServer, create_app, serving
+from ._vcam import VirtualCamera, letterbox
+
+__all__ = [
+    "PROMPTS",
+    "Calibration",
+    "ClonePipeline",
+    "FrameHub",
+    "LiveConfig",
+    "LiveServer",
+    "PipelineStats",
+    "Prompt",
+    "Sink",
+    "VideoSink",
+    "VirtualCamera",
+    "cached_model_path",
+    "calibrate_camera",
+    "load_cached",
+    "compose_layout",
+    "create_app",
+    "decode_jpeg",
+    "encode_jpeg",
+    "letterbox",
+    "output_paths",
+    "serving",
+]

@@ -1,0 +1,432 @@
+"""The live loop as a library object: frames in (file, folder, camera, pushed), clones out (sinks).
+
+``ClonePipeline`` wraps a :class:`~aamclone.clone.CloneSession`: :meth:`ClonePipeline.run`
+streams a source through it (decoding in a thread ahead, targets rendered by the session's pool
+while the next frame is tracked); :meth:`ClonePipeline.push` clones one frame given by a caller
+(a browser). Every result goes to the pipeline's sinks. Settings (method, gains, head motion,
+clamp, active targets) and sinks can be changed from any thread while it runs.
+
+Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)`` pixels.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from ..clone import CloneFrame, CloneSession
+from ..clone._session import single_threaded_libraries
+from ..render import grid
+from ..video import Frame, FrameSource, Prefetch, ThreadedWriter, VideoWriter, open_frames
+
+__all__ = [
+    "ClonePipeline",
+    "FrameHub",
+    "PipelineStats",
+    "Sink",
+    "VideoSink",
+    "compose_layout",
+    "output_paths",
+]
+
+
+class Sink(Protocol):
+    """Where a pipeline's results go: ``write`` is called once per source frame, in order."""
+
+    def write(self, image: np.ndarray, result: CloneFrame) -> None:
+        """``image``: the source frame; ``result.outputs``: one frame per target (the session's
+        buffers, valid only during the call: copy what is kept)."""
+
+    def close(self) -> None:
+        """Finish (flush files); called once."""
+
+
+@dataclass
+class PipelineStats:
+    """What a run (or the pushes so far) did."""
+
+    frames: int = 0
+    counts: dict[str, int] = field(
+        default_factory=lambda: {"tracked": 0, "redetected": 0, "lost": 0})
+    elapsed_s: float = 0.0
+    work_ms: list[float] = field(default_factory=list, repr=False)  # per pushed frame
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+    def summary(self) -> str:
+        c = self.counts
+        return (f"{self.frames} frames in {self.elapsed_s:.1f} s ({self.fps:.1f} fps): "
+                f"{c['tracked']} tracked, {c['redetected']} redetected, {c['lost']} lost")
+
+
+class ClonePipeline:
+    """Track a source, clone it onto every target, hand each result to the sinks.
+
+    Parameters
+    ----------
+    session : CloneSession
+        The models, mappings and target scenes (its settings are :meth:`update`'s).
+    sinks : iterable of Sink
+        Initial sinks (more with :meth:`add_sink`).
+
+    Examples
+    --------
+    >>> with ClonePipeline(session, [VideoSink.for_session(session, "out.mp4", 30)]) as p:
+    ...     p.run("source.mp4")                                    # doctest: +SKIP
+    """
+
+    def __init__(self, session: CloneSession, sinks: Iterable[Sink] = ()) -> None:
+        self.session = session
+        self._sinks: list[Sink] = list(sinks)
+        self._lock = threading.Lock()
+        self.stats = PipelineStats()
+        self._push_libs = None
+
+    # -- settings and sinks (any thread) -------------------------------------------------------
+    def update(self, **settings) -> None:
+        """Change settings between frames, from any thread (see ``CloneSession.update``)."""
+        self.session.update(**settings)
+
+    @property
+    def settings(self) -> dict:
+        return self.session.settings
+
+    @property
+    def target_names(self) -> list[str]:
+        return [t.name for t in self.session.targets]
+
+    def add_sink(self, sink: Sink) -> None:
+        with self._lock:
+            self._sinks.append(sink)
+
+    def remove_sink(self, sink: Sink, close: bool = True) -> None:
+        """Stop sending to ``sink`` (closed unless ``close=False``); a no-op if it is not here."""
+        with self._lock:
+            if sink not in self._sinks:
+                return
+            self._sinks.remove(sink)
+        if close:
+            sink.close()
+
+    def _emit(self, image: np.ndarray, result: CloneFrame) -> None:
+        self.stats.frames += 1
+        self.stats.counts[result.status] = self.stats.counts.get(result.status, 0) + 1
+        with self._lock:
+            sinks = list(self._sinks)
+        for sink in sinks:
+            sink.write(image, result)
+
+    # -- running -------------------------------------------------------------------------------
+    def frames(self, source: str | os.PathLike | int | FrameSource | Iterable[Frame],
+               max_frames: int | None = None, stop: threading.Event | None = None,
+               realtime: bool = False, loop: bool = False) -> Iterator[tuple[Frame, CloneFrame]]:
+        """Clone ``source`` frame by frame, yielding ``(frame, result)`` after the sinks had it.
+
+        ``source`` is a path or camera index (opened with ``open_frames``), an open
+        FrameSource, or any iterable of Frame. ``stop`` ends it between frames; ``realtime``
+        paces a file to its frame rate (a camera paces itself) and ``loop`` plays it again at
+        its end, as a live source would.
+        """
+        own = not isinstance(source, FrameSource) and isinstance(source, str | os.PathLike | int)
+        frames = open_frames(source) if own else source
+        try:
+            items: Iterable[Frame] = frames
+            if loop:
+                items = _looped(frames)
+            if realtime and getattr(frames, "n_frames", None) is not None:
+                items = _paced(items, float(getattr(frames, "fps", 25.0)))
+            if stop is not None:
+                items = itertools.takewhile(lambda _: not stop.is_set(), items)
+            if max_frames:
+                items = itertools.islice(items, max_frames)
+            t0 = time.perf_counter()
+            with Prefetch(items) as decoded:
+                for frame, result in self.session.stream(decoded):
+                    self._emit(frame.image, result)
+                    self.stats.elapsed_s = time.perf_counter() - t0
+                    yield frame, result
+        finally:
+            if own:
+                frames.close()
+
+    def run(self, source, max_frames: int | None = None, stop: threading.Event | None = None,
+            on_frame: Callable[[Frame, CloneFrame], None] | None = None,
+            realtime: bool = False, loop: bool = False) -> PipelineStats:
+        """Clone the whole of ``source`` (see :meth:`frames`); returns the run's statistics."""
+        for frame, result in self.frames(source, max_frames, stop, realtime, loop):
+            if on_frame is not None:
+                on_frame(frame, result)
+        return self.stats
+
+    def push(self, image: np.ndarray, time_s: float | None = None, post=None) -> CloneFrame:
+        """Clone one frame now (e.g. from a browser) and send it to the sinks.
+
+        Tracking and the targets' rendering run before it returns; the outputs stay valid until
+        the next push. ``post(output)`` of each target (e.g. a JPEG encoder) runs in the
+        rendering threads; its results are ``result.extras``.
+        """
+        t0 = time.perf_counter()
+        with single_threaded_libraries():
+            result = self.session.process(image, time_s, post)
+        self.stats.work_ms.append((time.perf_counter() - t0) * 1e3)
+        del self.stats.work_ms[:-1000]
+        self._emit(image, result)
+        return result
+
+    def close(self) -> None:
+        """Close every sink (finishing their files) and the session's threads."""
+        with self._lock:
+            sinks, self._sinks = self._sinks, []
+        errors = []
+        for sink in sinks:
+            try:
+                sink.close()
+            except Exception as exc:  # close the rest; report the first
+                errors.append(exc)
+        self.session.close()
+        if errors:
+            raise errors[0]
+
+    def __enter__(self) -> ClonePipeline:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _looped(frames: FrameSource) -> Iterator[Frame]:
+    offset, index = 0.0, 0
+    while True:
+        last = None
+        for f in frames:
+            last = f
+            yield Frame(index, offset + f.time_s, f.image)
+            index += 1
+        if last is None:
+            return
+        offset += last.time_s + 1.0 / max(float(frames.fps), 1.0)
+
+
+def _paced(items: Iterable[Frame], fps: float) -> Iterator[Frame]:
+    """Hand out frames no faster than ``fps`` (a file played as if it were a camera)."""
+    period = 1.0 / max(fps, 1.0)
+    due = time.monotonic()
+    for f in items:
+        now = time.monotonic()
+        if now < due:
+            time.sleep(due - now)
+        due = max(due + period, time.monotonic() - period)
+        yield f
+
+
+# -- sinks ------------------------------------------------------------------------------------
+def output_paths(output: Path, names: list[str], layout: str) -> list[Path]:
+    """Where each target's video goes (one path for combined layouts or a single target)."""
+    if layout != "separate" or len(names) == 1:
+        return [output]
+    return [output.with_name(f"{output.stem}_{n}{output.suffix or '.mp4'}") for n in names]
+
+
+def _even(x: int) -> int:
+    return x + (x % 2)
+
+
+def compose_layout(source: np.ndarray, outputs: list[np.ndarray], layout: str,
+                   height: int) -> np.ndarray:
+    """The source and the targets in one frame (side by side, or a grid), all ``height`` tall."""
+    tiles = [source, *outputs]
+    tiles = [cv2.resize(t, (int(round(t.shape[1] * height / t.shape[0])), height),
+                        interpolation=cv2.INTER_AREA) for t in tiles]
+    if layout == "side-by-side":
+        return np.concatenate(tiles, axis=1)
+    ncol = math.ceil(math.sqrt(len(tiles)))
+    return grid([tiles[i : i + ncol] for i in range(0, len(tiles), ncol)], gap=0)
+
+
+class VideoSink:
+    """H.264 files of the clones: one per target (``"separate"``) or all in one frame.
+
+    Each file is encoded by its own thread (x264 with one thread each) and written atomically:
+    it appears at its path, complete, on :meth:`close`. Build it with :meth:`for_session`.
+    """
+
+    LAYOUTS = ("separate", "side-by-side", "grid")
+
+    def __init__(self, paths: list[Path], fps: float, sizes: list[tuple[int, int]],
+                 layout: str = "separate", tile_height: int = 512,
+                 audio_from: str | os.PathLike | None = None, crf: int = 20,
+                 preset: str = "ultrafast", threads: int = 1,
+                 targets: list[int] | None = None) -> None:
+        if layout not in self.LAYOUTS:
+            raise ValueError(f"layout must be one of {self.LAYOUTS}, got {layout!r}")
+        self.paths, self.layout, self.tile_height = list(paths), layout, int(tile_height)
+        self.targets = targets  # the indices of the outputs written (separate layout)
+        self._raw: list[VideoWriter] = []
+        self._writers: list[ThreadedWriter] = []
+        try:
+            for path, size in zip(self.paths, sizes, strict=True):
+                vw = VideoWriter(path, fps, tuple(size), audio_from=audio_from, crf=crf,
+                                 preset=preset, threads=threads)
+                self._raw.append(vw)
+                self._writers.append(ThreadedWriter(vw))
+        except BaseException:
+            self.abort()
+            raise
+
+    @classmethod
+    def for_session(cls, session: CloneSession, output: str | os.PathLike, fps: float,
+                    layout: str = "separate", source_size: tuple[int, int] | None = None,
+                    targets: list[str] | None = None, **kwargs) -> VideoSink:
+        """A sink for ``session``'s targets (all, or those named in ``targets``); combined
+        layouts need the source frame's ``(width, height)``."""
+        names = [t.name for t in session.targets]
+        chosen = list(range(len(names))) if targets is None else [names.index(n)
+                                                                   for n in targets]
+        paths = output_paths(Path(output), [names[i] for i in chosen], layout)
+        images = [session.targets[i].scene.image for i in chosen]
+        tile_h = _even(min(source_size[1], 512)) if source_size else 512
+        if layout == "separate":
+            sizes = [im.shape[1::-1] for im in images]
+        else:
+            if source_size is None:
+                raise ValueError(f"layout {layout!r} needs source_size")
+            probe = compose_layout(np.zeros((source_size[1], source_size[0], 3), np.uint8),
+                                   images, layout, tile_h)
+            sizes = [probe.shape[1::-1]]
+        return cls(paths, fps, sizes, layout, tile_h, targets=chosen, **kwargs)
+
+    def write(self, image: np.ndarray, result: CloneFrame) -> None:
+        outputs = [result.outputs[i] for i in self.targets] if self.targets is not None \
+            else result.outputs
+        if self.layout == "separate":
+            for w, img in zip(self._writers, outputs, strict=True):
+                w.write(img)
+        else:
+            self._writers[0].write(compose_layout(image, outputs, self.layout,
+                                                  self.tile_height))
+
+    @property
+    def n_written(self) -> int:
+        return min((vw.n_written for vw in self._raw), default=0)
+
+    def close(self) -> None:
+        """Finish every file (each renamed to its path when complete)."""
+        errors = []
+        for w in self._writers:
+            try:
+                w.close()
+            except Exception as exc:
+                errors.append(exc)
+        for vw in self._raw:
+            try:
+                vw.close()
+            except Exception as exc:
+                errors.append(exc)
+        self._writers, self._raw = [], []
+        if errors:
+            raise errors[0]
+
+    def abort(self) -> None:
+        """Drop the files (nothing is left at the paths)."""
+        for vw in self._raw:
+            vw.__exit__(RuntimeError, RuntimeError("aborted"), None)
+        self._writers, self._raw = [], []
+
+
+class FrameHub:
+    """The latest result, for consumers that take frames at their own pace (a page, an MJPEG
+    stream, a virtual camera). ``write`` copies the frames; readers wait for a newer one.
+    """
+
+    def __init__(self, names: list[str]) -> None:
+        self.names = list(names)
+        self._cond = threading.Condition()
+        self.seq = 0
+        self._source: np.ndarray | None = None
+        self._outputs: list[np.ndarray] = []
+        self._points: np.ndarray | None = None
+        self.status = "waiting"
+        self._jpeg_cache: dict[tuple[int, str], bytes] = {}
+        self.closed = False
+
+    def write(self, image: np.ndarray, result: CloneFrame) -> None:
+        outputs = [o.copy() for o in result.outputs]
+        with self._cond:
+            self._source = image
+            self._outputs = outputs
+            self._points = result.source_points
+            self.status = result.status
+            self.seq += 1
+            self._jpeg_cache.clear()
+            self._cond.notify_all()
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+    def wait(self, after: int, timeout: float = 1.0) -> int:
+        """Block until a frame newer than ``after`` (or ``timeout``); the newest sequence."""
+        with self._cond:
+            self._cond.wait_for(lambda: self.seq > after or self.closed, timeout)
+            return self.seq
+
+    def latest(self, name: str) -> np.ndarray | None:
+        """The newest frame of target ``name`` (``"source"``: the source with its landmarks)."""
+        with self._cond:
+            if name == "source":
+                if self._source is None:
+                    return None
+                out = self._source.copy()
+                if self._points is not None and self.status != "lost":
+                    for x, y in np.asarray(self._points):
+                        cv2.circle(out, (int(round(x)), int(round(y))), 2, (0, 255, 0), -1,
+                                   cv2.LINE_AA)
+                return out
+            if name not in self.names:
+                raise KeyError(name)
+            i = self.names.index(name)
+            return self._outputs[i] if i < len(self._outputs) else None
+
+    def jpeg(self, name: str, quality: int = 85) -> bytes | None:
+        """The newest frame of ``name`` as JPEG (encoded once per frame, whoever asks)."""
+        key = (self.seq, name)
+        cached = self._jpeg_cache.get(key)
+        if cached is not None:
+            return cached
+        img = self.latest(name)
+        if img is None:
+            return None
+        data = encode_jpeg(img, quality)
+        self._jpeg_cache[key] = data
+        return data
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def decode_jpeg(data: bytes) -> np.ndarray | None:
+    """RGB uint8 of a JPEG/PNG; None if ``data`` is not an image."""
+    if not data:
+        return None
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        return None
+    return np.ascontiguousarray(img[:, :, ::-1])

@@ -1,0 +1,499 @@
+"""``aamclone live``'s web server: one page, a WebSocket per tab, MJPEG streams per target.
+
+Protocol of ``/ws`` (one WebSocket per browser tab):
+
+- binary, page -> server: a camera frame, ``[u32 n][n bytes JSON header][JPEG]``; the header
+  is ``{"t": client_ms, "id": n}``. The page sends a frame only when the previous reply has come
+  (one in flight); the server keeps only the newest unprocessed frame anyway (latest wins), so
+  latency cannot build up.
+- binary, server -> page: ``[u32 n][JSON][JPEG per target]``; the header has ``t`` and ``id``
+  echoed, ``status``, ``points`` (the source's landmarks in the sent frame's pixels),
+  ``work_ms``, ``names`` and ``sizes`` (bytes of each JPEG).
+- text JSON either way for everything else: page -> server ``{"type": "settings", ...}``,
+  ``{"type": "calibrate"}``, ``{"type": "record", "on": bool}``; server -> page ``hello``,
+  ``calibrating`` (prompt, progress), ``building``, ``calibrated``, ``settings``,
+  ``recorded``, ``error``.
+
+A tab that closes frees its session (its recording, if any, is finished and kept).
+"""
+
+
+import asyncio
+import contextlib
+import json
+import struct
+import threading
+import time
+import warnings
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..clone import GAIN_REGIONS_68, METHODS, CloneSession
+from ..errors import AamcloneError
+from ..fit import default_tracker
+from ..model import AAM
+from ._calibrate import PROMPTS, Calibration, Prompt, load_cached
+from ._pipeline import ClonePipeline, FrameHub, VideoSink, decode_jpeg, encode_jpeg
+
+__all__ = ["LiveConfig", "LiveServer", "create_app", "serving"]
+
+#: Frame rate written into recordings of a browser session (its real rate varies).
+RECORD_FPS = 25.0
+
+
+@dataclass
+class LiveConfig:
+    """What ``aamclone live`` serves.
+
+    ``source_model`` None: each page calibrates (or the cached model at ``cache_path`` is
+    used). ``source``: a server-side video or camera drives the clones instead of the page's
+    camera. ``echo``: no cloning, every target shows the frame sent (the benchmark's baseline).
+    """
+
+    targets: list[tuple[str, AAM]]
+    source_model: AAM | None = None
+    source: str | int | None = None
+    cache_path: Path | None = None
+    record_dir: Path = Path(".")
+    session_options: dict = field(default_factory=dict)
+    echo: bool = False
+    jpeg_quality: int = 80
+    prompts: tuple[Prompt, ...] = PROMPTS  # the calibration's
+
+
+def _pack(header: dict, payloads: list[bytes]) -> bytes:
+    head = json.dumps(header).encode()
+    return b"".join([struct.pack("<I", len(head)), head, *payloads])
+
+
+def _unpack(data: bytes) -> tuple[dict, bytes]:
+    """Header and payload of a binary frame message; ValueError on anything malformed."""
+    if len(data) < 4:
+        raise ValueError("message too short")
+    (n,) = struct.unpack_from("<I", data)
+    if n > 4096 or 4 + n > len(data):
+        raise ValueError("bad header length")
+    try:
+        header = json.loads(data[4 : 4 + n])
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"header is not JSON ({exc})") from None
+    if not isinstance(header, dict):
+        raise ValueError("header is not a JSON object")
+    return header, data[4 + n :]
+
+
+#: Largest frame a page may send (pixels).
+MAX_PIXELS = 1920 * 1080
+
+
+def _decode_frame(header: dict, payload: bytes) -> np.ndarray:
+    """The RGB image of a frame message: ``format`` "rgba" (with ``width``, ``height``) or
+    "jpeg" (also PNG); ValueError saying what is wrong."""
+    fmt = header.get("format", "jpeg")
+    if fmt == "rgba":
+        try:
+            w, h = int(header["width"]), int(header["height"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError("an rgba frame needs integer width and height") from None
+        if not (16 <= w and 16 <= h and w * h <= MAX_PIXELS):
+            raise ValueError(f"bad rgba frame size {w}x{h}")
+        if len(payload) != w * h * 4:
+            raise ValueError(f"rgba {w}x{h} needs {w * h * 4} bytes, got {len(payload)}")
+        return np.ascontiguousarray(np.frombuffer(payload, np.uint8).reshape(h, w, 4)[:, :, :3])
+    if fmt != "jpeg":
+        raise ValueError(f"unknown frame format {fmt!r} (rgba or jpeg)")
+    image = decode_jpeg(payload)
+    if image is None:
+        raise ValueError(f"not a JPEG or PNG image ({len(payload)} bytes)")
+    if image.shape[0] * image.shape[1] > MAX_PIXELS:
+        raise ValueError(f"frame too large ({image.shape[1]}x{image.shape[0]})")
+    return image
+
+
+class LiveServer:
+    """The state behind the app: the models, the server-side source and the frame hub."""
+
+    def __init__(self, config: LiveConfig) -> None:
+        self.config = config
+        self.names = [n for n, _ in config.targets]
+        self.hub = FrameHub(self.names)
+        self._model_lock = threading.Lock()
+        self.source_model = config.source_model
+        if self.source_model is None and config.cache_path is not None:
+            self.source_model = load_cached(config.cache_path)
+        self.pipeline: ClonePipeline | None = None  # the server-side source's
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.source_error: str | None = None
+        self.clients = 0
+
+    # -- sessions ------------------------------------------------------------------------------
+    def new_session(self) -> CloneSession:
+        with self._model_lock:
+            model = self.source_model
+        if model is None:
+            raise AamcloneError("no source model yet: calibrate first")
+        tracker = default_tracker(model, init="landmarker")
+        return CloneSession(model, self.config.targets, tracker, **self.config.session_options)
+
+    def set_source_model(self, model: AAM) -> None:
+        with self._model_lock:
+            self.source_model = model
+
+    # -- the server-side source ------------------------------------------------------------------
+    def start_source(self) -> None:
+        if self.config.source is None:
+            return
+        self.pipeline = ClonePipeline(self.new_session(), [self.hub])
+        self._thread = threading.Thread(target=self._run_source, name="live-source",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run_source(self) -> None:
+        assert self.pipeline is not None
+        try:
+            self.pipeline.run(self.config.source, stop=self._stop, realtime=True, loop=True)
+            if not self._stop.is_set():
+                self.source_error = f"source {self.config.source}: no more frames (it stopped)"
+        except AamcloneError as exc:
+            self.source_error = str(exc)
+        except Exception as exc:  # keep the server up for the pages; say what happened
+            self.source_error = f"source {self.config.source}: {type(exc).__name__}: {exc}"
+        if self.source_error:
+            warnings.warn(self.source_error, stacklevel=1)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        if self.pipeline is not None:
+            self.pipeline.close()
+        self.hub.close()
+
+    def state(self) -> dict:
+        p = self.pipeline
+        return {
+            "targets": self.names,
+            "mode": "server" if self.config.source is not None else "browser",
+            "calibrated": self.source_model is not None or self.config.echo,
+            "settings": p.settings if p is not None else None,
+            "frames": p.stats.frames if p is not None else None,
+            "fps": round(p.stats.fps, 2) if p is not None else None,
+            "source_error": self.source_error,
+            "clients": self.clients,
+        }
+
+
+class _Client:
+    """One page's WebSocket: its own session, pipeline, calibration and recording."""
+
+    def __init__(self, server: LiveServer, ws) -> None:
+        self.server, self.ws = server, ws
+        self.pipeline: ClonePipeline | None = None
+        self.calibration: Calibration | None = None
+        self.recording: VideoSink | None = None
+        self.slot: tuple[dict, bytes] | None = None  # the newest unprocessed frame
+        self.wake = asyncio.Event()
+        self.dropped = 0
+        self.building = False
+        self._busy = threading.Lock()  # held while a frame is processed in a worker thread
+
+    async def send_json(self, obj: dict) -> None:
+        await self.ws.send_text(json.dumps(obj))
+
+    async def start_pipeline(self) -> None:
+        session = await asyncio.to_thread(self.server.new_session)
+        self.pipeline = ClonePipeline(session, [self.server.hub])
+        await self.send_json({"type": "settings", "settings": self.pipeline.settings})
+
+    # -- control messages --------------------------------------------------------------------
+    async def on_text(self, text: str) -> None:
+        try:
+            msg = json.loads(text)
+            kind = msg.get("type") if isinstance(msg, dict) else None
+        except json.JSONDecodeError:
+            kind = None
+        if kind == "settings":
+            target = self.server.pipeline if self.server.config.source is not None \
+                else self.pipeline
+            options = {k: v for k, v in msg.items() if k != "type"}
+            if target is None:
+                await self.send_json({"type": "error", "message": "nothing to configure yet"})
+                return
+            try:
+                target.update(**options)
+            except (ValueError, TypeError) as exc:
+                await self.send_json({"type": "error", "message": f"settings: {exc}"})
+                return
+            await self.send_json({"type": "settings", "settings": {**target.settings,
+                                                                    **options}})
+        elif kind == "calibrate":
+            if self.server.config.source is not None:
+                await self.send_json({"type": "error", "message":
+                                      "calibration is for the page's camera; this server "
+                                      "clones its --source"})
+                return
+            await self.stop_recording()
+            self.calibration = Calibration(self.server.config.prompts)
+            await self.send_json({"type": "calibrating",
+                                  "prompt": self.server.config.prompts[0].text,
+                                  "progress": 0.0})
+        elif kind == "record":
+            if msg.get("on"):
+                await self.start_recording()
+            else:
+                await self.stop_recording()
+        else:
+            await self.send_json({"type": "error", "message":
+                                  f"unknown message {text[:60]!r}"})
+
+    async def start_recording(self) -> None:
+        if self.pipeline is None or self.recording is not None:
+            return
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        path = self.server.config.record_dir / f"live-{stamp}.mp4"
+        try:
+            sink = await asyncio.to_thread(VideoSink.for_session, self.pipeline.session, path,
+                                           RECORD_FPS)
+        except AamcloneError as exc:
+            await self.send_json({"type": "error", "message": f"recording: {exc}"})
+            return
+        self.recording = sink
+        self.pipeline.add_sink(sink)
+        await self.send_json({"type": "recording", "paths": [str(p) for p in sink.paths]})
+
+    async def stop_recording(self) -> None:
+        sink, self.recording = self.recording, None
+        if sink is None or self.pipeline is None:
+            return
+        await asyncio.to_thread(self.pipeline.remove_sink, sink)
+        with contextlib.suppress(Exception):
+            await self.send_json({"type": "recorded", "paths": [str(p) for p in sink.paths],
+                                  "frames": sink.n_written})
+
+    # -- frames ------------------------------------------------------------------------------
+    def process(self, header: dict, payload: bytes) -> tuple[dict, list[bytes]]:
+        """Decode, clone (or calibrate), encode: runs in a worker thread."""
+        with self._busy:
+            return self._process(header, payload)
+
+    def _process(self, header: dict, payload: bytes) -> tuple[dict, list[bytes]]:
+        t0 = time.perf_counter()
+        reply = {"type": "frame", "t": header.get("t"), "id": header.get("id")}
+        try:
+            image = _decode_frame(header, payload)
+        except ValueError as exc:
+            return {**reply, "type": "error",
+                    "message": f"frame {header.get('id')}: {exc}"}, []
+        q = self.server.config.jpeg_quality
+        if self.server.config.echo:
+            data = encode_jpeg(image, q)
+            return {**reply, "status": "echo", "points": [], "names": self.server.names,
+                    "sizes": [len(data)] * len(self.server.names),
+                    "work_ms": (time.perf_counter() - t0) * 1e3}, [data] * len(self.server.names)
+        if self.building:
+            return {**reply, "type": "building"}, []
+        if self.calibration is not None:
+            prompt = self.calibration.add(image, time.monotonic())
+            if prompt is not None:
+                return {**reply, "type": "calibrating", "prompt": prompt.text,
+                        "progress": self.calibration.progress()}, []
+            self.building = True
+            return {**reply, "type": "calibration-done"}, []
+        if self.pipeline is None:
+            return {**reply, "type": "error", "message": "no source model: calibrate first"}, []
+        t1 = time.perf_counter()
+        # The targets' JPEGs are encoded by their rendering threads, in parallel.
+        result = self.pipeline.push(image, None, post=lambda out: encode_jpeg(out, q))
+        clone_ms = (time.perf_counter() - t1) * 1e3
+        blobs = result.extras
+        return {**reply, "status": result.status,
+                "points": np.round(np.asarray(result.source_points), 1).tolist()
+                if result.status != "lost" else [],
+                "names": self.server.names, "sizes": [len(b) for b in blobs],
+                "clone_ms": clone_ms, "work_ms": (time.perf_counter() - t0) * 1e3}, blobs
+
+    async def finish_calibration(self, reply: dict) -> None:
+        calibration, self.calibration = self.calibration, None
+        await self.send_json({**reply, "type": "building", "frames": len(calibration.images)})
+        try:
+            model = await asyncio.to_thread(calibration.build, self.server.config.cache_path)
+        except AamcloneError as exc:
+            self.building = False
+            await self.send_json({"type": "error", "message": f"calibration failed: {exc}; "
+                                  "try again with the face well lit, facing the camera"})
+            return
+        self.server.set_source_model(model)
+        if self.pipeline is not None:
+            await asyncio.to_thread(self.pipeline.close)
+            self.pipeline = None
+        await self.start_pipeline()
+        self.building = False
+        await self.send_json({"type": "calibrated", "frames": len(calibration.images)})
+
+    async def worker(self) -> None:
+        while True:
+            await self.wake.wait()
+            self.wake.clear()
+            item, self.slot = self.slot, None
+            if item is None:
+                continue
+            header, payload = item
+            reply, blobs = await asyncio.to_thread(self.process, header, payload)
+            if reply["type"] == "calibration-done":
+                await self.finish_calibration(reply)
+                continue
+            if reply["type"] == "frame":
+                await self.ws.send_bytes(_pack(reply, blobs))
+            else:
+                await self.send_json(reply)
+
+    async def receive(self, data: bytes) -> None:
+        try:
+            header, payload = _unpack(data)
+        except ValueError as exc:
+            await self.send_json({"type": "error", "message": f"bad frame message: {exc}"})
+            return
+        if self.slot is not None:
+            self.dropped += 1  # latest wins
+        self.slot = (header, payload)
+        self.wake.set()
+
+    async def close(self) -> None:
+        """Finish the recording and free the session (in a thread: x264 flushes)."""
+        await asyncio.to_thread(self.close_now)
+
+    def close_now(self) -> None:
+        """The same, blocking (when the event loop is being torn down)."""
+        # A frame may still be in its worker thread: wait for it before closing its pipeline.
+        with self._busy:
+            sink, self.recording = self.recording, None
+            pipeline, self.pipeline = self.pipeline, None
+        if pipeline is not None:
+            if sink is not None:
+                pipeline.remove_sink(sink)
+            pipeline.close()
+
+
+def create_app(config: LiveConfig, server: LiveServer | None = None):
+    """The FastAPI app of ``aamclone live`` (``server`` to share state with the caller)."""
+    from fastapi import FastAPI, WebSocket, WebSocketDisconnect
+    from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
+
+    server = server or LiveServer(config)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        await asyncio.to_thread(server.start_source)
+        yield
+        await asyncio.to_thread(server.close)
+
+    app = FastAPI(title="aamclone live", lifespan=lifespan)
+    app.state.live = server
+    page = resources.files("aamclone.live").joinpath("page.html").read_text(encoding="utf-8")
+
+    @app.get("/", response_class=HTMLResponse)
+    def index() -> str:
+        return page
+
+    @app.get("/api/state")
+    def state() -> dict:
+        return server.state()
+
+    @app.get("/api/options")
+    def options() -> dict:
+        return {"methods": list(METHODS), "regions": list(GAIN_REGIONS_68),
+                "prompts": [p.text for p in server.config.prompts]}
+
+    @app.post("/api/settings")
+    async def settings(body: dict):
+        if server.pipeline is None:
+            return JSONResponse({"error": "no --source: settings belong to each page"}, 409)
+        try:
+            server.pipeline.update(**body)
+        except (ValueError, TypeError) as exc:
+            return JSONResponse({"error": str(exc)}, 400)
+        return {**server.pipeline.settings, **body}
+
+    @app.get("/mjpeg/{name}")
+    def mjpeg(name: str):
+        if name != "source" and name not in server.names:
+            return JSONResponse({"error": f"no target {name!r}; targets: "
+                                 f"{', '.join(server.names)} (or 'source')"}, 404)
+
+        def frames():
+            seq = 0
+            while not server.hub.closed:
+                seq = server.hub.wait(seq, timeout=1.0)
+                data = server.hub.jpeg(name)
+                if data is None:
+                    continue
+                yield (b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
+                       + str(len(data)).encode() + b"\r\n\r\n" + data + b"\r\n")
+
+        return StreamingResponse(frames(), media_type="multipart/x-mixed-replace; boundary=frame")
+
+    @app.websocket("/ws")
+    async def ws_endpoint(ws: WebSocket) -> None:
+        await ws.accept()
+        client = _Client(server, ws)
+        server.clients += 1
+        worker = None
+        try:
+            await client.send_json({"type": "hello", **server.state(),
+                                    "prompts": [p.text for p in server.config.prompts]})
+            if server.config.source is None and server.source_model is not None \
+                    and not server.config.echo:
+                await client.start_pipeline()
+            worker = asyncio.create_task(client.worker())
+            while True:
+                msg = await ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    break
+                if msg.get("bytes") is not None:
+                    await client.receive(msg["bytes"])
+                elif msg.get("text") is not None:
+                    await client.on_text(msg["text"])
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            if worker is not None:
+                worker.cancel()
+            try:
+                await client.close()
+            except BaseException:  # cancelled with the loop: finish the files all the same
+                client.close_now()
+                raise
+            finally:
+                server.clients -= 1
+
+    return app
+
+
+@contextlib.contextmanager
+def serving(config: LiveConfig, host: str = "127.0.0.1", port: int = 0):
+    """Run the app in a background thread (tests, benchmarks); yields ``(server, url)``.
+
+    ``port=0`` takes a free port. Leaving the block stops the server (closing its sessions).
+    """
+    import uvicorn
+
+    server = LiveServer(config)
+    app = create_app(config, server)
+    uv = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
+    thread = threading.Thread(target=uv.run, name="live-server", daemon=True)
+    thread.start()
+    t0 = time.monotonic()
+    while not uv.started:
+        if not thread.is_alive() or time.monotonic() - t0 > 30:
+            raise AamcloneError(f"the live server did not start on {host}:{port}")
+        time.sleep(0.02)
+    bound = uv.servers[0].sockets[0].getsockname()[1]
+    try:
+        yield server, f"http://{host}:{bound}"
+    finally:
+        uv.should_exit = True
+        thread.join(timeout=30)

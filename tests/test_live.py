@@ -1,0 +1,416 @@
+"""The live pipeline, its sinks (H.264, frame hub, virtual camera, y4m), calibration and the web
+server (WebSocket protocol, MJPEG, bad input), on real clips."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import socket
+import struct
+import threading
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from aamclone.clone import CloneSession
+from aamclone.fit import default_tracker
+from aamclone.live import (
+    ClonePipeline,
+    FrameHub,
+    LiveConfig,
+    Prompt,
+    VideoSink,
+    VirtualCamera,
+    create_app,
+    encode_jpeg,
+    letterbox,
+)
+from aamclone.video import Y4MWriter, open_frames, read_frames
+
+
+@pytest.fixture(scope="module")
+def models(clone_models):
+    """Source d18, targets d10 and d0 (the shared command-line test models)."""
+    return clone_models["d18"][1], [("d10", clone_models["d10"][1]),
+                                    ("d0", clone_models["d0"][1])]
+
+
+@pytest.fixture(scope="module")
+def source_frames(videos):
+    return [f.image for f in read_frames(videos / "lp_d18.mp4", list(range(40)))]
+
+
+def _session(models, **kw) -> CloneSession:
+    source, targets = models
+    return CloneSession(source, targets, default_tracker(source, init="landmarker"), **kw)
+
+
+def test_pipeline_run_equals_frame_by_frame(models, videos):
+    """The overlapped run (decode ahead, render while tracking) gives the very frames that
+    pushing them one by one does."""
+    run_out = []
+    with ClonePipeline(_session(models)) as p:
+        p.run(videos / "lp_d18.mp4", max_frames=25,
+              on_frame=lambda f, r: run_out.append([o.copy() for o in r.outputs]))
+        assert p.stats.frames == 25 and p.stats.counts["lost"] == 0
+    pushed = []
+    with ClonePipeline(_session(models, workers=0)) as p, \
+            open_frames(videos / "lp_d18.mp4") as frames:
+        for f in itertools.islice(frames, 25):
+            pushed.append([o.copy() for o in p.push(f.image, f.time_s).outputs])
+    for a, b in zip(run_out, pushed, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_settings_change_between_frames_from_another_thread(models, source_frames):
+    with ClonePipeline(_session(models)) as p:
+        for im in source_frames[:10]:
+            p.push(im)
+        before = p.settings
+        # Bad values are refused in the caller's thread and change nothing.
+        for bad in ({"gain": -1}, {"method": "magic"}, {"active": ["nobody"]},
+                    {"head_motion": 2}, {"colour": 1}):
+            with pytest.raises(ValueError):
+                p.update(**bad)
+        p.push(source_frames[10])
+        assert p.settings == before
+        # From another thread, while frames are being pushed.
+        errors = []
+
+        def hammer():
+            try:
+                for i in range(30):
+                    p.update(gain=1.0 + 0.02 * (i % 5), region_gains={"mouth": 1.2})
+            except Exception as exc:  # pragma: no cover - reported below
+                errors.append(exc)
+
+        t = threading.Thread(target=hammer)
+        t.start()
+        for im in source_frames[11:25]:
+            p.push(im)
+        t.join()
+        assert not errors
+        p.update(gain=2.0, active=["d10"], head_motion=0.0)
+        frozen = p.push(source_frames[25]).outputs[1].copy()  # d0 inactive: its last frame
+        out = p.push(source_frames[30])
+        np.testing.assert_array_equal(out.outputs[1], frozen)
+        s = p.settings
+        assert s["gain"] == 2.0 and s["active"] == ["d10"] and s["head_motion"] == 0.0
+        assert s["region_gains"] == {"mouth": 1.2}
+        exaggerated = out.outputs[0].copy()
+        p.update(gain=1.0, method="substitute")
+        plain = p.push(source_frames[30]).outputs[0]
+        assert p.settings["method"] == "substitute"
+        assert np.abs(plain.astype(int) - exaggerated.astype(int)).mean() > 0.2
+
+
+def test_video_sink_writes_every_target_atomically(models, videos, tmp_path):
+    session = _session(models)
+    sink = VideoSink.for_session(session, tmp_path / "out.mp4", 30.0)
+    assert [p.name for p in sink.paths] == ["out_d10.mp4", "out_d0.mp4"]
+    with ClonePipeline(session, [sink]) as p:
+        p.run(videos / "lp_d18.mp4", max_frames=12)
+        assert not sink.paths[0].exists()  # not before it is complete
+    for path in sink.paths:
+        with open_frames(path) as f:
+            assert f.count() == 12
+    # A sink dropped before its end leaves nothing behind.
+    other = VideoSink.for_session(_session(models), tmp_path / "gone.mp4", 30.0)
+    other.abort()
+    assert not list(tmp_path.glob("gone*")) and not list(tmp_path.glob(".gone*"))
+
+
+def test_y4m_round_trip(tmp_path, source_frames):
+    path = tmp_path / "cam.y4m"
+    with Y4MWriter(path, 30, (source_frames[0].shape[1], source_frames[0].shape[0])) as w:
+        for im in source_frames[:5]:
+            w.write(im)
+    with open_frames(path) as f:  # FFmpeg reads it back
+        back = [fr.image for fr in f]
+    assert len(back) == 5
+    assert np.abs(back[2].astype(int) - source_frames[2].astype(int)).mean() < 4
+    with pytest.raises(Exception, match="even"):
+        Y4MWriter(tmp_path / "odd.y4m", 30, (101, 100))
+
+
+class _RecordingBackend:
+    """A pyvirtualcam backend that keeps what it is sent."""
+
+    frames: list[np.ndarray] = []
+
+    def __init__(self, *, width, height, fps, fourcc, device, **kw):
+        self.width, self.height = width, height
+        type(self).frames = []
+
+    def close(self):
+        pass
+
+    def send(self, frame):
+        type(self).frames.append(frame.reshape(self.height, self.width, 3).copy())
+
+    def device(self):
+        return "recording"
+
+    def native_fourcc(self):
+        return None
+
+
+def test_virtual_camera_sends_the_clones(models, source_frames, tmp_path):
+    import pyvirtualcam
+
+    pyvirtualcam.register_backend("recording", _RecordingBackend)
+    hub = FrameHub(["d10", "d0"])
+    y4m = tmp_path / "vcam.y4m"
+    with ClonePipeline(_session(models), [hub]) as p:
+        cam = VirtualCamera(hub, "d0", (320, 240), 30.0, backend="recording", y4m=y4m)
+        assert cam.device == "recording"
+        clones = []
+        for im in source_frames[:20]:
+            clones.append(p.push(im).outputs[1].copy())
+            threading.Event().wait(0.05)  # slower than the camera: frames get repeated
+        cam.close()
+    sent = _RecordingBackend.frames
+    assert len(sent) == cam.sent > 20 and cam.repeated > 0
+    # Every frame sent is a clone (letterboxed), in order; black only before the first one.
+    boxes = [letterbox(c, (320, 240)) for c in clones]
+    matched = [next((i for i, b in enumerate(boxes) if np.array_equal(f, b)), None)
+               for f in sent]
+    first = next(i for i, m in enumerate(matched) if m is not None)
+    assert all(not f.any() for f in sent[:first])
+    later = matched[first:]
+    assert None not in later and later == sorted(later) and later[-1] == len(clones) - 1
+    # The y4m file holds the same frames (through 4:2:0).
+    with open_frames(y4m) as f:
+        back = [fr.image for fr in f]
+    assert len(back) == len(sent)
+    assert np.abs(back[-1].astype(int) - sent[-1].astype(int)).mean() < 4
+
+
+def test_virtual_camera_without_backend_says_what_to_install():
+    from aamclone.errors import AamcloneError
+
+    hub = FrameHub(["a"])
+    with pytest.raises(AamcloneError, match="pyvirtualcam"):
+        VirtualCamera(hub, "a", backend="no-such-backend")
+    with pytest.raises(AamcloneError, match="no such target"):
+        VirtualCamera(hub, "b")
+
+
+# -- the server ---------------------------------------------------------------------------------
+def _frame_message(image: np.ndarray, i: int) -> bytes:
+    head = json.dumps({"t": float(i), "id": i}).encode()
+    return struct.pack("<I", len(head)) + head + encode_jpeg(image, 90)
+
+
+def _reply(data: bytes) -> tuple[dict, list[np.ndarray]]:
+    (n,) = struct.unpack_from("<I", data)
+    head = json.loads(data[4 : 4 + n])
+    off, images = 4 + n, []
+    for size in head["sizes"]:
+        buf = np.frombuffer(data[off : off + size], np.uint8)
+        images.append(cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1])
+        off += size
+    return head, images
+
+
+def _receive(ws) -> tuple[dict, list[np.ndarray]]:
+    msg = ws.receive()
+    if msg.get("text") is not None:
+        return json.loads(msg["text"]), []
+    return _reply(msg["bytes"])
+
+
+def test_server_round_trip_controls_recording_and_bad_input(models, source_frames, tmp_path):
+    from fastapi.testclient import TestClient
+
+    source, targets = models
+    config = LiveConfig(targets, source, record_dir=tmp_path)
+    with TestClient(create_app(config)) as client:
+        assert client.get("/").text.startswith("<!doctype html>")
+        r = client.get("/mjpeg/nobody")
+        assert r.status_code == 404 and "d10" in r.json()["error"]
+        with client.websocket_connect("/ws") as ws:
+            hello = json.loads(ws.receive_text())
+            assert hello["type"] == "hello" and hello["targets"] == ["d10", "d0"]
+            assert json.loads(ws.receive_text())["type"] == "settings"
+            outs = []
+            for i, im in enumerate(source_frames[:6]):
+                ws.send_bytes(_frame_message(im, i))
+                head, images = _receive(ws)
+                assert head["type"] == "frame" and head["id"] == i
+                assert head["status"] in ("tracked", "redetected") and len(head["points"]) == 68
+                outs.append(images)
+            assert outs[-1][0].shape == targets[0][1].portrait[0].shape
+            # Garbage: one error each, and the session goes on.
+            ws.send_bytes(b"\x00\x01")
+            assert "bad frame message" in _receive(ws)[0]["message"]
+            head = json.dumps({"t": 0, "id": 99}).encode()
+            ws.send_bytes(struct.pack("<I", len(head)) + head + b"not a jpeg")
+            err = _receive(ws)[0]
+            assert err["type"] == "error" and "frame 99: not a JPEG" in err["message"]
+            ws.send_text("{nonsense")
+            assert _receive(ws)[0]["type"] == "error"
+            ws.send_text(json.dumps({"type": "settings", "gain": "lots"}))
+            assert "settings" in _receive(ws)[0]["message"]
+            # A control changes the output.
+            ws.send_text(json.dumps({"type": "settings", "gain": 2.0}))
+            assert _receive(ws)[0]["settings"]["gain"] == 2.0
+            ws.send_text(json.dumps({"type": "record", "on": True}))
+            rec = _receive(ws)[0]
+            assert rec["type"] == "recording"
+            for i, im in enumerate(source_frames[6:10], start=6):
+                ws.send_bytes(_frame_message(im, i))
+                head, images = _receive(ws)
+            diff = np.abs(images[0].astype(int) - outs[-1][0].astype(int)).mean()
+            assert diff > 0.5
+            # The tab closes while recording: the recording is finished and kept.
+        paths = [Path(p) for p in rec["paths"]]
+        for _ in range(100):
+            if all(p.exists() for p in paths):
+                break
+            threading.Event().wait(0.05)
+        for p in paths:
+            with open_frames(p) as f:
+                assert f.count() == 4
+        assert client.get("/api/state").json()["clients"] == 0
+
+
+def test_server_calibrates_a_new_face_and_caches_it(models, videos, tmp_path):
+    from fastapi.testclient import TestClient
+
+    _, targets = models
+    frames = [f.image for f in read_frames(videos / "lp_d6.mp4", list(range(0, 240, 2)))]
+    cache = tmp_path / "cache" / "source.aam"
+    prompts = (Prompt("neutral", "Relax", 1.2), Prompt("move", "Make faces", 1.8))
+    config = LiveConfig(targets, None, cache_path=cache, prompts=prompts)
+    with TestClient(create_app(config)) as client, client.websocket_connect("/ws") as ws:
+        hello = json.loads(ws.receive_text())
+        assert hello["calibrated"] is False
+        ws.send_bytes(_frame_message(frames[0], 0))  # before calibrating: said so
+        assert "calibrate" in _receive(ws)[0]["message"]
+        ws.send_text(json.dumps({"type": "calibrate"}))
+        assert _receive(ws)[0]["prompt"] == "Relax"
+        seen, i = [], 0
+        while True:  # frames at about 30 fps, as a camera would send them
+            ws.send_bytes(_frame_message(frames[i % len(frames)], i))
+            msg, images = _receive(ws)
+            seen.append(msg["type"])
+            i += 1
+            threading.Event().wait(0.03)
+            if msg["type"] == "building":
+                break
+        assert "Make faces" in json.dumps(seen) or "calibrating" in seen
+        done = _receive(ws)[0]
+        while done["type"] != "calibrated":
+            assert done["type"] in ("settings", "building"), done
+            done = _receive(ws)[0]
+        assert cache.exists()
+        head, images = _receive_frame(ws, frames[5], 1000)
+        assert head["status"] in ("tracked", "redetected") and len(images) == 2
+    # The next session uses the cached model.
+    with TestClient(create_app(LiveConfig(targets, None, cache_path=cache))) as client, \
+            client.websocket_connect("/ws") as ws:
+        assert json.loads(ws.receive_text())["calibrated"] is True
+
+
+def _receive_frame(ws, image, i):
+    ws.send_bytes(_frame_message(image, i))
+    while True:
+        msg, images = _receive(ws)
+        if msg["type"] == "frame":
+            return msg, images
+        assert msg["type"] in ("settings", "building", "calibrated"), msg
+
+
+def test_live_command_port_in_use_and_bad_vcam(clone_models, capsys):
+    from aamclone.cli import main
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["live", "--target", clone_models["d10"][0], "--port", str(port)]) == 1
+    err = capsys.readouterr().err
+    assert "in use" in err and len(err.strip().splitlines()) == 1
+    assert main(["live", "--target", clone_models["d10"][0], "--source-model",
+                 clone_models["d18"][0], "--port", "0", "--vcam", "--vcam-backend",
+                 "none-here"]) == 1
+    err = capsys.readouterr().err
+    assert "pyvirtualcam" in err and len(err.strip().splitlines()) == 1
+    assert main(["live", "--target", clone_models["d10"][0], "--vcam-size", "big"]) == 1
+    assert "WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_camera_without_model_says_what_to_do(clone_models, capsys, tmp_path, monkeypatch):
+    """A camera that cannot open: one line, naming the option that would do instead."""
+    from aamclone.cli import main
+
+    monkeypatch.setenv("AAMCLONE_CACHE", str(tmp_path))  # no cached calibration
+    assert main(["clone", "7", "--target", clone_models["d10"][0], "-o",
+                 str(tmp_path / "x.mp4")]) == 1
+    err = capsys.readouterr().err
+    assert "camera 7" in err and "--source-model" in err and len(err.strip().splitlines()) == 1
+
+
+def _browser_or_skip():
+    import shutil
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        exe = None
+    if exe is None:
+        pytest.skip("chromium and playwright are needed (bash scripts/setup.sh installs them)")
+    return exe
+
+
+def test_page_in_a_real_browser(models, videos, tmp_path):
+    """Chromium with a fake camera (a y4m of a shared clip): calibration, round trips, clones
+    on the page, a control that changes them, a clean end when the tab closes."""
+    exe = _browser_or_skip()
+    from playwright.sync_api import sync_playwright
+
+    from aamclone.live import serving
+
+    cam = tmp_path / "cam.y4m"
+    with open_frames(videos / "lp_d6.mp4") as f, Y4MWriter(cam, f.fps, f.size) as w:
+        for fr in itertools.islice(f, 150):
+            w.write(fr.image)
+    _, targets = models
+    prompts = (Prompt("neutral", "Relax", 1.5), Prompt("move", "Make faces", 2.5))
+    config = LiveConfig(targets, None, cache_path=tmp_path / "source.aam", prompts=prompts,
+                        record_dir=tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with serving(config) as (server, url), sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=exe, headless=True, args=[
+                "--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream",
+                f"--use-file-for-fake-video-capture={cam}", "--no-sandbox"])
+            page = browser.new_page(viewport={"width": 1400, "height": 640})
+            page.goto(url + "/")
+            page.wait_for_function("aamStats.messages.includes('calibrating')", timeout=30000)
+            page.wait_for_function("aamStats.messages.includes('calibrated')", timeout=90000)
+            page.wait_for_function("aamStats.displayed > 15", timeout=60000)
+            assert server.clients == 1 and (tmp_path / "source.aam").exists()
+            src = page.evaluate("document.getElementById('img-d10').src")
+            assert src.startswith("blob:")
+            page.screenshot(path=str(tmp_path / "page.png"))
+            # The gain slider: the server's settings follow it.
+            page.evaluate("""() => { const g = document.getElementById('gain');
+                                     g.value = '2'; g.dispatchEvent(new Event('input')); }""")
+            page.wait_for_function("aamStats.messages.filter(m => m === 'settings').length > 1")
+            n = page.evaluate("aamStats.displayed")
+            page.wait_for_function(f"aamStats.displayed > {n + 5}", timeout=30000)
+            assert page.evaluate("aamStats.errors") == []
+            page.close()
+            for _ in range(200):
+                if server.clients == 0:
+                    break
+                threading.Event().wait(0.05)
+            assert server.clients == 0
+            browser.close()
