@@ -245,6 +245,17 @@ def test_server_round_trip_controls_recording_and_bad_input(models, source_frame
                 assert head["status"] in ("tracked", "redetected") and len(head["points"]) == 68
                 outs.append(images)
             assert outs[-1][0].shape == targets[0][1].portrait[0].shape
+            # Raw RGBA frames are taken too.
+            im = source_frames[6]
+            h, w = im.shape[:2]
+            rgba = np.dstack([im, np.full((h, w), 255, np.uint8)]).tobytes()
+            head = json.dumps({"t": 6.0, "id": 6, "format": "rgba", "width": w,
+                               "height": h}).encode()
+            ws.send_bytes(struct.pack("<I", len(head)) + head + rgba)
+            assert _receive(ws)[0]["status"] in ("tracked", "redetected")
+            head = json.dumps({"id": 7, "format": "rgba", "width": w, "height": h}).encode()
+            ws.send_bytes(struct.pack("<I", len(head)) + head + rgba[:-4])
+            assert "needs" in _receive(ws)[0]["message"]
             # Garbage: one error each, and the session goes on.
             ws.send_bytes(b"\x00\x01")
             assert "bad frame message" in _receive(ws)[0]["message"]
@@ -397,8 +408,10 @@ def test_page_in_a_real_browser(models, videos, tmp_path):
             page.wait_for_function("aamStats.messages.includes('calibrated')", timeout=90000)
             page.wait_for_function("aamStats.displayed > 15", timeout=60000)
             assert server.clients == 1 and (tmp_path / "source.aam").exists()
-            src = page.evaluate("document.getElementById('img-d10').src")
-            assert src.startswith("blob:")
+            # The clones are drawn on the page, at the targets' size.
+            size = page.evaluate("[document.getElementById('img-d10').width, "
+                                 "document.getElementById('img-d10').height]")
+            assert size == list(targets[0][1].portrait[0].shape[1::-1])
             page.screenshot(path=str(tmp_path / "page.png"))
             # The gain slider: the server's settings follow it.
             page.evaluate("""() => { const g = document.getElementById('gain');
