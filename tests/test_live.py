@@ -172,6 +172,9 @@ def test_virtual_camera_sends_the_clones(models, source_frames, tmp_path):
         for im in source_frames[:20]:
             clones.append(p.push(im).outputs[1].copy())
             threading.Event().wait(0.05)  # slower than the camera: frames get repeated
+        n = cam.sent
+        while cam.sent < n + 3:  # the last clone goes out on a coming tick
+            threading.Event().wait(0.01)
         cam.close()
     sent = _RecordingBackend.frames
     assert len(sent) == cam.sent > 20 and cam.repeated > 0
@@ -356,6 +359,18 @@ def test_live_command_port_in_use_and_bad_vcam(clone_models, capsys):
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
 
 
+def test_live_refuses_a_target_that_does_not_match(imm1_model, clone_models, tmp_path, capsys):
+    from aamclone.cli import main
+    from aamclone.model import save_aam
+
+    other = tmp_path / "imm.aam"
+    save_aam(imm1_model, other)  # 73 hand-placed points on its own frame
+    for extra in ([], ["--source-model", clone_models["d18"][0]]):
+        assert main(["live", "--target", str(other), "--port", "0", *extra]) == 1
+        err = capsys.readouterr().err
+        assert f"target {other}" in err and len(err.strip().splitlines()) == 1
+
+
 def test_camera_without_model_says_what_to_do(clone_models, capsys, tmp_path, monkeypatch):
     """A camera that cannot open: one line, naming the option that would do instead."""
     from aamclone.cli import main
@@ -427,3 +442,51 @@ def test_page_in_a_real_browser(models, videos, tmp_path):
                 threading.Event().wait(0.05)
             assert server.clients == 0
             browser.close()
+
+
+def test_server_side_source_mjpeg_and_settings(models, videos):
+    from fastapi.testclient import TestClient
+
+    source, targets = models
+    config = LiveConfig(targets, source, source=str(videos / "lp_d18.mp4"))
+    with TestClient(create_app(config)) as client:
+        for _ in range(400):
+            state = client.get("/api/state").json()
+            if (state["frames"] or 0) > 5:
+                break
+            threading.Event().wait(0.05)
+        assert state["mode"] == "server" and state["frames"] > 5 and not state["source_error"]
+        with client.stream("GET", "/mjpeg/d10") as r:
+            assert r.headers["content-type"].startswith("multipart/x-mixed-replace")
+            data = b""
+            for chunk in r.iter_bytes():
+                data += chunk
+                if data.count(b"--frame") >= 2:
+                    break
+        part = data.split(b"\r\n\r\n", 1)[1]
+        jpeg = np.frombuffer(part[: part.index(b"\r\n--frame")], np.uint8)
+        frame = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+        assert frame.shape == targets[0][1].portrait[0].shape
+        assert client.post("/api/settings", json={"gain": 1.5}).status_code == 200
+        assert client.post("/api/settings", json={"gain": "x"}).status_code == 400
+        for _ in range(100):
+            if client.get("/api/state").json()["settings"]["gain"] == 1.5:
+                break
+            threading.Event().wait(0.05)
+        assert client.get("/api/state").json()["settings"]["gain"] == 1.5
+
+
+def test_server_side_source_that_fails_is_reported(models, tmp_path):
+    from fastapi.testclient import TestClient
+
+    source, targets = models
+    config = LiveConfig(targets, source, source=str(tmp_path / "gone.mp4"))
+    with warnings.catch_warnings(), TestClient(create_app(config)) as client:
+        warnings.simplefilter("ignore")
+        for _ in range(200):
+            err = client.get("/api/state").json()["source_error"]
+            if err:
+                break
+            threading.Event().wait(0.05)
+        assert "gone.mp4" in err and "no such file" in err
+        assert client.get("/").status_code == 200  # still serving

@@ -20,7 +20,7 @@ from ._mapping import METHODS, Mapping, check_compatible
 from ._motion import HeadMotion, similarity_about
 from ._reenact import ReenactmentResult, align_face, face_ssim, format_reenactment, self_reenactment
 from ._regions import GAIN_REGIONS_68, vertex_gains
-from ._session import CloneFrame, CloneSession, Target
+from ._session import CloneFrame, CloneSession, Target, single_threaded_libraries
 
 __all__ = [
     "FEATURES",
@@ -45,5 +45,6 @@ __all__ = [
     "format_reenactment",
     "self_reenactment",
     "similarity_about",
+    "single_threaded_libraries",
     "vertex_gains",
 ]

@@ -11,6 +11,7 @@ Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
@@ -24,8 +25,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from ..clone import CloneFrame, CloneSession
-from ..clone._session import single_threaded_libraries
+from ..clone import CloneFrame, CloneSession, single_threaded_libraries
 from ..render import grid
 from ..video import Frame, FrameSource, Prefetch, ThreadedWriter, VideoWriter, open_frames
 
@@ -87,12 +87,15 @@ class ClonePipeline:
     ...     p.run("source.mp4")                                    # doctest: +SKIP
     """
 
-    def __init__(self, session: CloneSession, sinks: Iterable[Sink] = ()) -> None:
+    def __init__(self, session: CloneSession, sinks: Iterable[Sink] = (),
+                 limit_threads: bool = True) -> None:
         self.session = session
         self._sinks: list[Sink] = list(sinks)
         self._lock = threading.Lock()
         self.stats = PipelineStats()
-        self._push_libs = None
+        # push() holds BLAS and OpenCV to one thread each per call (0.7 ms); a server that
+        # holds them for its whole life passes False.
+        self.limit_threads = bool(limit_threads)
 
     # -- settings and sinks (any thread) -------------------------------------------------------
     def update(self, **settings) -> None:
@@ -178,7 +181,7 @@ class ClonePipeline:
         rendering threads; its results are ``result.extras``.
         """
         t0 = time.perf_counter()
-        with single_threaded_libraries():
+        with single_threaded_libraries() if self.limit_threads else contextlib.nullcontext():
             result = self.session.process(image, time_s, post)
         self.stats.work_ms.append((time.perf_counter() - t0) * 1e3)
         del self.stats.work_ms[:-1000]

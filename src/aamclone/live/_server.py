@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..clone import GAIN_REGIONS_68, METHODS, CloneSession
+from ..clone import GAIN_REGIONS_68, METHODS, CloneSession, single_threaded_libraries
 from ..errors import AamcloneError
 from ..fit import default_tracker
 from ..model import AAM
@@ -206,7 +206,7 @@ class _Client:
 
     async def start_pipeline(self) -> None:
         session = await asyncio.to_thread(self.server.new_session)
-        self.pipeline = ClonePipeline(session, [self.server.hub])
+        self.pipeline = ClonePipeline(session, [self.server.hub], limit_threads=False)
         await self.send_json({"type": "settings", "settings": self.pipeline.settings})
 
     # -- control messages --------------------------------------------------------------------
@@ -387,9 +387,12 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        await asyncio.to_thread(server.start_source)
-        yield
-        await asyncio.to_thread(server.close)
+        # BLAS and OpenCV on one thread each while it serves: the sessions' own rendering
+        # threads take the cores (set once, not per frame).
+        with single_threaded_libraries():
+            await asyncio.to_thread(server.start_source)
+            yield
+            await asyncio.to_thread(server.close)
 
     app = FastAPI(title="aamclone live", lifespan=lifespan)
     app.state.live = server

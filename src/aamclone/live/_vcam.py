@@ -8,6 +8,7 @@ virtual camera on Windows and macOS.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -83,13 +84,20 @@ class VirtualCamera:
         self.repeated = 0  # frames sent again because no newer clone had arrived
         self.send_times: list[float] = []
         self._stop = threading.Event()
+        # The sending thread must wake on time although the cloning threads hold the GIL for
+        # up to the switch interval (5 ms by default): 1 ms while the camera runs.
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch, 0.001))
         self._thread = threading.Thread(target=self._run, name="vcam", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
         period = 1.0 / self.fps
         frame = np.zeros((self.size[1], self.size[0], 3), dtype=np.uint8)
-        seen = -1
+        seen = self.hub.seq
+        latest = self.hub.latest(self.target)
+        if latest is not None:  # black only until the first clone
+            frame = letterbox(latest, self.size)
         next_t = time.perf_counter()
         while not self._stop.is_set():
             # Send first, on the tick; then prepare the next frame in the time left, so that
@@ -119,6 +127,7 @@ class VirtualCamera:
     def close(self) -> None:
         self._stop.set()
         self._thread.join()
+        sys.setswitchinterval(self._switch)
         self._cam.close()
         if self._y4m is not None:
             self._y4m.close()
