@@ -131,8 +131,8 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
     still = background_change(results[None], pts)
     print(f"background changed: head motion on max {moving.max():.4%}, off max {still.max():.4%}")
     assert moving.max() < 0.01
-    # Without head motion only the jaw's deformation moves the person layer: long hair hanging
-    # beside the jaw is dragged with it (measured: median 0.04%, at most 0.07% of the
+    # Without head motion only the face's deformation moves the person layer: long hair beside
+    # and above the face is dragged with the jaw and brows (measured: at most 0.095% of the
     # background); the rest is the portrait, pixel for pixel.
     assert still.max() < 1e-3
     # The padding strip's edge is straight in every frame.

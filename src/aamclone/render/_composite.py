@@ -397,12 +397,10 @@ class TargetScene:
             _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
             _to_model=invert_similarity(pose),
             _ring=ring_pts,
-            # Ring point i follows ring_follow x the outline's (non-rigid) displacement, fully
-            # below the chin (the neck stretches with the jaw), not at all above the nose (hair
-            # beside and above the face does not move with the expression), ramped between.
-            _ring_weights=weights * (float(ring_follow) * _below_nose(
-                apply_transform(invert_similarity(pose), ring_pts),
-                aam.frame.points, aam.scheme))[:, None],
+            # Ring point i follows ring_follow x the outline's (non-rigid) displacement. (Not
+            # following it above the nose kept hair above the face still when the brows rise,
+            # but lowered lp_d19's self-reenactment gap from 0.41 to 0.34: measured, undone.)
+            _ring_weights=weights * float(ring_follow),
             _face_width=face_width_frame,
             _app_mean=app_mean,
             _app_components=app_comps,
@@ -605,15 +603,6 @@ def render_clone(
 
 
 # -- helpers ---------------------------------------------------------------------------------
-def _below_nose(ring: np.ndarray, base: np.ndarray, scheme: str) -> np.ndarray:
-    """Per ring point (model-frame coordinates), 0 above the nose tip rising to 1 at the chin
-    (iBUG 68: points 33 and 8); all 1 for other schemes."""
-    if scheme != "ibug68":
-        return np.ones(len(ring))
-    nose, chin = base[33, 1], base[8, 1]
-    return np.clip((ring[:, 1] - nose) / max(chin - nose, 1e-6), 0.0, 1.0)
-
-
 def _resample_outline(
     points: np.ndarray, hull_idx: np.ndarray, k: int
 ) -> tuple[np.ndarray, np.ndarray]:
