@@ -11,6 +11,14 @@ import numpy as np
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
+def clip_frames(name: str, indices) -> list[np.ndarray]:
+    """RGB frames of ``videos/<name>.mp4`` at the sorted distinct ``indices``."""
+    from aamclone.video import read_frames
+
+    want = sorted({int(i) for i in indices})
+    return [f.image for f in read_frames(DATA / "videos" / f"{name}.mp4", want)]
+
+
 def median_ms(fn: Callable[[], object], repeat: int = 200, warmup: int = 5) -> float:
     """Median wall time of ``fn()`` in milliseconds over ``repeat`` calls (after a warm-up)."""
     for _ in range(warmup):

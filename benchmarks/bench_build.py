@@ -18,8 +18,8 @@ import warnings
 from pathlib import Path
 
 from _common import DATA, print_table
+from aamclone.build import build_from_media
 from aamclone.landmarks import get_landmarker
-from aamclone.model import build_from_media
 from aamclone.video import count_frames, open_frames
 
 

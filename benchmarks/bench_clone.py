@@ -23,20 +23,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from _common import median_ms
+from _common import clip_frames, median_ms
 from aamclone.clone import Mapping
 from aamclone.landmarks import DlibLandmarker, ibug68_reference
 from aamclone.model import apply_transform, build_aam
 from aamclone.render import TargetScene
-from aamclone.video import read_frames as _read_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
-
-
-def read_frames(name: str, indices) -> list[np.ndarray]:
-    """Frames of ``videos/<name>.mp4`` (RGB), at the sorted distinct ``indices``."""
-    want = sorted({int(i) for i in indices})
-    return [f.image for f in _read_frames(VIDEOS / f"{name}.mp4", want)]
 
 
 def median_time(fn, n: int, warmup: int = 3) -> float:
@@ -101,11 +94,11 @@ def main() -> int:
             return build_aam(frames, pts, scheme="ibug68", **kw), pts
 
     t0 = time.perf_counter()
-    src_frames = read_frames("lp_d18", np.linspace(0, 215, 14).round())
+    src_frames = clip_frames("lp_d18", np.linspace(0, 215, 14).round())
     source, src_pts = model(src_frames)
     targets = {}
     for name, n in (("lp_d10", 448), ("lp_d3", 354)):
-        frames = read_frames(name, np.linspace(0, n - 1, 14).round())
+        frames = clip_frames(name, np.linspace(0, n - 1, 14).round())
         targets[name] = (frames, *model(frames, source.frame))
     print(f"models built in {time.perf_counter() - t0:.1f} s; shape/appearance params: source "
           f"{source.shape_model.n_params}/{source.appearance_model.n_params}, "

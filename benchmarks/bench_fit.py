@@ -33,7 +33,9 @@ import cv2
 import numpy as np
 
 from aamclone.fit import ProjectOutFitter, SimultaneousFitter, Tracker
+from aamclone.landmarks import read_landmarks
 from aamclone.model import build_aam
+from aamclone.video import read_image
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -41,19 +43,9 @@ VENV = ROOT / "benchmarks" / ".venv-menpo"
 MENPO_PKGS = ["menpofit==0.7.1", "menpo", "numpy<2", "scipy<1.14"]
 
 
-def read_asf(path: Path, width: int, height: int) -> np.ndarray:
-    rows = []
-    for line in path.read_text().splitlines():
-        t = line.split()
-        if not line.startswith("#") and len(t) >= 7:
-            rows.append((float(t[2]), float(t[3])))
-    return np.array(rows[:73]) * (width, height) - 0.5
-
-
 def load_imm(name: str) -> tuple[np.ndarray, np.ndarray]:
     d = DATA / "imm_frontal"
-    image = cv2.cvtColor(cv2.imread(str(d / "images" / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
-    return image, read_asf(d / "asf" / f"{name}.asf", image.shape[1], image.shape[0])
+    return read_image(d / "images" / f"{name}.jpg"), read_landmarks(d / "asf" / f"{name}.asf")
 
 
 def perturb(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -102,7 +94,7 @@ def fitting_benchmark(persons: list[int], starts: int, use_menpo: bool, max_iter
             fitter.fit(image, inits[0], max_iters=max_iters)  # warm (numba, caches)
             for init in inits:
                 r = fitter.fit(image, init, max_iters=max_iters)
-                ms.append(r.time_ms)
+                ms.append(r.fit_ms)
                 err.append(np.linalg.norm(r.points - truth, axis=1).mean())
                 start_err.append(np.linalg.norm(init - truth, axis=1).mean())
         ours[name] = (np.median(ms), np.mean(err), np.median(err), np.mean(start_err))
@@ -214,7 +206,7 @@ def tracking_benchmark(count: int) -> None:
                 )
                 / iod
             )
-            ms = np.array([r.fit_ms for r in res[1:]])
+            ms = np.array([r.track_ms for r in res[1:]])
             redet = sum(r.status == "redetected" for r in res)
             print(
                 f"{fitter:14s} {init:11s} {np.median(err):10.4f} "

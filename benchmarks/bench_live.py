@@ -34,15 +34,16 @@ from pathlib import Path
 import numpy as np
 
 from _common import DATA, print_table
+from aamclone.build import build_from_media
 from aamclone.live import (
     ClonePipeline,
     FrameHub,
     LiveConfig,
+    RecordingBackend,
     VirtualCamera,
     letterbox,
     serving,
 )
-from aamclone.model import build_from_media
 from aamclone.video import Y4MWriter, open_frames
 
 SOURCE = "lp_d6.mp4"
@@ -77,35 +78,10 @@ def page_run(config: LiveConfig, cam: Path, seconds: float, exe: str) -> dict:
             "work": float(np.median(work)), "errors": errors, "screenshot": shot}
 
 
-class _Recorder:
-    frames: list = []
-    times: list = []
-
-    def __init__(self, *, width, height, fps, fourcc, device, **kw):
-        self.shape = (height, width, 3)
-        type(self).frames, type(self).times = [], []
-
-    def send(self, frame):
-        type(self).times.append(time.perf_counter())
-        type(self).frames.append(frame.reshape(self.shape).copy())
-
-    def close(self):
-        pass
-
-    def device(self):
-        return "recording"
-
-    def native_fourcc(self):
-        return None
-
-
 def vcam_run(source, targets, n_frames: int = 300) -> dict:
-    import pyvirtualcam
-
     from aamclone.clone import CloneSession
     from aamclone.fit import default_tracker
 
-    pyvirtualcam.register_backend("bench-recording", _Recorder)
     hub = FrameHub([n for n, _ in targets])
     session = CloneSession(source, targets, default_tracker(source, init="landmarker"))
     size = (1280, 720)
@@ -125,16 +101,16 @@ def vcam_run(source, targets, n_frames: int = 300) -> dict:
     worker.start()
     while hub.seq == 0:
         time.sleep(0.01)
-    cam = VirtualCamera(hub, hub.names[0], size, 30.0, backend="bench-recording")
+    cam = VirtualCamera(hub, hub.names[0], size, 30.0, backend="record")
     while cam.sent < n_frames:
         time.sleep(0.05)
     cam.close()
     stop.set()
     worker.join()
     pipeline.close()
-    t = np.array(_Recorder.times[:n_frames])
+    t = np.array(RecordingBackend.times[:n_frames])
     dt = np.diff(t) * 1e3
-    sent = _Recorder.frames[:n_frames]
+    sent = RecordingBackend.frames[:n_frames]
     equal = sum(f.tobytes() in clones for f in sent)
     return {"mean": float(dt.mean()), "jitter_p95": float(np.percentile(np.abs(dt - 1e3 / 30), 95)),
             "equal": equal, "n": len(sent), "repeated": cam.repeated}

@@ -31,10 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from _common import DATA, print_table
+from aamclone.build import build_from_media
 from aamclone.clone import CloneSession
 from aamclone.fit import default_tracker
 from aamclone.live import ClonePipeline, VideoSink
-from aamclone.model import build_from_media
 from aamclone.video import VideoWriter, open_frames
 
 SOURCE = "lp_d6.mp4"

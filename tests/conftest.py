@@ -11,6 +11,22 @@ import pytest
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
+def clip_frames(name: str, indices) -> list[np.ndarray]:
+    """RGB frames of ``videos/<name>.mp4`` at the sorted distinct ``indices`` (the one frame
+    reader of the tests)."""
+    from aamclone.video import read_frames
+
+    want = sorted({int(i) for i in indices})
+    return [f.image for f in read_frames(DATA / "videos" / f"{name}.mp4", want)]
+
+
+def clip_length(name: str) -> int:
+    """Number of frames of ``videos/<name>.mp4``."""
+    from aamclone.video import count_frames
+
+    return count_frames(DATA / "videos" / f"{name}.mp4")
+
+
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     if not DATA.is_dir():
@@ -57,7 +73,8 @@ def clone_models(tmp_path_factory, videos) -> dict[str, tuple[str, object]]:
 
     Built once for every command-line test module that needs them.
     """
-    from aamclone.model import build_from_media, save_aam
+    from aamclone.build import build_from_media
+    from aamclone.model import save_aam
 
     folder = tmp_path_factory.mktemp("clone_models")
     out = {}

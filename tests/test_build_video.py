@@ -9,11 +9,17 @@ import av
 import numpy as np
 import pytest
 
+from aamclone.build import (
+    build_from_media,
+    canonical_frame,
+    choose_frames,
+    normalised_shape,
+    scan_frames,
+)
 from aamclone.cli import main
 from aamclone.errors import MediaError, NoFaceError, TrainingDataError
 from aamclone.landmarks import get_landmarker, interocular_distance
-from aamclone.model import build_from_media, canonical_frame, choose_frames, load_aam, scan_frames
-from aamclone.model._select import _normalised_shape
+from aamclone.model import load_aam
 from aamclone.video import VideoWriter, count_frames, read_frames, read_image
 
 
@@ -61,7 +67,7 @@ def test_chosen_frames_cover_the_range_of_expression(data_dir, landmarker):
     picks, _ = choose_frames(stats, 15)
     assert len(picks) == 15
 
-    shapes = np.stack([_normalised_shape(s.points) for s in stats])
+    shapes = np.stack([normalised_shape(s.points) for s in stats])
 
     def covering_radius(idx):
         # The worst-covered frame: its distance to the nearest chosen frame (aligned shapes).

@@ -13,8 +13,7 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.cli._compare import pick_frames
-from aamclone.clone import FEATURES
+from aamclone.clone import FEATURES, pick_expression_frames
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.video import read_frames, read_image
 
@@ -59,11 +58,11 @@ def test_pick_frames_spreads_expressions():
     for i in range(70, 80):
         feats[i] = np.array([0.6, 1.0, 0.3, 0.5])
     feats[90] = np.full(4, np.nan)  # no face: never picked
-    picks = pick_frames(feats, 3, min_gap=5)
+    picks = pick_expression_frames(feats, 3, min_gap=5)
     assert picks == sorted(picks) and len(picks) == 3
     assert {feats[i][0] for i in picks} == {0.0, 0.3, 0.6}
-    assert 90 not in pick_frames(feats, 10, min_gap=5)
-    assert pick_frames({}, 3) == []
+    assert 90 not in pick_expression_frames(feats, 10, min_gap=5)
+    assert pick_expression_frames({}, 3) == []
 
 
 def test_compare_chooses_varied_frames(videos, models, tmp_path, capsys):

@@ -25,7 +25,7 @@ def test_track_writes_csv_and_overlay(data_dir, tmp_path, d18_model, capsys):
     assert rc == 0
     rows = list(csv.reader(out.open()))
     header, body = rows[0], rows[1:]
-    assert header[:5] == ["frame", "time", "status", "quality", "fit_ms"]
+    assert header[:5] == ["frame", "time", "status", "quality", "track_ms"]
     assert header[5:7] == ["x0", "y0"] and header[5 + 2 * 67 : 5 + 2 * 68] == ["x67", "y67"]
     assert header[141:145] == ["scale", "angle", "tx", "ty"]
     assert f"p{model.shape_model.n_params - 1}" in header and "lambda0" in header

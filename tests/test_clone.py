@@ -24,6 +24,7 @@ from aamclone.landmarks import (
 )
 from aamclone.model import AAM, build_aam, fit_similarity
 from aamclone.render import TargetScene
+from conftest import clip_frames, clip_length
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
 pytestmark = pytest.mark.skipif(not VIDEOS.is_dir(), reason="shared video data not available")
@@ -31,41 +32,12 @@ pytestmark = pytest.mark.skipif(not VIDEOS.is_dir(), reason="shared video data n
 N_TRAIN = 14
 
 
-def read_frames(name: str, indices) -> dict[int, np.ndarray]:
-    """RGB frames of ``videos/name.mp4`` at ``indices`` (decoded in order)."""
-    want = set(int(i) for i in indices)
-    cap = cv2.VideoCapture(str(VIDEOS / f"{name}.mp4"))
-    frames: dict[int, np.ndarray] = {}
-    i = 0
-    try:
-        while i <= max(want):
-            if i in want:
-                ok, bgr = cap.read()
-                if not ok:
-                    break
-                frames[i] = np.ascontiguousarray(bgr[:, :, ::-1])
-            elif not cap.grab():
-                break
-            i += 1
-    finally:
-        cap.release()
-    return frames
-
-
-def frame_count(name: str) -> int:
-    cap = cv2.VideoCapture(str(VIDEOS / f"{name}.mp4"))
-    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-    cap.release()
-    return n
-
-
 def landmarked(name: str, indices, lm) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    frames = read_frames(name, indices)
     images, points = [], []
-    for i in sorted(frames):
-        found = lm(frames[i])
+    for frame in clip_frames(name, indices):
+        found = lm(frame)
         if found is not None:
-            images.append(frames[i])
+            images.append(frame)
             points.append(found.points)
     return images, points
 
@@ -83,14 +55,14 @@ def make_data() -> dict:
     """The source model, its widest-open-mouth frame, and two target models on its frame."""
     lm = DlibLandmarker()
     # Source: every 4th frame of lp_d18, to find its widest-open mouth.
-    s_img, s_pts = landmarked("lp_d18", range(0, frame_count("lp_d18"), 4), lm)
+    s_img, s_pts = landmarked("lp_d18", range(0, clip_length("lp_d18"), 4), lm)
     openings = np.array([mouth_opening(p) for p in s_pts])
     pick = np.linspace(0, len(s_img) - 1, N_TRAIN).round().astype(int)
     source = build([s_img[i] for i in pick], [s_pts[i] for i in pick])
     best = int(np.argmax(openings))
     targets = {}
     for name in ("lp_d10", "lp_d0"):
-        idx = np.linspace(0, frame_count(name) - 1, N_TRAIN).round().astype(int)
+        idx = np.linspace(0, clip_length(name) - 1, N_TRAIN).round().astype(int)
         t_img, t_pts = landmarked(name, idx, lm)
         targets[name] = (build(t_img, t_pts, frame=source.frame), t_img, t_pts)
     return {

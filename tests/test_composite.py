@@ -21,19 +21,12 @@ from aamclone.landmarks import (
     mouth_opening,
 )
 from aamclone.model import apply_transform, build_aam
-from aamclone.render import TargetScene, render_clone
-from aamclone.render._blend import alpha_blend, feather_mask, ramp_mask
-from aamclone.video import read_frames as _read_frames
+from aamclone.render import TargetScene, alpha_blend, feather_mask, ramp_mask, render_clone
+from conftest import clip_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
 
 PNG = Path("/tmp/aamclone_composite.png")
-
-
-def read_frames(name: str, indices) -> list[np.ndarray]:
-    """Frames of ``videos/<name>.mp4`` (RGB), at the sorted distinct ``indices``."""
-    want = sorted({int(i) for i in indices})
-    return [f.image for f in _read_frames(VIDEOS / f"{name}.mp4", want)]
 
 
 def hull_mask(points: np.ndarray, shape, grow: int = 0) -> np.ndarray:
@@ -52,7 +45,7 @@ def gradient(image: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def setup():
     lm = DlibLandmarker()
-    frames = read_frames("lp_d10", np.linspace(0, 447, 14).round())
+    frames = clip_frames("lp_d10", np.linspace(0, 447, 14).round())
     found = [(f, lm(f)) for f in frames]
     images = [f for f, p in found if p is not None]
     points = [p.points for f, p in found if p is not None]
@@ -219,8 +212,7 @@ def test_alpha_blend_rounds_like_float():
 
 def test_face_render_matches_render_from_frame(setup):
     from aamclone.model import AAMParams
-    from aamclone.warp import triangle_affines_into
-    from aamclone.warp._frame import triangle_affines
+    from aamclone.warp import triangle_affines, triangle_affines_into
 
     scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
     frame = aam.frame

@@ -16,21 +16,15 @@ from aamclone.clone import (
     Mapping,
     evaluate_clone,
     face_features,
-    face_sharpness,
+    face_hull_sharpness,
     format_evaluation,
 )
 from aamclone.landmarks import DlibLandmarker, ibug68_reference
 from aamclone.model import build_aam
 from aamclone.render import TargetScene
-from aamclone.video import read_frames as _read_frames
+from conftest import clip_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
-
-
-def read_frames(name: str, indices) -> list[np.ndarray]:
-    """Frames of ``videos/<name>.mp4`` (RGB), at the sorted distinct ``indices``."""
-    want = sorted({int(i) for i in indices})
-    return [f.image for f in _read_frames(VIDEOS / f"{name}.mp4", want)]
 
 
 @pytest.fixture(scope="module")
@@ -50,12 +44,12 @@ def clip(lm):
                                  scheme="ibug68"), pts
             return build_aam(frames, pts, frame=frame, scheme="ibug68"), pts
 
-    src_train = read_frames("lp_d18", np.linspace(0, 215, 14).round())
+    src_train = clip_frames("lp_d18", np.linspace(0, 215, 14).round())
     source, _ = model(src_train)
-    tgt_frames = read_frames("lp_d10", np.linspace(0, 447, 14).round())
+    tgt_frames = clip_frames("lp_d10", np.linspace(0, 447, 14).round())
     target, tgt_pts = model(tgt_frames, source.frame)
     # A driving sequence through a mouth opening and closing (every 6th frame of 60..168).
-    drive = read_frames("lp_d18", range(60, 169, 6))
+    drive = clip_frames("lp_d18", range(60, 169, 6))
     scene = TargetScene.from_image(target, tgt_frames[0], tgt_pts[0])
     mapping = Mapping.between(source, target, "map-residual")
     clones = []
@@ -67,7 +61,7 @@ def clip(lm):
 
 
 def test_features_are_scale_free(lm):
-    frame = read_frames("lp_d18", [100])[0]
+    frame = clip_frames("lp_d18", [100])[0]
     pts = lm(frame).points
     f = face_features(pts)
     assert f.shape == (len(FEATURES),) and np.all(np.isfinite(f))
@@ -82,7 +76,7 @@ def test_features_are_scale_free(lm):
     assert g[0] > f[0] and g[1] == pytest.approx(f[1]) and g[3] == pytest.approx(f[3])
     with pytest.raises(ValueError):
         face_features(pts[:60])
-    assert face_sharpness(frame, pts) > 0
+    assert face_hull_sharpness(frame, pts) > 0
 
 
 def test_self_evaluation_is_perfect(clip):

@@ -14,32 +14,21 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
 from aamclone.fit import FitResult, ProjectOutFitter, SimultaneousFitter
+from aamclone.landmarks import read_landmarks
 from aamclone.model import build_aam
+from aamclone.video import read_image
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "imm_frontal"
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason="shared IMM data not available")
 
 
-def read_asf(path: Path, width: int, height: int) -> np.ndarray:
-    """The 73 points of an AAM-API ``.asf`` file in pixels (centre of top-left pixel = 0)."""
-    rows = []
-    for line in path.read_text().splitlines():
-        tokens = line.split()
-        if line.startswith("#") or len(tokens) < 7:
-            continue
-        rows.append((float(tokens[2]), float(tokens[3])))
-    return np.array(rows[:73]) * (width, height) - 0.5
-
-
 def load(name: str) -> tuple[np.ndarray, np.ndarray]:
-    image = cv2.cvtColor(cv2.imread(str(DATA / "images" / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
-    h, w = image.shape[:2]
-    return image, read_asf(DATA / "asf" / f"{name}.asf", w, h)
+    image = read_image(DATA / "images" / f"{name}.jpg")
+    return image, read_landmarks(DATA / "asf" / f"{name}.asf")
 
 
 def perturb(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -122,7 +111,7 @@ def test_fit_is_fast_and_validates(person):
     aam, data = person
     fitter = ProjectOutFitter(aam, n_pixels=10_000)
     image, truth = data[9]
-    times = [fitter.fit(image, truth, max_iters=5, tol=0).time_ms for _ in range(10)]
+    times = [fitter.fit(image, truth, max_iters=5, tol=0).fit_ms for _ in range(10)]
     # 5 iterations at 10 000 pixels: about 1 ms; generous bound for a loaded machine.
     assert np.median(times) < 10.0
     with pytest.raises(ValueError):

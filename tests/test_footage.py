@@ -12,10 +12,10 @@ import warnings
 import numpy as np
 import pytest
 
+from aamclone.build import FrameStats, build_from_media, choose_frames, head_turn
 from aamclone.cli import main
 from aamclone.errors import TrainingDataError
 from aamclone.fit import default_tracker
-from aamclone.model import FrameStats, build_from_media, choose_frames, head_turn
 from aamclone.video import open_frames
 
 
@@ -75,7 +75,7 @@ def test_tracking_an_hd_clip_loses_nothing(hd_clips):
         for frame in frames:
             res = tracker.track(frame.image, frame.time_s)
             statuses.append(res.status)
-            ms.append(res.fit_ms)
+            ms.append(res.track_ms)
     print(f"{len(statuses)} frames: {statuses.count('lost')} lost, "
           f"{statuses.count('redetected')} redetected, median {np.median(ms):.1f} ms")
     assert statuses.count("lost") == 0
@@ -131,8 +131,8 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
     still = background_change(results[None], pts)
     print(f"background changed: head motion on max {moving.max():.4%}, off max {still.max():.4%}")
     assert moving.max() < 0.01
-    # Without head motion only the jaw's deformation moves the person layer: long hair hanging
-    # beside the jaw is dragged with it (measured: median 0.04%, at most 0.07% of the
+    # Without head motion only the face's deformation moves the person layer: long hair beside
+    # and above the face is dragged with the jaw and brows (measured: at most 0.095% of the
     # background); the rest is the portrait, pixel for pixel.
     assert still.max() < 1e-3
     # The padding strip's edge is straight in every frame.

@@ -22,6 +22,7 @@ from aamclone.live import (
     FrameHub,
     LiveConfig,
     Prompt,
+    RecordingBackend,
     VideoSink,
     VirtualCamera,
     create_app,
@@ -137,37 +138,12 @@ def test_y4m_round_trip(tmp_path, source_frames):
         Y4MWriter(tmp_path / "odd.y4m", 30, (101, 100))
 
 
-class _RecordingBackend:
-    """A pyvirtualcam backend that keeps what it is sent."""
-
-    frames: list[np.ndarray] = []
-
-    def __init__(self, *, width, height, fps, fourcc, device, **kw):
-        self.width, self.height = width, height
-        type(self).frames = []
-
-    def close(self):
-        pass
-
-    def send(self, frame):
-        type(self).frames.append(frame.reshape(self.height, self.width, 3).copy())
-
-    def device(self):
-        return "recording"
-
-    def native_fourcc(self):
-        return None
-
-
 def test_virtual_camera_sends_the_clones(models, source_frames, tmp_path):
-    import pyvirtualcam
-
-    pyvirtualcam.register_backend("recording", _RecordingBackend)
     hub = FrameHub(["d10", "d0"])
     y4m = tmp_path / "vcam.y4m"
     with ClonePipeline(_session(models), [hub]) as p:
-        cam = VirtualCamera(hub, "d0", (320, 240), 30.0, backend="recording", y4m=y4m)
-        assert cam.device == "recording"
+        cam = VirtualCamera(hub, "d0", (320, 240), 30.0, backend="record", y4m=y4m)
+        assert cam.device == "record"
         clones = []
         for im in source_frames[:20]:
             clones.append(p.push(im).outputs[1].copy())
@@ -176,7 +152,7 @@ def test_virtual_camera_sends_the_clones(models, source_frames, tmp_path):
         while cam.sent < n + 3:  # the last clone goes out on a coming tick
             threading.Event().wait(0.01)
         cam.close()
-    sent = _RecordingBackend.frames
+    sent = RecordingBackend.frames
     assert len(sent) == cam.sent > 20 and cam.repeated > 0
     # Every frame sent is a clone (letterboxed), in order; black only before the first one.
     boxes = [letterbox(c, (320, 240)) for c in clones]

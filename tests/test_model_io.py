@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from aamclone.errors import ModelFileError
-from aamclone.model import load_aam, save_aam
-from aamclone.model._io import _to_arrays
+from aamclone.model import arrays_digest, load_aam, save_aam
 
 
 @pytest.fixture()
@@ -20,9 +19,12 @@ def saved(tmp_path, imm1_model):
     return path
 
 
-def test_round_trip_keeps_every_array(saved, imm1_model):
+def test_round_trip_keeps_every_array(saved, imm1_model, tmp_path):
     loaded = load_aam(saved)
-    a, b = _to_arrays(imm1_model), _to_arrays(loaded)
+    again = save_aam(loaded, tmp_path / "again.aam")  # what was loaded, written back
+    with np.load(saved, allow_pickle=False) as f1, np.load(again, allow_pickle=False) as f2:
+        a = {k: f1[k] for k in f1.files if k != "meta"}
+        b = {k: f2[k] for k in f2.files if k != "meta"}
     assert a.keys() == b.keys()
     for name in a:
         assert a[name].dtype == b[name].dtype, name
@@ -109,10 +111,8 @@ def test_inconsistent_shapes_are_refused(saved):
         arrays = {k: npz[k] for k in npz.files}
     arrays["shape_components"] = comps
     meta = json.loads(arrays["meta"].tobytes())
-    from aamclone.model._io import _digest
-
     body = {k: v for k, v in arrays.items() if k != "meta"}
-    meta["sha256"] = _digest(body)
+    meta["sha256"] = arrays_digest(body)
     _rewrite(saved, shape_components=comps, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8))
     with pytest.raises(ModelFileError, match="shape_components"):
         load_aam(saved)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import face_sharpness, face_ssim, self_reenactment
+from aamclone.clone import face_hull_sharpness, face_ssim, self_reenactment
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
 from aamclone.render import TargetScene
@@ -66,13 +66,13 @@ def test_texture_renderer_keeps_the_portraits_detail(target):
     image, points = target.portrait
     shape = own_shape(target, points)
     lam = target.project(image, points).lam
-    real = face_sharpness(image, points)
+    real = face_hull_sharpness(image, points)
     textured = TargetScene.from_image(target, image, points)
     aam = TargetScene.from_image(target, image, points, renderer="aam")
     assert textured.renderer == "texture" and aam.renderer == "aam"
     a = textured.render(shape, lam)
     b = aam.render(shape, lam)
-    sharp_texture, sharp_aam = face_sharpness(a, points), face_sharpness(b, points)
+    sharp_texture, sharp_aam = face_hull_sharpness(a, points), face_hull_sharpness(b, points)
     print(f"face sharpness: real {real:.0f}, texture {sharp_texture:.0f}, aam {sharp_aam:.0f}")
     assert sharp_texture > 0.85 * real
     assert sharp_aam < 0.75 * real

@@ -72,7 +72,8 @@ def test_tracks_locked_and_close_to_dlib(setup, init, bound):
         [np.linalg.norm(r.points - t, axis=1).mean() for r, t in zip(results, truth, strict=False)]
     )
     err /= iod
-    ms = np.array([r.fit_ms for r in results[1:] if not r.landmarker_called or init != "previous"])
+    ms = np.array([r.track_ms for r in results[1:]
+                   if not r.landmarker_called or init != "previous"])
     print(
         f"{init}: median error {np.median(err):.4f} IOD (p95 {np.percentile(err, 95):.4f}), "
         f"median {np.median(ms):.2f} ms/frame, {statuses.count('redetected')} redetections"

@@ -51,7 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _frame_for(args: argparse.Namespace, n_points: int | None):
-    from ..model import canonical_frame
+    from ..build import canonical_frame
 
     if args.reference and args.own_frame:
         raise AamcloneError("--reference and --own-frame exclude each other")
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _build_labelled(args, kwargs) -> tuple[AAM, list, list, list[str]]:
-    from ..model._training import load_labelled
+    from ..build import load_labelled
 
     images, shapes, paths = load_labelled(args.inputs, args.landmarks)
     n = len(shapes[0])
@@ -113,7 +113,7 @@ def _build_labelled(args, kwargs) -> tuple[AAM, list, list, list[str]]:
 
 
 def _build_auto(args, kwargs) -> tuple[AAM, list, list, list[str]]:
-    from ..model import build_from_media
+    from ..build import build_from_media
 
     if len(args.inputs) != 1:
         raise AamcloneError(

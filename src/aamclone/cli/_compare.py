@@ -22,16 +22,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..clone import pick_expression_frames
 from ..errors import AamcloneError, MediaError, NoFaceError
+from ..fit import LOST
 from ..video import open_frames, read_frames, write_image
-from ._clone import (
-    METHODS,
+from ._common import (
+    ReplayTracker,
     add_mapping_options,
     add_source_and_targets,
+    add_tracking_options,
+    chosen_methods,
+    load_or_build,
     load_targets,
-    mapping_kwargs,
+    make_sessions,
+    make_tracker,
 )
-from ._track import add_tracking_options, load_or_build, make_tracker
 
 #: Paper labels of the methods (Figure 4 A, B, C).
 METHOD_LABELS = {"substitute": "(A) substitute", "map": "(B) map, Eq. 3",
@@ -41,7 +46,6 @@ _SHORT_LABELS = {"substitute": "(A) substitute", "map": "(B) map",
 
 # Weights of the expression features (clone.FEATURES order) when picking varied frames: the
 # mouth is what differs most between the methods; eyes and brows count half.
-_FEATURE_WEIGHTS = np.array([1.0, 1.0, 0.5, 0.5])
 
 _CAPTION_H = 22
 _TITLE_H = 30
@@ -82,8 +86,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 # -- option helpers shared with ``evaluate`` ---------------------------------------------------
-def chosen_methods(args: argparse.Namespace) -> list[str]:
-    return list(METHODS) if args.method in (None, "all") else [args.method]
 
 
 def frame_list(text: str) -> list[int]:
@@ -98,81 +100,15 @@ def frame_list(text: str) -> list[int]:
     return values
 
 
-class ReplayTracker:
-    """Stands in for a Tracker inside a CloneSession: ``track`` returns :attr:`result`.
-
-    Lets one real tracking pass drive several sessions (one per method): set :attr:`result` to
-    the real tracker's result for a frame, then call each session's ``process`` on that frame.
-    Other attributes are the real tracker's.
-    """
-
-    def __init__(self, tracker) -> None:
-        self.tracker = tracker
-        self.result = None
-
-    def track(self, image: np.ndarray, time_s: float | None = None):
-        if self.result is None:
-            raise RuntimeError("ReplayTracker.track called before a result was set")
-        return self.result
-
-    def reset(self) -> None:
-        pass
-
-    def __getattr__(self, name: str):
-        return getattr(self.tracker, name)
 
 
 def chosen_renderers(args: argparse.Namespace) -> list[str]:
     return ["texture", "aam"] if args.renderer == "both" else [args.renderer]
 
 
-def make_sessions(source_model, targets, replay, methods, args, stack: contextlib.ExitStack,
-                  renderers: list[str] | None = None):
-    """One CloneSession per method (per ``(method, renderer)`` when ``renderers`` is given),
-    all driven by ``replay``; ``stack`` closes them."""
-    from ..clone import CloneSession
-
-    kwargs = mapping_kwargs(args)
-    if renderers is None:
-        return {m: stack.enter_context(CloneSession(source_model, targets, replay, m, **kwargs))
-                for m in methods}
-    kwargs.pop("renderer")
-    return {(m, r): stack.enter_context(CloneSession(source_model, targets, replay, m,
-                                                     renderer=r, **kwargs))
-            for m in methods for r in renderers}
 
 
 # -- choosing frames ---------------------------------------------------------------------------
-def pick_frames(features: dict[int, np.ndarray], n: int, min_gap: int = 15) -> list[int]:
-    """Up to ``n`` frame indices whose expressions differ most, in frame order.
-
-    ``features`` maps a frame index to its :data:`~aamclone.clone.FEATURES` vector (mouth
-    opening, mouth width, eye opening, brow height). Features are scaled by their spread over
-    the frames and weighted (mouth 1, eyes and brows 0.5); farthest-point sampling starts from
-    the frame nearest the median (the most ordinary expression) and never takes a frame within
-    ``min_gap`` frames of one already taken.
-    """
-    idx = np.array(sorted(i for i, f in features.items() if np.all(np.isfinite(f))))
-    if len(idx) == 0 or n <= 0:
-        return []
-    x = np.stack([features[i] for i in idx])
-    spread = x.std(axis=0)
-    x = (x - np.median(x, axis=0)) / np.where(spread > 0, spread, 1.0) * _FEATURE_WEIGHTS
-    chosen = [int(np.argmin(np.linalg.norm(x, axis=1)))]
-    dist = np.linalg.norm(x - x[chosen[0]], axis=1)
-    while len(chosen) < n:
-        blocked = np.zeros(len(idx), bool)
-        for c in chosen:
-            blocked |= np.abs(idx - idx[c]) < min_gap
-        cand = np.where(blocked, -1.0, dist)
-        nxt = int(np.argmax(cand))
-        if cand[nxt] < 0:
-            break
-        chosen.append(nxt)
-        dist = np.minimum(dist, np.linalg.norm(x - x[nxt], axis=1))
-    return sorted(int(idx[c]) for c in chosen)
-
-
 def track_source(path: str, tracker, last: int | None) -> tuple[dict, int, float]:
     """Track frames ``0 .. last`` (all when None); ``{index: TrackResult}``, frames seen, fps."""
     from .._progress import Progress
@@ -327,22 +263,22 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
         missing = [i for i in wanted if i not in results]
         if missing:
             raise MediaError(f"{src}: has {seen} frames; no frame {', '.join(map(str, missing))}")
-        lost = [i for i in wanted if results[i].status == "lost"]
+        lost = [i for i in wanted if results[i].status == LOST]
         if lost:
             raise NoFaceError(f"{src}: no face found in frame {', '.join(map(str, lost))}")
         picks = wanted
     else:
         last = None if not args.max_frames else args.max_frames - 1
         results, seen, fps = track_source(args.source, tracker, last)
-        ok = {i: r for i, r in results.items() if r.status != "lost"}
+        ok = {i: r for i, r in results.items() if r.status != LOST}
         good = {i: r for i, r in ok.items() if r.quality >= 0.5}
         pool = good if len(good) >= args.n_frames else ok
         if not pool:
             raise NoFaceError(f"{src}: no face found in any of {seen} frames")
         feats = {i: face_features(r.points) for i, r in pool.items()}
-        picks = pick_frames(feats, args.n_frames, min_gap=max(1, int(round(fps / 2))))
+        picks = pick_expression_frames(feats, args.n_frames, min_gap=max(1, int(round(fps / 2))))
     # The head-motion reference is the first tracked frame (as in ``clone``).
-    first = min(i for i, r in results.items() if r.status != "lost")
+    first = min(i for i, r in results.items() if r.status != LOST)
     images = {f.index: f.image for f in read_frames(args.source, sorted({first, *picks}))}
 
     tile = args.tile

@@ -22,10 +22,20 @@ import numpy as np
 from .._atomic import atomic_output
 from .._progress import Progress
 from ..errors import AamcloneError, MediaError
+from ..fit import TrackStatus
 from ..video import open_frames, read_frames
-from ._clone import add_mapping_options, add_source_and_targets, load_targets, mapping_kwargs
-from ._compare import ReplayTracker, chosen_methods, make_sessions
-from ._track import add_tracking_options, load_or_build, make_tracker
+from ._common import (
+    ReplayTracker,
+    add_mapping_options,
+    add_source_and_targets,
+    add_tracking_options,
+    chosen_methods,
+    load_or_build,
+    load_targets,
+    make_sessions,
+    make_tracker,
+    mapping_kwargs,
+)
 
 #: Summary table columns: (heading, value of a CloneEvaluation as text).
 _SUMMARY = (
@@ -162,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     source_frames: list[np.ndarray] = []
     indices: list[int] = []
     clones = {m: [[] for _ in targets] for m in methods}
-    counts = {"tracked": 0, "redetected": 0, "lost": 0}
+    counts = TrackStatus.counts()
     with contextlib.ExitStack() as stack:
         frames = stack.enter_context(open_frames(args.source))
         tracker = make_tracker(source_model, args, frames.fps)

@@ -8,8 +8,7 @@ import sys
 from pathlib import Path
 
 from ..errors import AamcloneError
-from ._clone import add_mapping_options, load_targets, mapping_kwargs
-from ._track import load_or_build
+from ._common import add_mapping_options, load_or_build, load_targets, mapping_kwargs
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -42,7 +41,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vcam-size", default="1280x720", help="virtual camera size (1280x720)")
     p.add_argument("--vcam-target", help="the target it shows (default: the first)")
     p.add_argument("--vcam-fps", type=float, default=30.0, help="its frame rate (30)")
-    p.add_argument("--vcam-backend", help="pyvirtualcam backend (default: the system's)")
+    p.add_argument("--vcam-backend", help="pyvirtualcam backend (default: the system's; "
+                   "'record' keeps the frames in memory, a dry run)")
     p.add_argument("--vcam-y4m", help="also write what the virtual camera sends to this .y4m")
     p.add_argument("--echo", action="store_true",
                    help="no cloning: every target shows the frame sent (a latency baseline)")
@@ -74,8 +74,8 @@ def check_port(host: str, port: int) -> None:
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from ..build import canonical_frame
     from ..live import LiveConfig, LiveServer, VirtualCamera, cached_model_path, create_app
-    from ..model import canonical_frame
 
     check_port(args.host, args.port)
     vcam_size = parse_size(args.vcam_size)

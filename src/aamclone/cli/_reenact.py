@@ -17,7 +17,7 @@ from pathlib import Path
 from .._atomic import atomic_output
 from .._progress import Progress
 from ..errors import AamcloneError
-from ._clone import add_mapping_options, mapping_kwargs
+from ._common import add_mapping_options, mapping_kwargs
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -13,11 +13,12 @@ import numpy as np
 
 from .._atomic import atomic_output
 from .._progress import Progress
-from ..errors import AamcloneError, IncompatibleModelsError
+from ..fit import LOST, REDETECTED, TRACKED, TrackStatus
 from ..render import draw_mesh
 from ..video import VideoWriter, open_frames
+from ._common import add_tracking_options, load_or_build, make_tracker, stop_on_interrupt
 
-_STATUS_COLOURS = {"tracked": (0, 220, 0), "redetected": (255, 200, 0), "lost": (255, 0, 0)}
+_STATUS_COLOURS = {TRACKED: (0, 220, 0), REDETECTED: (255, 200, 0), LOST: (255, 0, 0)}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -27,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=(
             "Track the face in VIDEO (a video file, a folder of frame images sorted by name, or "
             "a camera index) with a person's AAM and write one CSV row per frame: frame, time, "
-            "status (tracked/redetected/lost), quality, fit_ms, the points x0,y0,...,xN,yN in "
+            "status (tracked/redetected/lost), quality, track_ms, the points x0,y0,...,xN,yN in "
             "image pixels, the pose (scale, angle in degrees, tx, ty) and the shape and "
             "appearance parameters."
         ),
@@ -41,84 +42,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def add_tracking_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by every command that tracks a source."""
-    p.add_argument(
-        "--fitter",
-        choices=["project-out", "simultaneous"],
-        default="project-out",
-        help="AAM fitting algorithm (default project-out)",
-    )
-    p.add_argument(
-        "--init",
-        choices=["previous", "landmarker"],
-        default="landmarker",
-        help="start each frame's fit from the previous fit, or from the landmarker's points "
-        "in the previous box (default, more accurate on fast motion)",
-    )
-    p.add_argument("--redetect-every", type=int, help="search for the face every N frames")
-    p.add_argument("--smooth", type=float, help="One-Euro smoothing min cut-off in Hz (off)")
 
 
-def make_tracker(model, args: argparse.Namespace, fps: float):
-    """The package's default tracker for ``model``, configured from the shared options."""
-    from ..fit import default_tracker
-    from ..landmarks import get_landmarker
-
-    scheme = get_landmarker("dlib").scheme
-    if model.scheme != scheme:
-        raise IncompatibleModelsError(
-            f"the model's landmark scheme is {model.scheme!r}; automatic tracking needs a "
-            f"{scheme!r} model (build one from video with 'aamclone build')"
-        )
-    return default_tracker(
-        model,
-        fitter=args.fitter,
-        init=args.init,
-        redetect_every=args.redetect_every,
-        smoothing=args.smooth,
-        fps=fps,
-    )
 
 
-def load_or_build(model_path: str | None, video: str, label: str = "source",
-                  option: str = "--model"):
-    """Load ``model_path``, or build the model from ``video`` when none is given.
-
-    A camera has no frames to build from: its person's calibrated model (cached by an earlier
-    calibration) is used, or a calibration runs now (prompts in the terminal) and is cached.
-    """
-    from ..live import cached_model_path, calibrate_camera, load_cached
-    from ..model import build_from_media, load_aam
-
-    if model_path:
-        return load_aam(model_path)
-    if str(video).isdigit() and not Path(video).exists():
-        cache = cached_model_path()
-        model = load_cached(cache)
-        if model is not None:
-            print(f"using the calibrated model {cache} (give {option} for another, or delete "
-                  "it to calibrate again)")
-            return model
-        try:
-            return calibrate_camera(int(video), cache)
-        except AamcloneError as exc:
-            raise AamcloneError(f"{exc}; or give {option} with the person's .aam") from None
-    with Progress(None, f"building the {label} model from {Path(video).name}") as bar:
-        model, _, _ = build_from_media(
-            video, on_frame=bar.step
-        )
-    return model
 
 
-@contextlib.contextmanager
-def stop_on_interrupt(enabled: bool):
-    """With ``enabled`` (live sources), Ctrl-C ends the loop normally so the outputs are kept."""
-    try:
-        yield
-    except KeyboardInterrupt:
-        if not enabled:
-            raise
 
 
 def pose_of(transform: np.ndarray | None) -> tuple[float, float, float, float]:
@@ -133,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     model = load_or_build(args.model, args.video)
     n_pts, m = model.n_points, model.shape_model.n_params
     out = Path(args.output)
-    counts = {"tracked": 0, "redetected": 0, "lost": 0}
+    counts = TrackStatus.counts()
     fit_times = []
     with contextlib.ExitStack() as stack:
         frames = stack.enter_context(open_frames(args.video))
@@ -151,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         bar = stack.enter_context(Progress(total, "tracking"))
         stack.enter_context(stop_on_interrupt(frames.n_frames is None))
         l_ = tracker.fitter.n_appearance  # the fitter's (grey) appearance parameters
-        header = ["frame", "time", "status", "quality", "fit_ms"]
+        header = ["frame", "time", "status", "quality", "track_ms"]
         header += [f"{c}{i}" for i in range(n_pts) for c in ("x", "y")]
         header += ["scale", "angle", "tx", "ty"]
         header += [f"p{i}" for i in range(m)] + [f"lambda{i}" for i in range(l_)]
@@ -163,13 +92,13 @@ def run(args: argparse.Namespace) -> int:
             p = np.full(m, np.nan) if res.p is None else np.resize(res.p, m)
             lam_row = np.full(l_, np.nan) if res.lam is None else np.resize(res.lam, l_)
             row = [frame.index, f"{frame.time_s:.4f}", res.status, f"{res.quality:.4f}",
-                   f"{res.fit_ms:.3f}"]
+                   f"{res.track_ms:.3f}"]
             row += [f"{v:.3f}" for v in res.points.ravel()]
-            row += [f"{v:.6g}" for v in pose_of(res.transform)]
+            row += [f"{v:.6g}" for v in pose_of(res.pose)]
             row += [f"{v:.6g}" for v in p] + [f"{v:.6g}" for v in lam_row]
             writer.writerow(row)
             counts[res.status] += 1
-            fit_times.append(res.fit_ms)
+            fit_times.append(res.track_ms)
             if overlay is not None:
                 overlay.write(draw_overlay(frame.image, res, model.frame.triangles))
             bar.update(note=res.status)
@@ -189,7 +118,7 @@ def draw_overlay(image: np.ndarray, res, triangles: np.ndarray) -> np.ndarray:
     colour = _STATUS_COLOURS.get(res.status, (255, 255, 255))
     if np.all(np.isfinite(res.points)):
         draw_mesh(out, res.points, triangles, color=colour, point_color=(255, 255, 255))
-    text = f"{res.status} q={res.quality:.2f} {res.fit_ms:.1f} ms"
+    text = f"{res.status} q={res.quality:.2f} {res.track_ms:.1f} ms"
     cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, colour, 1, cv2.LINE_AA)
     return out

@@ -13,8 +13,9 @@ from ._evaluate import (
     background_change,
     evaluate_clone,
     face_features,
-    face_sharpness,
+    face_hull_sharpness,
     format_evaluation,
+    pick_expression_frames,
 )
 from ._mapping import METHODS, Mapping, check_compatible
 from ._motion import HeadMotion, similarity_about
@@ -39,10 +40,11 @@ __all__ = [
     "check_compatible",
     "evaluate_clone",
     "face_features",
-    "face_sharpness",
+    "face_hull_sharpness",
     "face_ssim",
     "format_evaluation",
     "format_reenactment",
+    "pick_expression_frames",
     "self_reenactment",
     "similarity_about",
     "single_threaded_libraries",

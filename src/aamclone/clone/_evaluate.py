@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .._sampling import farthest_point_sample
 from ..landmarks import eye_opening, interocular_distance, mouth_opening
 
 __all__ = [
@@ -39,7 +40,8 @@ __all__ = [
     "FeatureAgreement",
     "evaluate_clone",
     "face_features",
-    "face_sharpness",
+    "face_hull_sharpness",
+    "pick_expression_frames",
     "format_evaluation",
 ]
 
@@ -74,8 +76,34 @@ def face_features(points: np.ndarray) -> np.ndarray:
     return np.array([mouth_opening(p), mouth_width, eye_opening(p), np.mean(brows) / iod])
 
 
-def face_sharpness(image: np.ndarray, points: np.ndarray, shrink: float = 0.1) -> float:
-    """Variance of the Laplacian of the grey image inside the face's landmark hull.
+#: Weights of the features (mouth opening and width, eye opening, brow height) in
+#: :func:`pick_expression_frames`.
+_PICK_WEIGHTS = np.array([1.0, 1.0, 0.5, 0.5])
+
+
+def pick_expression_frames(features: dict[int, np.ndarray], n: int, min_gap: int = 15) -> list[int]:
+    """Up to ``n`` frame indices whose expressions differ most, in frame order.
+
+    ``features`` maps a frame index to its :data:`~aamclone.clone.FEATURES` vector (mouth
+    opening, mouth width, eye opening, brow height). Features are scaled by their spread over
+    the frames and weighted (mouth 1, eyes and brows 0.5); farthest-point sampling starts from
+    the frame nearest the median (the most ordinary expression) and never takes a frame within
+    ``min_gap`` frames of one already taken.
+    """
+    idx = np.array(sorted(i for i, f in features.items() if np.all(np.isfinite(f))))
+    if len(idx) == 0 or n <= 0:
+        return []
+    x = np.stack([features[i] for i in idx])
+    spread = x.std(axis=0)
+    x = (x - np.median(x, axis=0)) / np.where(spread > 0, spread, 1.0) * _PICK_WEIGHTS
+    chosen = farthest_point_sample(x, n, int(np.argmin(np.linalg.norm(x, axis=1))), idx,
+                                   min_gap, distinct=False)
+    return sorted(int(idx[c]) for c in chosen)
+
+
+def face_hull_sharpness(image: np.ndarray, points: np.ndarray, shrink: float = 0.1) -> float:
+    """Variance of the Laplacian of the grey image inside the face's landmark hull, at its
+    native resolution (the clone-vs-real sharpness of ``evaluate`` and ``reenact``).
 
     The hull is shrunk towards its centroid by ``shrink`` (a fraction) so that the face's
     outline (and a compositing seam) does not count as detail.
@@ -307,11 +335,12 @@ def evaluate_clone(
     }
 
     sharp = np.array([
-        np.nan if p is None else face_sharpness(f, p)
+        np.nan if p is None else face_hull_sharpness(f, p)
         for f, p in zip(clone_frames, cln_pts, strict=True)
     ])
     tgt_sharp = _nanmean([
-        face_sharpness(f, p) for f, p in zip(target_frames, tgt_pts, strict=True) if p is not None
+        face_hull_sharpness(f, p)
+        for f, p in zip(target_frames, tgt_pts, strict=True) if p is not None
     ])
 
     d_t = np.full(n, np.nan)

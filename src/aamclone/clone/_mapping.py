@@ -239,92 +239,26 @@ class Mapping:
             Unknown method, weights outside [0, 1], or region gains for a non-68-point model.
         """
         check_compatible(source, target)
-        if method not in METHODS:
-            raise ValueError(f"unknown mapping method {method!r} (one of {', '.join(METHODS)})")
-        for name, v in (("residual_weight", residual_weight),
-                        ("appearance_residual", appearance_residual)):
-            if not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v}")
-        if k is not None and k <= 0:
-            raise ValueError(f"k must be positive (or None for no clamping), got {k}")
-        if reference not in ("target", "mean"):
-            raise ValueError(f"reference must be 'target' or 'mean', got {reference!r}")
+        _check_options(method, residual_weight, appearance_residual, k, reference)
         region_gains = dict(region_gains) if region_gains else None
         g = np.repeat(vertex_gains(target.n_points, gain, region_gains), 2)  # (2n,) x and y
-
-        ss, st = source.shape_model, target.shape_model
-        # Similarity taking the target's base shape onto the source's: compare like with like by
-        # turning the target's vectors into the source's orientation (unit length is kept).
-        sim = fit_similarity(st.mean, ss.mean)
-        scale = float(np.hypot(sim[0, 0], sim[1, 0]))
-        rot = sim[:, :2] / scale
-        s_s = ss.components.astype(np.float64)  # (r, 2n)
-        s_t = st.components.astype(np.float64)  # (q, 2n)
-        p_ref = np.zeros(ss.n_params)
-        if reference == "target":
-            aligned = apply_transform(sim, st.mean)
-            p_ref = s_s @ (aligned - ss.mean).ravel()
-            lim = 2.0 * ss.param_std
-            p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
-        s_t_rot = _rotate_rows(s_t, rot.T)
-        shape_R = s_t_rot @ s_s.T  # (q, r), Eq. 3
-        # Residual (Eq. 4): what each unit source vector loses in the target space,
-        #   res_i = s_i^s - S_t^T R[:, i].
-        # The paper writes delta_i = delta_t - delta_s, the *negative* of this; adding that back
-        # would remove the missing component twice over. We add back the part that is missing.
-        res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
-        shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
-
-        a_s = source.appearance_model
-        a_t = target.appearance_model
+        rel = _ShapeRelation.of(source, target, reference)
+        a_s, a_t = source.appearance_model, target.appearance_model
         appearance_R = a_t.components.astype(np.float64) @ a_s.components.astype(np.float64).T
-
-        src_shape = tgt_shape = src_app = tgt_app = None
-        a_op: np.ndarray | None
-        if method == "substitute":
-            p_op = None  # the source's parameters are used as they are
-            basis = _rotate_rows(s_s, rot) / scale * g
-            res = None
-            a_op = None
-            app_model = AppearanceModel(
-                mean=a_t.mean,
-                components=a_s.components,
-                eigenvalues=a_s.eigenvalues,
-                param_mean=a_s.param_mean,
-                param_std=a_s.param_std,
-                channels=a_t.channels,
-            )
-            if k is not None:
-                src_shape = _Limits.of(ss.param_mean, ss.param_std, k, ellipsoid)
-                src_app = _Limits.of(a_s.param_mean, a_s.param_std, k, ellipsoid)
-        else:
-            p_op = shape_R / scale
-            basis = s_t * g
-            w = residual_weight if method == "map-residual" else 0.0
-            res = shape_residual * (w * g) if w > 0 else None
-            extra = 0
-            if appearance_residual > 0:
-                app_model, coords = _extend_appearance(a_t, a_s, appearance_R)
-                extra = coords.shape[0]
-                a_op = np.vstack([appearance_R, appearance_residual * coords])
-            else:
-                app_model, a_op = a_t, appearance_R
-            if k is not None:
-                tgt_shape = _Limits.of(st.param_mean, st.param_std, k, ellipsoid)
-                tgt_app = _Limits.of(a_t.param_mean, a_t.param_std, k, ellipsoid, extra)
-                if res is not None:
-                    src_shape = _Limits.of(ss.param_mean, ss.param_std, k, ellipsoid)
-
+        build = _substitute_operators if method == "substitute" else _mapped_operators
+        ops = build(source, target, rel, appearance_R, g, method, residual_weight,
+                    appearance_residual, k, ellipsoid)
+        st = target.shape_model
         return cls(
             source=source,
             target=target,
             method=method,
-            shape_R=shape_R,
+            shape_R=rel.shape_R,
             appearance_R=appearance_R,
-            scale=scale,
-            rotation=rot,
-            shape_residual=shape_residual,
-            appearance_model=app_model,
+            scale=rel.scale,
+            rotation=rel.rotation,
+            shape_residual=rel.shape_residual,
+            appearance_model=ops.appearance_model,
             residual_weight=float(residual_weight),
             appearance_residual=float(appearance_residual),
             k=None if k is None else float(k),
@@ -333,16 +267,16 @@ class Mapping:
             region_gains=region_gains,
             appearance_gain=float(appearance_gain),
             reference=reference,
-            reference_p=p_ref,
-            _p_op=None if p_op is None else np.ascontiguousarray(p_op),
-            _basis=np.ascontiguousarray(basis),
-            _res=None if res is None else np.ascontiguousarray(res),
+            reference_p=rel.reference_p,
+            _p_op=None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
+            _basis=np.ascontiguousarray(ops.basis),
+            _res=None if ops.res is None else np.ascontiguousarray(ops.res),
             _mean=np.ascontiguousarray(st.mean.ravel(), dtype=np.float64),
-            _a_op=None if a_op is None else np.ascontiguousarray(a_op),
-            _src_shape_limits=src_shape,
-            _tgt_shape_limits=tgt_shape,
-            _src_app_limits=src_app,
-            _tgt_app_limits=tgt_app,
+            _a_op=None if ops.a_op is None else np.ascontiguousarray(ops.a_op),
+            _src_shape_limits=ops.src_shape,
+            _tgt_shape_limits=ops.tgt_shape,
+            _src_app_limits=ops.src_app,
+            _tgt_app_limits=ops.tgt_app,
         )
 
     def replace(self, **options) -> Mapping:
@@ -457,3 +391,114 @@ def _extend_appearance(
         channels=a_t.channels,
     )
     return model, coords
+
+
+def _check_options(method: str, residual_weight: float, appearance_residual: float,
+                   k: float | None, reference: str) -> None:
+    if method not in METHODS:
+        raise ValueError(f"unknown mapping method {method!r} (one of {', '.join(METHODS)})")
+    for name, v in (("residual_weight", residual_weight),
+                    ("appearance_residual", appearance_residual)):
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {v}")
+    if k is not None and k <= 0:
+        raise ValueError(f"k must be positive (or None for no clamping), got {k}")
+    if reference not in ("target", "mean"):
+        raise ValueError(f"reference must be 'target' or 'mean', got {reference!r}")
+
+
+@dataclass(frozen=True)
+class _ShapeRelation:
+    """How the two shape models relate: Eq. 3's R, Eq. 4's residuals, the alignment."""
+
+    scale: float
+    rotation: np.ndarray
+    source_vectors: np.ndarray  # (r, 2n)
+    target_vectors: np.ndarray  # (q, 2n)
+    reference_p: np.ndarray
+    shape_R: np.ndarray
+    shape_residual: np.ndarray
+
+    @classmethod
+    def of(cls, source: AAM, target: AAM, reference: str) -> _ShapeRelation:
+        ss, st = source.shape_model, target.shape_model
+        # Similarity taking the target's base shape onto the source's: compare like with like
+        # by turning the target's vectors into the source's orientation (unit length is kept).
+        sim = fit_similarity(st.mean, ss.mean)
+        scale = float(np.hypot(sim[0, 0], sim[1, 0]))
+        rot = sim[:, :2] / scale
+        s_s = ss.components.astype(np.float64)  # (r, 2n)
+        s_t = st.components.astype(np.float64)  # (q, 2n)
+        p_ref = np.zeros(ss.n_params)
+        if reference == "target":
+            aligned = apply_transform(sim, st.mean)
+            p_ref = s_s @ (aligned - ss.mean).ravel()
+            lim = 2.0 * ss.param_std
+            p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
+        s_t_rot = _rotate_rows(s_t, rot.T)
+        shape_R = s_t_rot @ s_s.T  # (q, r), Eq. 3
+        # Residual (Eq. 4): what each unit source vector loses in the target space,
+        #   res_i = s_i^s - S_t^T R[:, i].
+        # The paper writes delta_i = delta_t - delta_s, the *negative* of this; adding that
+        # back would remove the missing component twice over. We add back the part missing.
+        res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
+        shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
+        return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual)
+
+
+@dataclass(frozen=True)
+class _Operators:
+    """What :meth:`Mapping.apply` multiplies and clamps with, for one method."""
+
+    p_op: np.ndarray | None
+    basis: np.ndarray
+    res: np.ndarray | None
+    a_op: np.ndarray | None
+    appearance_model: AppearanceModel
+    src_shape: _Limits | None = None
+    tgt_shape: _Limits | None = None
+    src_app: _Limits | None = None
+    tgt_app: _Limits | None = None
+
+
+def _substitute_operators(source, target, rel, appearance_R, g, method, residual_weight,
+                          appearance_residual, k, ellipsoid) -> _Operators:
+    """Figure 4A: the source's parameters on the source's vectors, about the target's mean."""
+    ss, a_s, a_t = source.shape_model, source.appearance_model, target.appearance_model
+    app_model = AppearanceModel(
+        mean=a_t.mean,
+        components=a_s.components,
+        eigenvalues=a_s.eigenvalues,
+        param_mean=a_s.param_mean,
+        param_std=a_s.param_std,
+        channels=a_t.channels,
+    )
+    limits = {}
+    if k is not None:
+        limits = dict(src_shape=_Limits.of(ss.param_mean, ss.param_std, k, ellipsoid),
+                      src_app=_Limits.of(a_s.param_mean, a_s.param_std, k, ellipsoid))
+    basis = _rotate_rows(rel.source_vectors, rel.rotation) / rel.scale * g
+    return _Operators(None, basis, None, None, app_model, **limits)
+
+
+def _mapped_operators(source, target, rel, appearance_R, g, method, residual_weight,
+                      appearance_residual, k, ellipsoid) -> _Operators:
+    """Eq. 3 (``map``), with Eq. 4's residuals added back for ``map-residual``."""
+    ss, st, a_t = source.shape_model, target.shape_model, target.appearance_model
+    w = residual_weight if method == "map-residual" else 0.0
+    res = rel.shape_residual * (w * g) if w > 0 else None
+    extra = 0
+    if appearance_residual > 0:
+        app_model, coords = _extend_appearance(a_t, source.appearance_model, appearance_R)
+        extra = coords.shape[0]
+        a_op = np.vstack([appearance_R, appearance_residual * coords])
+    else:
+        app_model, a_op = a_t, appearance_R
+    limits = {}
+    if k is not None:
+        limits = dict(tgt_shape=_Limits.of(st.param_mean, st.param_std, k, ellipsoid),
+                      tgt_app=_Limits.of(a_t.param_mean, a_t.param_std, k, ellipsoid, extra))
+        if res is not None:
+            limits["src_shape"] = _Limits.of(ss.param_mean, ss.param_std, k, ellipsoid)
+    return _Operators(rel.shape_R / rel.scale, rel.target_vectors * g, res, a_op, app_model,
+                      **limits)

@@ -52,7 +52,7 @@ class HeadMotion:
     Examples
     --------
     >>> motion = HeadMotion(frame.points.mean(axis=0), damping=0.5)   # doctest: +SKIP
-    >>> pose = motion.target_pose(tracked.transform, scene.pose)     # doctest: +SKIP
+    >>> pose = motion.target_pose(tracked.pose, scene.pose)     # doctest: +SKIP
     """
 
     def __init__(

@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._evaluate import FEATURES, _agreement, face_features, face_sharpness
+from ._evaluate import FEATURES, _agreement, face_features, face_hull_sharpness
 
 __all__ = ["ReenactmentResult", "align_face", "face_ssim", "format_reenactment",
            "self_reenactment"]
@@ -172,10 +172,10 @@ def self_reenactment(
     """
     import time
 
+    from ..build import build_from_media
     from ..errors import AamcloneError, TrainingDataError
     from ..fit import default_tracker
     from ..landmarks import get_landmarker
-    from ..model import build_from_media
     from ..video import open_frames, read_frames
     from ._session import CloneSession
 
@@ -245,7 +245,7 @@ def self_reenactment(
                    for im, p in ((clones[i], c_pts), (still, still_pts), (real[i + 1], n_pts))]
         ssim.append([face_ssim(_grey(a), g_real, mask) for a in aligned])
         # Sharpness on each image as it is (aligning resamples, which blurs).
-        sharp.append([face_sharpness(clones[i], c_pts), face_sharpness(real[i], r_pts)])
+        sharp.append([face_hull_sharpness(clones[i], c_pts), face_hull_sharpness(real[i], r_pts)])
         feats.append([face_features(c_pts), face_features(r_pts)])
         evaluated.append(i)
         sheet_cols.append((i, real[i], aligned[0], aligned[1], r_pts))

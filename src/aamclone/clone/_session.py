@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import AamcloneError
+from ..fit import LOST, Tracking
 from ..model import AAM
 from ..render import TargetScene
 from ._mapping import METHODS, Mapping
@@ -95,7 +96,7 @@ class CloneSession:
         self,
         source: AAM,
         targets: list[tuple[str, AAM]],
-        tracker,
+        tracker: Tracking,
         method: str = "map-residual",
         *,
         k: float | None = 3.0,
@@ -253,12 +254,12 @@ class CloneSession:
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
         """Track ``image`` and compute the source's parameters (nothing is rendered yet)."""
         res = self.tracker.track(image, time_s)
-        if res.status == "lost":
-            return CloneFrame(res.status, res.points, None, None, [], res.fit_ms)
+        if res.status == LOST:
+            return CloneFrame(res.status, res.points, None, None, [], res.track_ms)
         # The source's parameters in the source model (pose apart), and its RGB appearance.
         pose, p = self.source.shape_model.fit(res.points, iterations=2)
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
-        return CloneFrame(res.status, res.points, p, lam, [], res.fit_ms, pose, image)
+        return CloneFrame(res.status, res.points, p, lam, [], res.track_ms, pose, image)
 
     def render(self, frame: CloneFrame, post=None) -> list[Future]:
         """Start rendering every target for an analysed frame; futures of the output frames.

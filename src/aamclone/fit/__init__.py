@@ -15,7 +15,9 @@ from ._tracker import (
     TRACKED,
     OneEuroFilter,
     Tracker,
+    Tracking,
     TrackResult,
+    TrackStatus,
     default_tracker,
 )
 
@@ -23,6 +25,8 @@ __all__ = [
     "LOST",
     "REDETECTED",
     "TRACKED",
+    "Tracking",
+    "TrackStatus",
     "FitResult",
     "LucasKanadeFitter",
     "OneEuroFilter",

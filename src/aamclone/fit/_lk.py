@@ -42,7 +42,7 @@ class FitResult:
     ----------
     points : (n, 2) float64
         The fitted model shape ``T(s0 + S p)`` in image pixels.
-    transform : (2, 3) float64
+    pose : (2, 3) float64
         Similarity from reference-frame to image coordinates.
     p : (m,) float64
         Shape parameters (of the fitter's ``n_shape`` components; the rest are 0).
@@ -60,19 +60,19 @@ class FitResult:
         In [0, 1]; see :meth:`LucasKanadeFitter.quality`.
     converged : bool
         True if the last update moved the points by less than ``tol`` (RMS, image pixels).
-    time_ms : float
+    fit_ms : float
         Wall time of :meth:`~LucasKanadeFitter.fit`, including the grey conversion.
     """
 
     points: np.ndarray
-    transform: np.ndarray
+    pose: np.ndarray
     p: np.ndarray
     lam: np.ndarray
     n_iterations: int
     residual: float
     quality: float
     converged: bool
-    time_ms: float
+    fit_ms: float
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
@@ -463,14 +463,14 @@ class LucasKanadeFitter:
         q = self.quality(residual, p) * self.contrast_quality()
         return FitResult(
             points=points,
-            transform=transform,
+            pose=transform,
             p=p,
             lam=lam,
             n_iterations=it + n_coarse,
             residual=float(residual),
             quality=q,
             converged=converged,
-            time_ms=(time.perf_counter() - t0) * 1e3,
+            fit_ms=(time.perf_counter() - t0) * 1e3,
         )
 
     def _final_appearance(self) -> np.ndarray:  # pragma: no cover - abstract

@@ -6,18 +6,39 @@ of the top-left pixel; frames are RGB uint8 ``(H, W, 3)`` (or grey ``(H, W)``).
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..model import AAM
+
+if TYPE_CHECKING:  # the landmarker is imported only when a tracker first redetects
+    from ..landmarks import Landmarker
 from ._lk import FitResult, LucasKanadeFitter, ProjectOutFitter, SimultaneousFitter, to_grey
 
-#: Tracker statuses.
-TRACKED, REDETECTED, LOST = "tracked", "redetected", "lost"
+
+class TrackStatus(enum.StrEnum):
+    """What the tracker did with a frame; a ``str``, so it compares and prints as its value.
+
+    >>> TrackStatus.LOST == "lost", f"{TrackStatus.REDETECTED}"
+    (True, 'redetected')
+    """
+
+    TRACKED = "tracked"
+    REDETECTED = "redetected"
+    LOST = "lost"
+
+    @classmethod
+    def counts(cls) -> dict[str, int]:
+        """A zero count per status, keyed by its name (for tallies of a run)."""
+        return {s.value: 0 for s in cls}
+
+
+TRACKED, REDETECTED, LOST = TrackStatus.TRACKED, TrackStatus.REDETECTED, TrackStatus.LOST
 
 _FITTERS = {"project-out": ProjectOutFitter, "simultaneous": SimultaneousFitter}
 
@@ -35,13 +56,13 @@ class TrackResult:
         quality, or every ``redetect_every`` frames) or ``"lost"`` (no face).
     points : (n, 2) float64
         The face's landmarks in image pixels; all NaN when lost.
-    transform : (2, 3) float64 or None
+    pose : (2, 3) float64 or None
         Frame -> image similarity of the fit (None when lost).
     p, lam : (m,), (l,) float64 or None
         Shape and grey appearance parameters of the fit (None when lost).
     quality : float
         The fit's quality in [0, 1] (0 when lost); see :meth:`LucasKanadeFitter.quality`.
-    fit_ms : float
+    track_ms : float
         Wall time of this :meth:`Tracker.track` call, landmarker calls included.
     landmarker_called : bool
         Whether the landmarker ran on this frame.
@@ -53,11 +74,11 @@ class TrackResult:
 
     status: str
     points: np.ndarray
-    transform: np.ndarray | None
+    pose: np.ndarray | None
     p: np.ndarray | None
     lam: np.ndarray | None
     quality: float
-    fit_ms: float
+    track_ms: float
     landmarker_called: bool = False
     n_iterations: int = 0
     residual: float = math.nan
@@ -113,6 +134,15 @@ class OneEuroFilter:
         return self._x.copy()
 
 
+class Tracking(Protocol):
+    """What the clone loop needs of a tracker (:class:`Tracker`, or a replay of a tracked
+    run): one result per frame, and a way to start again."""
+
+    def track(self, image: np.ndarray, time_s: float | None = None) -> TrackResult: ...
+
+    def reset(self) -> None: ...
+
+
 class Tracker:
     """Follow one face through video frames with an AAM.
 
@@ -164,7 +194,7 @@ class Tracker:
     def __init__(
         self,
         aam: AAM,
-        landmarker: Any,
+        landmarker: Landmarker,
         fitter: str | LucasKanadeFitter = "project-out",
         init: str = "landmarker",
         redetect_every: int | None = None,
@@ -293,11 +323,11 @@ class Tracker:
         return TrackResult(
             status=status,
             points=points,
-            transform=result.transform,
+            pose=result.pose,
             p=result.p,
             lam=result.lam,
             quality=result.quality,
-            fit_ms=(time.perf_counter() - t0) * 1e3,
+            track_ms=(time.perf_counter() - t0) * 1e3,
             landmarker_called=called,
             n_iterations=iterations,
             residual=result.residual,

@@ -31,7 +31,7 @@ from ._pipeline import (
     output_paths,
 )
 from ._server import LiveConfig, LiveServer, create_app, serving
-from ._vcam import VirtualCamera, letterbox
+from ._vcam import RecordingBackend, VirtualCamera, letterbox
 
 __all__ = [
     "PROMPTS",
@@ -41,6 +41,7 @@ __all__ = [
     "LiveConfig",
     "LiveServer",
     "PipelineStats",
+    "RecordingBackend",
     "Prompt",
     "Sink",
     "VideoSink",

@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..build import build_from_media, canonical_frame
 from ..errors import AamcloneError
-from ..model import AAM, build_from_media, canonical_frame, load_aam, save_aam
+from ..model import AAM, load_aam, save_aam
 from ..video import FrameList
 
 __all__ = [

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from ..clone import CloneFrame, CloneSession, single_threaded_libraries
+from ..fit import LOST, TrackStatus
 from ..render import grid
 from ..video import Frame, FrameSource, Prefetch, ThreadedWriter, VideoWriter, open_frames
 
@@ -57,7 +58,7 @@ class PipelineStats:
 
     frames: int = 0
     counts: dict[str, int] = field(
-        default_factory=lambda: {"tracked": 0, "redetected": 0, "lost": 0})
+        default_factory=TrackStatus.counts)
     elapsed_s: float = 0.0
     work_ms: list[float] = field(default_factory=list, repr=False)  # per pushed frame
 
@@ -83,8 +84,9 @@ class ClonePipeline:
 
     Examples
     --------
-    >>> with ClonePipeline(session, [VideoSink.for_session(session, "out.mp4", 30)]) as p:
-    ...     p.run("source.mp4")                                    # doctest: +SKIP
+    >>> sink = VideoSink.for_session(session, "out.mp4", 30)     # doctest: +SKIP
+    >>> with ClonePipeline(session, [sink]) as pipeline:          # doctest: +SKIP
+    ...     pipeline.run("source.mp4")
     """
 
     def __init__(self, session: CloneSession, sinks: Iterable[Sink] = (),
@@ -393,7 +395,7 @@ class FrameHub:
                 if self._source is None:
                     return None
                 out = self._source.copy()
-                if self._points is not None and self.status != "lost":
+                if self._points is not None and self.status != LOST:
                     for x, y in np.asarray(self._points):
                         cv2.circle(out, (int(round(x)), int(round(y))), 2, (0, 255, 0), -1,
                                    cv2.LINE_AA)

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..clone import GAIN_REGIONS_68, METHODS, CloneSession, single_threaded_libraries
 from ..errors import AamcloneError
-from ..fit import default_tracker
+from ..fit import LOST, default_tracker
 from ..model import AAM
 from ._calibrate import PROMPTS, Calibration, Prompt, load_cached
 from ._pipeline import ClonePipeline, FrameHub, VideoSink, decode_jpeg, encode_jpeg
@@ -312,7 +312,7 @@ class _Client:
         blobs = result.extras
         return {**reply, "status": result.status,
                 "points": np.round(np.asarray(result.source_points), 1).tolist()
-                if result.status != "lost" else [],
+                if result.status != LOST else [],
                 "names": self.server.names, "sizes": [len(b) for b in blobs],
                 "clone_ms": clone_ms, "work_ms": (time.perf_counter() - t0) * 1e3}, blobs
 

@@ -19,7 +19,7 @@ from ..errors import AamcloneError
 from ..video import Y4MWriter
 from ._pipeline import FrameHub
 
-__all__ = ["VirtualCamera", "letterbox"]
+__all__ = ["RecordingBackend", "VirtualCamera", "letterbox"]
 
 _INSTALL = ("the virtual camera needs pyvirtualcam and a backend: pip install "
             "'aamclone[vcam]', then on Linux v4l2loopback (sudo apt install v4l2loopback-dkms; "
@@ -27,7 +27,13 @@ _INSTALL = ("the virtual camera needs pyvirtualcam and a backend: pip install "
 
 
 def letterbox(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """``rgb`` scaled to fit ``size = (width, height)``, centred on black."""
+    """``rgb`` scaled to fit ``size = (width, height)``, centred on black.
+
+    >>> import numpy as np
+    >>> out = letterbox(np.full((100, 50, 3), 255, np.uint8), (200, 100))
+    >>> out.shape, int(out[:, :75].max()), int(out[:, 75:125].min())
+    ((100, 200, 3), 0, 255)
+    """
     w, h = size
     ih, iw = rgb.shape[:2]
     s = min(w / iw, h / ih)
@@ -37,6 +43,31 @@ def letterbox(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     out[y0 : y0 + nh, x0 : x0 + nw] = cv2.resize(
         rgb, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
     return out
+
+
+class RecordingBackend:
+    """A pyvirtualcam backend that keeps what it is sent (``frames``, ``times``) instead of
+    showing it: for tests, benchmarks and dry runs (``--vcam-backend record``)."""
+
+    frames: list[np.ndarray] = []  # of the last camera opened, as (H, W, 3) RGB
+    times: list[float] = []  # perf_counter() of each send
+
+    def __init__(self, *, width: int, height: int, fps: float, fourcc: int, device, **kw):
+        self.shape = (int(height), int(width), 3)
+        type(self).frames, type(self).times = [], []
+
+    def send(self, frame: np.ndarray) -> None:
+        type(self).times.append(time.perf_counter())
+        type(self).frames.append(frame.reshape(self.shape).copy())
+
+    def close(self) -> None:
+        pass
+
+    def device(self) -> str:
+        return "record"
+
+    def native_fourcc(self):
+        return None
 
 
 class VirtualCamera:
@@ -68,6 +99,7 @@ class VirtualCamera:
             import pyvirtualcam
         except ImportError:
             raise AamcloneError(_INSTALL) from None
+        pyvirtualcam.register_backend("record", RecordingBackend)
         if target not in hub.names:
             raise AamcloneError(f"--vcam-target {target}: no such target "
                                 f"(targets: {', '.join(hub.names)})")

@@ -30,10 +30,10 @@ MIN_IMAGES = 3
 class AAMParams:
     """A face described by a model: pose, shape parameters ``p`` and appearance parameters ``lam``.
 
-    ``transform`` (2, 3) is the similarity from reference-frame to image coordinates.
+    ``pose`` (2, 3) is the similarity from reference-frame to image coordinates.
     """
 
-    transform: np.ndarray
+    pose: np.ndarray
     p: np.ndarray
     lam: np.ndarray
 
@@ -104,7 +104,7 @@ class AAM:
 
     def shape_in_image(self, params: AAMParams) -> np.ndarray:
         """The model shape ``T(s0 + S p)`` (n, 2) in image coordinates."""
-        return apply_transform(params.transform, self.shape_model.instance(params.p))
+        return apply_transform(params.pose, self.shape_model.instance(params.p))
 
     # -- synthesis -----------------------------------------------------------------------
     def appearance_image(self, lam: np.ndarray | None = None) -> np.ndarray:

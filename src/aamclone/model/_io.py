@@ -49,7 +49,9 @@ _EXEMPLARS = ("exemplar_images", "exemplar_points", "exemplar_shapes")
 _OPTIONAL = ("portrait_image", "portrait_points", *_EXEMPLARS)
 
 
-def _digest(arrays: dict[str, np.ndarray]) -> str:
+def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
+    """The checksum an ``.aam`` file stores in its metadata (``sha256``): SHA-256 over every
+    array but ``meta``, by name, dtype, shape and bytes, in name order."""
     h = hashlib.sha256()
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
@@ -103,7 +105,7 @@ def save_aam(model: AAM, path: str | os.PathLike) -> Path:
         "n_points": model.n_points,
         "frame_key": model.frame.key,
         "info": model.info,
-        "sha256": _digest(arrays),
+        "sha256": arrays_digest(arrays),
     }
     payload = dict(arrays)
     payload["meta"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
@@ -125,6 +127,15 @@ def load_aam(path: str | os.PathLike) -> AAM:
     def bad(problem: str) -> ModelFileError:
         return ModelFileError(f"{path}: {problem}")
 
+    arrays, meta = _read_checked(path, bad)
+    _check_types(arrays, bad)
+    portrait, exemplars = _extras(arrays, bad)
+    return _assemble(arrays, meta, portrait, exemplars, bad)
+
+
+def _read_checked(path: Path, bad) -> tuple[dict[str, np.ndarray], dict]:
+    """The file's arrays this version knows and its metadata, after the format, version and
+    checksum checks."""
     if not path.is_file():
         raise bad("no such model file")
     try:
@@ -152,10 +163,14 @@ def load_aam(path: str | os.PathLike) -> AAM:
             f"model format version {meta.get('version')!r} is not supported "
             f"(this aamclone reads version {VERSION}); rebuild the model"
         )
-    if meta.get("sha256") != _digest(arrays):
+    if meta.get("sha256") != arrays_digest(arrays):
         raise bad("checksum mismatch: the file was modified or damaged")
     arrays = {k: v for k, v in arrays.items() if k in required or k in _OPTIONAL}
 
+    return arrays, meta
+
+
+def _check_types(arrays: dict[str, np.ndarray], bad) -> None:
     for name, ndim in {**_FLOAT_ARRAYS, **_INT_ARRAYS}.items():
         a = arrays[name]
         kind = "f" if name in _FLOAT_ARRAYS else "i"
@@ -164,6 +179,10 @@ def load_aam(path: str | os.PathLike) -> AAM:
         if kind == "f" and not np.all(np.isfinite(a)):
             raise bad(f"array {name} has non-finite values")
 
+
+
+def _extras(arrays: dict[str, np.ndarray], bad):
+    """The optional portrait ``(image, points)`` and exemplars, validated (None if absent)."""
     portrait = None
     if "portrait_image" in arrays or "portrait_points" in arrays:
         img, pts = arrays.get("portrait_image"), arrays.get("portrait_points")
@@ -192,6 +211,11 @@ def load_aam(path: str | os.PathLike) -> AAM:
         except ValueError as exc:
             raise bad(f"the exemplars are malformed ({exc})") from None
 
+    return portrait, exemplars
+
+
+def _assemble(arrays: dict[str, np.ndarray], meta: dict, portrait, exemplars, bad) -> AAM:
+    """The AAM from validated arrays, after checking that their shapes agree."""
     channels = meta.get("channels")
     if channels not in (1, 3):
         raise bad(f"channels must be 1 or 3, got {channels!r}")

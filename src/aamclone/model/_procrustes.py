@@ -10,12 +10,26 @@ import numpy as np
 
 
 def apply_transform(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a ``(2, 3)`` affine/similarity ``transform`` to ``(..., n, 2)`` ``points``."""
+    """Apply a ``(2, 3)`` affine/similarity ``transform`` to ``(..., n, 2)`` ``points``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> double_then_shift = np.array([[2.0, 0.0, 10.0], [0.0, 2.0, 5.0]])
+    >>> apply_transform(double_then_shift, np.array([[1.0, 1.0], [0.0, 3.0]])).tolist()
+    [[12.0, 7.0], [10.0, 11.0]]
+    """
     return points @ transform[:, :2].T + transform[:, 2]
 
 
 def fit_similarity(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Least-squares similarity ``T`` (2, 3) minimising ``|T(source) - target|^2``."""
+    """Least-squares similarity ``T`` (2, 3) minimising ``|T(source) - target|^2``.
+
+    >>> import numpy as np
+    >>> square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    >>> (np.round(fit_similarity(square, 3 * square + 1), 6) + 0.0).tolist()
+    [[3.0, 0.0, 1.0], [0.0, 3.0, 1.0]]
+    """
     source = np.asarray(source, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
     ms, mt = source.mean(axis=0), target.mean(axis=0)

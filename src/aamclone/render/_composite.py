@@ -182,7 +182,7 @@ class TargetScene:
     points : (n, 2) float64
         The frame's landmarks.
     params : AAMParams
-        The target model fitted to the frame; ``params.transform`` is the scene's :attr:`pose`.
+        The target model fitted to the frame; ``params.pose`` is the scene's :attr:`pose`.
     mesh : ReferenceFrame
         The moving part of the extended mesh at its original positions in the image (frame size
         = image size): face points first, then the ring, then the fixed points those triangles
@@ -311,39 +311,11 @@ class TargetScene:
             raise ValueError(f"need 0 < ring < outer, got ring={ring}, outer={outer}")
         h, w = image.shape[:2]
         params = aam.project(image, points)
-        pose = params.transform
+        pose = params.pose
 
-        # -- the extended mesh ----------------------------------------------------------------
-        hull = ConvexHull(points)
-        hull_idx = hull.vertices  # counter-clockwise in (x, y)
-        centre = points.mean(axis=0)
-        width = float(np.ptp(points[:, 0]))
-        along, weights = _resample_outline(points, hull_idx, n_ring)
-        out_dir = along - centre
-        out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
-        ring_pts = along + ring * width * out_dir
-        outer_pts = along + outer * width * out_dir
-        inside = (
-            (outer_pts[:, 0] > 1) & (outer_pts[:, 0] < w - 2)
-            & (outer_pts[:, 1] > 1) & (outer_pts[:, 1] < h - 2)
-        )
-        fixed = np.vstack([outer_pts[inside], _border_points(w, h)])
-        n, k = len(points), len(ring_pts)
-        original = np.vstack([points, ring_pts, fixed])
-        # Triangulate with the face points where the model's mesh puts them (the reference
-        # frame's topology), so the face triangles are the model's own and stay valid as
-        # the expression changes.
-        layout = original.copy()
-        layout[:n] = apply_transform(pose, aam.frame.points)
-        tri = delaunay_triangles(layout)
-        moving = (tri < n + k).any(axis=1)
-        tri = tri[moving]
-        used_fixed = np.unique(tri[tri >= n + k])
-        remap = np.full(len(original), -1, dtype=np.int64)
-        remap[: n + k] = np.arange(n + k)
-        remap[used_fixed] = n + k + np.arange(len(used_fixed))
-        mesh_pts = np.vstack([original[: n + k], original[used_fixed]])
-        mesh = ReferenceFrame(mesh_pts, remap[tri].astype(np.int32), (h, w))
+        # -- the extended mesh: the face, a moving ring around it, a fixed outer ring --------
+        mesh, ring_pts, weights = _extended_mesh(points, apply_transform(pose, aam.frame.points),
+                                                 (h, w), ring, outer, n_ring)
 
         # -- colour match at the seam ---------------------------------------------------------
         c = aam.channels
@@ -355,7 +327,7 @@ class TargetScene:
         app_mean, app_comps = _appearance_images(aam, app, gain)
         face_width_frame = float(np.ptp(aam.frame.points[:, 0]))
         work = _Workspace.make((h, w), c, len(aam.frame.triangles), aam.frame.shape,
-                               app.n_params, mesh_pts)
+                               app.n_params, mesh.points)
         texture = None
         if renderer == "texture" and aam.exemplars is not None and c == 3:
             texture = RealTexture(aam.frame, aam.exemplars, image, points,
@@ -364,10 +336,7 @@ class TargetScene:
             renderer = "aam"
         layer = plate = None
         if background == "still" and warp_step > 1:
-            rgb = image if c == 3 else np.repeat(image, 3, axis=2)
-            matte = person_matte(rgb, points)
-            plate = np.ascontiguousarray(background_plate(rgb, matte)[:, :, :c])
-            layer = np.ascontiguousarray(np.dstack([image, matte]))
+            layer, plate = _person_layer(image, points)
         image.setflags(write=False)
         return cls(
             aam=aam,
@@ -397,12 +366,10 @@ class TargetScene:
             _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
             _to_model=invert_similarity(pose),
             _ring=ring_pts,
-            # Ring point i follows ring_follow x the outline's (non-rigid) displacement, fully
-            # below the chin (the neck stretches with the jaw), not at all above the nose (hair
-            # beside and above the face does not move with the expression), ramped between.
-            _ring_weights=weights * (float(ring_follow) * _below_nose(
-                apply_transform(invert_similarity(pose), ring_pts),
-                aam.frame.points, aam.scheme))[:, None],
+            # Ring point i follows ring_follow x the outline's (non-rigid) displacement. (Not
+            # following it above the nose kept hair above the face still when the brows rise,
+            # but lowered lp_d19's self-reenactment gap from 0.41 to 0.34: measured, undone.)
+            _ring_weights=weights * float(ring_follow),
             _face_width=face_width_frame,
             _app_mean=app_mean,
             _app_components=app_comps,
@@ -442,7 +409,7 @@ class TargetScene:
     @property
     def pose(self) -> np.ndarray:
         """The target frame's own pose (2, 3), reference frame -> image."""
-        return self.params.transform
+        return self.params.pose
 
     @property
     def size(self) -> tuple[int, int]:
@@ -605,13 +572,55 @@ def render_clone(
 
 
 # -- helpers ---------------------------------------------------------------------------------
-def _below_nose(ring: np.ndarray, base: np.ndarray, scheme: str) -> np.ndarray:
-    """Per ring point (model-frame coordinates), 0 above the nose tip rising to 1 at the chin
-    (iBUG 68: points 33 and 8); all 1 for other schemes."""
-    if scheme != "ibug68":
-        return np.ones(len(ring))
-    nose, chin = base[33, 1], base[8, 1]
-    return np.clip((ring[:, 1] - nose) / max(chin - nose, 1e-6), 0.0, 1.0)
+def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int, int],
+                   ring: float, outer: float, n_ring: int):
+    """The frame's mesh: the face ``points``, a ring ``ring`` face widths beyond their hull
+    (it moves with the face), an outer ring at ``outer`` widths and the frame's border (both
+    fixed). Triangulated with the face points at ``model_points`` (the model's mesh in the
+    frame), so that the face triangles are the model's own. Returns the mesh, the ring's
+    points and their outline interpolation weights (K, n)."""
+    h, w = size
+    hull = ConvexHull(points)
+    hull_idx = hull.vertices  # counter-clockwise in (x, y)
+    centre = points.mean(axis=0)
+    width = float(np.ptp(points[:, 0]))
+    along, weights = _resample_outline(points, hull_idx, n_ring)
+    out_dir = along - centre
+    out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
+    ring_pts = along + ring * width * out_dir
+    outer_pts = along + outer * width * out_dir
+    inside = (
+        (outer_pts[:, 0] > 1) & (outer_pts[:, 0] < w - 2)
+        & (outer_pts[:, 1] > 1) & (outer_pts[:, 1] < h - 2)
+    )
+    fixed = np.vstack([outer_pts[inside], _border_points(w, h)])
+    n, k = len(points), len(ring_pts)
+    original = np.vstack([points, ring_pts, fixed])
+    # Triangulate with the face points where the model's mesh puts them (the reference
+    # frame's topology), so the face triangles are the model's own and stay valid as
+    # the expression changes.
+    layout = original.copy()
+    layout[:n] = model_points
+    tri = delaunay_triangles(layout)
+    moving = (tri < n + k).any(axis=1)
+    tri = tri[moving]
+    used_fixed = np.unique(tri[tri >= n + k])
+    remap = np.full(len(original), -1, dtype=np.int64)
+    remap[: n + k] = np.arange(n + k)
+    remap[used_fixed] = n + k + np.arange(len(used_fixed))
+    mesh_pts = np.vstack([original[: n + k], original[used_fixed]])
+    mesh = ReferenceFrame(mesh_pts, remap[tri].astype(np.int32), (h, w))
+    return mesh, ring_pts, weights
+
+
+def _person_layer(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The frame with its person matte as a last channel, and the background plate (the frame
+    with the person inpainted away), for a person that moves over a still background."""
+    c = image.shape[2]
+    rgb = image if c == 3 else np.repeat(image, 3, axis=2)
+    matte = person_matte(rgb, points)
+    plate = np.ascontiguousarray(background_plate(rgb, matte)[:, :, :c])
+    return np.ascontiguousarray(np.dstack([image, matte])), plate
 
 
 def _resample_outline(

@@ -18,7 +18,7 @@ from ._frames import (
     read_frames,
 )
 from ._image import IMAGE_SUFFIXES, image_size, read_image, write_image
-from ._threaded import Prefetch, ThreadedWriter
+from ._threaded import FrameWriter, Prefetch, ThreadedWriter
 from ._writer import VideoWriter
 from ._y4m import Y4MWriter
 
@@ -28,6 +28,7 @@ __all__ = [
     "Prefetch",
     "ThreadedWriter",
     "Frame",
+    "FrameWriter",
     "FrameList",
     "FrameSource",
     "VideoWriter",

@@ -10,7 +10,7 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Iterable, Iterator
-from typing import TypeVar
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -74,6 +74,14 @@ class Prefetch:
         self.close()
 
 
+class FrameWriter(Protocol):
+    """Anything frames are written to (``VideoWriter``, ``Y4MWriter``, a virtual camera)."""
+
+    def write(self, frame: np.ndarray) -> None: ...
+
+    def close(self) -> None: ...
+
+
 class ThreadedWriter:
     """Wrap a writer (anything with ``write(frame)``) so frames are written by a worker thread.
 
@@ -82,7 +90,7 @@ class ThreadedWriter:
     worker error; the wrapped writer is not closed here.
     """
 
-    def __init__(self, writer, depth: int = 6) -> None:
+    def __init__(self, writer: FrameWriter, depth: int = 6) -> None:
         self.writer = writer
         self._q: queue.Queue = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None

@@ -4,7 +4,13 @@ Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, x right, y down, ``(0
 of the top-left pixel.
 """
 
-from ._frame import ReferenceFrame, delaunay_triangles, orient_triangles, triangle_areas
+from ._frame import (
+    ReferenceFrame,
+    delaunay_triangles,
+    orient_triangles,
+    triangle_affines,
+    triangle_areas,
+)
 from ._impl import render_from_frame, warp_to_frame
 from ._kernels import affine_map, scan_triangles, triangle_affines_into
 from ._mesh import GridWarp, rasterise, sample_mesh
@@ -19,6 +25,7 @@ __all__ = [
     "render_from_frame",
     "sample_mesh",
     "scan_triangles",
+    "triangle_affines",
     "triangle_affines_into",
     "triangle_areas",
     "warp_to_frame",

@@ -28,10 +28,10 @@ from ..landmarks import (
     interocular_distance,
     mouth_opening,
 )
-from ..video import open_frames, read_frames
+from ..video import FrameSource, open_frames, read_frames
 from ..warp import ReferenceFrame, warp_to_frame
-from ._aam import AAM, build_aam
-from ._procrustes import apply_transform, fit_similarity
+from .._sampling import farthest_point_sample
+from ..model import AAM, MIN_IMAGES, apply_transform, build_aam, fit_similarity
 
 #: Pixels of the canonical 68-point reference frame every auto-built model shares by default.
 CANONICAL_PIXELS = 25_000
@@ -83,8 +83,9 @@ def head_turn(points: np.ndarray) -> float:
     return abs(t - 0.5) * 2.0
 
 
-def face_sharpness(grey: np.ndarray, points: np.ndarray) -> float:
-    """Variance of the Laplacian of the face, resampled to a fixed size (blur makes it small)."""
+def face_box_sharpness(grey: np.ndarray, points: np.ndarray) -> float:
+    """Variance of the Laplacian of the face's box resampled to 96x96 (comparable across face
+    sizes; blur makes it small): the blur score of frame choice."""
     box = cv2.boundingRect(np.round(points).astype(np.int32))
     x, y, w, h = box
     if w < 8 or h < 8:
@@ -101,7 +102,7 @@ def _descriptor(grey: np.ndarray, points: np.ndarray) -> np.ndarray:
     return (v - v.mean()) / (v.std() + 1e-6)
 
 
-def _normalised_shape(points: np.ndarray) -> np.ndarray:
+def normalised_shape(points: np.ndarray) -> np.ndarray:
     ref = canonical_frame().points
     aligned = apply_transform(fit_similarity(points, ref), points)
     return (aligned / interocular_distance(ref)).ravel()
@@ -153,7 +154,7 @@ def scan_frames(
                     index=frame.index,
                     points=found.points,
                     quality=1.0 if found.quality is None else float(found.quality),
-                    sharpness=face_sharpness(grey, found.points),
+                    sharpness=face_box_sharpness(grey, found.points),
                     turn=head_turn(found.points),
                     descriptor=_descriptor(grey, found.points),
                 )
@@ -208,7 +209,7 @@ def choose_frames(
             ok.append(i)
     if not ok:
         return [], rejected
-    shapes = np.stack([_normalised_shape(stats[i].points) for i in ok])
+    shapes = np.stack([normalised_shape(stats[i].points) for i in ok])
     desc = np.stack([stats[i].descriptor for i in ok])
     desc = desc - desc.mean(axis=0)
     if len(ok) > 2:
@@ -218,19 +219,8 @@ def choose_frames(
     scale = math.sqrt((shapes**2).sum() / max((desc**2).sum(), 1e-12))
     feats = np.hstack([shapes, desc * scale])
     start = int(np.argmin(np.linalg.norm(shapes - np.median(shapes, axis=0), axis=1)))
-    chosen = [start]
-    dist = np.linalg.norm(feats - feats[start], axis=1)
     frame_ids = np.array([stats[i].index for i in ok])
-    while len(chosen) < min(n, len(ok)):
-        blocked = np.zeros(len(ok), bool)
-        for c in chosen:
-            blocked |= np.abs(frame_ids - frame_ids[c]) < min_gap
-        cand = np.where(blocked, -1.0, dist)
-        nxt = int(np.argmax(cand))
-        if cand[nxt] <= 0:
-            break
-        chosen.append(nxt)
-        dist = np.minimum(dist, np.linalg.norm(feats - feats[nxt], axis=1))
+    chosen = farthest_point_sample(feats, n, start, frame_ids, min_gap)
     return [ok[c] for c in chosen], rejected
 
 
@@ -296,9 +286,6 @@ def build_from_media(
     TrainingDataError
         Fewer usable frames than a model needs.
     """
-    from ..video import FrameSource
-    from ._aam import MIN_IMAGES
-
     if not isinstance(source, int | FrameSource):
         source = Path(source)
     label = source.path if isinstance(source, FrameSource) else source

@@ -1,0 +1,255 @@
+"""What several commands share: their options (source, targets, mapping, tracking), loading or
+building the models they name, and the sessions of ``compare`` and ``evaluate``."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from pathlib import Path
+
+import numpy as np
+
+from .._progress import Progress
+from ..build import build_from_media
+from ..clone import METHODS
+from ..errors import AamcloneError, IncompatibleModelsError
+from ..model import AAM, load_aam
+from ..warp import ReferenceFrame
+
+
+def add_source_and_targets(p: argparse.ArgumentParser, source_help: str,
+                           output_help: str | None) -> None:
+    """SOURCE, --target (repeatable), -o (if ``output_help``) and --source-model."""
+    p.add_argument("source", help=source_help)
+    p.add_argument("--target", action="append", required=True, metavar="T",
+                   help="target .aam, video or photo folder (repeat for several targets)")
+    if output_help:
+        p.add_argument("-o", "--output", required=True, help=output_help)
+    p.add_argument("--source-model", help="the source's .aam (default: build from SOURCE)")
+
+
+def add_mapping_options(
+    p: argparse.ArgumentParser,
+    all_methods: str | None = None,
+    head_motion: float = 1.0,
+    head_motion_note: str = "",
+    both_renderers: bool = False,
+) -> None:
+    """Options of the expression mapping, shared with ``compare`` and ``evaluate``.
+
+    ``all_methods`` (a description of what the option selects) adds ``--method all``, the
+    default then; ``head_motion`` is the default of ``--head-motion``; ``both_renderers`` adds
+    ``--renderer both``, the default then.
+    """
+    if all_methods:
+        p.add_argument("--method", choices=[*METHODS, "all"], default="all",
+                       help=f"{all_methods}: substitute (Figure 4A), map (Eq. 3), map-residual "
+                       "(Eq. 4) or all (default)")
+    else:
+        p.add_argument("--method", choices=METHODS, default="map-residual",
+                       help="substitute (Figure 4A), map (Eq. 3) or map-residual (Eq. 4, "
+                       "default)")
+    p.add_argument("--gain", type=float, default=1.0,
+                   help="expression gain: >1 exaggerates, <1 attenuates (default 1)")
+    p.add_argument("--mouth-gain", type=float, help="extra gain on the mouth region")
+    p.add_argument("--eyes-gain", type=float, help="extra gain on the eyes")
+    p.add_argument("--brows-gain", type=float, help="extra gain on the brows")
+    p.add_argument("--appearance-gain", type=float, default=1.0, help="gain on appearance")
+    p.add_argument("--clamp", type=float, default=3.0,
+                   help="hold mapped parameters within ±CLAMP sd of the target (0: off; 3)")
+    p.add_argument("--ellipsoid", action="store_true",
+                   help="clamp on the Mahalanobis distance instead of per parameter")
+    p.add_argument("--residual-weight", type=float, default=1.0,
+                   help="weight of Eq. 4's shape residuals in map-residual (0..1, default 1)")
+    if both_renderers:
+        p.add_argument("--renderer", choices=("texture", "aam", "both"), default="both",
+                       help="texture: the target's real pixels with its own mouths and eyes; "
+                       "aam: the paper's rendering A0 + A lam; both (default): a column each")
+    else:
+        p.add_argument("--renderer", choices=("texture", "aam"), default="texture",
+                       help="texture: the target's real pixels with its own mouths and eyes "
+                       "(default); aam: the paper's rendering A0 + A lam")
+    p.add_argument("--appearance-detail", type=float, default=1.0,
+                   help="texture renderer: weight of the appearance model's (low-passed) shading "
+                   "change added to the real pixels (default 1; 0: real pixels only)")
+    p.add_argument("--background", choices=("still", "warp"), default="still",
+                   help="still: the person moves over a background that stays still (default); "
+                   "warp: the whole frame is warped with the head")
+    p.add_argument("--head-motion", type=float, default=head_motion,
+                   help="how much of the source's head motion the targets follow "
+                   f"(1 full, 0.5 damped, 0 still; default {head_motion:g}{head_motion_note})")
+
+
+def mapping_kwargs(args: argparse.Namespace) -> dict:
+    regions = {k: v for k, v in (("mouth", args.mouth_gain), ("eyes", args.eyes_gain),
+                                  ("brows", args.brows_gain)) if v is not None}
+    return dict(
+        k=args.clamp if args.clamp and args.clamp > 0 else None,
+        ellipsoid=args.ellipsoid,
+        residual_weight=args.residual_weight,
+        gain=args.gain,
+        region_gains=regions or None,
+        appearance_gain=args.appearance_gain,
+        head_motion=args.head_motion if args.head_motion > 0 else None,
+        renderer=args.renderer,
+        appearance_detail=args.appearance_detail,
+        background=args.background,
+    )
+
+
+def add_tracking_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that tracks a source."""
+    p.add_argument(
+        "--fitter",
+        choices=["project-out", "simultaneous"],
+        default="project-out",
+        help="AAM fitting algorithm (default project-out)",
+    )
+    p.add_argument(
+        "--init",
+        choices=["previous", "landmarker"],
+        default="landmarker",
+        help="start each frame's fit from the previous fit, or from the landmarker's points "
+        "in the previous box (default, more accurate on fast motion)",
+    )
+    p.add_argument("--redetect-every", type=int, help="search for the face every N frames")
+    p.add_argument("--smooth", type=float, help="One-Euro smoothing min cut-off in Hz (off)")
+
+
+def make_tracker(model, args: argparse.Namespace, fps: float):
+    """The package's default tracker for ``model``, configured from the shared options."""
+    from ..fit import default_tracker
+    from ..landmarks import get_landmarker
+
+    scheme = get_landmarker("dlib").scheme
+    if model.scheme != scheme:
+        raise IncompatibleModelsError(
+            f"the model's landmark scheme is {model.scheme!r}; automatic tracking needs a "
+            f"{scheme!r} model (build one from video with 'aamclone build')"
+        )
+    return default_tracker(
+        model,
+        fitter=args.fitter,
+        init=args.init,
+        redetect_every=args.redetect_every,
+        smoothing=args.smooth,
+        fps=fps,
+    )
+
+
+@contextlib.contextmanager
+def stop_on_interrupt(enabled: bool):
+    """With ``enabled`` (live sources), Ctrl-C ends the loop normally so the outputs are kept."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        if not enabled:
+            raise
+
+
+def load_or_build(model_path: str | None, video: str, label: str = "source",
+                  option: str = "--model"):
+    """Load ``model_path``, or build the model from ``video`` when none is given.
+
+    A camera has no frames to build from: its person's calibrated model (cached by an earlier
+    calibration) is used, or a calibration runs now (prompts in the terminal) and is cached.
+    """
+    from ..build import build_from_media
+    from ..live import cached_model_path, calibrate_camera, load_cached
+    from ..model import load_aam
+
+    if model_path:
+        return load_aam(model_path)
+    if str(video).isdigit() and not Path(video).exists():
+        cache = cached_model_path()
+        model = load_cached(cache)
+        if model is not None:
+            print(f"using the calibrated model {cache} (give {option} for another, or delete "
+                  "it to calibrate again)")
+            return model
+        try:
+            return calibrate_camera(int(video), cache)
+        except AamcloneError as exc:
+            raise AamcloneError(f"{exc}; or give {option} with the person's .aam") from None
+    with Progress(None, f"building the {label} model from {Path(video).name}") as bar:
+        model, _, _ = build_from_media(
+            video, on_frame=bar.step
+        )
+    return model
+
+
+def load_targets(specs: list[str], source: AAM | ReferenceFrame) -> list[tuple[str, AAM]]:
+    """Load or build every target model, checked against ``source`` (the source's model, or
+    the reference frame the source will have); built ones share its reference frame."""
+    from ..clone import check_compatible
+
+    frame = source.frame if isinstance(source, AAM) else source
+    targets, names = [], set()
+    for spec in specs:
+        path = Path(spec)
+        name = path.stem if path.suffix else path.name
+        while name in names:
+            name += "_"
+        names.add(name)
+        if path.suffix.lower() == ".aam":
+            model = load_aam(path)
+            try:
+                if isinstance(source, AAM):
+                    check_compatible(source, model)
+                elif not model.frame.same_as(frame):
+                    raise IncompatibleModelsError(
+                        "its reference frame is not the shared one; build it from its video or "
+                        "photos with this version of aamclone")
+            except IncompatibleModelsError as exc:
+                raise IncompatibleModelsError(f"target {path}: {exc}") from None
+        else:
+            if not path.exists():
+                raise AamcloneError(f"{path}: no such target (give an .aam, video or folder)")
+            with Progress(None, f"building target {name}") as bar:
+                model, _, _ = build_from_media(path, frame=frame, on_frame=bar.step)
+        targets.append((name, model))
+    return targets
+
+
+def chosen_methods(args: argparse.Namespace) -> list[str]:
+    return list(METHODS) if args.method in (None, "all") else [args.method]
+
+
+class ReplayTracker:
+    """Stands in for a Tracker inside a CloneSession: ``track`` returns :attr:`result`.
+
+    Lets one real tracking pass drive several sessions (one per method): set :attr:`result` to
+    the real tracker's result for a frame, then call each session's ``process`` on that frame.
+    Other attributes are the real tracker's.
+    """
+
+    def __init__(self, tracker) -> None:
+        self.tracker = tracker
+        self.result = None
+
+    def track(self, image: np.ndarray, time_s: float | None = None):
+        if self.result is None:
+            raise RuntimeError("ReplayTracker.track called before a result was set")
+        return self.result
+
+    def reset(self) -> None:
+        pass
+
+    def __getattr__(self, name: str):
+        return getattr(self.tracker, name)
+
+
+def make_sessions(source_model, targets, replay, methods, args, stack: contextlib.ExitStack,
+                  renderers: list[str] | None = None):
+    """One CloneSession per method (per ``(method, renderer)`` when ``renderers`` is given),
+    all driven by ``replay``; ``stack`` closes them."""
+    from ..clone import CloneSession
+
+    kwargs = mapping_kwargs(args)
+    if renderers is None:
+        return {m: stack.enter_context(CloneSession(source_model, targets, replay, m, **kwargs))
+                for m in methods}
+    kwargs.pop("renderer")
+    return {(m, r): stack.enter_context(CloneSession(source_model, targets, replay, m,
+                                                     renderer=r, **kwargs))
+            for m in methods for r in renderers}
