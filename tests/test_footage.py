@@ -12,10 +12,10 @@ import warnings
 import numpy as np
 import pytest
 
+from aamclone.build import FrameStats, build_from_media, choose_frames, head_turn
 from aamclone.cli import main
 from aamclone.errors import TrainingDataError
 from aamclone.fit import default_tracker
-from aamclone.model import FrameStats, build_from_media, choose_frames, head_turn
 from aamclone.video import open_frames
 
 
@@ -75,7 +75,7 @@ def test_tracking_an_hd_clip_loses_nothing(hd_clips):
         for frame in frames:
             res = tracker.track(frame.image, frame.time_s)
             statuses.append(res.status)
-            ms.append(res.fit_ms)
+            ms.append(res.track_ms)
     print(f"{len(statuses)} frames: {statuses.count('lost')} lost, "
           f"{statuses.count('redetected')} redetected, median {np.median(ms):.1f} ms")
     assert statuses.count("lost") == 0
