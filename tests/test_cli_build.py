@@ -74,7 +74,7 @@ def test_bad_input_is_one_line_error(data_dir, tmp_path, capsys, args, message):
 
 
 def test_console_script_runs():
-    res = subprocess.run([sys.executable, "-m", "aamclone.cli._main", "--version"],
+    res = subprocess.run([sys.executable, "-m", "aamclone", "--version"],
                          capture_output=True, text=True, check=False)
     assert res.returncode == 0 and "aamclone" in res.stdout
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .._sampling import farthest_point_sample
 from ..errors import NoFaceError, TrainingDataError
 from ..landmarks import (
     Landmarker,
@@ -28,10 +29,9 @@ from ..landmarks import (
     interocular_distance,
     mouth_opening,
 )
+from ..model import AAM, MIN_IMAGES, apply_transform, build_aam, fit_similarity
 from ..video import FrameSource, open_frames, read_frames
 from ..warp import ReferenceFrame, warp_to_frame
-from .._sampling import farthest_point_sample
-from ..model import AAM, MIN_IMAGES, apply_transform, build_aam, fit_similarity
 
 #: Pixels of the canonical 68-point reference frame every auto-built model shares by default.
 CANONICAL_PIXELS = 25_000
