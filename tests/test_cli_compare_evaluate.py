@@ -13,12 +13,11 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import FEATURES, pick_expression_frames
+from aamclone.clone import FEATURES, METHODS, pick_expression_frames
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.video import read_frames, read_image
 
 GAP, CAPTION, TITLE = 6, 22, 30  # render.grid's gap; compare's caption bar and title heights
-METHODS = ("substitute", "map", "map-residual")
 
 
 @pytest.fixture(scope="module")

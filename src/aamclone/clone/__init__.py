@@ -6,6 +6,7 @@ Convention: model shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixe
 ``(2, 3)`` similarity from reference-frame to image pixels; images are RGB uint8.
 """
 
+from ..model import similarity_about  # re-exported: the head-motion helpers' own
 from ._evaluate import (
     FEATURES,
     CloneEvaluation,
@@ -18,7 +19,7 @@ from ._evaluate import (
     pick_expression_frames,
 )
 from ._mapping import METHODS, Mapping, check_compatible
-from ._motion import HeadMotion, similarity_about
+from ._motion import HeadMotion
 from ._reenact import ReenactmentResult, align_face, face_ssim, format_reenactment, self_reenactment
 from ._regions import GAIN_REGIONS_68, vertex_gains
 from ._session import CloneFrame, CloneSession, Target, single_threaded_libraries

@@ -14,23 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import compose, invert_similarity
+from ..model import compose, invert_similarity, similarity_about
 
-__all__ = ["HeadMotion", "similarity_about"]
-
-
-def similarity_about(
-    centre: np.ndarray, scale: float, angle: float, shift: np.ndarray
-) -> np.ndarray:
-    """The similarity ``x -> c + scale * R(angle) (x - c) + shift`` as a ``(2, 3)`` matrix.
-
-    ``angle`` in radians, positive from x towards y (clockwise on screen, y down).
-    """
-    c = np.asarray(centre, dtype=np.float64)
-    ca, sa = scale * np.cos(angle), scale * np.sin(angle)
-    lin = np.array([[ca, -sa], [sa, ca]])
-    t = c - lin @ c + np.asarray(shift, dtype=np.float64)
-    return np.hstack([lin, t[:, None]])
+__all__ = ["HeadMotion"]
 
 
 class HeadMotion:

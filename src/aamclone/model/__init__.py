@@ -17,6 +17,7 @@ from ._procrustes import (
     fit_similarity,
     generalized_procrustes,
     invert_similarity,
+    similarity_about,
     similarity_basis,
     similarity_scale,
 )
@@ -44,6 +45,7 @@ __all__ = [
     "load_aam",
     "prepare_image",
     "save_aam",
+    "similarity_about",
     "similarity_basis",
     "similarity_scale",
 ]

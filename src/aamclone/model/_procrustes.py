@@ -55,6 +55,20 @@ def compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
     return np.hstack([lin, (outer[:, :2] @ inner[:, 2] + outer[:, 2])[:, None]])
 
 
+def similarity_about(
+    centre: np.ndarray, scale: float, angle: float, shift: np.ndarray
+) -> np.ndarray:
+    """The similarity ``x -> c + scale * R(angle) (x - c) + shift`` as a ``(2, 3)`` matrix.
+
+    ``angle`` in radians, positive from x towards y (clockwise on screen, y down).
+    """
+    c = np.asarray(centre, dtype=np.float64)
+    ca, sa = scale * np.cos(angle), scale * np.sin(angle)
+    lin = np.array([[ca, -sa], [sa, ca]])
+    t = c - lin @ c + np.asarray(shift, dtype=np.float64)
+    return np.hstack([lin, t[:, None]])
+
+
 def similarity_scale(transform: np.ndarray) -> float:
     """The isotropic scale of a similarity."""
     return float(np.sqrt(abs(np.linalg.det(transform[:, :2]))))
