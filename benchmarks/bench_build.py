@@ -6,6 +6,10 @@ every frame with the HOG detector + predictor (no tracking from the previous box
 a per-frame detector pipeline costs before any model is built. The videos are two shared clips
 and a 1920x1080 version of lp_d6 (the clip at a third of the frame height, made first by
 ``scripts/make_hd_clip.py``; not timed).
+
+Also a one-shot model from one photo (goal under 2 s): ``build_one_shot`` on ten London Set
+neutral photos (read, detect, landmark, build, median), beside its baseline in the same run,
+reading and landmarking the photo alone.
 """
 
 from __future__ import annotations
@@ -18,9 +22,9 @@ import warnings
 from pathlib import Path
 
 from _common import DATA, print_table
-from aamclone.build import build_from_media
+from aamclone.build import build_from_media, build_one_shot
 from aamclone.landmarks import get_landmarker
-from aamclone.video import count_frames, open_frames
+from aamclone.video import count_frames, open_frames, read_image
 
 
 def detect_every_frame(path) -> float:
@@ -61,6 +65,22 @@ def main() -> int:
     print_table("building a model from a video, seconds (one run each)",
                 ["video", "aamclone build", "detect-every-frame", "x baseline", "chosen", "goal"],
                 rows)
+    photos = sorted((DATA / "london" / "neutral").glob("*.jpg"))[-10:]
+    lm = get_landmarker("dlib")
+    build_one_shot(read_image(photos[0]))  # warm-up: loads the predictor and the basis
+    t_one, t_lm = [], []
+    for p in photos:
+        t0 = time.perf_counter()
+        lm(read_image(p))
+        t_lm.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        build_one_shot(read_image(p), name=str(p))
+        t_one.append(time.perf_counter() - t0)
+    t_one.sort()
+    t_lm.sort()
+    print_table("a one-shot model from one photo (675x675), seconds, median of 10",
+                ["build_one_shot", "read + landmark only", "goal"],
+                [[t_one[len(t_one) // 2], t_lm[len(t_lm) // 2], "< 2 s"]])
     return 0
 
 

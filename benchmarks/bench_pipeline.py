@@ -15,7 +15,8 @@ without and with H.264 encoding, for:
   default real-texture renderer (what the real texture costs).
 
 Goals (issue 5): >= 60 fps for one target and >= 30 fps for six, on this 2-core machine; the
-project is judged with encoding included.
+project is judged with encoding included. A second table: the same (``aamclone`` with H.264)
+onto one and six one-shot targets, models of single London Set photos (issue 11).
 """
 
 from __future__ import annotations
@@ -31,11 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from _common import DATA, print_table
-from aamclone.build import build_from_media
+from aamclone.build import build_from_media, build_one_shot
 from aamclone.clone import CloneSession
 from aamclone.fit import default_tracker
 from aamclone.live import ClonePipeline, VideoSink
-from aamclone.video import VideoWriter, open_frames
+from aamclone.video import VideoWriter, open_frames, read_image
 
 SOURCE = "lp_d6.mp4"
 TARGETS = ["lp_d10.mp4", "lp_d0.mp4", "lp_d3.mp4", "lp_d9.mp4", "lp_d19.mp4", "lp_d20.mp4"]
@@ -100,11 +101,22 @@ def main() -> int:
                 rows.append([f"{n_targets} target{'s' if n_targets > 1 else ''}",
                              "yes" if encode else "no", main_fps, seq, main_fps / seq,
                              fps[True, "aam"], f">= {goal} fps"])
+        # One-shot targets: six London Set photos (675x675), each a model of one photo.
+        photos = sorted((DATA / "london" / "neutral").glob("*.jpg"))[-6:]
+        one_shot = [(p.stem, build_one_shot(read_image(p), name=str(p))) for p in photos]
+        shot_rows = []
+        for n_targets, goal in ((1, 60), (6, 30)):
+            runs = [run_once(source, one_shot[:n_targets], args.frames, True, True, Path(tmp))
+                    for _ in range(args.repeat)]
+            shot_rows.append([f"{n_targets} one-shot target{'s' if n_targets > 1 else ''}",
+                              "yes", float(np.median(runs)), f">= {goal} fps"])
     print(f"source {SOURCE} (480x480), {args.frames} frames, targets 480-512 px square, "
           f"median of {args.repeat} runs")
     print_table("end to end: decode, track, map, render, composite [, encode] -- frames/s",
                 ["targets", "H.264", "aamclone", "sequential", "x sequential",
                  "aamclone, AAM renderer", "goal"], rows)
+    print_table("one-shot targets (London Set photos, 675x675) -- frames/s",
+                ["targets", "H.264", "aamclone", "goal"], shot_rows)
     return 0
 
 

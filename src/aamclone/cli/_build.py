@@ -21,7 +21,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "or a folder of photos: faces are landmarked automatically (iBUG 68 points) and "
             "15-20 frames covering the person's range of expression are chosen. With "
             "--landmarks, INPUT is images (files or folders) whose landmark files "
-            "(.pts, .asf, .tem, .ljson) are matched by file name."
+            "(.pts, .asf, .tem, .ljson) are matched by file name. A single photo gives a "
+            "one-shot model: its own shape and texture, with expression modes borrowed from "
+            "the package's expression basis (or --basis)."
         ),
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="video, image folder or images")
@@ -41,6 +43,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="make a reference frame from this person's base shape (the model then cannot be "
         "mapped to models of other frames)",
     )
+    p.add_argument("--face", type=int,
+                   help="one photo with several faces: which (0 the largest, the default)")
+    p.add_argument("--basis", help="one photo: an expression basis .npz instead of the "
+                   "package's (scripts/make_expression_basis.py makes one)")
     p.add_argument("--grey", action="store_true", help="grey-level appearance instead of RGB")
     p.add_argument("--base", type=int, help="use training image BASE as the base (Section 5)")
     p.add_argument("--shape-variance", type=float, default=0.98, help="default 0.98")
@@ -121,6 +127,15 @@ def _build_auto(args, kwargs) -> tuple[AAM, list, list, list[str]]:
         )
     source = args.inputs[0]
     frame = _frame_for(args, None)
+    from ..build import is_photo, one_shot_from_file
+
+    if is_photo(source):
+        if frame is None:
+            raise AamcloneError("a one-shot model lives on the shared frame: drop --own-frame")
+        model = one_shot_from_file(source, face=args.face, basis=args.basis, frame=frame)
+        print(f"one-shot model of {source}: {model.shape_model.n_params} expression modes "
+              f"borrowed from {model.info['expression_basis']}")
+        return model, [model.portrait[0]], [model.portrait[1]], [Path(source).name]
     with Progress(None, f"landmarking {Path(source).name}") as bar:
         model, selection, images = build_from_media(
             source,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .._progress import Progress
-from ..build import build_from_media
+from ..build import build_from_media, is_photo, one_shot_from_file
 from ..clone import METHODS
 from ..errors import AamcloneError, IncompatibleModelsError
 from ..model import AAM, load_aam
@@ -18,11 +18,12 @@ from ..warp import ReferenceFrame
 
 
 def add_source_and_targets(p: argparse.ArgumentParser, source_help: str,
-                           output_help: str | None) -> None:
-    """SOURCE, --target (repeatable), -o (if ``output_help``) and --source-model."""
-    p.add_argument("source", help=source_help)
-    p.add_argument("--target", action="append", required=True, metavar="T",
-                   help="target .aam, video or photo folder (repeat for several targets)")
+                           output_help: str | None, optional: bool = False) -> None:
+    """SOURCE, --target (repeatable), -o (if ``output_help``) and --source-model (``optional``:
+    the command checks that SOURCE and --target are given where it needs them)."""
+    p.add_argument("source", help=source_help, nargs="?" if optional else None)
+    p.add_argument("--target", action="append", required=not optional, metavar="T",
+                   help="target .aam, video, photo folder or one photo (repeat for several)")
     if output_help:
         p.add_argument("-o", "--output", required=True, help=output_help)
     p.add_argument("--source-model", help="the source's .aam (default: build from SOURCE)")
@@ -202,9 +203,12 @@ def load_targets(specs: list[str], source: AAM | ReferenceFrame) -> list[tuple[s
                         "photos with this version of aamclone")
             except IncompatibleModelsError as exc:
                 raise IncompatibleModelsError(f"target {path}: {exc}") from None
+        elif is_photo(path):
+            model = one_shot_from_file(path, frame=frame)
         else:
             if not path.exists():
-                raise AamcloneError(f"{path}: no such target (give an .aam, video or folder)")
+                raise AamcloneError(f"{path}: no such target (give an .aam, video, folder "
+                                    "or photo)")
             with Progress(None, f"building target {name}") as bar:
                 model, _, _ = build_from_media(path, frame=frame, on_frame=bar.step)
         targets.append((name, model))

@@ -67,13 +67,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "summary."
         ),
     )
-    add_source_and_targets(p, "source video (or folder of frames)", None)
+    add_source_and_targets(p, "source video (or folder of frames)", None, optional=True)
     add_mapping_options(p, all_methods="evaluate this method")
     p.add_argument("--max-frames", type=int, default=150,
                    help="clone the first MAX_FRAMES frames (default 150)")
     p.add_argument("--every", type=int, default=5,
                    help="evaluate every EVERY-th frame, from frame 0 (default 5)")
     p.add_argument("--json", metavar="FILE", help="also write every number to this JSON file")
+    g = p.add_argument_group(
+        "photo ground truth (one-shot targets; instead of SOURCE and --target)")
+    g.add_argument("--photo-pairs", metavar="DIR",
+                   help="a set with each person neutral (DIR/neutral) and with an expression "
+                   "(DIR/smiling), matched by the name before '_': each neutral photo's one-shot "
+                   "model is driven by the next person's neutral-to-smile and compared with its "
+                   "own real smile, beside the neutral photo as the baseline")
+    g.add_argument("--people", type=int, help="the last PEOPLE of the set only (default all; "
+                   "the package's expression basis was made from the London Set's first half)")
+    g.add_argument("--pairs-sheet", metavar="PNG",
+                   help="a sheet of 8 people: neutral photo, clone, real smile")
     p.add_argument("--no-identity", action="store_true",
                    help="skip the face embeddings (identity numbers are then missing; faster)")
     add_tracking_options(p)
@@ -159,6 +170,10 @@ class _Memo:
 def run(args: argparse.Namespace) -> int:
     from ..clone import evaluate_clone, format_evaluation
 
+    if args.photo_pairs:
+        return run_photo_pairs(args)
+    if not args.source or not args.target:
+        raise AamcloneError("give SOURCE and --target (or --photo-pairs DIR)")
     if args.every < 1:
         raise AamcloneError(f"--every must be at least 1, got {args.every}")
     if args.max_frames < 1:
@@ -242,6 +257,46 @@ def run(args: argparse.Namespace) -> int:
             },
         }
         out = Path(args.json)
+        with atomic_output(out) as tmp:
+            tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
+        print(f"wrote {out}")
+    return 0
+
+
+def run_photo_pairs(args: argparse.Namespace) -> int:
+    """``--photo-pairs``: one-shot clones against real expression photos."""
+    from ..clone import format_photo_truth, photo_ground_truth, photo_pairs
+    from ..render import grid, label_tile
+    from ..video import write_image
+
+    folder = Path(args.photo_pairs)
+    if not (folder / "neutral").is_dir() or not (folder / "smiling").is_dir():
+        raise AamcloneError(f"{folder}: needs neutral/ and smiling/ folders of photos")
+    pairs = photo_pairs(folder)
+    if args.people:
+        pairs = pairs[-args.people:]
+    if len(pairs) < 2:
+        raise AamcloneError(f"{folder}: fewer than two people with both photos")
+    method = args.method if args.method != "all" else "map-residual"
+    with Progress(len(pairs), "one-shot clones") as bar:
+        results, images = photo_ground_truth(
+            pairs, method=method, keep_images=8 if args.pairs_sheet else 0,
+            on_person=lambda k, n: bar.update())
+    print(format_photo_truth(results))
+    if args.pairs_sheet and images:
+        import cv2
+
+        names = ("neutral photo", "clone", "real smile")
+        rows = [[label_tile(cv2.resize(im, (256, 256), interpolation=cv2.INTER_AREA),
+                            f"{r.person}: {n}" if c else f"{r.person} (driver {r.driver}): {n}")
+                 for c, (im, n) in enumerate(zip(row, names, strict=True))]
+                for row, r in zip(images, results, strict=False)]
+        out = Path(args.pairs_sheet)
+        write_image(out, grid(rows))
+        print(f"wrote {out}")
+    if args.json:
+        out = Path(args.json)
+        doc = {"pairs": str(folder), "method": method, "people": [r.to_dict() for r in results]}
         with atomic_output(out) as tmp:
             tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
         print(f"wrote {out}")

@@ -25,7 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--target", action="append", required=True, metavar="T",
-                   help="target .aam, video or photo folder (repeat for several targets)")
+                   help="target .aam, video, photo folder or one photo (repeat for several)")
     p.add_argument("--source", help="a video or camera index on this machine that drives the "
                    "clones (default: the page's webcam)")
     p.add_argument("--source-model", help="the source person's .aam (default: calibrate, or "

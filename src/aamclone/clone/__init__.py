@@ -20,6 +20,7 @@ from ._evaluate import (
 )
 from ._mapping import METHODS, Mapping, check_compatible
 from ._motion import HeadMotion
+from ._photo import PhotoTruth, format_photo_truth, photo_ground_truth, photo_pairs
 from ._reenact import ReenactmentResult, align_face, face_ssim, format_reenactment, self_reenactment
 from ._regions import GAIN_REGIONS_68, vertex_gains
 from ._session import CloneFrame, CloneSession, Target, single_threaded_libraries
@@ -35,6 +36,7 @@ __all__ = [
     "HeadMotion",
     "ReenactmentResult",
     "Mapping",
+    "PhotoTruth",
     "Target",
     "align_face",
     "background_change",
@@ -44,7 +46,10 @@ __all__ = [
     "face_hull_sharpness",
     "face_ssim",
     "format_evaluation",
+    "format_photo_truth",
     "format_reenactment",
+    "photo_ground_truth",
+    "photo_pairs",
     "pick_expression_frames",
     "self_reenactment",
     "similarity_about",

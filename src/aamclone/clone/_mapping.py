@@ -229,7 +229,8 @@ class Mapping:
             the source's own rendition of the *target's* base expression (the target's mean
             shape projected onto the source model, within ``±2 σ``), so that a source frame
             showing the target's mean expression maps onto the target's mean, and a mouth that
-            the target's data mostly shows closed is not over-closed (or under-opened).
+            the target's data mostly shows closed is not over-closed (or under-opened). A
+            one-shot source (a single neutral photo) always measures from its own mean.
 
         Raises
         ------
@@ -430,7 +431,9 @@ class _ShapeRelation:
         s_s = ss.components.astype(np.float64)  # (r, 2n)
         s_t = st.components.astype(np.float64)  # (q, 2n)
         p_ref = np.zeros(ss.n_params)
-        if reference == "target":
+        # A one-shot source's mean is its own neutral photo: displacements from it are already
+        # the expression (projecting another face onto its borrowed modes would add identity).
+        if reference == "target" and not source.info.get("one_shot"):
             aligned = apply_transform(sim, st.mean)
             p_ref = s_s @ (aligned - ss.mean).ravel()
             lim = 2.0 * ss.param_std
@@ -488,7 +491,16 @@ def _mapped_operators(source, target, rel, appearance_R, g, method, residual_wei
     w = residual_weight if method == "map-residual" else 0.0
     res = rel.shape_residual * (w * g) if w > 0 else None
     extra = 0
-    if appearance_residual > 0:
+    if a_t.n_params == 0:
+        # A target with no appearance modes (one photo): the driver's appearance change is
+        # added to the target's texture, the source's vectors on the target's mean.
+        a_s = source.appearance_model
+        app_model = AppearanceModel(mean=a_t.mean, components=a_s.components,
+                                    eigenvalues=a_s.eigenvalues, param_mean=a_s.param_mean,
+                                    param_std=a_s.param_std, channels=a_t.channels)
+        a_op = np.eye(a_s.n_params)
+        a_t = app_model
+    elif appearance_residual > 0:
         app_model, coords = _extend_appearance(a_t, source.appearance_model, appearance_R)
         extra = coords.shape[0]
         a_op = np.vstack([appearance_R, appearance_residual * coords])

@@ -30,7 +30,8 @@ def draw_mesh(
     return image
 
 
-def _label(tile: np.ndarray, text: str) -> np.ndarray:
+def label_tile(tile: np.ndarray, text: str) -> np.ndarray:
+    """``tile`` (RGB) with a caption bar above it."""
     bar = np.full((18, tile.shape[1], 3), 255, np.uint8)
     cv2.putText(bar, text, (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _TEXT, 1, cv2.LINE_AA)
     return np.concatenate([bar, tile], axis=0)
@@ -85,7 +86,7 @@ def model_sheet(model: AAM, n_modes: int = 3, k: float = 3.0, zoom: float = 2.0)
     mesh = np.full_like(base, 255)
     lo = np.floor(sm.mean.min(axis=0)) - 4
     draw_mesh(mesh, (sm.mean - lo) * zoom, model.frame.triangles)
-    rows = [[_label(mesh, "base shape s0"), _label(base, "base appearance A0")]]
+    rows = [[label_tile(mesh, "base shape s0"), label_tile(base, "base appearance A0")]]
     for kind, n_params, eig in (
         ("shape", sm.n_params, sm.eigenvalues),
         ("appearance", am.n_params, am.eigenvalues),
@@ -98,7 +99,7 @@ def model_sheet(model: AAM, n_modes: int = 3, k: float = 3.0, zoom: float = 2.0)
                 base_tag = "s0" if kind == "shape" else "A0"
                 tag = base_tag if sign == 0 else f"{'+' if sign > 0 else '-'}{k:g} sd"
                 img = face(p=v) if kind == "shape" else face(lam=v)
-                row.append(_label(img, f"{kind} mode {i + 1}: {tag}"))
+                row.append(label_tile(img, f"{kind} mode {i + 1}: {tag}"))
             rows.append(row)
     sheet = grid(rows)
     title = np.full((26, sheet.shape[1], 3), 255, np.uint8)
@@ -136,6 +137,6 @@ def contact_sheet(
         else:
             for x, y in local:
                 cv2.circle(crop, (int(round(x)), int(round(y))), 2, (255, 60, 60), -1)
-        tiles.append(_label(crop, labels[i] if labels else str(i)))
+        tiles.append(label_tile(crop, labels[i] if labels else str(i)))
     ncol = 5
     return grid([tiles[i : i + ncol] for i in range(0, len(tiles), ncol)])

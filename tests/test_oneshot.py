@@ -1,0 +1,126 @@
+"""One-shot targets: a model from one photo, cloned onto from video, measured against real
+smiles (the London Set's held-out half)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from aamclone.build import build_one_shot, load_expression_basis, one_shot_face
+from aamclone.cli import main
+from aamclone.clone import CloneSession, photo_ground_truth, photo_pairs
+from aamclone.errors import NoFaceError
+from aamclone.fit import default_tracker
+from aamclone.landmarks import get_landmarker, mouth_opening
+from aamclone.model import load_aam, save_aam
+from aamclone.video import read_image
+from conftest import clip_frames
+
+
+@pytest.fixture(scope="module")
+def london(data_dir):
+    pairs = photo_pairs(data_dir / "london")
+    assert len(pairs) == 102
+    return pairs
+
+
+def test_the_packaged_basis_says_where_it_came_from(london):
+    basis = load_expression_basis()
+    prov = basis.provenance
+    assert 6 <= len(basis.eigenvalues) <= 16 and np.all(np.diff(basis.eigenvalues) <= 0)
+    np.testing.assert_allclose(basis.components @ basis.components.T,
+                               np.eye(len(basis.eigenvalues)), atol=1e-8)
+    licences = {s["licence"] for s in prov["sources"]}
+    assert licences == {"CC BY 4.0", "MIT"}
+    # Built from the London Set's first half only: the second half is held out for evaluation.
+    used = set(prov["sources"][0]["people"])
+    assert used and used.isdisjoint({p for p, _, _ in london[51:]})
+
+
+def test_one_shot_model_of_a_photo(london, tmp_path):
+    person, neutral, _ = london[60]
+    image = read_image(neutral)
+    model = build_one_shot(image, name=str(neutral))
+    basis = load_expression_basis()
+    assert model.info["one_shot"] and model.info["expression_basis"] == basis.provenance["name"]
+    assert model.shape_model.n_params == len(basis.eigenvalues)
+    assert model.appearance_model.n_params == 0
+    # The base shape is the photo's own (in frame pixels), the texture its own pixels.
+    points = model.portrait[1]
+    np.testing.assert_allclose(model.shape_model.fit(points)[1], 0, atol=1e-6)
+    assert model.portrait[0].shape == image.shape
+    # Saved and loaded like any model.
+    back = load_aam(save_aam(model, tmp_path / "p.aam"))
+    np.testing.assert_array_equal(back.shape_model.components, model.shape_model.components)
+    assert back.info["one_shot"]
+
+
+def test_faces_in_a_photo_are_chosen_or_refused(london, data_dir):
+    image = read_image(london[0][1])
+    with pytest.raises(NoFaceError, match="--face 2"):
+        one_shot_face(image, face=2, name="one.jpg")
+    blank = np.full((300, 300, 3), 128, np.uint8)
+    with pytest.raises(NoFaceError, match="blank.jpg: no face"):
+        one_shot_face(blank, name="blank.jpg")
+    two = np.concatenate([image, image[:, ::-1]], axis=1)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        pts = one_shot_face(two, name="two.jpg")
+    assert any("2 faces" in str(w.message) for w in seen)
+    second = one_shot_face(two, face=1, name="two.jpg")
+    assert abs(pts[:, 0].mean() - second[:, 0].mean()) > image.shape[1] / 2
+
+
+def test_build_command_makes_a_one_shot_model(london, tmp_path, capsys):
+    out = tmp_path / "one.aam"
+    assert main(["build", str(london[70][1]), "-o", str(out)]) == 0
+    assert "one-shot model" in capsys.readouterr().out
+    assert load_aam(out).info["one_shot"]
+    blank = tmp_path / "blank.png"
+    from aamclone.video import write_image
+
+    write_image(blank, np.full((200, 200, 3), 90, np.uint8))
+    assert main(["build", str(blank), "-o", str(tmp_path / "b.aam")]) == 1
+    err = capsys.readouterr().err
+    assert "blank.png: no face" in err and len(err.strip().splitlines()) == 1
+
+
+def test_video_source_drives_a_one_shot_target(london, clone_models):
+    """The clone's mouth follows the source's (landmarks found on the rendered frames)."""
+    source = clone_models["d18"][1]
+    _, neutral, _ = london[80]
+    target = build_one_shot(read_image(neutral), name=str(neutral))
+    frames = clip_frames("lp_d18", range(0, 200, 4))
+    lm = get_landmarker("dlib")
+    src_open, clone_open = [], []
+    with CloneSession(source, [("photo", target)], default_tracker(source),
+                      workers=0) as session:
+        for i, image in enumerate(frames):
+            res = session.process(image, i / 7.5)
+            found = lm(res.outputs[0])
+            if found is None or res.status == "lost":
+                continue
+            src_open.append(mouth_opening(res.source_points))
+            clone_open.append(mouth_opening(found.points))
+    assert len(clone_open) > 0.9 * len(frames)
+    r = np.corrcoef(src_open, clone_open)[0, 1]
+    amp = np.std(clone_open) / np.std(src_open)
+    print(f"one-shot target: mouth-opening r {r:.2f}, amplitude {amp:.2f}")
+    assert r > 0.8 and 0.5 < amp < 1.6
+
+
+def test_photo_ground_truth_on_held_out_people(london):
+    """Eight held-out people, each driven by another's smile: the clones' mouths are nearer the
+    real smiles than the neutral photos' are (all 68 points are not: measured, 51 people,
+    median ratio 1.06, mouth only 0.84), each clone is recognised as its person and stays
+    nearly as sharp as the photo."""
+    results, images = photo_ground_truth(london[-8:], keep_images=2)
+    assert len(results) == 8 and len(images) == 2
+    assert all(r.driver != r.person for r in results)
+    mouth = np.array([r.mouth_ratio for r in results])
+    print("mouth ratios", np.round(mouth, 2))
+    assert np.median(mouth) < 1.0 and np.mean(mouth < 1.0) >= 0.6
+    assert all(r.identity_distance < 0.6 for r in results)
+    assert np.median([r.sharpness_ratio for r in results]) > 0.75
