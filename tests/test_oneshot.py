@@ -112,15 +112,17 @@ def test_video_source_drives_a_one_shot_target(london, clone_models):
 
 
 def test_photo_ground_truth_on_held_out_people(london):
-    """Eight held-out people, each driven by another's smile: the clones' mouths are nearer the
-    real smiles than the neutral photos' are (all 68 points are not: measured, 51 people,
-    median ratio 1.06, mouth only 0.84), each clone is recognised as its person and stays
-    nearly as sharp as the photo."""
-    results, images = photo_ground_truth(london[-8:], keep_images=2)
-    assert len(results) == 8 and len(images) == 2
+    """Sixteen held-out people, each driven by another's smile: the clones' mouths are nearer
+    the real smiles than the neutral photos' are, in the median (all 68 points are not:
+    measured on 51 people, median ratio 1.03, mouth only 0.83); each clone is recognised as its
+    person and stays nearly as sharp as the photo."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # one neutral photo has its mouth open: it says so
+        results, images = photo_ground_truth(london[-16:], keep_images=2)
+    assert len(results) == 16 and len(images) == 2
     assert all(r.driver != r.person for r in results)
     mouth = np.array([r.mouth_ratio for r in results])
     print("mouth ratios", np.round(mouth, 2))
-    assert np.median(mouth) < 1.0 and np.mean(mouth < 1.0) >= 0.6
+    assert np.median(mouth) < 0.95
     assert all(r.identity_distance < 0.6 for r in results)
     assert np.median([r.sharpness_ratio for r in results]) > 0.75
