@@ -41,6 +41,7 @@ from aamclone.live import (
     LiveConfig,
     RecordingBackend,
     VirtualCamera,
+    fake_camera_args,
     letterbox,
     serving,
 )
@@ -54,9 +55,7 @@ def page_run(config: LiveConfig, cam: Path, seconds: float, exe: str) -> dict:
     from playwright.sync_api import sync_playwright
 
     with serving(config) as (_, url), sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=exe, headless=True, args=[
-            "--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream",
-            f"--use-file-for-fake-video-capture={cam}", "--no-sandbox"])
+        browser = pw.chromium.launch(executable_path=exe, headless=True, args=fake_camera_args(cam))
         page = browser.new_page(viewport={"width": 1600, "height": 700})
         page.goto(url + "/")
         page.wait_for_function("aamStats.displayed > 30", timeout=120000)

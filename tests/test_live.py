@@ -377,7 +377,7 @@ def test_page_in_a_real_browser(models, videos, tmp_path):
     exe = _browser_or_skip()
     from playwright.sync_api import sync_playwright
 
-    from aamclone.live import serving
+    from aamclone.live import fake_camera_args, serving
 
     cam = tmp_path / "cam.y4m"
     with open_frames(videos / "lp_d6.mp4") as f, Y4MWriter(cam, f.fps, f.size) as w:
@@ -390,9 +390,8 @@ def test_page_in_a_real_browser(models, videos, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with serving(config) as (server, url), sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=exe, headless=True, args=[
-                "--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream",
-                f"--use-file-for-fake-video-capture={cam}", "--no-sandbox"])
+            browser = pw.chromium.launch(executable_path=exe, headless=True,
+                                         args=fake_camera_args(cam))
             page = browser.new_page(viewport={"width": 1400, "height": 640})
             page.goto(url + "/")
             page.wait_for_function("aamStats.messages.includes('calibrating')", timeout=30000)

@@ -30,7 +30,7 @@ from ._pipeline import (
     encode_jpeg,
     output_paths,
 )
-from ._server import LiveConfig, LiveServer, create_app, serving
+from ._server import LiveConfig, LiveServer, create_app, fake_camera_args, serving
 from ._vcam import RecordingBackend, VirtualCamera, letterbox
 
 __all__ = [
@@ -53,6 +53,7 @@ __all__ = [
     "create_app",
     "decode_jpeg",
     "encode_jpeg",
+    "fake_camera_args",
     "letterbox",
     "output_paths",
     "serving",

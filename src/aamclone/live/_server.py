@@ -38,7 +38,7 @@ from ..model import AAM
 from ._calibrate import PROMPTS, Calibration, Prompt, load_cached
 from ._pipeline import ClonePipeline, FrameHub, VideoSink, decode_jpeg, encode_jpeg
 
-__all__ = ["LiveConfig", "LiveServer", "create_app", "serving"]
+__all__ = ["LiveConfig", "LiveServer", "create_app", "fake_camera_args", "serving"]
 
 #: Frame rate written into recordings of a browser session (its real rate varies).
 RECORD_FPS = 25.0
@@ -474,6 +474,13 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
                 server.clients -= 1
 
     return app
+
+
+def fake_camera_args(y4m: str | Path) -> list[str]:
+    """Chromium's flags for a fake webcam playing ``y4m`` (see ``video.Y4MWriter``), allowed
+    without asking: to try the page, or test it, without a camera."""
+    return ["--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream",
+            f"--use-file-for-fake-video-capture={y4m}", "--no-sandbox"]
 
 
 @contextlib.contextmanager
