@@ -36,6 +36,7 @@ from ..model import (
     similarity_basis,
 )
 from ..model import prepare_image as _prepare
+from ..video import IMAGE_SUFFIXES, read_image
 from ..warp import ReferenceFrame, warp_to_frame
 from ._select import canonical_frame, head_turn
 
@@ -167,8 +168,6 @@ def build_one_shot(
 
 def is_photo(path: str | os.PathLike) -> bool:
     """Whether ``path`` is a single image file (a one-shot target) rather than a video."""
-    from ..video import IMAGE_SUFFIXES
-
     p = Path(path)
     return p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
 
@@ -177,8 +176,6 @@ def one_shot_from_file(path: str | os.PathLike, *, face: int | None = None,
                        basis: str | os.PathLike | None = None,
                        frame: ReferenceFrame | None = None) -> AAM:
     """:func:`build_one_shot` of the photo at ``path`` (messages name the file)."""
-    from ..video import read_image
-
     return build_one_shot(read_image(path), basis=load_expression_basis(basis), frame=frame,
                           face=face, name=str(path))
 

@@ -235,8 +235,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
-    from ..clone import face_features
-
     if args.tile < 64:
         raise AamcloneError(f"--tile must be at least 64 pixels, got {args.tile}")
     if args.n_frames is not None and args.n_frames < 1:
@@ -257,26 +255,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     columns = list(sessions)  # (method, renderer)
     tag = len(renderers) > 1
 
-    if args.frames:
-        wanted = sorted(set(args.frames))
-        results, seen, fps = track_source(args.source, tracker, wanted[-1])
-        missing = [i for i in wanted if i not in results]
-        if missing:
-            raise MediaError(f"{src}: has {seen} frames; no frame {', '.join(map(str, missing))}")
-        lost = [i for i in wanted if results[i].status == LOST]
-        if lost:
-            raise NoFaceError(f"{src}: no face found in frame {', '.join(map(str, lost))}")
-        picks = wanted
-    else:
-        last = None if not args.max_frames else args.max_frames - 1
-        results, seen, fps = track_source(args.source, tracker, last)
-        ok = {i: r for i, r in results.items() if r.status != LOST}
-        good = {i: r for i, r in ok.items() if r.quality >= 0.5}
-        pool = good if len(good) >= args.n_frames else ok
-        if not pool:
-            raise NoFaceError(f"{src}: no face found in any of {seen} frames")
-        feats = {i: face_features(r.points) for i, r in pool.items()}
-        picks = pick_expression_frames(feats, args.n_frames, min_gap=max(1, int(round(fps / 2))))
+    results, seen, fps, picks = _source_frames(args, src, tracker)
     # The head-motion reference is the first tracked frame (as in ``clone``).
     first = min(i for i, r in results.items() if r.status != LOST)
     images = {f.index: f.image for f in read_frames(args.source, sorted({first, *picks}))}
@@ -286,28 +265,8 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     boxes = [face_box(t.scene.points) for t in next(iter(sessions.values())).targets]
     tints = [_TARGET_TINTS[k % len(_TARGET_TINTS)] for k in range(len(targets))]
 
-    header = [caption(text_tile([[f"source: {src.name}", src.name], f"{seen} frames tracked",
-                                 f"{source_model.shape_model.n_params} shape modes",
-                                 f"{source_model.appearance_model.n_params} appearance modes",
-                                 "rows: source frames"], tile, _SOURCE_TINT),
-                      "source", _SOURCE_TINT)]
-    for k, ((name, model), (c, half)) in enumerate(zip(targets, boxes, strict=True)):
-        scene = next(iter(sessions.values())).targets[k].scene
-        cells = [caption(crop(scene.image, c, half, tile),
-                         [f"{name}: real frame", f"{name}: real", name], tints[k])]
-        if len(columns) > 1:
-            from ..render import TargetScene
-
-            own = TargetScene.from_image(model, scene.image, scene.points, renderer="aam")
-            cells.append(caption(crop(own.reconstruct(), c, half, tile),
-                                 [f"{name}: model, no cloning", f"{name}: model fit",
-                                  "model fit"], tints[k]))
-        if len(columns) > 2:
-            cells.append(caption(text_tile(_model_facts(name, model), tile, (250, 250, 250)),
-                                 f"{name}: model", tints[k]))
-        while len(cells) < len(columns):
-            cells.append(caption(np.full((tile, tile, 3), 250, np.uint8), "", tints[k]))
-        header.extend(cells)
+    header = _header_row(src, seen, source_model, targets, sessions, boxes, tints, tile,
+                         len(columns))
     rows = [header]
 
     # One caption style for all method tiles: the longest that fits every one of them.
@@ -347,3 +306,59 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
           f"{len(methods)} method(s)" + (f" x {len(renderers)} renderers" if tag else ""))
     print(f"wrote {out} ({sheet.shape[1]}x{sheet.shape[0]})")
     return 0
+
+
+def _source_frames(args: argparse.Namespace, src: Path, tracker):
+    """Track the source; the frames the sheet shows (``--frames``, or the most different
+    expressions): ``(results by frame, frames seen, fps, picks)``."""
+    from ..clone import face_features
+
+    if args.frames:
+        wanted = sorted(set(args.frames))
+        results, seen, fps = track_source(args.source, tracker, wanted[-1])
+        missing = [i for i in wanted if i not in results]
+        if missing:
+            raise MediaError(f"{src}: has {seen} frames; no frame {', '.join(map(str, missing))}")
+        lost = [i for i in wanted if results[i].status == LOST]
+        if lost:
+            raise NoFaceError(f"{src}: no face found in frame {', '.join(map(str, lost))}")
+        picks = wanted
+    else:
+        last = None if not args.max_frames else args.max_frames - 1
+        results, seen, fps = track_source(args.source, tracker, last)
+        ok = {i: r for i, r in results.items() if r.status != LOST}
+        good = {i: r for i, r in ok.items() if r.quality >= 0.5}
+        pool = good if len(good) >= args.n_frames else ok
+        if not pool:
+            raise NoFaceError(f"{src}: no face found in any of {seen} frames")
+        feats = {i: face_features(r.points) for i, r in pool.items()}
+        picks = pick_expression_frames(feats, args.n_frames, min_gap=max(1, int(round(fps / 2))))
+    return results, seen, fps, picks
+
+
+def _header_row(src, seen, source_model, targets, sessions, boxes, tints, tile, n_columns):
+    """The sheet's first row: the source's facts, then per target its real frame, its model's
+    rendering of it and its facts."""
+    header = [caption(text_tile([[f"source: {src.name}", src.name], f"{seen} frames tracked",
+                                 f"{source_model.shape_model.n_params} shape modes",
+                                 f"{source_model.appearance_model.n_params} appearance modes",
+                                 "rows: source frames"], tile, _SOURCE_TINT),
+                      "source", _SOURCE_TINT)]
+    for k, ((name, model), (c, half)) in enumerate(zip(targets, boxes, strict=True)):
+        scene = next(iter(sessions.values())).targets[k].scene
+        cells = [caption(crop(scene.image, c, half, tile),
+                         [f"{name}: real frame", f"{name}: real", name], tints[k])]
+        if n_columns > 1:
+            from ..render import TargetScene
+
+            own = TargetScene.from_image(model, scene.image, scene.points, renderer="aam")
+            cells.append(caption(crop(own.reconstruct(), c, half, tile),
+                                 [f"{name}: model, no cloning", f"{name}: model fit",
+                                  "model fit"], tints[k]))
+        if n_columns > 2:
+            cells.append(caption(text_tile(_model_facts(name, model), tile, (250, 250, 250)),
+                                 f"{name}: model", tints[k]))
+        while len(cells) < n_columns:
+            cells.append(caption(np.full((tile, tile, 3), 250, np.uint8), "", tints[k]))
+        header.extend(cells)
+    return header

@@ -184,32 +184,7 @@ def run(args: argparse.Namespace) -> int:
     names = [n for n, _ in targets]
     src_name = Path(args.source).name
 
-    source_frames: list[np.ndarray] = []
-    indices: list[int] = []
-    clones = {m: [[] for _ in targets] for m in methods}
-    counts = TrackStatus.counts()
-    with contextlib.ExitStack() as stack:
-        frames = stack.enter_context(open_frames(args.source))
-        tracker = make_tracker(source_model, args, frames.fps)
-        replay = ReplayTracker(tracker)
-        sessions = make_sessions(source_model, targets, replay, methods, args, stack)
-        total = min(frames.n_frames or args.max_frames, args.max_frames)
-        with Progress(total, f"cloning ({len(methods)} method(s))") as bar:
-            for n, frame in enumerate(frames):
-                if n >= args.max_frames:
-                    break
-                replay.result = tracker.track(frame.image, frame.time_s)
-                counts[replay.result.status] += 1
-                keep = n % args.every == 0
-                for m, session in sessions.items():
-                    outputs = session.process(frame.image, frame.time_s).outputs
-                    if keep:
-                        for k, o in enumerate(outputs):
-                            clones[m][k].append(o.copy())  # sessions reuse their buffers
-                if keep:
-                    source_frames.append(np.array(frame.image))
-                    indices.append(frame.index)
-                bar.update(note=replay.result.status)
+    source_frames, indices, clones, counts = _clone_all(args, source_model, targets, methods)
     if not source_frames:
         raise MediaError(f"{args.source}: no frames")
     n_seen = sum(counts.values())
@@ -301,3 +276,35 @@ def run_photo_pairs(args: argparse.Namespace) -> int:
             tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
         print(f"wrote {out}")
     return 0
+
+
+def _clone_all(args: argparse.Namespace, source_model, targets, methods):
+    """Track the source once and clone it onto every target with every method; keep every
+    ``--every``-th frame: ``(source frames, their indices, clones[method][target], counts)``."""
+    source_frames: list[np.ndarray] = []
+    indices: list[int] = []
+    clones = {m: [[] for _ in targets] for m in methods}
+    counts = TrackStatus.counts()
+    with contextlib.ExitStack() as stack:
+        frames = stack.enter_context(open_frames(args.source))
+        tracker = make_tracker(source_model, args, frames.fps)
+        replay = ReplayTracker(tracker)
+        sessions = make_sessions(source_model, targets, replay, methods, args, stack)
+        total = min(frames.n_frames or args.max_frames, args.max_frames)
+        with Progress(total, f"cloning ({len(methods)} method(s))") as bar:
+            for n, frame in enumerate(frames):
+                if n >= args.max_frames:
+                    break
+                replay.result = tracker.track(frame.image, frame.time_s)
+                counts[replay.result.status] += 1
+                keep = n % args.every == 0
+                for m, session in sessions.items():
+                    outputs = session.process(frame.image, frame.time_s).outputs
+                    if keep:
+                        for k, o in enumerate(outputs):
+                            clones[m][k].append(o.copy())  # sessions reuse their buffers
+                if keep:
+                    source_frames.append(np.array(frame.image))
+                    indices.append(frame.index)
+                bar.update(note=replay.result.status)
+    return source_frames, indices, clones, counts

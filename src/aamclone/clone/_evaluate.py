@@ -343,27 +343,11 @@ def evaluate_clone(
         for f, p in zip(target_frames, tgt_pts, strict=True) if p is not None
     ])
 
-    d_t = np.full(n, np.nan)
-    d_s = np.full(n, np.nan)
-    self_dist = float("nan")
+    d_t, d_s, self_dist = np.full(n, np.nan), np.full(n, np.nan), float("nan")
     if identity:
-        def embed_all(frames, pts):
-            return [embedder(f, p) for f, p in zip(frames, pts, strict=True) if p is not None]
-
-        e_t = embed_all(target_frames, tgt_pts)
-        e_s = embed_all(source_frames, src_pts)
-        if len(e_t) > 1:
-            et = np.stack(e_t)
-            dd = np.linalg.norm(et[:, None] - et[None], axis=2)
-            self_dist = float(dd[np.triu_indices(len(et), 1)].mean())
-        for i, (f, p) in enumerate(zip(clone_frames, cln_pts, strict=True)):
-            if p is None:
-                continue
-            e = embedder(f, p)
-            if e_t:
-                d_t[i] = float(np.linalg.norm(np.stack(e_t) - e, axis=1).mean())
-            if e_s:
-                d_s[i] = float(np.linalg.norm(np.stack(e_s) - e, axis=1).mean())
+        d_t, d_s, self_dist = _identity_distances(embedder, source_frames, src_pts,
+                                                  clone_frames, cln_pts, target_frames,
+                                                  tgt_pts)
     found = np.array([p is not None for p in cln_pts])
     recognised = (d_t < threshold) & ((d_t < d_s) | ~np.isfinite(d_s))
     frac = float(recognised[found].mean()) if identity and found.any() else float("nan")
@@ -390,6 +374,32 @@ def evaluate_clone(
             "sharpness": sharp,
         },
     )
+
+
+def _identity_distances(embedder, source_frames, src_pts, clone_frames, cln_pts,
+                        target_frames, tgt_pts) -> tuple[np.ndarray, np.ndarray, float]:
+    """Per clone frame, the mean embedding distance to the target's real frames and to the
+    source's (NaN where no face); and the target frames' mean distance to each other."""
+    def embed_all(frames, pts):
+        return [embedder(f, p) for f, p in zip(frames, pts, strict=True) if p is not None]
+
+    n = len(clone_frames)
+    d_t, d_s, self_dist = np.full(n, np.nan), np.full(n, np.nan), float("nan")
+    e_t = embed_all(target_frames, tgt_pts)
+    e_s = embed_all(source_frames, src_pts)
+    if len(e_t) > 1:
+        et = np.stack(e_t)
+        dd = np.linalg.norm(et[:, None] - et[None], axis=2)
+        self_dist = float(dd[np.triu_indices(len(et), 1)].mean())
+    for i, (f, p) in enumerate(zip(clone_frames, cln_pts, strict=True)):
+        if p is None:
+            continue
+        e = embedder(f, p)
+        if e_t:
+            d_t[i] = float(np.linalg.norm(np.stack(e_t) - e, axis=1).mean())
+        if e_s:
+            d_s[i] = float(np.linalg.norm(np.stack(e_s) - e, axis=1).mean())
+    return d_t, d_s, self_dist
 
 
 def format_evaluation(ev: CloneEvaluation, title: str | None = None) -> str:

@@ -166,16 +166,16 @@ class Mapping:
     appearance_gain: float
     reference: str
     reference_p: np.ndarray
-    # Precomputed per-frame operators (see apply).
-    _p_op: np.ndarray | None = field(repr=False)
-    _basis: np.ndarray = field(repr=False)
-    _res: np.ndarray | None = field(repr=False)
-    _mean: np.ndarray = field(repr=False)
-    _a_op: np.ndarray | None = field(repr=False)
-    _src_shape_limits: _Limits | None = field(repr=False)
-    _tgt_shape_limits: _Limits | None = field(repr=False)
-    _src_app_limits: _Limits | None = field(repr=False)
-    _tgt_app_limits: _Limits | None = field(repr=False)
+    # Precomputed per-frame operators (see apply), set by between() (not constructor options).
+    _p_op: np.ndarray | None = field(init=False, repr=False)
+    _basis: np.ndarray = field(init=False, repr=False)
+    _res: np.ndarray | None = field(init=False, repr=False)
+    _mean: np.ndarray = field(init=False, repr=False)
+    _a_op: np.ndarray | None = field(init=False, repr=False)
+    _src_shape_limits: _Limits | None = field(init=False, repr=False)
+    _tgt_shape_limits: _Limits | None = field(init=False, repr=False)
+    _src_app_limits: _Limits | None = field(init=False, repr=False)
+    _tgt_app_limits: _Limits | None = field(init=False, repr=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -250,7 +250,7 @@ class Mapping:
         ops = build(source, target, rel, appearance_R, g, method, residual_weight,
                     appearance_residual, k, ellipsoid)
         st = target.shape_model
-        return cls(
+        mapping = cls(
             source=source,
             target=target,
             method=method,
@@ -269,16 +269,21 @@ class Mapping:
             appearance_gain=float(appearance_gain),
             reference=reference,
             reference_p=rel.reference_p,
-            _p_op=None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
-            _basis=np.ascontiguousarray(ops.basis),
-            _res=None if ops.res is None else np.ascontiguousarray(ops.res),
-            _mean=np.ascontiguousarray(st.mean.ravel(), dtype=np.float64),
-            _a_op=None if ops.a_op is None else np.ascontiguousarray(ops.a_op),
-            _src_shape_limits=ops.src_shape,
-            _tgt_shape_limits=ops.tgt_shape,
-            _src_app_limits=ops.src_app,
-            _tgt_app_limits=ops.tgt_app,
         )
+        operators = {
+            "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
+            "_basis": np.ascontiguousarray(ops.basis),
+            "_res": None if ops.res is None else np.ascontiguousarray(ops.res),
+            "_mean": np.ascontiguousarray(st.mean.ravel(), dtype=np.float64),
+            "_a_op": None if ops.a_op is None else np.ascontiguousarray(ops.a_op),
+            "_src_shape_limits": ops.src_shape,
+            "_tgt_shape_limits": ops.tgt_shape,
+            "_src_app_limits": ops.src_app,
+            "_tgt_app_limits": ops.tgt_app,
+        }
+        for name, value in operators.items():
+            object.__setattr__(mapping, name, value)  # frozen: set once, here
+        return mapping
 
     def replace(self, **options) -> Mapping:
         """A mapping between the same models with some options changed (e.g. ``gain=1.5``)."""

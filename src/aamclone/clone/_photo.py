@@ -22,9 +22,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..landmarks import interocular_distance
+from ..build import build_one_shot, load_expression_basis
+from ..landmarks import get_landmarker, interocular_distance
 from ..model import apply_transform
 from ..render import TargetScene
+from ..video import IMAGE_SUFFIXES, read_image
 from ._evaluate import face_hull_sharpness
 from ._mapping import Mapping
 from ._reenact import ALIGN_POINTS
@@ -65,8 +67,6 @@ def photo_pairs(folder: str | os.PathLike, neutral: str = "neutral",
     """``(person, neutral photo, expression photo)`` for every person with both, matched by the
     part of the file name before the first ``_`` (the London Set's ``001_03.jpg`` and
     ``001_08.jpg``)."""
-    from ..video import IMAGE_SUFFIXES
-
     folder = Path(folder)
 
     def by_person(sub: str) -> dict[str, Path]:
@@ -108,10 +108,6 @@ def photo_ground_truth(
     (default: ``pairs`` itself, so that the driver is always someone else). Returns the
     results and, for the first ``keep_images`` people, ``(neutral, clone, real smile)`` images.
     """
-    from ..build import build_one_shot, load_expression_basis
-    from ..landmarks import get_landmarker
-    from ..video import read_image
-
     landmarker = landmarker or get_landmarker("dlib")
     basis = basis or load_expression_basis()
     drivers = list(drivers or pairs)

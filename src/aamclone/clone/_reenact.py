@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +30,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..build import build_from_media
+from ..errors import AamcloneError, TrainingDataError
+from ..fit import default_tracker
+from ..landmarks import get_landmarker
+from ..video import open_frames, read_frames
 from ._evaluate import FEATURES, _agreement, face_features, face_hull_sharpness
+from ._session import CloneSession
 
 __all__ = ["ReenactmentResult", "align_face", "face_ssim", "format_reenactment",
            "self_reenactment"]
@@ -170,15 +177,6 @@ def self_reenactment(
     on_frame : callable, optional
         Progress: ``on_frame(done, total)``.
     """
-    import time
-
-    from ..build import build_from_media
-    from ..errors import AamcloneError, TrainingDataError
-    from ..fit import default_tracker
-    from ..landmarks import get_landmarker
-    from ..video import open_frames, read_frames
-    from ._session import CloneSession
-
     if not 0.1 <= split <= 0.9:
         raise ValueError(f"split must be in [0.1, 0.9], got {split}")
     video = Path(video)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import AamcloneError
-from ..fit import LOST, Tracking
+from ..fit import LOST, Tracking, TrackResult
 from ..model import AAM
 from ..render import TargetScene
 from ._mapping import METHODS, Mapping
@@ -39,19 +39,34 @@ class Target:
 
 @dataclass
 class CloneFrame:
-    """What one source frame produced."""
+    """What one source frame produced: the tracker's result and the source's parameters.
 
-    status: str
-    source_points: np.ndarray
+    ``p``, ``lam`` and ``pose`` are the source *model's* (its shape fit of the tracked points,
+    its RGB appearance), which map onto the targets; the tracker's own grey fit is ``track.fit``.
+    """
+
+    track: TrackResult
     p: np.ndarray | None
     lam: np.ndarray | None
     outputs: list[np.ndarray]
-    track_ms: float
     pose: np.ndarray | None = None
     image: np.ndarray | None = field(default=None, repr=False)  # the source frame itself
     #: ``post(output)`` of each target when :meth:`CloneSession.process` was given ``post``
     #: (e.g. its JPEG, encoded by the target's rendering thread).
     extras: list | None = field(default=None, repr=False)
+
+    @property
+    def status(self) -> str:
+        return self.track.status
+
+    @property
+    def source_points(self) -> np.ndarray:
+        """The tracked source landmarks (n, 2), image pixels (NaN when lost)."""
+        return self.track.points
+
+    @property
+    def track_ms(self) -> float:
+        return self.track.track_ms
 
 
 class CloneSession:
@@ -255,11 +270,11 @@ class CloneSession:
         """Track ``image`` and compute the source's parameters (nothing is rendered yet)."""
         res = self.tracker.track(image, time_s)
         if res.status == LOST:
-            return CloneFrame(res.status, res.points, None, None, [], res.track_ms)
+            return CloneFrame(res, None, None, [])
         # The source's parameters in the source model (pose apart), and its RGB appearance.
         pose, p = self.source.shape_model.fit(res.points, iterations=2)
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
-        return CloneFrame(res.status, res.points, p, lam, [], res.track_ms, pose, image)
+        return CloneFrame(res, p, lam, [], pose, image)
 
     def render(self, frame: CloneFrame, post=None) -> list[Future]:
         """Start rendering every target for an analysed frame; futures of the output frames.

@@ -45,43 +45,58 @@ _FITTERS = {"project-out": ProjectOutFitter, "simultaneous": SimultaneousFitter}
 
 @dataclass
 class TrackResult:
-    """The tracker's answer for one frame.
+    """The tracker's answer for one frame: what it did, and the fit it kept.
 
     Attributes
     ----------
-    status : str
+    status : TrackStatus
         ``"tracked"`` (fitted from the previous frame, or from the landmarker's points in its
         previous box with ``init="landmarker"``), ``"redetected"`` (the landmarker searched the
         whole frame and the fit started from its points: the first frame, after a loss, on low
         quality, or every ``redetect_every`` frames) or ``"lost"`` (no face).
     points : (n, 2) float64
-        The face's landmarks in image pixels; all NaN when lost.
-    pose : (2, 3) float64 or None
-        Frame -> image similarity of the fit (None when lost).
-    p, lam : (m,), (l,) float64 or None
-        Shape and grey appearance parameters of the fit (None when lost).
-    quality : float
-        The fit's quality in [0, 1] (0 when lost); see :meth:`LucasKanadeFitter.quality`.
+        The face's landmarks in image pixels (the fit's, smoothed if the tracker smooths); all
+        NaN when lost.
+    fit : FitResult or None
+        The fit of this frame (None when lost); :attr:`pose`, :attr:`p`, :attr:`lam`,
+        :attr:`quality` and :attr:`residual` are its.
     track_ms : float
         Wall time of this :meth:`Tracker.track` call, landmarker calls included.
     landmarker_called : bool
         Whether the landmarker ran on this frame.
     n_iterations : int
         Gauss-Newton iterations run (all fits of the frame together).
-    residual : float
-        RMS residual of the final fit, grey levels (NaN when lost).
     """
 
     status: str
     points: np.ndarray
-    pose: np.ndarray | None
-    p: np.ndarray | None
-    lam: np.ndarray | None
-    quality: float
+    fit: FitResult | None
     track_ms: float
     landmarker_called: bool = False
     n_iterations: int = 0
-    residual: float = math.nan
+
+    @property
+    def pose(self) -> np.ndarray | None:
+        """Frame -> image similarity (2, 3) of the fit (None when lost)."""
+        return None if self.fit is None else self.fit.pose
+
+    @property
+    def p(self) -> np.ndarray | None:
+        return None if self.fit is None else self.fit.p
+
+    @property
+    def lam(self) -> np.ndarray | None:
+        return None if self.fit is None else self.fit.lam
+
+    @property
+    def quality(self) -> float:
+        """The fit's quality in [0, 1] (0 when lost); see :meth:`LucasKanadeFitter.quality`."""
+        return 0.0 if self.fit is None else self.fit.quality
+
+    @property
+    def residual(self) -> float:
+        """RMS residual of the final fit, grey levels (NaN when lost)."""
+        return math.nan if self.fit is None else self.fit.residual
 
 
 class OneEuroFilter:
@@ -263,9 +278,7 @@ class Tracker:
         if self.smoothing is not None:
             self.smoothing.reset()
         nan = np.full((self.aam.n_points, 2), np.nan)
-        return TrackResult(
-            LOST, nan, None, None, None, 0.0, (time.perf_counter() - t0) * 1e3, called
-        )
+        return TrackResult(LOST, nan, None, (time.perf_counter() - t0) * 1e3, called)
 
     # -- tracking ---------------------------------------------------------------------------
     def track(self, image: np.ndarray, time_s: float | None = None) -> TrackResult:
@@ -320,18 +333,8 @@ class Tracker:
         points = result.points
         if self.smoothing is not None:
             points = self.smoothing(points, t)
-        return TrackResult(
-            status=status,
-            points=points,
-            pose=result.pose,
-            p=result.p,
-            lam=result.lam,
-            quality=result.quality,
-            track_ms=(time.perf_counter() - t0) * 1e3,
-            landmarker_called=called,
-            n_iterations=iterations,
-            residual=result.residual,
-        )
+        return TrackResult(status, points, result, (time.perf_counter() - t0) * 1e3, called,
+                           iterations)
 
 
 def default_tracker(aam: AAM, **options: Any) -> Tracker:

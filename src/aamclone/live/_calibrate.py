@@ -21,7 +21,7 @@ import numpy as np
 from ..build import build_from_media, canonical_frame
 from ..errors import AamcloneError
 from ..model import AAM, load_aam, save_aam
-from ..video import FrameList
+from ..video import FrameList, open_frames
 
 __all__ = [
     "PROMPTS", "Calibration", "Prompt", "cached_model_path", "calibrate_camera", "load_cached",
@@ -148,8 +148,6 @@ def load_cached(path: Path) -> AAM | None:
 def calibrate_camera(camera: int | str, save_to: str | os.PathLike | None = None,
                      say: Callable[[str], None] = print) -> AAM:
     """Calibrate from a camera in a terminal: ``say`` each prompt, collect, build, save."""
-    from ..video import open_frames
-
     calibration = Calibration()
     say(f"calibrating camera {camera}: about {calibration.total_s:.0f} s; follow the prompts")
     with open_frames(camera) as frames:

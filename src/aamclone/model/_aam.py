@@ -217,24 +217,7 @@ def build_aam(
         half a standard deviation).
     """
     k = len(images)
-    if k != len(shapes):
-        raise TrainingDataError(f"{k} images but {len(shapes)} shapes")
-    if k < MIN_IMAGES:
-        raise TrainingDataError(f"a model needs at least {MIN_IMAGES} images, got {k}")
-    if k < RECOMMENDED_MIN_IMAGES:
-        warnings.warn(
-            f"building a model from only {k} images (15-20 are recommended); "
-            "it will capture little of the face's range of expression",
-            stacklevel=2,
-        )
-    shapes_arr = np.stack([np.asarray(s, dtype=np.float64) for s in shapes])
-    if shapes_arr.ndim != 3 or shapes_arr.shape[2] != 2:
-        raise TrainingDataError(f"shapes must all be (n, 2), got {shapes_arr.shape}")
-    if not np.all(np.isfinite(shapes_arr)):
-        raise TrainingDataError("a training shape has non-finite coordinates")
-    if base is not None and not 0 <= base < k:
-        raise TrainingDataError(f"base sample {base} out of range for {k} images")
-
+    shapes_arr = _check_training_set(images, shapes, base)
     aligned, mean = generalized_procrustes(shapes_arr)
     base_shape = mean if base is None else aligned[base]
     if frame is None:
@@ -265,6 +248,47 @@ def build_aam(
         appearance_variance,
         n_appearance,
     )
+    nearest = _portrait_index(shape_model, aligned, base, portrait_scores)
+    image = np.asarray(images[nearest])
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    portrait = (np.ascontiguousarray(image[:, :, :3], dtype=np.uint8), shapes_arr[nearest].copy())
+    meta = {"n_images": k, "base": "mean" if base is None else int(base), "portrait": nearest}
+    meta.update(info or {})
+    ex = None
+    if exemplars and channels == 3:
+        ex = build_exemplars(images, shapes_arr, aligned)
+    return AAM(frame, shape_model, appearance_model, scheme, meta, portrait, ex)
+
+
+def _check_training_set(images, shapes, base: int | None) -> np.ndarray:
+    """The shapes as one (k, n, 2) array, after checking the set can make a model."""
+    k = len(images)
+    if k != len(shapes):
+        raise TrainingDataError(f"{k} images but {len(shapes)} shapes")
+    if k < MIN_IMAGES:
+        raise TrainingDataError(f"a model needs at least {MIN_IMAGES} images, got {k}")
+    if k < RECOMMENDED_MIN_IMAGES:
+        warnings.warn(
+            f"building a model from only {k} images (15-20 are recommended); "
+            "it will capture little of the face's range of expression",
+            stacklevel=3,
+        )
+    shapes_arr = np.stack([np.asarray(s, dtype=np.float64) for s in shapes])
+    if shapes_arr.ndim != 3 or shapes_arr.shape[2] != 2:
+        raise TrainingDataError(f"shapes must all be (n, 2), got {shapes_arr.shape}")
+    if not np.all(np.isfinite(shapes_arr)):
+        raise TrainingDataError("a training shape has non-finite coordinates")
+    if base is not None and not 0 <= base < k:
+        raise TrainingDataError(f"base sample {base} out of range for {k} images")
+    return shapes_arr
+
+
+def _portrait_index(shape_model: ShapeModel, aligned: np.ndarray, base: int | None,
+                    portrait_scores) -> int:
+    """The training image the scene composites into: nearest the base shape, or the best
+    scoring of those nearly as near."""
+    k = len(aligned)
     # The portrait: the training image whose shape is nearest the base (Mahalanobis distance).
     train_p = np.stack([shape_model.project(s) for s in aligned])
     sd = np.sqrt(np.maximum(shape_model.eigenvalues, 1e-12))
@@ -276,13 +300,4 @@ def build_aam(
             raise TrainingDataError(f"{len(scores)} portrait scores for {k} images")
         near = np.flatnonzero(dist <= dist.min() + 0.5)  # nearly as near as the nearest
         nearest = int(near[np.argmax(scores[near])])
-    image = np.asarray(images[nearest])
-    if image.ndim == 2:
-        image = np.repeat(image[:, :, None], 3, axis=2)
-    portrait = (np.ascontiguousarray(image[:, :, :3], dtype=np.uint8), shapes_arr[nearest].copy())
-    meta = {"n_images": k, "base": "mean" if base is None else int(base), "portrait": nearest}
-    meta.update(info or {})
-    ex = None
-    if exemplars and channels == 3:
-        ex = build_exemplars(images, shapes_arr, aligned)
-    return AAM(frame, shape_model, appearance_model, scheme, meta, portrait, ex)
+    return nearest
