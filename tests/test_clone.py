@@ -7,7 +7,6 @@ other people, lp_d10 (a woman) and lp_d0 (a man), on the source's reference fram
 
 from __future__ import annotations
 
-import time
 import warnings
 from pathlib import Path
 
@@ -262,19 +261,18 @@ def test_region_gains_need_68_points(data):
         Mapping.between(a, b, region_gains={"mouth": 2.0})
 
 
-def test_mapping_is_fast(data):
+def test_mapping_reuses_its_operators(data):
+    """Per frame the mapping is products with precomputed operators: the same inputs give the
+    same outputs, call after call. (Its speed, 4-8 us a frame, is benchmarks/bench_clone.py's.)"""
     src = data["source"]
     tgt = data["targets"]["lp_d10"][0]
     params = src.project(data["best_image"], data["best_points"])
     m = Mapping.between(src, tgt, "map-residual")
-    m.apply(params.p, params.lam)
-    n = 2000
-    t = time.perf_counter()
-    for _ in range(n):
-        m.apply(params.p, params.lam)
-    per_frame = (time.perf_counter() - t) / n
-    # Goal 20 us; generous here because the test machine is shared (see benchmarks/).
-    assert per_frame < 200e-6
+    first = m.apply(params.p, params.lam)
+    for _ in range(3):
+        again = m.apply(params.p, params.lam)
+        np.testing.assert_array_equal(again[0], first[0])
+        np.testing.assert_array_equal(again[1], first[1])
 
 
 # -- real video: mouth opening transfers ----------------------------------------------------------

@@ -107,12 +107,12 @@ def test_lost_start_scores_low_quality(person):
     assert far.quality < 0.35 and blank.quality < 0.35
 
 
-def test_fit_is_fast_and_validates(person):
+def test_fit_reports_its_work_and_validates(person):
+    """Speed is measured by benchmarks/bench_fit.py (about 1.1-1.5 ms here), not asserted."""
     aam, data = person
     fitter = ProjectOutFitter(aam, n_pixels=10_000)
     image, truth = data[9]
-    times = [fitter.fit(image, truth, max_iters=5, tol=0).fit_ms for _ in range(10)]
-    # 5 iterations at 10 000 pixels: about 1 ms; generous bound for a loaded machine.
-    assert np.median(times) < 10.0
+    result = fitter.fit(image, truth, max_iters=5, tol=0)
+    assert result.n_iterations == 5 and result.fit_ms > 0
     with pytest.raises(ValueError):
         fitter.fit(image, truth[:10])

@@ -29,7 +29,7 @@ A scene keeps preallocated work buffers: use one scene from one thread at a time
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 from dataclasses import dataclass, field
 
 import cv2
@@ -215,20 +215,21 @@ class TargetScene:
     feather: float
     renderer: str
     appearance_detail: float
-    _lam_frame: np.ndarray = field(repr=False)  # this frame in the appearance basis
-    _detail_components: np.ndarray | None = field(repr=False)  # low-passed, for the detail
-    _texture: RealTexture | None = field(repr=False)
-    _layer: np.ndarray | None = field(repr=False)  # (H, W, C + 1) frame + person matte
-    _plate: np.ndarray | None = field(repr=False)  # (H, W, C) background without the person
-    _background: GridWarp | None = field(repr=False)  # None: exact full-resolution warp
-    _image_f32: np.ndarray | None = field(repr=False)
-    _to_model: np.ndarray = field(repr=False)  # inverse of the frame's pose (image -> frame)
-    _ring: np.ndarray = field(repr=False)  # (K, 2) original ring points
-    _ring_weights: np.ndarray = field(repr=False)  # (K, n) outline interpolation
-    _face_width: float = field(repr=False)  # face width in reference-frame pixels
-    _app_mean: np.ndarray = field(repr=False)  # (h * w * C,) float32
-    _app_components: np.ndarray = field(repr=False)  # (l, h * w * C) float32
-    _work: _Workspace = field(repr=False)
+    # Precomputed state, set by from_image (not constructor options).
+    _lam_frame: np.ndarray = field(init=False, repr=False)  # this frame in the appearance basis
+    _detail_components: np.ndarray | None = field(init=False, repr=False)  # low-passed
+    _texture: RealTexture | None = field(init=False, repr=False)
+    _layer: np.ndarray | None = field(init=False, repr=False)  # (H, W, C + 1) frame + person matte
+    _plate: np.ndarray | None = field(init=False, repr=False)  # (H, W, C) without the person
+    _background: GridWarp | None = field(init=False, repr=False)  # None: exact full-resolution warp
+    _image_f32: np.ndarray | None = field(init=False, repr=False)
+    _to_model: np.ndarray = field(init=False, repr=False)  # image -> frame (the pose inverted)
+    _ring: np.ndarray = field(init=False, repr=False)  # (K, 2) original ring points
+    _ring_weights: np.ndarray = field(init=False, repr=False)  # (K, n) outline interpolation
+    _face_width: float = field(init=False, repr=False)  # face width in reference-frame pixels
+    _app_mean: np.ndarray = field(init=False, repr=False)  # (h * w * C,) float32
+    _app_components: np.ndarray = field(init=False, repr=False)  # (l, h * w * C) float32
+    _work: _Workspace = field(init=False, repr=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -338,7 +339,7 @@ class TargetScene:
         if background == "still" and warp_step > 1:
             layer, plate = _person_layer(image, points)
         image.setflags(write=False)
-        return cls(
+        scene = cls(
             aam=aam,
             image=image,
             points=points,
@@ -350,6 +351,9 @@ class TargetScene:
             feather=float(feather),
             renderer=renderer,
             appearance_detail=float(appearance_detail),
+        )
+        _set_private(
+            scene,
             _lam_frame=(params.lam.astype(np.float32) if app is aam.appearance_model
                         else _project(app, aam, image, points)),
             _detail_components=None if texture is None or appearance_detail <= 0
@@ -375,6 +379,7 @@ class TargetScene:
             _app_components=app_comps,
             _work=work,
         )
+        return scene
 
     def with_appearance(self, appearance_model: AppearanceModel) -> TargetScene:
         """The same scene rendering with another appearance basis on the target's frame.
@@ -386,9 +391,10 @@ class TargetScene:
         work = _Workspace.make(self.size, self.aam.channels, len(self.aam.frame.triangles),
                                self.aam.frame.shape, appearance_model.n_params,
                                self._work.points)
-        return dataclasses.replace(
-            self,
-            appearance_model=appearance_model,
+        scene = copy.copy(self)
+        object.__setattr__(scene, "appearance_model", appearance_model)
+        _set_private(
+            scene,
             _lam_frame=_project(appearance_model, self.aam, self.image, self.points),
             _detail_components=None if self._detail_components is None
             else _low_pass(self.aam.frame, app_comps[:DETAIL_MODES], self.aam.channels),
@@ -398,6 +404,7 @@ class TargetScene:
             _app_components=app_comps,
             _work=work,
         )
+        return scene
 
     def __repr__(self) -> str:
         h, w = self.size
@@ -572,6 +579,12 @@ def render_clone(
 
 
 # -- helpers ---------------------------------------------------------------------------------
+def _set_private(scene: TargetScene, **state) -> None:
+    """Set a (frozen) scene's precomputed state, once, as it is made."""
+    for name, value in state.items():
+        object.__setattr__(scene, name, value)
+
+
 def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int, int],
                    ring: float, outer: float, n_ring: int):
     """The frame's mesh: the face ``points``, a ring ``ring`` face widths beyond their hull
