@@ -107,9 +107,9 @@ def vcam_run(source, targets, n_frames: int = 300) -> dict:
     stop.set()
     worker.join()
     pipeline.close()
-    t = np.array(RecordingBackend.times[:n_frames])
+    t = np.array(list(RecordingBackend.times)[:n_frames])
     dt = np.diff(t) * 1e3
-    sent = RecordingBackend.frames[:n_frames]
+    sent = list(RecordingBackend.frames)[:n_frames]
     equal = sum(f.tobytes() in clones for f in sent)
     return {"mean": float(dt.mean()), "jitter_p95": float(np.percentile(np.abs(dt - 1e3 / 30), 95)),
             "equal": equal, "n": len(sent), "repeated": cam.repeated}

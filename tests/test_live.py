@@ -152,7 +152,7 @@ def test_virtual_camera_sends_the_clones(models, source_frames, tmp_path):
         while cam.sent < n + 3:  # the last clone goes out on a coming tick
             threading.Event().wait(0.01)
         cam.close()
-    sent = RecordingBackend.frames
+    sent = list(RecordingBackend.frames)
     assert len(sent) == cam.sent > 20 and cam.repeated > 0
     # Every frame sent is a clone (letterboxed), in order; black only before the first one.
     boxes = [letterbox(c, (320, 240)) for c in clones]

@@ -285,8 +285,8 @@ class Mapping:
             object.__setattr__(mapping, name, value)  # frozen: set once, here
         return mapping
 
-    def replace(self, **options) -> Mapping:
-        """A mapping between the same models with some options changed (e.g. ``gain=1.5``)."""
+    def _options(self, **changes) -> dict:
+        """This mapping's options with ``changes`` (TypeError for an unknown one)."""
         current = {
             "method": self.method,
             "residual_weight": self.residual_weight,
@@ -298,11 +298,22 @@ class Mapping:
             "appearance_gain": self.appearance_gain,
             "reference": self.reference,
         }
-        unknown = set(options) - set(current)
+        unknown = set(changes) - set(current)
         if unknown:
             raise TypeError(f"unknown mapping options: {', '.join(sorted(unknown))}")
-        current.update(options)
-        return Mapping.between(self.source, self.target, **current)
+        current.update(changes)
+        return current
+
+    def check_options(self, **changes) -> None:
+        """Raise as :meth:`replace` would for ``changes``, without building the mapping."""
+        o = self._options(**changes)
+        _check_options(o["method"], o["residual_weight"], o["appearance_residual"], o["k"],
+                       o["reference"])
+        vertex_gains(self.target.n_points, o["gain"], o["region_gains"])
+
+    def replace(self, **options) -> Mapping:
+        """A mapping between the same models with some options changed (e.g. ``gain=1.5``)."""
+        return Mapping.between(self.source, self.target, **self._options(**options))
 
     def __repr__(self) -> str:
         s, t = self.source, self.target

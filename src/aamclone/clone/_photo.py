@@ -29,7 +29,7 @@ from ..render import TargetScene
 from ..video import IMAGE_SUFFIXES, read_image
 from ._evaluate import face_hull_sharpness
 from ._mapping import Mapping
-from ._reenact import ALIGN_POINTS
+from ._reenact import align_similarity
 
 __all__ = ["PhotoTruth", "format_photo_truth", "photo_ground_truth", "photo_pairs"]
 
@@ -84,10 +84,7 @@ MOUTH = slice(48, 68)
 def _error(points: np.ndarray, truth: np.ndarray, which: slice = slice(None)) -> float:
     """Mean landmark distance over the IOD after a similarity on the eye corners and nose
     (of the points ``which``)."""
-    idx = list(ALIGN_POINTS)
-    m, _ = cv2.estimateAffinePartial2D(np.asarray(points, np.float32)[idx],
-                                       np.asarray(truth, np.float32)[idx])
-    moved = points @ m[:, :2].T + m[:, 2]
+    moved = apply_transform(align_similarity(points, truth, cv2.RANSAC), points)
     dist = np.linalg.norm(moved - truth, axis=1)[which]
     return float(dist.mean() / interocular_distance(truth))
 

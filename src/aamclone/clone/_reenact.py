@@ -63,17 +63,23 @@ def face_ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray, sigma: float = 1.5
     return float(s[m].mean()) if m.any() else float("nan")
 
 
+def align_similarity(points: np.ndarray, onto: np.ndarray,
+                     method: int = cv2.LMEDS) -> np.ndarray:
+    """The similarity (2, 3) taking the eye corners and nose of ``points`` onto ``onto``'s
+    (robust ``method`` of ``cv2.estimateAffinePartial2D``; the identity if it fails)."""
+    idx = list(ALIGN_POINTS)
+    m, _ = cv2.estimateAffinePartial2D(np.asarray(points, np.float32)[idx],
+                                       np.asarray(onto, np.float32)[idx], method=method)
+    return np.array([[1.0, 0, 0], [0, 1.0, 0]]) if m is None else m
+
+
 def align_face(image: np.ndarray, points: np.ndarray, onto: np.ndarray,
                size: tuple[int, int]) -> np.ndarray:
     """``image`` warped by the similarity that takes its eye corners and nose onto ``onto``'s.
 
     ``size`` is the ``(height, width)`` of the result; uncovered pixels are black.
     """
-    idx = list(ALIGN_POINTS)
-    m, _ = cv2.estimateAffinePartial2D(np.asarray(points, np.float32)[idx],
-                                       np.asarray(onto, np.float32)[idx], method=cv2.LMEDS)
-    if m is None:
-        m = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    m = align_similarity(points, onto)
     h, w = size
     return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT)

@@ -18,7 +18,7 @@ from ..errors import AamcloneError
 from ..fit import LOST, Tracking, TrackResult
 from ..model import AAM
 from ..render import TargetScene
-from ._mapping import METHODS, Mapping
+from ._mapping import Mapping
 from ._motion import HeadMotion
 
 
@@ -194,8 +194,6 @@ class CloneSession:
         unknown = set(options) - set(self.OPTIONS)
         if unknown:
             raise ValueError(f"unknown settings: {', '.join(sorted(unknown))}")
-        if "method" in options and options["method"] not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {options['method']!r}")
         for key in ("gain", "appearance_gain"):
             if key in options and not 0.0 <= float(options[key]) <= 5.0:
                 raise ValueError(f"{key} must be in [0, 5], got {options[key]}")
@@ -220,6 +218,12 @@ class CloneSession:
                                  f"(targets: {', '.join(sorted(names))})")
             options["active"] = active
         with self._lock:
+            mapped = {k: v for k, v in {**self._pending, **options}.items()
+                      if k not in ("head_motion", "active")}
+            if mapped and self.targets:
+                # The mapping's own checks (method, weights, clamp, regions), here rather than
+                # on the rendering thread when the change is applied.
+                self.targets[0].mapping.check_options(**mapped)
             self._pending.update(options)
 
     def _apply_pending(self) -> None:
@@ -305,10 +309,9 @@ class CloneSession:
         if post is None:
             frame.outputs = [f.result() for f in self.render(frame)]
         else:
-            frame.extras = [f.result() for f in self.render(
-                frame, lambda out: (out, post(out)))]
-            frame.outputs = [o for o, _ in frame.extras]
-            frame.extras = [e for _, e in frame.extras]
+            pairs = [f.result() for f in self.render(frame, lambda out: (out, post(out)))]
+            frame.outputs = [out for out, _ in pairs]
+            frame.extras = [extra for _, extra in pairs]
         return frame
 
     def stream(self, frames) -> Iterator[tuple[object, CloneFrame]]:

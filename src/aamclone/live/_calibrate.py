@@ -70,9 +70,7 @@ class Calibration:
         self.total_s = float(sum(p.seconds for p in prompts))
         self.keep_period = 1.0 / keep_fps
         self.images: list[np.ndarray] = []
-        self.prompt_of: list[str] = []
         self._t0: float | None = None
-        self._last_t = 0.0
         self._last_kept = -1e9
 
     def prompt_at(self, elapsed: float) -> Prompt | None:
@@ -88,7 +86,6 @@ class Calibration:
         now = time.monotonic() if time_s is None else float(time_s)
         if self._t0 is None:
             self._t0 = now
-        self._last_t = now
         elapsed = now - self._t0
         prompt = self.prompt_at(elapsed)
         if prompt is None:
@@ -97,7 +94,6 @@ class Calibration:
             if self.images and image.shape != self.images[0].shape:
                 raise AamcloneError("calibration: the camera's frame size changed")
             self.images.append(np.ascontiguousarray(image))
-            self.prompt_of.append(prompt.key)
             self._last_kept = now
         return prompt
 
@@ -107,11 +103,6 @@ class Calibration:
             return 0.0
         now = time.monotonic() if time_s is None else float(time_s)
         return float(min(1.0, (now - self._t0) / self.total_s))
-
-    @property
-    def done(self) -> bool:
-        """Whether the last frame given came after the prompts' end."""
-        return self._t0 is not None and self.prompt_at(self._last_t - self._t0) is None
 
     def build(self, save_to: str | os.PathLike | None = None,
               on_frame: Callable[[int, int | None], None] | None = None,

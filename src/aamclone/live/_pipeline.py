@@ -60,7 +60,6 @@ class PipelineStats:
     counts: dict[str, int] = field(
         default_factory=TrackStatus.counts)
     elapsed_s: float = 0.0
-    work_ms: list[float] = field(default_factory=list, repr=False)  # per pushed frame
 
     @property
     def fps(self) -> float:
@@ -107,10 +106,6 @@ class ClonePipeline:
     @property
     def settings(self) -> dict:
         return self.session.settings
-
-    @property
-    def target_names(self) -> list[str]:
-        return [t.name for t in self.session.targets]
 
     def add_sink(self, sink: Sink) -> None:
         with self._lock:
@@ -182,11 +177,8 @@ class ClonePipeline:
         the next push. ``post(output)`` of each target (e.g. a JPEG encoder) runs in the
         rendering threads; its results are ``result.extras``.
         """
-        t0 = time.perf_counter()
         with single_threaded_libraries() if self.limit_threads else contextlib.nullcontext():
             result = self.session.process(image, time_s, post)
-        self.stats.work_ms.append((time.perf_counter() - t0) * 1e3)
-        del self.stats.work_ms[:-1000]
         self._emit(image, result)
         return result
 
@@ -390,32 +382,38 @@ class FrameHub:
 
     def latest(self, name: str) -> np.ndarray | None:
         """The newest frame of target ``name`` (``"source"``: the source with its landmarks)."""
+        return self._latest(name)[1]
+
+    def _latest(self, name: str) -> tuple[int, np.ndarray | None]:
+        """``(sequence, frame)`` of the newest frame of ``name``, read together."""
         with self._cond:
             if name == "source":
                 if self._source is None:
-                    return None
+                    return self.seq, None
                 out = self._source.copy()
                 if self._points is not None and self.status != LOST:
                     for x, y in np.asarray(self._points):
                         cv2.circle(out, (int(round(x)), int(round(y))), 2, (0, 255, 0), -1,
                                    cv2.LINE_AA)
-                return out
+                return self.seq, out
             if name not in self.names:
                 raise KeyError(name)
             i = self.names.index(name)
-            return self._outputs[i] if i < len(self._outputs) else None
+            return self.seq, (self._outputs[i] if i < len(self._outputs) else None)
 
     def jpeg(self, name: str, quality: int = 85) -> bytes | None:
         """The newest frame of ``name`` as JPEG (encoded once per frame, whoever asks)."""
-        key = (self.seq, name)
-        cached = self._jpeg_cache.get(key)
+        with self._cond:
+            cached = self._jpeg_cache.get((self.seq, name))
         if cached is not None:
             return cached
-        img = self.latest(name)
+        seq, img = self._latest(name)
         if img is None:
             return None
         data = encode_jpeg(img, quality)
-        self._jpeg_cache[key] = data
+        with self._cond:
+            if seq == self.seq:  # still the newest: keep it for the other readers
+                self._jpeg_cache[(seq, name)] = data
         return data
 
 

@@ -197,7 +197,6 @@ class _Client:
         self.recording: VideoSink | None = None
         self.slot: tuple[dict, bytes] | None = None  # the newest unprocessed frame
         self.wake = asyncio.Event()
-        self.dropped = 0
         self.building = False
         self._busy = threading.Lock()  # held while a frame is processed in a worker thread
 
@@ -357,9 +356,7 @@ class _Client:
         except ValueError as exc:
             await self.send_json({"type": "error", "message": f"bad frame message: {exc}"})
             return
-        if self.slot is not None:
-            self.dropped += 1  # latest wins
-        self.slot = (header, payload)
+        self.slot = (header, payload)  # latest wins: an unprocessed older frame is dropped
         self.wake.set()
 
     async def close(self) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections import deque
 
 import cv2
 import numpy as np
@@ -47,14 +48,16 @@ def letterbox(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 class RecordingBackend:
     """A pyvirtualcam backend that keeps what it is sent (``frames``, ``times``) instead of
-    showing it: for tests, benchmarks and dry runs (``--vcam-backend record``)."""
+    showing it: for tests, benchmarks and dry runs (``--vcam-backend record``). Only the last
+    :attr:`KEEP` frames are kept, so a long dry run does not fill the memory."""
 
-    frames: list[np.ndarray] = []  # of the last camera opened, as (H, W, 3) RGB
-    times: list[float] = []  # perf_counter() of each send
+    KEEP = 900  # 30 s at 30 fps
+    frames: deque[np.ndarray] = deque(maxlen=KEEP)  # of the last camera opened, (H, W, 3) RGB
+    times: deque[float] = deque(maxlen=KEEP)  # perf_counter() of each send
 
     def __init__(self, *, width: int, height: int, fps: float, fourcc: int, device, **kw):
         self.shape = (int(height), int(width), 3)
-        type(self).frames, type(self).times = [], []
+        type(self).frames, type(self).times = deque(maxlen=self.KEEP), deque(maxlen=self.KEEP)
 
     def send(self, frame: np.ndarray) -> None:
         type(self).times.append(time.perf_counter())
@@ -114,7 +117,6 @@ class VirtualCamera:
         self._y4m = Y4MWriter(y4m, self.fps, self.size) if y4m is not None else None
         self.sent = 0
         self.repeated = 0  # frames sent again because no newer clone had arrived
-        self.send_times: list[float] = []
         self._stop = threading.Event()
         # The sending thread must wake on time although the cloning threads hold the GIL for
         # up to the switch interval (5 ms by default): 1 ms while the camera runs.
@@ -135,7 +137,6 @@ class VirtualCamera:
             # Send first, on the tick; then prepare the next frame in the time left, so that
             # the letterboxing (slower when the cores are busy cloning) adds no jitter.
             self._cam.send(frame)
-            self.send_times.append(time.perf_counter())
             if self._y4m is not None:
                 self._y4m.write(frame)
             self.sent += 1

@@ -105,11 +105,18 @@ class _Workspace:
 
 
 @njit(cache=True, nogil=True)
-def _over_kernel(dst, plate, layer, layer_px, original_px):
+def _over(dst, plate, layer, original):
+    """``dst = plate (1 - a) + layer[..., :C] a``, ``a = layer[..., C] / 255`` (uint8), except
+    where the warped ``layer`` equals the ``original`` one: there ``dst`` (the frame) stays."""
     h, w, c = dst.shape
     for y in range(h):
         for x in range(w):
-            if layer_px[y, x] == original_px[y, x]:
+            same = True
+            for k in range(c + 1):
+                if layer[y, x, k] != original[y, x, k]:
+                    same = False
+                    break
+            if same:
                 continue
             a = np.int32(layer[y, x, c])
             if a == 255:
@@ -122,16 +129,6 @@ def _over_kernel(dst, plate, layer, layer_px, original_px):
                 for k in range(c):
                     dst[y, x, k] = np.uint8((np.int32(plate[y, x, k]) * (255 - a)
                                              + np.int32(layer[y, x, k]) * a + 127) // 255)
-
-
-def _over(dst: np.ndarray, plate: np.ndarray, layer: np.ndarray, original: np.ndarray) -> None:
-    """``dst = plate (1 - a) + layer[..., :C] a``, ``a = layer[..., C] / 255`` (uint8), except
-    where the warped ``layer`` equals the ``original`` one: there ``dst`` (the frame) stays.
-
-    A pixel of ``C + 1`` (2 or 4) bytes is compared as one integer (4x fewer compares).
-    """
-    as_int = np.uint32 if layer.shape[2] == 4 else np.uint16
-    _over_kernel(dst, plate, layer, layer.view(as_int)[..., 0], original.view(as_int)[..., 0])
 
 
 @njit(cache=True, nogil=True)
