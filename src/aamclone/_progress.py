@@ -20,9 +20,11 @@ class Progress:
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self._start = time.perf_counter()
         self._last = 0.0
+        self._note = ""
 
     def update(self, n: int = 1, note: str = "") -> None:
         self.count += n
+        self._note = note
         now = time.perf_counter()
         if self.enabled and (now - self._last > 0.1 or self.count == self.total):
             self._last = now
@@ -51,7 +53,7 @@ class Progress:
 
     def close(self) -> None:
         if self.enabled:
-            self._draw("")
+            self._draw(self._note)
             sys.stderr.write("\n")
             sys.stderr.flush()
 

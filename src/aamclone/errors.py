@@ -33,3 +33,7 @@ class MediaError(AamcloneError, OSError):
 
 class TrainingDataError(AamcloneError, ValueError):
     """The training data cannot make a model (too few usable samples, mismatched points)."""
+
+
+class JobFileError(AamcloneError, ValueError):
+    """A batch job file cannot be read or has an invalid row."""

@@ -33,6 +33,7 @@ from ._select import (
     normalised_shape,
     scan_frames,
 )
+from ._target import model_from
 from ._training import list_images, load_labelled
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "list_images",
     "load_expression_basis",
     "load_labelled",
+    "model_from",
     "normalised_shape",
     "one_shot_face",
     "one_shot_from_file",

@@ -6,6 +6,8 @@ import argparse
 import contextlib
 
 from .._progress import Progress
+from .._threads import hold_threads
+from ..errors import AamcloneError
 from ..video import open_frames
 from ._common import (
     add_mapping_options,
@@ -41,38 +43,39 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="ultrafast",
                    help="x264 preset (default ultrafast, for real time; 'veryfast' or slower "
                    "for smaller files)")
+    p.add_argument("--threads", type=int,
+                   help="hold BLAS, OpenCV, numba, the rendering, decoding and encoding to this "
+                   "many threads (1: all on one; default: decoding, each file's encoding and "
+                   "the rendering, a thread per core, run beside the tracking)")
     add_tracking_options(p)
     p.set_defaults(run=run)
-
-
-
-
-
-
-
-
-
 
 def run(args: argparse.Namespace) -> int:
     from ..clone import CloneSession
     from ..live import ClonePipeline, VideoSink
 
+    workers = None
+    if args.threads is not None:
+        if args.threads < 1:
+            raise AamcloneError(f"--threads must be at least 1, got {args.threads}")
+        workers = hold_threads(args.threads)
     source_model = load_or_build(args.source_model, args.source, option="--source-model")
     targets = load_targets(args.target, source_model)
     with contextlib.ExitStack() as stack:
         frames = stack.enter_context(open_frames(args.source))
         tracker = make_tracker(source_model, args, frames.fps)
-        session = CloneSession(source_model, targets, tracker, args.method,
+        session = CloneSession(source_model, targets, tracker, args.method, workers=workers,
                                **mapping_kwargs(args))
         audio = frames.path if frames.path is not None and frames.has_audio else None
         try:
             sink = VideoSink.for_session(session, args.output, frames.fps, args.layout,
                                          source_size=frames.size, audio_from=audio,
-                                         crf=args.crf, preset=args.preset)
+                                         crf=args.crf, preset=args.preset,
+                                         threaded=args.threads != 1)
         except BaseException:
             session.close()
             raise
-        pipeline = ClonePipeline(session, [sink])
+        pipeline = ClonePipeline(session, [sink], decode_ahead=args.threads != 1)
         total = frames.n_frames
         if args.max_frames:
             total = min(total or args.max_frames, args.max_frames)

@@ -7,10 +7,8 @@ import argparse
 import contextlib
 from pathlib import Path
 
-import numpy as np
-
 from .._progress import Progress
-from ..build import build_from_media, is_photo, one_shot_from_file
+from ..build import model_from
 from ..clone import METHODS
 from ..errors import AamcloneError, IncompatibleModelsError
 from ..model import AAM, load_aam
@@ -120,22 +118,14 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
 def make_tracker(model, args: argparse.Namespace, fps: float):
     """The package's default tracker for ``model``, configured from the shared options."""
     from ..fit import default_tracker
-    from ..landmarks import get_landmarker
 
-    scheme = get_landmarker("dlib").scheme
-    if model.scheme != scheme:
-        raise IncompatibleModelsError(
-            f"the model's landmark scheme is {model.scheme!r}; automatic tracking needs a "
-            f"{scheme!r} model (build one from video with 'aamclone build')"
-        )
-    return default_tracker(
-        model,
-        fitter=args.fitter,
-        init=args.init,
-        redetect_every=args.redetect_every,
-        smoothing=args.smooth,
-        fps=fps,
-    )
+    return default_tracker(model, **tracking_kwargs(args), fps=fps)
+
+
+def tracking_kwargs(args: argparse.Namespace) -> dict:
+    """``add_tracking_options``'s values as :func:`~aamclone.fit.default_tracker` options."""
+    return dict(fitter=args.fitter, init=args.init, redetect_every=args.redetect_every,
+                smoothing=args.smooth)
 
 
 @contextlib.contextmanager
@@ -203,44 +193,15 @@ def load_targets(specs: list[str], source: AAM | ReferenceFrame) -> list[tuple[s
                         "photos with this version of aamclone")
             except IncompatibleModelsError as exc:
                 raise IncompatibleModelsError(f"target {path}: {exc}") from None
-        elif is_photo(path):
-            model = one_shot_from_file(path, frame=frame)
         else:
-            if not path.exists():
-                raise AamcloneError(f"{path}: no such target (give an .aam, video, folder "
-                                    "or photo)")
             with Progress(None, f"building target {name}") as bar:
-                model, _, _ = build_from_media(path, frame=frame, on_frame=bar.step)
+                model = model_from(path, frame=frame, on_frame=bar.step)
         targets.append((name, model))
     return targets
 
 
 def chosen_methods(args: argparse.Namespace) -> list[str]:
     return list(METHODS) if args.method in (None, "all") else [args.method]
-
-
-class ReplayTracker:
-    """Stands in for a Tracker inside a CloneSession: ``track`` returns :attr:`result`.
-
-    Lets one real tracking pass drive several sessions (one per method): set :attr:`result` to
-    the real tracker's result for a frame, then call each session's ``process`` on that frame.
-    Other attributes are the real tracker's.
-    """
-
-    def __init__(self, tracker) -> None:
-        self.tracker = tracker
-        self.result = None
-
-    def track(self, image: np.ndarray, time_s: float | None = None):
-        if self.result is None:
-            raise RuntimeError("ReplayTracker.track called before a result was set")
-        return self.result
-
-    def reset(self) -> None:
-        pass
-
-    def __getattr__(self, name: str):
-        return getattr(self.tracker, name)
 
 
 def make_sessions(source_model, targets, replay, methods, args, stack: contextlib.ExitStack,

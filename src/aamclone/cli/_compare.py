@@ -24,10 +24,9 @@ import numpy as np
 
 from ..clone import pick_expression_frames
 from ..errors import AamcloneError, MediaError, NoFaceError
-from ..fit import LOST
+from ..fit import LOST, ReplayTracker
 from ..video import open_frames, read_frames, write_image
 from ._common import (
-    ReplayTracker,
     add_mapping_options,
     add_source_and_targets,
     add_tracking_options,

@@ -14,7 +14,6 @@ import argparse
 import contextlib
 import json
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +21,9 @@ import numpy as np
 from .._atomic import atomic_output
 from .._progress import Progress
 from ..errors import AamcloneError, MediaError
-from ..fit import TrackStatus
-from ..video import open_frames, read_frames
+from ..fit import ReplayTracker, TrackStatus
+from ..video import open_frames
 from ._common import (
-    ReplayTracker,
     add_mapping_options,
     add_source_and_targets,
     add_tracking_options,
@@ -122,21 +120,6 @@ def _finite(obj):
     return obj
 
 
-def real_frames(name: str, model) -> tuple[list[np.ndarray], str]:
-    """Real images of a target: its model's training frames when readable, else its portrait."""
-    info = model.info or {}
-    where, indices = info.get("source"), info.get("frames")
-    if where and indices and Path(where).exists():
-        try:
-            frames = read_frames(where, indices)
-            return [f.image for f in frames], f"{len(frames)} training frames of {where}"
-        except MediaError as exc:
-            warnings.warn(f"target {name}: {exc}; using its portrait instead", stacklevel=2)
-    if model.portrait is None:
-        raise AamcloneError(f"target {name}: the model has no real frame to compare with")
-    return [model.portrait[0]], "the model's portrait"
-
-
 class _Memo:
     """dlib landmarks and embeddings, computed once per image (by identity) and reused.
 
@@ -168,7 +151,7 @@ class _Memo:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..clone import evaluate_clone, format_evaluation
+    from ..clone import evaluate_clone, format_evaluation, target_real_frames
 
     if args.photo_pairs:
         return run_photo_pairs(args)
@@ -190,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
     n_seen = sum(counts.values())
 
     memo = _Memo()
-    refs = [real_frames(n, m) for n, m in targets]
+    refs = [target_real_frames(m, n) for n, m in targets]
     results: dict[str, dict] = {n: {} for n in names}
     with Progress(len(targets) * len(methods), "evaluating") as bar:
         for k, name in enumerate(names):

@@ -22,6 +22,7 @@ _COMMANDS = {
     "evaluate": "expression fidelity, identity and image quality of clones",
     "reenact": "self-reenactment: a clip's second half cloned onto a model of its first half",
     "live": "clone a webcam live in a browser page, as MJPEG streams or a virtual camera",
+    "batch": "clone many videos onto many targets from a job file, on Dask",
 }
 
 

@@ -17,6 +17,7 @@ from ._evaluate import (
     face_hull_sharpness,
     format_evaluation,
     pick_expression_frames,
+    target_real_frames,
 )
 from ._mapping import METHODS, Mapping, check_compatible
 from ._motion import HeadMotion
@@ -54,5 +55,6 @@ __all__ = [
     "self_reenactment",
     "similarity_about",
     "single_threaded_libraries",
+    "target_real_frames",
     "vertex_gains",
 ]

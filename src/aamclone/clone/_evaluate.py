@@ -24,13 +24,16 @@ Convention: images are RGB uint8 ``(H, W, 3)``; landmarks are ``(68, 2)`` ``(x, 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from .._sampling import farthest_point_sample
+from ..errors import AamcloneError, MediaError
 from ..landmarks import eye_opening, interocular_distance, mouth_opening
 
 __all__ = [
@@ -274,6 +277,26 @@ def _nanmean(x) -> float:
     x = np.asarray(x, dtype=np.float64)
     x = x[np.isfinite(x)]
     return float(x.mean()) if x.size else float("nan")
+
+
+def target_real_frames(model, name: str | None = None) -> tuple[list[np.ndarray], str]:
+    """Real images of a target, the reference of its clones' identity and sharpness: its
+    model's training frames when the model records a readable source, else its portrait.
+    Returns ``(images, what they are)``."""
+    from ..video import read_frames
+
+    info = model.info or {}
+    where, indices = info.get("source"), info.get("frames")
+    if where and indices and Path(where).exists():
+        try:
+            frames = read_frames(where, indices)
+            return [f.image for f in frames], f"{len(frames)} training frames of {where}"
+        except MediaError as exc:
+            label = f"target {name}: " if name else ""
+            warnings.warn(f"{label}{exc}; using its portrait instead", stacklevel=2)
+    if model.portrait is None:
+        raise AamcloneError(f"target {name or ''}: the model has no real frame to compare with")
+    return [model.portrait[0]], "the model's portrait"
 
 
 def evaluate_clone(

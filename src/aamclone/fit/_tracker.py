@@ -344,6 +344,37 @@ def default_tracker(aam: AAM, **options: Any) -> Tracker:
     frame): the AAM fit's quality tells when the face is lost, and the detector then searches
     the whole frame. ``options`` go to :class:`Tracker`.
     """
+    from ..errors import IncompatibleModelsError
     from ..landmarks import get_landmarker
 
-    return Tracker(aam, get_landmarker("dlib", verify=False), **options)
+    landmarker = get_landmarker("dlib", verify=False)
+    if aam.scheme != landmarker.scheme:
+        raise IncompatibleModelsError(
+            f"the model's landmark scheme is {aam.scheme!r}; automatic tracking needs a "
+            f"{landmarker.scheme!r} model (build one from video with 'aamclone build')"
+        )
+    return Tracker(aam, landmarker, **options)
+
+
+class ReplayTracker:
+    """Stands in for a Tracker inside a CloneSession: ``track`` returns :attr:`result`.
+
+    Lets one real tracking pass drive several sessions (one per method): set :attr:`result` to
+    the real tracker's result for a frame, then call each session's ``process`` on that frame.
+    Other attributes are the real tracker's.
+    """
+
+    def __init__(self, tracker: Tracking) -> None:
+        self.tracker = tracker
+        self.result: TrackResult | None = None
+
+    def track(self, image: np.ndarray, time_s: float | None = None) -> TrackResult:
+        if self.result is None:
+            raise RuntimeError("ReplayTracker.track called before a result was set")
+        return self.result
+
+    def reset(self) -> None:
+        pass
+
+    def __getattr__(self, name: str):
+        return getattr(self.tracker, name)

@@ -89,7 +89,7 @@ class ClonePipeline:
     """
 
     def __init__(self, session: CloneSession, sinks: Iterable[Sink] = (),
-                 limit_threads: bool = True) -> None:
+                 limit_threads: bool = True, decode_ahead: bool = True) -> None:
         self.session = session
         self._sinks: list[Sink] = list(sinks)
         self._lock = threading.Lock()
@@ -97,6 +97,9 @@ class ClonePipeline:
         # push() holds BLAS and OpenCV to one thread each per call (0.7 ms); a server that
         # holds them for its whole life passes False.
         self.limit_threads = bool(limit_threads)
+        # A thread decodes the next frames while this one clones (False: a job held to one
+        # thread decodes in turn).
+        self.decode_ahead = bool(decode_ahead)
 
     # -- settings and sinks (any thread) -------------------------------------------------------
     def update(self, **settings) -> None:
@@ -152,7 +155,8 @@ class ClonePipeline:
             if max_frames:
                 items = itertools.islice(items, max_frames)
             t0 = time.perf_counter()
-            with Prefetch(items) as decoded:
+            ahead = Prefetch(items) if self.decode_ahead else contextlib.nullcontext(items)
+            with ahead as decoded:
                 for frame, result in self.session.stream(decoded):
                     self._emit(frame.image, result)
                     self.stats.elapsed_s = time.perf_counter() - t0
@@ -255,8 +259,9 @@ def compose_layout(source: np.ndarray, outputs: list[np.ndarray], layout: str,
 class VideoSink:
     """H.264 files of the clones: one per target (``"separate"``) or all in one frame.
 
-    Each file is encoded by its own thread (x264 with one thread each) and written atomically:
-    it appears at its path, complete, on :meth:`close`. Build it with :meth:`for_session`.
+    Each file is encoded by its own thread (x264 with one thread each; ``threaded=False``: by
+    the caller's thread, for a job held to one thread) and written atomically: it appears at its
+    path, complete, on :meth:`close`. Build it with :meth:`for_session`.
     """
 
     LAYOUTS = ("separate", "side-by-side", "grid")
@@ -265,19 +270,19 @@ class VideoSink:
                  layout: str = "separate", tile_height: int = 512,
                  audio_from: str | os.PathLike | None = None, crf: int = 20,
                  preset: str = "ultrafast", threads: int = 1,
-                 targets: list[int] | None = None) -> None:
+                 targets: list[int] | None = None, threaded: bool = True) -> None:
         if layout not in self.LAYOUTS:
             raise ValueError(f"layout must be one of {self.LAYOUTS}, got {layout!r}")
         self.paths, self.layout, self.tile_height = list(paths), layout, int(tile_height)
         self.targets = targets  # the indices of the outputs written (separate layout)
         self._raw: list[VideoWriter] = []
-        self._writers: list[ThreadedWriter] = []
+        self._writers: list[ThreadedWriter | VideoWriter] = []
         try:
             for path, size in zip(self.paths, sizes, strict=True):
                 vw = VideoWriter(path, fps, tuple(size), audio_from=audio_from, crf=crf,
                                  preset=preset, threads=threads)
                 self._raw.append(vw)
-                self._writers.append(ThreadedWriter(vw))
+                self._writers.append(ThreadedWriter(vw) if threaded else vw)
         except BaseException:
             self.abort()
             raise
@@ -322,6 +327,8 @@ class VideoSink:
         """Finish every file (each renamed to its path when complete)."""
         errors = []
         for w in self._writers:
+            if not isinstance(w, ThreadedWriter):
+                continue
             try:
                 w.close()
             except Exception as exc:

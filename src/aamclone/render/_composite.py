@@ -30,6 +30,8 @@ A scene keeps preallocated work buffers: use one scene from one thread at a time
 from __future__ import annotations
 
 import copy
+import hashlib
+import threading
 from dataclasses import dataclass, field
 
 import cv2
@@ -625,12 +627,32 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
 
 def _person_layer(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The frame with its person matte as a last channel, and the background plate (the frame
-    with the person inpainted away), for a person that moves over a still background."""
-    c = image.shape[2]
-    rgb = image if c == 3 else np.repeat(image, 3, axis=2)
-    matte = person_matte(rgb, points)
-    plate = np.ascontiguousarray(background_plate(rgb, matte)[:, :, :c])
-    return np.ascontiguousarray(np.dstack([image, matte])), plate
+    with the person inpainted away), for a person that moves over a still background.
+
+    The segmentation (GrabCut and inpainting, 0.3 s a target) is a function of the frame and
+    its points only, so it is kept for the last few frames: the sessions of ``compare`` (one a
+    method) and the jobs of a batch worker reuse it. The caller gets its own copies.
+    """
+    key = (image.shape, image.dtype.str, hashlib.sha1(np.ascontiguousarray(image)).digest(),
+           np.asarray(points, dtype=np.float64).tobytes())
+    with _PERSON_LOCK:
+        hit = _PERSON_CACHE.get(key)
+    if hit is None:
+        c = image.shape[2]
+        rgb = image if c == 3 else np.repeat(image, 3, axis=2)
+        matte = person_matte(rgb, points)
+        plate = np.ascontiguousarray(background_plate(rgb, matte)[:, :, :c])
+        hit = (np.ascontiguousarray(np.dstack([image, matte])), plate)
+        with _PERSON_LOCK:
+            _PERSON_CACHE[key] = hit
+            while len(_PERSON_CACHE) > _PERSON_CACHE_SIZE:
+                _PERSON_CACHE.pop(next(iter(_PERSON_CACHE)))
+    return hit[0].copy(), hit[1].copy()
+
+
+_PERSON_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+_PERSON_CACHE_SIZE = 8
+_PERSON_LOCK = threading.Lock()
 
 
 def _resample_outline(
