@@ -212,3 +212,21 @@ def test_killed_worker_is_retried_without_partial_files(tmp_path, clone_models, 
     assert names == ["lp_d18_d10.mp4", "lp_d18_d10.mp4.json", "summary.csv"]
     assert len(_frames(out / "lp_d18_d10.mp4")) == 216
     assert record_path(out / "lp_d18_d10.mp4").is_file()
+
+
+def test_batch_on_an_existing_scheduler(tmp_path, clone_models, videos):
+    from distributed import Client, LocalCluster
+
+    d18, d10 = clone_models["d18"][0], clone_models["d10"][0]
+    jobs_csv = _write(tmp_path / "jobs.csv", "source,target,source_model,gain\n"
+                      f"{videos / 'lp_d18.mp4'},{d10},{d18},0.5\n")
+    out = tmp_path / "out"
+    # A cluster of someone else's: its nanny keeps distributed's MALLOC_TRIM_THRESHOLD_.
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address="127.0.0.1:0") as c, \
+            Client(c) as client:
+        report = run_batch(read_jobs(jobs_csv, out), out, BatchOptions(max_frames=15),
+                           scheduler=c.scheduler_address, show_progress=False)
+        assert report.count("done") == 1, format_report(report)
+        env = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+        assert list(env.values()) == ["65536"]  # left as it is; the workers relaxed glibc's
+    assert len(_frames(out / "lp_d18_d10.mp4")) == 15

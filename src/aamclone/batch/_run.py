@@ -297,7 +297,8 @@ def format_report(report: BatchReport, evaluate: bool = False) -> str:
         table.append("")
         table.append("worker                 jobs  frames  RSS after each job (MiB)   peak RSS")
         for name, jrs in sorted(per_worker.items()):
-            rss = " ".join(_fmt(j.rss_mb, 0) for j in jrs)
+            rss_all = [_fmt(j.rss_mb, 0) for j in jrs]
+            rss = " ".join(rss_all if len(rss_all) <= 8 else [*rss_all[:3], "...", *rss_all[-3:]])
             table.append(f"{name:<22} {len(jrs):>4}  {sum(j.frames for j in jrs):>6}  "
                          f"{rss:<25}  {_fmt(max(j.peak_rss_mb for j in jrs), 0)} MiB")
     return "\n".join(table)

@@ -29,7 +29,13 @@ from .. import __version__
 from .._atomic import remove_partial
 from .._threads import hold_threads
 from ..build import build_from_media, model_from
-from ..clone import CloneSession, check_compatible, evaluate_clone, target_real_frames
+from ..clone import (
+    CloneSession,
+    FaceMemo,
+    check_compatible,
+    evaluate_clone,
+    target_real_frames,
+)
 from ..errors import AamcloneError
 from ..fit import ReplayTracker, default_tracker
 from ..live import ClonePipeline, VideoSink
@@ -403,9 +409,11 @@ def _evaluate(sampler: _EvalSink, models) -> list[dict]:
     """``evaluate``'s figures of every output, against its target's real frames."""
 
     out = []
+    memo = FaceMemo()  # the source frames are measured once for all the outputs
     for clones, model in zip(sampler.clones, models, strict=True):
         reference, _ = target_real_frames(model)
-        ev = evaluate_clone(sampler.sources, clones, reference)
+        ev = evaluate_clone(sampler.sources, clones, reference, landmarker=memo.points,
+                            embedder=memo.embedding)
         out.append({"mouth_open_r": ev.features["mouth_opening"].correlation,
                     "mouth_open_amp": ev.features["mouth_opening"].amplitude_ratio,
                     "recognised_as_target": ev.recognised_as_target,

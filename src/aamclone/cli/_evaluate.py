@@ -120,38 +120,8 @@ def _finite(obj):
     return obj
 
 
-class _Memo:
-    """dlib landmarks and embeddings, computed once per image (by identity) and reused.
-
-    The source frames and the targets' real frames are the same arrays for every (target,
-    method) pair; the images are kept referenced so that their ids stay unique.
-    """
-
-    def __init__(self) -> None:
-        from ..landmarks import get_landmarker
-
-        self.landmarker = get_landmarker("dlib")
-        self._points: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
-        self._embeddings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-    def points(self, image: np.ndarray) -> np.ndarray | None:
-        hit = self._points.get(id(image))
-        if hit is None or hit[0] is not image:
-            found = self.landmarker(image)
-            hit = (image, None if found is None else found.points)
-            self._points[id(image)] = hit
-        return hit[1]
-
-    def embedding(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
-        hit = self._embeddings.get(id(image))
-        if hit is None or hit[0] is not image:
-            hit = (image, self.landmarker.embedding(image, points))
-            self._embeddings[id(image)] = hit
-        return hit[1]
-
-
 def run(args: argparse.Namespace) -> int:
-    from ..clone import evaluate_clone, format_evaluation, target_real_frames
+    from ..clone import FaceMemo, evaluate_clone, format_evaluation, target_real_frames
 
     if args.photo_pairs:
         return run_photo_pairs(args)
@@ -172,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         raise MediaError(f"{args.source}: no frames")
     n_seen = sum(counts.values())
 
-    memo = _Memo()
+    memo = FaceMemo()
     refs = [target_real_frames(m, n) for n, m in targets]
     results: dict[str, dict] = {n: {} for n in names}
     with Progress(len(targets) * len(methods), "evaluating") as bar:

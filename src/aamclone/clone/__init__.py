@@ -10,6 +10,7 @@ from ..model import similarity_about  # re-exported: the head-motion helpers' ow
 from ._evaluate import (
     FEATURES,
     CloneEvaluation,
+    FaceMemo,
     FeatureAgreement,
     background_change,
     evaluate_clone,
@@ -31,6 +32,7 @@ __all__ = [
     "GAIN_REGIONS_68",
     "METHODS",
     "CloneEvaluation",
+    "FaceMemo",
     "CloneFrame",
     "CloneSession",
     "FeatureAgreement",

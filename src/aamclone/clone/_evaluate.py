@@ -34,7 +34,7 @@ import numpy as np
 
 from .._sampling import farthest_point_sample
 from ..errors import AamcloneError, MediaError
-from ..landmarks import eye_opening, interocular_distance, mouth_opening
+from ..landmarks import eye_opening, get_landmarker, interocular_distance, mouth_opening
 
 __all__ = [
     "FEATURES",
@@ -277,6 +277,34 @@ def _nanmean(x) -> float:
     x = np.asarray(x, dtype=np.float64)
     x = x[np.isfinite(x)]
     return float(x.mean()) if x.size else float("nan")
+
+
+class FaceMemo:
+    """dlib landmarks and embeddings, computed once per image (by identity) and reused: pass
+    :meth:`points` and :meth:`embedding` to :func:`evaluate_clone` as its ``landmarker`` and
+    ``embedder`` when the same source frames and real target frames are measured against
+    several clones. The images are kept referenced so that their ids stay unique.
+    """
+
+    def __init__(self) -> None:
+        self.landmarker = get_landmarker("dlib")
+        self._points: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self._embeddings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def points(self, image: np.ndarray) -> np.ndarray | None:
+        hit = self._points.get(id(image))
+        if hit is None or hit[0] is not image:
+            found = self.landmarker(image)
+            hit = (image, None if found is None else found.points)
+            self._points[id(image)] = hit
+        return hit[1]
+
+    def embedding(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        hit = self._embeddings.get(id(image))
+        if hit is None or hit[0] is not image:
+            hit = (image, self.landmarker.embedding(image, points))
+            self._embeddings[id(image)] = hit
+        return hit[1]
 
 
 def target_real_frames(model, name: str | None = None) -> tuple[list[np.ndarray], str]:
