@@ -184,9 +184,10 @@ def _submit(pending, out_dir: Path, options: BatchOptions, scheduler, workers: i
         futures = {}
         for k, (job, rows) in enumerate(pending):
             targets = {r.target: builds[r.target] for r in rows if r.target in builds}
+            # The longest sources first, so that no worker is left with a long one at the end.
             fut = client.submit(_job_task, job, rows, targets, options, pure=False,
                                 key=f"aamclone-job-{k}-{job.source.stem}-{run}",
-                                priority=n_jobs - k)
+                                priority=(total[k] or 0) * n_jobs + n_jobs - k)
             futures[fut] = (job, rows)
         out = []
         for fut in as_completed(futures):
