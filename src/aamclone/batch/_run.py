@@ -28,7 +28,7 @@ from .._atomic import atomic_output
 from .._progress import Progress
 from ..errors import AamcloneError
 from ..video import open_frames
-from ._jobs import COLUMNS, Job, JobRow, is_done
+from ._jobs import COLUMNS, Job, JobRow, clear_partial, is_done
 from ._worker import (
     BatchOptions,
     JobResult,
@@ -137,7 +137,17 @@ def run_batch(jobs: list[Job], out_dir: str | Path, options: BatchOptions, *,
     if pending:
         n_workers = workers or os.cpu_count() or 1
         report.workers = n_workers
-        report.jobs = _submit(pending, out_dir, options, scheduler, n_workers, show_progress)
+        try:
+            report.jobs = _submit(pending, out_dir, options, scheduler, n_workers,
+                                  show_progress)
+        except BaseException:
+            if not scheduler:
+                # Interrupted: the LocalCluster's workers were stopped mid-write; what they
+                # had written goes (an existing cluster's workers may still be writing).
+                for _, rows in pending:
+                    for row in rows:
+                        clear_partial(row)
+            raise
         for jr in report.jobs:
             for o in jr.outputs:
                 results[o.row.line] = o

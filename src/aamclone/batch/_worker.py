@@ -238,6 +238,7 @@ def run_job(job: Job, targets: dict[Path, tuple[str, str]], options: BatchOption
             source_model, _, _ = build_from_media(job.source)
     except AamcloneError as exc:
         result.outputs = _failed(rows, f"source: {exc}")
+        result.build_s = time.perf_counter() - t0
         return _finish(result)
     runnable: list[tuple[JobRow, object]] = []
     for row in rows:
