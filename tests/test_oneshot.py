@@ -111,6 +111,44 @@ def test_video_source_drives_a_one_shot_target(london, clone_models):
     assert r > 0.8 and 0.5 < amp < 1.6
 
 
+def test_wide_open_mouth_on_a_photo_shows_the_drivers_inner_mouth(london, clone_models):
+    """A photo's closed lips have no inside: a mouth opened wide takes its teeth and tongue from
+    the driving frame, not from the lips stretched into vertical streaks."""
+    import cv2
+
+    from aamclone.clone import Mapping
+    from aamclone.model import apply_transform
+    from aamclone.render import TargetScene
+
+    source = clone_models["d18"][1]
+    _, neutral, _ = london[80]
+    photo = read_image(neutral)
+    target = build_one_shot(photo, name=str(neutral))
+    driver = clip_frames("lp_d18", [122])[0]  # mouth wide open, upper teeth showing
+    d_pts = get_landmarker("dlib")(driver).points
+    mapping = Mapping.between(source, target)
+    _, p_s = source.shape_model.fit(d_pts, iterations=2)
+    lam_s = source.appearance_model.project(source.sample(driver, d_pts))
+    shape, lam = mapping.apply(p_s, lam_s)
+    renders = []
+    for given in ((driver, d_pts), None):
+        scene = TargetScene.from_image(target, photo, target.portrait[1],
+                                       appearance_model=mapping.appearance_model)
+        renders.append(scene.render(shape, lam, source=given).astype(np.float64))
+    inner = np.zeros(photo.shape[:2], np.uint8)
+    cv2.fillPoly(inner, [np.round(apply_transform(scene.pose, shape)[60:68]).astype(np.int32)], 1)
+    with_driver, lips_only = (r[inner > 0] for r in renders)
+    assert inner.sum() > 500  # the clone's mouth is open
+    # The inside differs from the stretched lips, and has the driver's dark-to-bright range
+    # (teeth over a dark mouth), which stretched lips do not.
+    assert np.abs(with_driver - lips_only).mean() > 15
+    lo, hi = np.percentile(with_driver.mean(axis=1), [5, 95])
+    lo_lips, hi_lips = np.percentile(lips_only.mean(axis=1), [5, 95])
+    print(f"inner mouth grey 5-95%: with the driver's {lo:.0f}-{hi:.0f}, "
+          f"stretched lips {lo_lips:.0f}-{hi_lips:.0f}")
+    assert lo < 70 and hi > 170  # a dark mouth and bright teeth
+
+
 def test_photo_ground_truth_on_held_out_people(london):
     """Sixteen held-out people, each driven by another's smile: the clones' mouths are nearer
     the real smiles than the neutral photos' are, in the median (all 68 points are not:

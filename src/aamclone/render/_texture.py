@@ -205,6 +205,16 @@ class RealTexture:
         self.last_choice: dict[str, list[tuple[int, float]]] = {}
         self._source_mouth: float | None = None  # weight of the driving frame's inner mouth
         self._has_mouth = n == 68
+        # The mouths the clone's is compared with to decide how much of the driving frame's
+        # inner mouth to show: the base's and the exemplars' (a one-shot target has only the
+        # base, and no exemplar regions).
+        self._mouth_candidates = None
+        if self._has_mouth:
+            idx = np.asarray(IBUG68_REGIONS["mouth"][0])
+            cand = np.concatenate([base_shape[None, idx], shapes[:, idx]], axis=0)
+            self._mouth_candidates = (
+                idx, (cand - cand.mean(axis=1, keepdims=True)).reshape(len(cand), -1)
+                / self._unit)
 
     @staticmethod
     def _mask(points, outline, gx, gy, shape) -> np.ndarray:
@@ -270,15 +280,7 @@ class RealTexture:
                ) -> tuple[np.ndarray, np.ndarray, float]:
         """Exemplar indices and weights for region ``k``, and the base's weight (smoothed)."""
         r = self.regions[k]
-        shape_d2 = self.shape_distances(k, shape)
-        d2 = self.distances(k, shape, lam, shape_d2)
-        if r.name == "mouth":
-            lo, hi = SOURCE_MOUTH
-            d = float(np.sqrt(shape_d2.min()))
-            target = float(np.clip((d - lo) / (hi - lo), 0.0, 1.0))
-            prev = self._source_mouth
-            self._source_mouth = target if prev is None else (
-                SMOOTHING * target + (1 - SMOOTHING) * prev)
+        d2 = self.distances(k, shape, lam)
         # One winner at a time (a blend of two different eyes or mouths is a blurred ghost):
         # the nearest candidate, but the current one is kept unless another is clearly nearer
         # (hysteresis); the smoothing over frames turns a change into a short cross-fade.
@@ -309,6 +311,7 @@ class RealTexture:
         """
         h, w = tri.shape
         scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
+        self._update_source_mouth(shape)
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, shape, lam)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
@@ -339,6 +342,21 @@ class RealTexture:
             _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, float(wts.sum()))
         if source is not None and self._has_mouth and (self._source_mouth or 0.0) > 0.02:
             self._draw_source_mouth(face, pose, tri, x0, y0, out, source, self._source_mouth)
+
+    def _update_source_mouth(self, shape: np.ndarray) -> None:
+        """The driving mouth's weight (smoothed over frames) for the clone's ``shape``: how far
+        its mouth is from the nearest of the base's and the exemplars' (SOURCE_MOUTH)."""
+        if self._mouth_candidates is None:
+            return
+        idx, cand = self._mouth_candidates
+        q = shape[idx]
+        q = (q - q.mean(axis=0)).ravel() / self._unit
+        d2 = ((cand - q) ** 2).sum(axis=1) / len(idx) / SHAPE_SCALE**2
+        lo, hi = SOURCE_MOUTH
+        target = float(np.clip((np.sqrt(d2.min()) - lo) / (hi - lo), 0.0, 1.0))
+        prev = self._source_mouth
+        self._source_mouth = target if prev is None else (
+            SMOOTHING * target + (1 - SMOOTHING) * prev)
 
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
         """The driving frame's inner mouth (inside the clone's inner lips), colour-matched to
@@ -378,6 +396,12 @@ class RealTexture:
             gain = np.clip(region[ring].mean(axis=0) / np.maximum(patch[ring].mean(axis=0), 1.0),
                            0.7, 1.4).astype(np.float32)
         _soften(inner, sigma)
+        # The gain carries light and skin tone, which teeth do not have: it fades out towards
+        # white, so a darker-skinned driver's teeth are not blown out on a lighter face.
+        f = patch.astype(np.float32)
+        keep = f.mean(axis=2, keepdims=True) / 255.0
+        f *= 1.0 + (gain - 1.0) * (1.0 - keep)
+        np.clip(f + 0.5, 0, 255, out=f)
         acc = np.zeros((bh, bw, 3), dtype=np.float32)
-        _accumulate(acc, patch, sub, gain * np.float32(weight))
+        _accumulate(acc, f.astype(np.uint8), sub, np.full(3, weight, np.float32))
         _finish(out[by0:by1, bx0:bx1], acc, inner, sub, float(weight))
