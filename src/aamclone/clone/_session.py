@@ -33,6 +33,9 @@ class Target:
     motion: HeadMotion
     last: np.ndarray = field(repr=False)  # the last composite (held while the source is lost)
     active: bool = True  # rendered (an inactive target keeps its last output)
+    # The buffer the next composite goes to when frames overlap (``CloneSession.stream``):
+    # ``last`` may still be read by the consumer of the previous frame.
+    spare: np.ndarray | None = field(default=None, repr=False)
     # Scenes by appearance basis, so that switching methods back and forth is free.
     _scenes: dict = field(default_factory=dict, repr=False)
 
@@ -261,14 +264,14 @@ class CloneSession:
                        appearance_gain=m.appearance_gain)
         return out
 
-    def _render(self, t: Target, frame: CloneFrame) -> np.ndarray:
+    def _render(self, t: Target, frame: CloneFrame, out: np.ndarray) -> np.ndarray:
         shape, lam_t = t.mapping.apply(frame.p, frame.lam)
         # The motion is followed (damping 0: the pose it gives is the portrait's) so that its
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
         target_pose = None if t.motion.damping == 0.0 else moved
         source = None if frame.image is None else (frame.image, frame.source_points)
-        return t.scene.render(shape, lam_t, target_pose, out=t.last, source=source)
+        return t.scene.render(shape, lam_t, target_pose, out=out, source=source)
 
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
         """Track ``image`` and compute the source's parameters (nothing is rendered yet)."""
@@ -280,23 +283,47 @@ class CloneSession:
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
         return CloneFrame(res, p, lam, [], pose, image)
 
-    def render(self, frame: CloneFrame, post=None) -> list[Future]:
+    def render(self, frame: CloneFrame, post=None,
+               after: list[Future] | None = None) -> list[Future]:
         """Start rendering every target for an analysed frame; futures of the output frames.
 
         The outputs are the targets' own buffers: consume (copy or encode) them before the
         next :meth:`render`. Lost frames give each target's last output again. With ``post``,
         the futures give ``post(output)`` instead, computed in the rendering thread.
-        """
-        self._apply_pending()
 
-        def job(t: Target):
-            out = self._render(t, frame) if t.active and frame.p is not None else t.last
+        ``after``: the futures of the previous frame, still running. Each target's job then
+        waits for its own previous job only (no barrier between frames) and renders into its
+        spare buffer, so that the previous outputs stay valid while this frame renders (they
+        are overwritten by the render after this one).
+        """
+        if self._pending and after is not None:
+            for f in after:  # settings change only between frames that are finished
+                f.result()
+        self._apply_pending()
+        overlap = after is not None and self._pool is not None
+        if overlap:
+            for t in self.targets:
+                if t.spare is None:
+                    t.spare = np.empty_like(t.last)
+        previous = after if overlap else [None] * len(self.targets)
+
+        def job(t: Target, prev: Future | None):
+            if prev is not None:
+                prev.result()  # this target's previous frame: its state and buffers are free
+            if t.active and frame.p is not None:
+                if overlap:
+                    out = self._render(t, frame, t.spare)
+                    t.spare, t.last = t.last, out
+                else:
+                    out = self._render(t, frame, t.last)
+            else:
+                out = t.last
             return out if post is None else post(out)
 
         if self._pool is None:
-            return [_done(job(t)) for t in self.targets]
-        return [self._pool.submit(job, t) if t.active and frame.p is not None
-                else _done(job(t)) for t in self.targets]
+            return [_done(job(t, None)) for t in self.targets]
+        return [self._pool.submit(job, t, prev) if overlap or (t.active and frame.p is not None)
+                else _done(job(t, None)) for t, prev in zip(self.targets, previous, strict=True)]
 
     def process(self, image: np.ndarray, time_s: float | None = None,
                 post=None) -> CloneFrame:
@@ -318,18 +345,26 @@ class CloneSession:
         """Clone a stream of :class:`~aamclone.video.Frame`, overlapping work across frames.
 
         While the targets of frame ``i`` render in the worker threads, frame ``i + 1`` is
-        tracked on the calling thread. Yields ``(frame, result)`` in order; ``result.outputs``
-        are valid until the next item is requested.
+        tracked on the calling thread, and its targets start rendering as each finishes frame
+        ``i`` (into a second buffer), so that neither the slowest target nor the consumer of
+        frame ``i`` holds the others up. Yields ``(frame, result)`` in order;
+        ``result.outputs`` are valid until the next item is requested.
         """
         pending = None
         with single_threaded_libraries():
             for item in frames:
                 analysed = self.analyse(item.image, item.time_s)
+                # Without rendering threads, rendering is done here and now, into the buffers
+                # of the previous frame: that one is consumed first.
+                futures = (self.render(analysed, after=pending[2] if pending else None)
+                           if self._pool is not None else None)
                 if pending is not None:
-                    prev_item, prev, futures = pending
-                    prev.outputs = [f.result() for f in futures]
+                    prev_item, prev, prev_futures = pending
+                    prev.outputs = [f.result() for f in prev_futures]
                     yield prev_item, prev
-                pending = (item, analysed, self.render(analysed))
+                if futures is None:
+                    futures = self.render(analysed)
+                pending = (item, analysed, futures)
             if pending is not None:
                 prev_item, prev, futures = pending
                 prev.outputs = [f.result() for f in futures]
