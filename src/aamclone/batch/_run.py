@@ -88,7 +88,6 @@ def _client(scheduler: str | None, workers: int, threads: int) -> Iterator[objec
                 f"{env}.MALLOC_TRIM_THRESHOLD_": None, f"{env}.OMP_NUM_THREADS": t,
                 f"{env}.MKL_NUM_THREADS": t, f"{env}.OPENBLAS_NUM_THREADS": t,
                 f"{env}.NUMBA_NUM_THREADS": t,
-                "distributed.worker.daemon": False,
             }))
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True,

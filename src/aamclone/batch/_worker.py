@@ -296,7 +296,8 @@ def _clone(job: Job, runnable, source_model, options: BatchOptions, workers: int
            on_frames) -> tuple[list[OutputResult], float]:
     """Track the source once and clone it onto every runnable row: one CloneSession per
     distinct (method, gain, head motion), the first driven by the tracker, the others by its
-    results. Returns the rows' results; their outputs and records are in place."""
+    results. Returns the rows' results (their outputs and records are in place) and the
+    streaming frame rate."""
 
     groups: dict[str, list[tuple[JobRow, object]]] = {}
     settings = {row.line: options.row_settings(row) for row, _ in runnable}
@@ -309,7 +310,7 @@ def _clone(job: Job, runnable, source_model, options: BatchOptions, workers: int
         tracker = default_tracker(source_model, **options.tracking, fps=frames.fps)
         audio = frames.path if frames.path is not None and frames.has_audio else None
         sessions, sinks = [], []
-        try:
+        try:  # on any failure, no file is left and every rendering thread is stopped
             for k, members in enumerate(groups.values()):
                 s = settings[members[0][0].line]
                 drive = tracker if k == 0 else ReplayTracker(tracker)
@@ -321,25 +322,18 @@ def _clone(job: Job, runnable, source_model, options: BatchOptions, workers: int
                                  audio_from=audio, crf=options.crf, preset=options.preset,
                                  threaded=options.threads > 1)
                 sinks.append(sink if k == 0 else _Follower(session, drive, sink))
-        except BaseException:
-            for s in sinks:
-                s.abort()
-            for s in sessions:
-                s.close()
-            raise
-        extra = []
-        sampler = None
-        if options.evaluate:
-            n = frames.n_frames or count_frames(job.source)
-            if options.max_frames:
-                n = min(n, options.max_frames)
-            every = max(1, -(-n // max(1, options.evaluate_frames)))
-            sampler = _EvalSink(every, sessions, sinks)
-            extra.append(sampler)
-        pipeline = ClonePipeline(sessions[0], [*sinks, *extra],
-                                 decode_ahead=options.threads > 1)
-        counter = _Counter(on_frames)
-        try:
+            extra = []
+            sampler = None
+            if options.evaluate:
+                n = frames.n_frames or count_frames(job.source)
+                if options.max_frames:
+                    n = min(n, options.max_frames)
+                every = max(1, -(-n // max(1, options.evaluate_frames)))
+                sampler = _EvalSink(every, sessions, sinks)
+                extra.append(sampler)
+            pipeline = ClonePipeline(sessions[0], [*sinks, *extra],
+                                     decode_ahead=options.threads > 1)
+            counter = _Counter(on_frames)
             pipeline.run(frames, max_frames=options.max_frames,
                          on_frame=lambda _f, _r: counter.tick())
         except BaseException:
