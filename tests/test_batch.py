@@ -161,16 +161,14 @@ def test_rerun_of_finished_rows_does_nothing(batch_run, capsys):
         lines = [ln for ln in f if "broken" not in ln]
     good = _write(folder / "good.csv", "".join(lines))
     before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
-    t0 = time.perf_counter()
     assert main(["batch", str(good), "-o", str(out), "--max-frames", "40"]) == 0
-    elapsed = time.perf_counter() - t0
     printed = capsys.readouterr().out
     assert "0 written, 3 already done (skipped), 0 failed" in printed
     after = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
     for name in ("lp_d18_d10.mp4", "lp_d18_d0.mp4", "d18_d0_map.mp4"):
         assert after[name] == before[name]
     assert "failed.csv" not in after  # no failure in this run: the old list is gone
-    assert elapsed < 30  # no cluster is started; generous for a loaded machine
+    assert "RSS after each job" not in printed  # no job ran: no cluster was started
     # other settings make it a different output: it is done again
     jobs = read_jobs(good, out)
     report = run_batch(jobs, out, BatchOptions(max_frames=20), workers=1,
