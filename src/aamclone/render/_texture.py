@@ -119,6 +119,18 @@ def _box(points: np.ndarray, pad: float, x0: int, y0: int, h: int, w: int
     return by0, by1, bx0, bx1
 
 
+def _centred(shapes: np.ndarray, unit: float) -> np.ndarray:
+    """Shapes ``(K, m, 2)`` centred on their mean and flattened, in IODs: ``(K, 2 m)``."""
+    return (shapes - shapes.mean(axis=1, keepdims=True)).reshape(len(shapes), -1) / unit
+
+
+def _shape_d2(candidates: np.ndarray, points: np.ndarray, unit: float) -> np.ndarray:
+    """Squared RMS distances, in SHAPE_SCALE units, of ``points`` (m, 2) to the centred
+    ``candidates`` (K, 2 m) made by :func:`_centred`."""
+    q = _centred(points[None], unit)[0]
+    return ((candidates - q) ** 2).sum(axis=1) / len(points) / SHAPE_SCALE**2
+
+
 def _soften(mask: np.ndarray, sigma: float) -> None:
     """Blur a uint8 mask in place, about like a Gaussian of ``sigma`` (two box blurs: O(1) a
     pixel, several times faster than ``cv2.GaussianBlur`` for these radii)."""
@@ -194,8 +206,7 @@ class RealTexture:
                 ring_vals = low[:, ring_index].reshape(len(low), -1, 3).mean(axis=1)
                 gains = np.clip(ring_vals[0] / np.maximum(ring_vals[1:], 1.0), 0.7, 1.4)
             idx = np.asarray(choose)
-            cand = np.concatenate([base_shape[None, idx], shapes[:, idx]], axis=0)
-            cand = (cand - cand.mean(axis=1, keepdims=True)).reshape(len(cand), -1) / self._unit
+            cand = _centred(np.concatenate([base_shape[None, idx], shapes[:, idx]]), self._unit)
             self.regions.append(_Region(
                 name, np.asarray(outline), (gx, gy), feather, idx, cand, app_index,
                 np.ascontiguousarray(low[:, app_index]), gains))
@@ -211,10 +222,8 @@ class RealTexture:
         self._mouth_candidates = None
         if self._has_mouth:
             idx = np.asarray(IBUG68_REGIONS["mouth"][0])
-            cand = np.concatenate([base_shape[None, idx], shapes[:, idx]], axis=0)
-            self._mouth_candidates = (
-                idx, (cand - cand.mean(axis=1, keepdims=True)).reshape(len(cand), -1)
-                / self._unit)
+            self._mouth_candidates = (idx, _centred(
+                np.concatenate([base_shape[None, idx], shapes[:, idx]]), self._unit))
 
     @staticmethod
     def _mask(points, outline, gx, gy, shape) -> np.ndarray:
@@ -260,15 +269,11 @@ class RealTexture:
         """Squared shape distances (K + 1,) of region ``k``'s candidates (base first), in
         SHAPE_SCALE units."""
         r = self.regions[k]
-        q = shape[r.choose]
-        q = (q - q.mean(axis=0)).ravel() / self._unit
-        return ((r.candidates - q) ** 2).sum(axis=1) / len(r.choose) / SHAPE_SCALE**2
+        return _shape_d2(r.candidates, shape[r.choose], self._unit)
 
-    def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None,
-                  shape_d2: np.ndarray | None = None) -> np.ndarray:
-        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone
-        (``shape_d2``: :meth:`shape_distances`, when already computed)."""
-        d2 = self.shape_distances(k, shape) if shape_d2 is None else shape_d2.copy()
+    def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None) -> np.ndarray:
+        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
+        d2 = self.shape_distances(k, shape)
         if lam is not None and self._app_parts:
             mean, comps = self._app_parts[k]
             want = mean + np.asarray(lam, np.float32) @ comps
@@ -349,9 +354,7 @@ class RealTexture:
         if self._mouth_candidates is None:
             return
         idx, cand = self._mouth_candidates
-        q = shape[idx]
-        q = (q - q.mean(axis=0)).ravel() / self._unit
-        d2 = ((cand - q) ** 2).sum(axis=1) / len(idx) / SHAPE_SCALE**2
+        d2 = _shape_d2(cand, shape[idx], self._unit)
         lo, hi = SOURCE_MOUTH
         target = float(np.clip((np.sqrt(d2.min()) - lo) / (hi - lo), 0.0, 1.0))
         prev = self._source_mouth
