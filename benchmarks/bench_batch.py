@@ -112,15 +112,13 @@ def malloc_env(repeat: int = 5) -> tuple[float, float]:
     batch's (``MALLOC_TRIM_THRESHOLD_`` unset, ``relax_malloc_trim`` run)."""
     from distributed import Client, LocalCluster
 
-    from aamclone.batch import WorkerSetup
     from aamclone.batch._run import _client
 
     with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         default = statistics.median(client.submit(_numpy_loop, pure=False).result()
                                     for _ in range(repeat))
-    with _client(None, 1, 1) as client:
-        client.register_plugin(WorkerSetup(1))
+    with _client(None, 1, 1) as client:  # as the batch runs: the variable unset, the plugin on
         ours = statistics.median(client.submit(_numpy_loop, pure=False).result()
                                  for _ in range(repeat))
     return default, ours

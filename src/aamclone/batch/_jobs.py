@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ from pathlib import Path
 
 from .. import __version__
 from .._atomic import atomic_output, remove_partial
-from ..clone import METHODS
+from ..clone import METHODS, CloneSession
 from ..errors import JobFileError
 
 #: Columns a job file may have; ``source`` and ``target`` are required.
@@ -69,15 +68,18 @@ def _stem(path: Path) -> str:
     return path.stem if path.suffix else path.name
 
 
-def _number(text: str, what: str, low: float, high: float, where: str) -> float | None:
+def _number(text: str, what: str, where: str) -> float | None:
+    """A cell's setting as a number (None if empty), in the range the session allows."""
     if not text.strip():
         return None
     try:
         value = float(text)
     except ValueError:
         raise JobFileError(f"{where}: {what} must be a number, got {text!r}") from None
-    if not math.isfinite(value) or not low <= value <= high:
-        raise JobFileError(f"{where}: {what} must be in [{low:g}, {high:g}], got {text!r}")
+    try:
+        CloneSession.check_settings(**{what: value})
+    except ValueError as exc:
+        raise JobFileError(f"{where}: {exc}") from None
     return value
 
 
@@ -136,8 +138,8 @@ def read_jobs(path: str | os.PathLike, out_dir: str | os.PathLike) -> list[Job]:
                                "give one of them an 'output' of its own")
         outputs[output] = number
         row = JobRow(number, source, target, output, method,
-                     _number(cell.get("gain", ""), "gain", 0.0, 5.0, where),
-                     _number(cell.get("head_motion", ""), "head_motion", 0.0, 1.0, where),
+                     _number(cell.get("gain", ""), "gain", where),
+                     _number(cell.get("head_motion", ""), "head_motion", where),
                      source_model)
         key = (source, source_model)
         other = next((k for k in jobs if k[0] == source and k != key), None)

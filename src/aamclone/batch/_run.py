@@ -93,7 +93,7 @@ def _client(scheduler: str | None, workers: int, threads: int) -> Iterator[objec
                 n_workers=workers, threads_per_worker=1, processes=True,
                 dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR))
             client = stack.enter_context(Client(cluster))
-        client.register_plugin(WorkerSetup(threads))
+        client.register_plugin(WorkerSetup())
         yield client
 
 

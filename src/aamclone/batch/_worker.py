@@ -135,16 +135,12 @@ def relax_malloc_trim() -> bool:
 
 
 class WorkerSetup(WorkerPlugin):
-    """A Dask worker plugin: hold the worker's libraries to ``threads`` and relax its malloc
-    trimming (see :func:`relax_malloc_trim`) before any job runs."""
+    """A Dask worker plugin: relax the worker's malloc trimming (see :func:`relax_malloc_trim`)
+    before any job runs. (Each task holds the libraries to its own threads.)"""
 
     name = "aamclone-batch-setup"
 
-    def __init__(self, threads: int) -> None:
-        self.threads = int(threads)
-
     def setup(self, worker=None) -> None:
-        hold_threads(self.threads)
         relax_malloc_trim()
 
 
@@ -381,7 +377,6 @@ class _EvalSink:
 
     def __init__(self, every: int, sessions, sinks) -> None:
         self.every, self.n = every, 0
-        self.sessions = sessions
         self.followers = [s for s in sinks if isinstance(s, _Follower)]
         self.sources: list[np.ndarray] = []
         self.clones: list[list[np.ndarray]] = [[] for s in sessions for _ in s.targets]

@@ -197,6 +197,29 @@ class CloneSession:
         unknown = set(options) - set(self.OPTIONS)
         if unknown:
             raise ValueError(f"unknown settings: {', '.join(sorted(unknown))}")
+        options = self.check_settings(**options)
+        if "active" in options:
+            names = {t.name for t in self.targets}
+            active = set(options["active"])
+            if active - names:
+                raise ValueError(f"no target named {', '.join(sorted(active - names))} "
+                                 f"(targets: {', '.join(sorted(names))})")
+            options["active"] = active
+        with self._lock:
+            mapped = {k: v for k, v in {**self._pending, **options}.items()
+                      if k not in ("head_motion", "active")}
+            if mapped and self.targets:
+                # The mapping's own checks (method, weights, clamp, regions), here rather than
+                # on the rendering thread when the change is applied.
+                self.targets[0].mapping.check_options(**mapped)
+            self._pending.update(options)
+
+    @staticmethod
+    def check_settings(**options) -> dict:
+        """The ranges of the gains (0..5) and of ``head_motion`` (0..1), checked and normalised
+        (``k`` <= 0 is None: no clamp); other options are returned as they are. Raises
+        ``ValueError`` naming the setting."""
+        options = dict(options)
         for key in ("gain", "appearance_gain"):
             if key in options and not 0.0 <= float(options[key]) <= 5.0:
                 raise ValueError(f"{key} must be in [0, 5], got {options[key]}")
@@ -213,21 +236,7 @@ class CloneSession:
             if bad:
                 raise ValueError(f"region gains must be in [0, 5]: {', '.join(bad)}")
             options["region_gains"] = gains
-        if "active" in options:
-            names = {t.name for t in self.targets}
-            active = set(options["active"])
-            if active - names:
-                raise ValueError(f"no target named {', '.join(sorted(active - names))} "
-                                 f"(targets: {', '.join(sorted(names))})")
-            options["active"] = active
-        with self._lock:
-            mapped = {k: v for k, v in {**self._pending, **options}.items()
-                      if k not in ("head_motion", "active")}
-            if mapped and self.targets:
-                # The mapping's own checks (method, weights, clamp, regions), here rather than
-                # on the rendering thread when the change is applied.
-                self.targets[0].mapping.check_options(**mapped)
-            self._pending.update(options)
+        return options
 
     def _apply_pending(self) -> None:
         """Apply :meth:`update`'s changes (called between frames, when no render runs)."""
