@@ -143,3 +143,69 @@ def test_bad_inputs_raise_value_errors(imm1_model):
         warp_to_frame(np.zeros((2, 2, 2, 2)), frame.points, frame)
     with pytest.raises(ValueError, match="triangle vertex index"):
         ReferenceFrame(np.zeros((3, 2)), np.array([[0, 1, 5]]), (10, 10))
+
+
+# -- a layer over a plate (GridWarp.over) --------------------------------------------------------
+def _over_reference(layer, plate, frame, warped):
+    """What GridWarp.over must give: the full-frame warp of the layer, composited in numpy."""
+    c = plate.shape[2]
+    out = frame.copy()
+    moved = (warped != layer).any(axis=2)
+    a = warped[..., c:].astype(np.int64)
+    blend = (warped[..., :c].astype(np.int64) * a + plate.astype(np.int64) * (255 - a) + 127) // 255
+    out[moved] = blend[moved]
+    return out
+
+
+def test_grid_warp_over_matches_full_warp_and_composite():
+    from aamclone.warp import GridWarp, row_extents
+
+    rng = np.random.default_rng(3)
+    h, w = 160, 200  # multiples of the step: the banded maps equal the full-frame ones
+    frame = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    cov = np.zeros((h, w), np.uint8)
+    yy, xx = np.mgrid[0:h, 0:w]
+    cov[((xx - 100) / 45.0) ** 2 + ((yy - 90) / 60.0) ** 2 < 1] = 255
+    cov[150:, 40:160] = 255  # shoulders to the bottom edge
+    cov = np.where(cov > 0, 255, 0).astype(np.uint8)
+    layer = np.dstack([frame, cov])
+    plate = frame.copy()
+    plate[cov > 0] = 90  # the background behind the person, where the person was
+    # A face mesh (a ring of points) in the middle, the border fixed.
+    t = np.linspace(0, 2 * np.pi, 10, endpoint=False)
+    ring = np.stack([100 + 40 * np.cos(t), 90 + 50 * np.sin(t)], axis=1)
+    inner = np.stack([100 + 15 * np.cos(t), 90 + 20 * np.sin(t)], axis=1)
+    border = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1], [100, 0], [100, h - 1],
+                       [0, 80], [w - 1, 80]], float)
+    points = np.vstack([inner, ring, border])
+    tri = delaunay_triangles(points)
+    g = GridWarp(points, tri, (h, w), 4, eps=0.25)
+    moved = points.copy()
+    moved[:10] += (3.3, -2.2)  # the face moves ...
+    moved[10:20] += (1.4, -0.9)  # ... the ring partly
+    full = np.empty_like(layer)
+    g(layer, moved, full)
+    want = _over_reference(layer, plate, frame, full)
+
+    extent = row_extents(cov > 0)
+    out = frame.copy()
+    n = g.over(layer, plate, moved, out, extent, np.empty_like(layer))
+    assert 0 < n < h * w  # the background far from the person is not resampled
+    assert np.array_equal(out, want)
+
+    # Pixels an opaque box covers are left as they were (drawn over afterwards).
+    alpha = np.zeros((30, 40), np.uint8)
+    alpha[5:25, 5:35] = 255
+    out2 = frame.copy()
+    g.over(layer, plate, moved, out2, extent, np.empty_like(layer), (alpha, 75, 80))
+    skipped = np.zeros((h, w), bool)
+    skipped[80:100, 85:115] = True  # alpha rows 5:25, columns 5:35 at y0 = 75, x0 = 80
+    assert np.array_equal(out2[skipped], frame[skipped])
+    assert np.array_equal(out2[~skipped], want[~skipped])
+
+    # Nothing moves: nothing is touched.
+    out3 = frame.copy()
+    assert g.over(layer, plate, points, out3, extent, np.empty_like(layer)) == 0
+    assert np.array_equal(out3, frame)
+    with pytest.raises(ValueError, match="layer"):
+        g.over(layer[..., :3], plate, moved, out3, extent, np.empty_like(layer))

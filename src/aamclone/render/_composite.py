@@ -13,11 +13,14 @@ A :class:`TargetScene` is prepared once per target from one real frame (image + 
 * the target AAM's face (``A0 + A lam``) is rendered at the new shape and alpha-blended over the
   warped frame with a feathered mask, its colour matched once to the real face at the seam.
 
-Speed (about 2.5 ms a 512x512 frame on one slow core): the background warp's map is computed on
-a 4x coarser grid and interpolated (piecewise affine maps are linear inside the large ring
-triangles), then resampled by ``cv2.remap`` in fixed point; the face uses the warp package's
-rasteriser with the appearance image in uint8; the appearance ``A0 + A lam`` is one pass over
-precomputed component images; blending touches only the face's bounding box.
+Speed: the background warp's map is computed on a 4x coarser grid and interpolated (piecewise
+affine maps are linear inside the large ring triangles), then resampled by ``cv2.remap`` in fixed
+point; with a still background only the person layer is resampled, in bands of rows over the
+person's extent, less what the face covers (``GridWarp.over``: output byte-identical to warping
+the whole frame; few, long calls, since every call hands the GIL to the other render threads);
+the face uses the warp package's rasteriser with the appearance image in uint8; the appearance
+``A0 + A lam`` is one pass over precomputed component images; blending touches only the face's
+bounding box.
 
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, x right, y down, ``(0, 0)`` at the
 centre of the top-left pixel; images are ``(H, W, C)`` uint8 (RGB for colour models); a pose is a
@@ -54,6 +57,7 @@ from ..warp import (
     delaunay_triangles,
     rasterise,
     render_from_frame,
+    row_extents,
     sample_mesh,
 )
 from ._blend import alpha_blend, feather_mask
@@ -80,8 +84,8 @@ class _Workspace:
     appearance_u8: np.ndarray  # (h, w, C) uint8, the same rounded
     delta: np.ndarray  # (H, W, C) float32, the appearance change warped into the frame
     zeros: np.ndarray  # (h * w * C,) float32 zeros (the detail has no mean)
-    layer: np.ndarray  # (H, W, C + 1) uint8, the person layer (frame + matte) warped
     lam: np.ndarray  # (l,) float32
+    layer: np.ndarray  # (H, W, C + 1) uint8, the person layer (frame + matte) warped
     points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
 
     @classmethod
@@ -100,37 +104,10 @@ class _Workspace:
             appearance_u8=np.zeros((fh, fw, channels), dtype=np.uint8),
             delta=np.zeros((h, w, channels), dtype=np.float32),
             zeros=np.zeros(fh * fw * channels, dtype=np.float32),
-            layer=np.zeros((h, w, channels + 1), dtype=np.uint8),
             lam=np.zeros(n_params, dtype=np.float32),
+            layer=np.zeros((h, w, channels + 1), dtype=np.uint8),
             points=np.array(mesh_points, dtype=np.float64),
         )
-
-
-@njit(cache=True, nogil=True)
-def _over(dst, plate, layer, original):
-    """``dst = plate (1 - a) + layer[..., :C] a``, ``a = layer[..., C] / 255`` (uint8), except
-    where the warped ``layer`` equals the ``original`` one: there ``dst`` (the frame) stays."""
-    h, w, c = dst.shape
-    for y in range(h):
-        for x in range(w):
-            same = True
-            for k in range(c + 1):
-                if layer[y, x, k] != original[y, x, k]:
-                    same = False
-                    break
-            if same:
-                continue
-            a = np.int32(layer[y, x, c])
-            if a == 255:
-                for k in range(c):
-                    dst[y, x, k] = layer[y, x, k]
-            elif a == 0:
-                for k in range(c):
-                    dst[y, x, k] = plate[y, x, k]
-            else:
-                for k in range(c):
-                    dst[y, x, k] = np.uint8((np.int32(plate[y, x, k]) * (255 - a)
-                                             + np.int32(layer[y, x, k]) * a + 127) // 255)
 
 
 @njit(cache=True, nogil=True)
@@ -220,6 +197,7 @@ class TargetScene:
     _texture: RealTexture | None = field(init=False, repr=False)
     _layer: np.ndarray | None = field(init=False, repr=False)  # (H, W, C + 1) frame + person matte
     _plate: np.ndarray | None = field(init=False, repr=False)  # (H, W, C) without the person
+    _extent: tuple[np.ndarray, np.ndarray] | None = field(init=False, repr=False)  # see over
     _background: GridWarp | None = field(init=False, repr=False)  # None: exact full-resolution warp
     _image_f32: np.ndarray | None = field(init=False, repr=False)
     _to_model: np.ndarray = field(init=False, repr=False)  # image -> frame (the pose inverted)
@@ -360,6 +338,10 @@ class TargetScene:
             _texture=texture,
             _layer=layer,
             _plate=plate,
+            # Rows' columns where the person is or the plate differs from the frame: the
+            # layer's pass touches only those (and what the motion brings within reach).
+            _extent=None if layer is None else row_extents(
+                (layer[..., -1] > 0) | (plate != image).any(axis=2)),
             # A person layer over a plate may stay put where it moves less than a quarter pixel
             # (the resampled box shrinks to the part that visibly moves).
             _background=None if warp_step <= 1 else GridWarp(
@@ -475,33 +457,42 @@ class TargetScene:
         elif out.shape != self.image.shape or out.dtype != np.uint8:
             raise ValueError(f"out must be uint8 {self.image.shape}, got {out.dtype} {out.shape}")
         face = apply_transform(pose, np.asarray(shape, dtype=np.float64))
+        frame = self.aam.frame
 
-        # 1. The whole frame follows the face: only the moving triangles are redrawn. With a
+        # 1. Where the face goes: its triangles over its bounding box and its feathered alpha,
+        # so that the frame's pass below can skip what the face covers fully.
+        x0, y0 = np.maximum(np.floor(face.min(axis=0)).astype(int) - 1, 0)
+        x1 = max(min(int(np.ceil(face[:, 0].max())) + 2, w), x0)
+        y1 = max(min(int(np.ceil(face[:, 1].max())) + 2, h), y0)
+        visible = x1 > x0 and y1 > y0
+        tri = alpha = None
+        if visible:
+            tri = rasterise(face, frame.triangles, x0, y0, work.tri_index[y0:y1, x0:x1])
+            cov = work.coverage[y0:y1, x0:x1]
+            cv2.compare(tri, -1, cv2.CMP_GT, dst=cov)  # 255 where a triangle covers the pixel
+            scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
+            radius = int(round(self.feather * self._face_width * scale))  # 0: hard edge
+            alpha = feather_mask(cov, radius, out=work.alpha[y0:y1, x0:x1])
+
+        # 2. The whole frame follows the face: only the moving triangles are redrawn. With a
         # still background, only the person layer moves, over the background plate (which is
-        # the frame itself wherever the person is not).
+        # the frame itself wherever the person is not), in one pass that skips the pixels
+        # the face will cover.
         moved = self.extended_points(face, pose)
         if self._layer is not None:
             np.copyto(out, self.image)
-            box = self._background(self._layer, moved, work.layer, copy_rest=False)
-            if box is not None:
-                by0, by1, bx0, bx1 = box
-                _over(out[by0:by1, bx0:bx1], self._plate[by0:by1, bx0:bx1],
-                      work.layer[by0:by1, bx0:bx1], self._layer[by0:by1, bx0:bx1])
+            self._background.over(self._layer, self._plate, moved, out, self._extent,
+                                  work.layer, None if alpha is None else (alpha, y0, x0))
         elif self._background is not None:
             self._background(self.image, moved, out)
         else:
             np.copyto(out, self.image)
             render_from_frame(self._image_f32, self.mesh, moved, out)
-
-        # 2. The face at the new shape, into the face's bounding box of the work buffers, by
-        # render_from_frame's method (its rasteriser and per-pixel affine map) in uint8.
-        x0, y0 = np.maximum(np.floor(face.min(axis=0)).astype(int) - 1, 0)
-        x1 = min(int(np.ceil(face[:, 0].max())) + 2, w)
-        y1 = min(int(np.ceil(face[:, 1].max())) + 2, h)
-        if x1 <= x0 or y1 <= y0:
+        if not visible:
             return out  # the face is off-screen
-        frame = self.aam.frame
-        tri = rasterise(face, frame.triangles, x0, y0, work.tri_index[y0:y1, x0:x1])
+
+        # 3. The face at the new shape, into the face's bounding box of the work buffers, by
+        # render_from_frame's method (its rasteriser and per-pixel affine map) in uint8.
         mx, my = work.map_x[y0:y1, x0:x1], work.map_y[y0:y1, x0:x1]
         face_crop = work.face[y0:y1, x0:x1]
         if self._texture is None:
@@ -529,13 +520,7 @@ class TargetScene:
             # ... with the exemplars' mouth and eyes where the clone calls for them.
             self._texture.draw(face, np.asarray(shape, dtype=np.float64), lam, pose, tri,
                                x0, y0, face_crop, source)
-        cov = work.coverage[y0:y1, x0:x1]
-        cv2.compare(tri, -1, cv2.CMP_GT, dst=cov)  # 255 where a triangle covers the pixel
-
-        # 3. Feathered blend, so the face has no visible edge.
-        scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
-        radius = int(round(self.feather * self._face_width * scale))  # 0: hard edge
-        alpha = feather_mask(cov, radius, out=work.alpha[y0:y1, x0:x1])
+        # 4. Feathered blend, so the face has no visible edge.
         alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
         return out
 

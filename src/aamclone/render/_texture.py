@@ -210,7 +210,9 @@ class RealTexture:
             self.regions.append(_Region(
                 name, np.asarray(outline), (gx, gy), feather, idx, cand, app_index,
                 np.ascontiguousarray(low[:, app_index]), gains))
-        self._app_parts: list[tuple[np.ndarray, np.ndarray]] = []
+        # Per region: the candidates' squared norms about the mean, their products with
+        # the components, the components' Gram matrix, the number of values (see distances).
+        self._app_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         self.set_appearance(appearance)
         self._affines = np.zeros((len(frame.triangles), 2, 3))
         self.last_choice: dict[str, list[tuple[int, float]]] = {}
@@ -238,11 +240,15 @@ class RealTexture:
         """Use this appearance basis ``(mean, components)`` for the parameters of :meth:`draw`."""
         self._app_parts = []
         if appearance is not None:
-            mean, comps = appearance
-            mean = np.asarray(mean, np.float32)
-            comps = np.asarray(comps, np.float32)
-            self._app_parts = [(mean[r.app_index], np.ascontiguousarray(comps[:, r.app_index]))
-                               for r in self.regions]
+            mean = np.asarray(appearance[0], np.float64)
+            comps = np.asarray(appearance[1], np.float64)
+            for r in self.regions:
+                # |c - (m + lam A)|^2 = |c - m|^2 - 2 lam . (c - m) A^T + lam A A^T lam over
+                # the region's pixels: per frame O(K l + l^2) instead of O((K + l) pixels).
+                a = comps[:, r.app_index]
+                centred = r.app_candidates.astype(np.float64) - mean[r.app_index]
+                self._app_parts.append(((centred**2).sum(axis=1), centred @ a.T, a @ a.T,
+                                        len(r.app_index)))
 
     def copy(self, appearance: tuple[np.ndarray, np.ndarray] | None = None) -> RealTexture:
         """The same precomputation with its own state (for another scene or thread), with
@@ -275,10 +281,10 @@ class RealTexture:
         """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
         d2 = self.shape_distances(k, shape)
         if lam is not None and self._app_parts:
-            mean, comps = self._app_parts[k]
-            want = mean + np.asarray(lam, np.float32) @ comps
-            d2 += (((self.regions[k].app_candidates - want) ** 2).mean(axis=1)
-                   / APPEARANCE_SCALE**2)
+            norms, cross, gram, n = self._app_parts[k]
+            lam = np.asarray(lam, np.float64)
+            sq = norms - 2.0 * (cross @ lam) + lam @ gram @ lam
+            d2 += np.maximum(sq, 0.0) / n / APPEARANCE_SCALE**2
         return d2
 
     def choose(self, k: int, shape: np.ndarray, lam: np.ndarray | None = None

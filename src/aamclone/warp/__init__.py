@@ -13,7 +13,7 @@ from ._frame import (
 )
 from ._impl import render_from_frame, warp_to_frame
 from ._kernels import affine_map, scan_triangles, triangle_affines_into
-from ._mesh import GridWarp, rasterise, sample_mesh
+from ._mesh import GridWarp, rasterise, row_extents, sample_mesh
 
 __all__ = [
     "GridWarp",
@@ -23,6 +23,7 @@ __all__ = [
     "orient_triangles",
     "rasterise",
     "render_from_frame",
+    "row_extents",
     "sample_mesh",
     "scan_triangles",
     "triangle_affines",

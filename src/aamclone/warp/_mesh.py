@@ -22,7 +22,7 @@ from numba import njit
 
 from . import _kernels
 
-__all__ = ["GridWarp", "rasterise", "sample_mesh"]
+__all__ = ["GridWarp", "rasterise", "row_extents", "sample_mesh"]
 
 
 def rasterise(points: np.ndarray, triangles: np.ndarray, x0: int, y0: int,
@@ -143,14 +143,9 @@ class GridWarp:
         self.map_xy = np.empty((h, w, 2), dtype=np.int16)
         self.map_frac = np.empty((h, w), dtype=np.uint16)
 
-    def __call__(self, image: np.ndarray, points: np.ndarray, out: np.ndarray,
-                 copy_rest: bool = True) -> tuple[int, int, int, int] | None:
-        """Warp ``image`` from the mesh's original positions to ``points`` into ``out``.
-
-        Pixels that do not move are copied from ``image`` unchanged (with ``copy_rest=False``
-        they are left as they are in ``out``). Returns the box ``(y0, y1, x0, x1)`` that was
-        resampled, or None if nothing moves.
-        """
+    def _moving_box(self, points: np.ndarray) -> tuple[int, int, int, int] | None:
+        """The coarse displacement for the mesh at ``points`` (into ``self.disp``) and the
+        full-resolution box ``(y0, y1, x0, x1)`` it moves (None if nothing moves)."""
         s, (h, w) = self.step, self.size
         # Destination mesh in coarse pixel coordinates (inverse of x = s c + (s - 1) / 2).
         coarse_pts = (points - (s - 1) / 2.0) / s
@@ -160,12 +155,27 @@ class GridWarp:
         r0, r1, c0, c1 = _coarse_displacement(self.tri_index, self.affines, s, self.EPS,
                                               self.disp)
         if r0 > r1:
-            if copy_rest:
-                np.copyto(out, image)
             return None
         # Interpolation reaches one coarse pixel beyond the moving ones.
         y0, y1 = max((r0 - 1) * s, 0), min((r1 + 2) * s, h)
         x0, x1 = max((c0 - 1) * s, 0), min((c1 + 2) * s, w)
+        return int(y0), int(y1), int(x0), int(x1)
+
+    def __call__(self, image: np.ndarray, points: np.ndarray, out: np.ndarray,
+                 copy_rest: bool = True) -> tuple[int, int, int, int] | None:
+        """Warp ``image`` from the mesh's original positions to ``points`` into ``out``.
+
+        Pixels that do not move are copied from ``image`` unchanged (with ``copy_rest=False``
+        they are left as they are in ``out``). Returns the box ``(y0, y1, x0, x1)`` that was
+        resampled, or None if nothing moves.
+        """
+        h, w = self.size
+        box = self._moving_box(points)
+        if box is None:
+            if copy_rest:
+                np.copyto(out, image)
+            return None
+        y0, y1, x0, x1 = box
         # cv2.resize has the coarse pixel-centre convention assumed above (bilinear, edges
         # replicated); the map is displacement + pixel grid, in fixed point for cv2.remap
         # (what it converts float maps to internally anyway; faster with the conversion).
@@ -182,4 +192,212 @@ class GridWarp:
             out[y1:] = image[y1:]
             out[y0:y1, :x0] = image[y0:y1, :x0]
             out[y0:y1, x1:] = image[y0:y1, x1:]
-        return int(y0), int(y1), int(x0), int(x1)
+        return box
+
+    def over(self, layer: np.ndarray, plate: np.ndarray, points: np.ndarray, out: np.ndarray,
+             extent: tuple[np.ndarray, np.ndarray], warped: np.ndarray,
+             opaque: tuple[np.ndarray, int, int] | None = None) -> int:
+        """Warp a ``layer`` with a coverage channel from the mesh's positions to ``points`` and
+        composite it over ``plate`` into ``out`` (a person over a still background).
+
+        Where the warped layer equals the layer as it was, ``out`` is left as it is (the caller
+        filled it with the original frame); elsewhere ``out = plate (1 - a) + colour a``, ``a``
+        the warped coverage / 255. Only the pixels that can change are resampled: those within
+        reach (the largest displacement) of the ``extent``, in bands of rows, less what
+        ``opaque`` covers.
+
+        Parameters
+        ----------
+        layer : (H, W, C + 1) uint8
+            Colour and, last, coverage (255 opaque), at the mesh's original positions.
+        plate : (H, W, C) uint8
+            What shows where the layer does not cover.
+        points : (M, 2)
+            The mesh's new positions.
+        out : (H, W, C) uint8
+            Written in place.
+        extent : ((H,) int32, (H,) int32)
+            Per row, the columns ``[lo, hi)`` outside which the layer has no coverage and the
+            plate equals ``out`` (:func:`row_extents` of coverage > 0 or plate changed).
+        warped : (H, W, C + 1) uint8
+            Scratch for the warped layer.
+        opaque : (alpha, y0, x0), optional
+            A uint8 alpha box at ``(x0, y0)`` of something drawn over ``out`` afterwards, fully
+            where it is 255 (the face): those pixels are skipped.
+
+        Returns
+        -------
+        The number of pixels resampled (0 if nothing moves).
+        """
+        h, w = self.size
+        for name, img, ch in (("layer", layer, out.shape[2] + 1), ("plate", plate, out.shape[2]),
+                              ("warped", warped, out.shape[2] + 1)):
+            if img.shape != (h, w, ch) or img.dtype != np.uint8:
+                raise ValueError(f"{name} must be uint8 {(h, w, ch)}, got {img.dtype} "
+                                 f"{img.shape}")
+        box = self._moving_box(points)
+        if box is None:
+            return 0
+        y0, y1, x0, x1 = box
+        s = self.step
+        reach = int(np.ceil(np.abs(self.disp[y0 // s: -(-y1 // s), x0 // s: -(-x1 // s)]).max()))
+        reach += 2  # bilinear taps and rounding
+        alpha, ay, ax = (_NO_ALPHA, 0, 0) if opaque is None else opaque
+        bands = _bands(extent[0], extent[1], y0, y1, x0, x1, reach, self.BAND, alpha,
+                       int(ay), int(ax), self.MIN_HOLE)
+        n = 0
+        for ya, yb, xa, xb in bands:
+            if xb > xa:
+                self._warp_block(layer, ya, yb, xa, xb, warped)
+                n += (yb - ya) * (xb - xa)
+        _over_bands(out, plate, warped, layer, bands, alpha, int(ay), int(ax))
+        return n
+
+    #: Rows per band of :meth:`over` (each band's columns are its rows' extents).
+    BAND = 96
+    #: A band's columns that the opaque box covers in every row are skipped when this wide.
+    MIN_HOLE = 24
+
+    def _warp_block(self, image: np.ndarray, ya: int, yb: int, xa: int, xb: int,
+                    dst: np.ndarray) -> None:
+        """Resample ``image`` into ``dst[ya:yb, xa:xb]`` with the coarse displacement
+        interpolated over that block only (exactly as over the whole frame: the coarse block
+        has a margin of one cell, beyond which interpolation would replicate edges)."""
+        s = self.step
+        hc, wc = self.disp.shape[:2]
+        ra, rb = max(ya // s - 1, 0), min((yb - 1) // s + 2, hc)
+        ca, cb = max(xa // s - 1, 0), min((xb - 1) // s + 2, wc)
+        block = cv2.resize(self.disp[ra:rb, ca:cb], ((cb - ca) * s, (rb - ra) * s),
+                           interpolation=cv2.INTER_LINEAR)
+        oy, ox = ya - ra * s, xa - ca * s
+        m = cv2.add(block[oy: oy + yb - ya, ox: ox + xb - xa], self.identity[ya:yb, xa:xb])
+        m1, m2 = cv2.convertMaps(m, None, cv2.CV_16SC2)
+        cv2.remap(image, m1, m2, cv2.INTER_LINEAR, dst=dst[ya:yb, xa:xb],
+                  borderMode=cv2.BORDER_REPLICATE)
+
+
+_NO_ALPHA = np.zeros((0, 0), dtype=np.uint8)
+
+
+def row_extents(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of a boolean ``mask`` (H, W), the columns ``[lo, hi)`` spanning its True pixels
+    (``lo = hi = 0`` in an empty row), as int32 arrays (H,)."""
+    mask = np.asarray(mask, dtype=bool)
+    any_ = mask.any(axis=1)
+    lo = np.where(any_, np.argmax(mask, axis=1), 0).astype(np.int32)
+    hi = np.where(any_, mask.shape[1] - np.argmax(mask[:, ::-1], axis=1), 0).astype(np.int32)
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _bands(lo, hi, y0, y1, x0, x1, reach, band, alpha, ay0, ax0, min_hole):
+    """GridWarp.over's blocks: ``(k, 4)`` int64 rows ``(ya, yb, xa, xb)``.
+
+    Rows ``y0..y1`` in bands of ``band``; a band's columns are the extents of the rows within
+    ``reach`` of it, grown by ``reach``, within ``x0..x1``. Where the ``alpha`` box is 255 over
+    a run of at least ``min_hole`` columns in every row of a band (one run per row: the one
+    through the middle of its 255s), the band is split in two around it. An empty band gives
+    ``xa == xb``.
+    """
+    h = lo.shape[0]
+    ah, aw = alpha.shape
+    n_bands = max((y1 - y0 + band - 1) // band, 0)
+    out = np.zeros((2 * n_bands, 4), dtype=np.int64)
+    k = 0
+    for bi in range(n_bands):
+        ya = y0 + bi * band
+        yb = min(ya + band, y1)
+        a, b = 1 << 30, -1
+        for yy in range(max(ya - reach, 0), min(yb + reach, h)):
+            if hi[yy] > lo[yy]:
+                a = min(a, lo[yy])
+                b = max(b, hi[yy])
+        xa, xb = max(a - reach, x0), min(b + reach, x1)
+        if xb <= xa:
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = ya, yb, x0, x0
+            k += 1
+            continue
+        # The run of 255s common to every row of the band, in frame columns.
+        ha, hb = -(1 << 30), 1 << 30
+        for y in range(ya, yb):
+            r = y - ay0
+            if r < 0 or r >= ah:
+                ha, hb = 0, 0
+                break
+            first, last = -1, -1
+            for c in range(aw):
+                if alpha[r, c] == 255:
+                    if first < 0:
+                        first = c
+                    last = c
+            if first < 0:
+                ha, hb = 0, 0
+                break
+            mid = (first + last) // 2
+            if alpha[r, mid] != 255:
+                ha, hb = 0, 0
+                break
+            s0 = mid
+            while s0 > 0 and alpha[r, s0 - 1] == 255:
+                s0 -= 1
+            s1 = mid + 1
+            while s1 < aw and alpha[r, s1] == 255:
+                s1 += 1
+            ha = max(ha, s0 + ax0)
+            hb = min(hb, s1 + ax0)
+        ha, hb = max(ha, xa), min(hb, xb)
+        if hb - ha >= min_hole:
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = ya, yb, xa, ha
+            out[k + 1, 0], out[k + 1, 1], out[k + 1, 2], out[k + 1, 3] = ya, yb, hb, xb
+            k += 2
+        else:
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = ya, yb, xa, xb
+            k += 1
+    return out[:k]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _over_kernel(dst, plate, warped, original, bands, alpha, ay0, ax0, c):
+    # c is passed literally by the dispatch below, so that the channel loops have a constant
+    # trip count in each compiled variant.
+    ah, aw = alpha.shape
+    for i in range(bands.shape[0]):
+        ya, yb, xa, xb = bands[i, 0], bands[i, 1], bands[i, 2], bands[i, 3]
+        for y in range(ya, yb):
+            r = y - ay0
+            in_alpha = 0 <= r < ah
+            d, p, wv, o = dst[y], plate[y], warped[y], original[y]
+            for x in range(xa, xb):
+                q = x - ax0
+                if in_alpha and 0 <= q < aw and alpha[r, q] == 255:
+                    continue  # drawn over afterwards
+                same = True
+                for k in range(c + 1):
+                    if wv[x, k] != o[x, k]:
+                        same = False
+                if same:
+                    continue  # the layer did not move here: dst keeps the frame
+                a = np.int32(wv[x, c])
+                b = 255 - a
+                for k in range(c):
+                    # Rounded (layer a + plate (255 - a)) / 255 in integers (exact at 0, 255).
+                    v = np.int32(wv[x, k]) * a + np.int32(p[x, k]) * b + 127
+                    d[x, k] = (v + (v >> 8) + 1) >> 8
+
+
+@njit(cache=True, nogil=True)
+def _over3(dst, plate, warped, original, bands, alpha, ay0, ax0):
+    _over_kernel(dst, plate, warped, original, bands, alpha, ay0, ax0, 3)
+
+
+@njit(cache=True, nogil=True)
+def _over_any(dst, plate, warped, original, bands, alpha, ay0, ax0):
+    _over_kernel(dst, plate, warped, original, bands, alpha, ay0, ax0, dst.shape[2])
+
+
+def _over_bands(dst, plate, warped, original, bands, alpha, ay0, ax0) -> None:
+    """``dst = plate (1 - a) + warped[..., :C] a``, ``a = warped[..., C] / 255`` (uint8) over the
+    ``bands`` blocks, except where ``warped`` equals ``original`` (there ``dst`` stays) and
+    where the ``alpha`` box at ``(ax0, ay0)`` is 255."""
+    (_over3 if dst.shape[2] == 3 else _over_any)(dst, plate, warped, original, bands, alpha,
+                                                  ay0, ax0)
