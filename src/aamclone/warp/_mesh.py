@@ -5,7 +5,9 @@ frame (``_impl``):
 
 * :class:`GridWarp` moves a whole frame with a mesh laid over it (the face, a ring around it and
   fixed points on the background and border): computed on a coarse grid and interpolated, only
-  the part that moves is resampled;
+  the part that moves is resampled; :meth:`GridWarp.over` moves a layer with a coverage channel
+  (a person) the same way and composites it over a still plate, resampling only the bands of
+  rows the layer can reach;
 * :func:`rasterise` and :func:`sample_mesh` draw an image's mesh at new vertex positions into a
   box of a destination, in one resampling (any ``cv2`` interpolation), with caller-owned buffers
   so that nothing is allocated per frame.
