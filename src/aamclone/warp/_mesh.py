@@ -141,9 +141,6 @@ class GridWarp:
         self.disp = np.empty((hc, wc, 2), dtype=np.float32)
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
         self.identity = np.ascontiguousarray(np.dstack([xs, ys]))
-        self.map = np.empty((h, w, 2), dtype=np.float32)
-        self.map_xy = np.empty((h, w, 2), dtype=np.int16)
-        self.map_frac = np.empty((h, w), dtype=np.uint16)
 
     def _moving_box(self, points: np.ndarray) -> tuple[int, int, int, int] | None:
         """The coarse displacement for the mesh at ``points`` (into ``self.disp``) and the
@@ -171,23 +168,13 @@ class GridWarp:
         they are left as they are in ``out``). Returns the box ``(y0, y1, x0, x1)`` that was
         resampled, or None if nothing moves.
         """
-        h, w = self.size
         box = self._moving_box(points)
         if box is None:
             if copy_rest:
                 np.copyto(out, image)
             return None
         y0, y1, x0, x1 = box
-        # cv2.resize has the coarse pixel-centre convention assumed above (bilinear, edges
-        # replicated); the map is displacement + pixel grid, in fixed point for cv2.remap
-        # (what it converts float maps to internally anyway; faster with the conversion).
-        cv2.resize(self.disp, (w, h), dst=self.map, interpolation=cv2.INTER_LINEAR)
-        roi = cv2.add(self.map[y0:y1, x0:x1], self.identity[y0:y1, x0:x1],
-                      dst=self.map[y0:y1, x0:x1])
-        m1, m2 = cv2.convertMaps(roi, None, cv2.CV_16SC2, dstmap1=self.map_xy[y0:y1, x0:x1],
-                                 dstmap2=self.map_frac[y0:y1, x0:x1])
-        cv2.remap(image, m1, m2, cv2.INTER_LINEAR, dst=out[y0:y1, x0:x1],
-                  borderMode=cv2.BORDER_REPLICATE)
+        self._warp_block(image, y0, y1, x0, x1, out)
         # The still rest (often nothing: in a close-up the whole frame moves a little).
         if copy_rest:
             out[:y0] = image[:y0]
@@ -263,8 +250,14 @@ class GridWarp:
     def _warp_block(self, image: np.ndarray, ya: int, yb: int, xa: int, xb: int,
                     dst: np.ndarray) -> None:
         """Resample ``image`` into ``dst[ya:yb, xa:xb]`` with the coarse displacement
-        interpolated over that block only (exactly as over the whole frame: the coarse block
-        has a margin of one cell, beyond which interpolation would replicate edges)."""
+        interpolated over that block only.
+
+        The coarse block (with a margin of one cell, beyond which interpolation would replicate
+        edges) is resized by exactly ``step``: cv2.resize's pixel centres then fall where the
+        coarse values were computed, ``s c + (s - 1) / 2``, whatever the frame's size (resizing
+        the whole coarse grid to the frame's size would stretch it by ``ceil(w / s) s / w``).
+        The map is displacement + pixel grid, in fixed point for cv2.remap (what it converts
+        float maps to internally anyway; faster with the conversion)."""
         s = self.step
         hc, wc = self.disp.shape[:2]
         ra, rb = max(ya // s - 1, 0), min((yb - 1) // s + 2, hc)
