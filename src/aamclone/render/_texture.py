@@ -107,6 +107,44 @@ def _finish(dst, acc, alpha, tri, total):
                 dst[y, x, c] = np.uint8(min(max(v + 0.5, 0.0), 255.0))
 
 
+@njit(cache=True, nogil=True)
+def _lip_means(clone, source, lips, inner, tri):
+    """Where ``lips`` > 128, ``inner`` < 128 and a triangle covers: the number of pixels and
+    the mean colours (3,) of ``clone`` and ``source`` there."""
+    a = np.zeros(3)
+    b = np.zeros(3)
+    n = 0
+    for y in range(tri.shape[0]):
+        for x in range(tri.shape[1]):
+            if lips[y, x] > 128 and inner[y, x] < 128 and tri[y, x] >= 0:
+                n += 1
+                for c in range(3):
+                    a[c] += clone[y, x, c]
+                    b[c] += source[y, x, c]
+    if n > 0:
+        a /= n
+        b /= n
+    return n, a, b
+
+
+@njit(cache=True, nogil=True)
+def _blend_faded(dst, patch, alpha, tri, gain, weight):
+    """Blend ``patch`` into ``dst`` with ``alpha / 255 * weight`` where covered, its colour
+    multiplied by ``gain`` (3,) faded out towards white: ``1 + (gain - 1) (1 - grey / 255)``
+    (the gain carries light and skin tone, which teeth do not have)."""
+    for y in range(tri.shape[0]):
+        for x in range(tri.shape[1]):
+            a = alpha[y, x] / 255.0 * weight
+            if a <= 0.0 or tri[y, x] < 0:
+                continue
+            fade = 1.0 - (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
+            for c in range(3):
+                v = min(max(patch[y, x, c] * (1.0 + (gain[c] - 1.0) * fade) + 0.5, 0.0), 255.0)
+                v = np.floor(v)  # the colour is a uint8 image, then blended
+                d = dst[y, x, c] * (1.0 - a) + a * v
+                dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
+
+
 def _box(points: np.ndarray, pad: float, x0: int, y0: int, h: int, w: int
          ) -> tuple[int, int, int, int]:
     """The bounds ``(by0, by1, bx0, bx1)`` of ``points`` grown by ``pad``, relative to the box at
@@ -396,21 +434,12 @@ class RealTexture:
         lip_mask = np.zeros((bh, bw), dtype=np.uint8)
         cv2.fillPoly(lip_mask, [np.round((lips - (x0 + bx0, y0 + by0)) * 16).astype(np.int32)],
                      255, cv2.LINE_AA, 4)
-        ring = (lip_mask > 128) & (inner < 128) & (sub >= 0)
-        gain = np.ones(3, dtype=np.float32)
-        if ring.sum() > 8:
+        region = out[by0:by1, bx0:bx1]
+        gain = np.ones(3)
+        n, lips_clone, lips_source = _lip_means(region, patch, lip_mask, inner, sub)
+        if n > 8:
             # Per channel, from lips to lips: the driving face's light and skin tone made the
             # target's (bluish studio light on warm skin would give a lavender tongue).
-            region = out[by0:by1, bx0:bx1]
-            gain = np.clip(region[ring].mean(axis=0) / np.maximum(patch[ring].mean(axis=0), 1.0),
-                           0.7, 1.4).astype(np.float32)
+            gain = np.clip(lips_clone / np.maximum(lips_source, 1.0), 0.7, 1.4)
         _soften(inner, sigma)
-        # The gain carries light and skin tone, which teeth do not have: it fades out towards
-        # white, so a darker-skinned driver's teeth are not blown out on a lighter face.
-        f = patch.astype(np.float32)
-        keep = f.mean(axis=2, keepdims=True) / 255.0
-        f *= 1.0 + (gain - 1.0) * (1.0 - keep)
-        np.clip(f + 0.5, 0, 255, out=f)
-        acc = np.zeros((bh, bw, 3), dtype=np.float32)
-        _accumulate(acc, f.astype(np.uint8), sub, np.full(3, weight, np.float32))
-        _finish(out[by0:by1, bx0:bx1], acc, inner, sub, float(weight))
+        _blend_faded(region, patch, inner, sub, gain, float(weight))
