@@ -111,19 +111,6 @@ class _Workspace:
 
 
 @njit(cache=True, nogil=True)
-def _add_clipped(dst, delta, tri):
-    """``dst = clip(dst + delta)`` (uint8) where a triangle covers the pixel."""
-    h, w = tri.shape
-    for y in range(h):
-        for x in range(w):
-            if tri[y, x] < 0:
-                continue
-            for c in range(dst.shape[2]):
-                dst[y, x, c] = np.uint8(min(max(dst[y, x, c] + delta[y, x, c] + 0.5, 0.0),
-                                            255.0))
-
-
-@njit(cache=True, nogil=True)
 def _linear_combination(mean, components, weights, acc, out):
     """``out = round(clip(mean + weights @ components))`` as uint8 (``acc`` float32 scratch).
 
@@ -516,7 +503,8 @@ class TargetScene:
                 delta = work.delta[y0:y1, x0:x1]
                 sample_mesh(work.appearance.reshape(fh, fw, -1), frame.points, face,
                             frame.triangles, tri, x0, y0, delta, work.affines, mx, my)
-                _add_clipped(face_crop, delta, tri)
+                # (delta is 0 where no triangle covers: sample_mesh's constant border)
+                cv2.add(face_crop, delta, dst=face_crop, dtype=cv2.CV_8U)  # saturated
             # ... with the exemplars' mouth and eyes where the clone calls for them.
             self._texture.draw(face, np.asarray(shape, dtype=np.float64), lam, pose, tri,
                                x0, y0, face_crop, source)
