@@ -84,8 +84,8 @@ class _Workspace:
     appearance_u8: np.ndarray  # (h, w, C) uint8, the same rounded
     delta: np.ndarray  # (H, W, C) float32, the appearance change warped into the frame
     zeros: np.ndarray  # (h * w * C,) float32 zeros (the detail has no mean)
-    lam: np.ndarray  # (l,) float32
     layer: np.ndarray  # (H, W, C + 1) uint8, the person layer (frame + matte) warped
+    lam: np.ndarray  # (l,) float32
     points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
 
     @classmethod
@@ -104,8 +104,8 @@ class _Workspace:
             appearance_u8=np.zeros((fh, fw, channels), dtype=np.uint8),
             delta=np.zeros((h, w, channels), dtype=np.float32),
             zeros=np.zeros(fh * fw * channels, dtype=np.float32),
-            lam=np.zeros(n_params, dtype=np.float32),
             layer=np.zeros((h, w, channels + 1), dtype=np.uint8),
+            lam=np.zeros(n_params, dtype=np.float32),
             points=np.array(mesh_points, dtype=np.float64),
         )
 
@@ -463,8 +463,8 @@ class TargetScene:
 
         # 2. The whole frame follows the face: only the moving triangles are redrawn. With a
         # still background, only the person layer moves, over the background plate (which is
-        # the frame itself wherever the person is not), in one pass that skips the pixels
-        # the face will cover.
+        # the frame itself wherever the person is not): only the bands of rows the person can
+        # reach are resampled, less the pixels the face will cover.
         moved = self.extended_points(face, pose)
         if self._layer is not None:
             np.copyto(out, self.image)
