@@ -114,7 +114,13 @@ def batch_run(tmp_path_factory, clone_models, videos):
                       f"{src},{d0},map,{d18},d18_d0_map\n")
     out = folder / "out"
     argv = ["batch", str(jobs_csv), "-o", str(out), "--max-frames", "40", "--workers", "2"]
+    keys = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+            "MALLOC_TRIM_THRESHOLD_")
+    before = {k: os.environ.get(k) for k in keys}
     status = main(argv)
+    # The nannies' thread settings do not stay in this process's environment (numba would
+    # refuse to compile anything after them).
+    assert {k: os.environ.get(k) for k in keys} == before
     serial = folder / "serial"
     clone = ["clone", str(src), "--source-model", d18, "--max-frames", "40", "--threads", "1"]
     assert main([*clone, "--target", d10, "--target", d0, "-o", str(serial / "x.mp4")]) == 0

@@ -89,12 +89,29 @@ def _client(scheduler: str | None, workers: int, threads: int) -> Iterator[objec
                 f"{env}.MKL_NUM_THREADS": t, f"{env}.OPENBLAS_NUM_THREADS": t,
                 f"{env}.NUMBA_NUM_THREADS": t,
             }))
+            # A nanny writes these into this process's environment before it spawns its
+            # worker (and again for a respawn), and leaves them: the caller's numba would then
+            # refuse to compile anything ("Cannot set NUMBA_NUM_THREADS to a different value
+            # once the threads have been launched"). Put them back when the workers are up,
+            # and at the end.
+            saved = {k: os.environ.get(k) for k in dask.config.get(env)}
+            stack.callback(_restore_environ, saved)
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True,
                 dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR))
+            _restore_environ(saved)
             client = stack.enter_context(Client(cluster))
         client.register_plugin(WorkerSetup())
         yield client
+
+
+def _restore_environ(saved: dict[str, str | None]) -> None:
+    """Set these environment variables back to ``saved`` (None: unset)."""
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
 
 
 def _frames_of(job: Job, max_frames: int | None) -> int | None:
