@@ -229,4 +229,6 @@ def test_face_render_matches_render_from_frame(setup):
     cov = aam.render(AAMParams(scene.pose, expr.p, expr.lam), ref)
     inside = cov > 0
     d = np.abs(composite.astype(np.int16) - ref)[inside]
-    assert d.max() <= 2 and d.mean() < 0.3
+    # The scene resamples bilinearly in 1/32-pixel fixed point, AAM.render in floating point:
+    # measured max 3, mean 0.06, more than 2 at 2 pixels in 100,000.
+    assert d.max() <= 4 and d.mean() < 0.3 and (d > 2).mean() < 1e-3

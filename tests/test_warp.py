@@ -7,6 +7,7 @@ import pytest
 from skimage.transform import PiecewiseAffineTransform, warp
 
 from aamclone.warp import (
+    FineImage,
     ReferenceFrame,
     _kernels,
     delaunay_triangles,
@@ -209,3 +210,53 @@ def test_grid_warp_over_matches_full_warp_and_composite():
     assert np.array_equal(out3, frame)
     with pytest.raises(ValueError, match="layer"):
         g.over(layer[..., :3], plate, moved, out3, extent, np.empty_like(layer))
+
+
+def test_fine_image_keeps_the_pixels_and_resamples_closer_to_the_truth(data_dir):
+    """A FineImage holds the original pixels at ``points(p)`` and, sampled bilinearly, is nearer
+    than bicubic resampling to a real face resampled from 3x its resolution."""
+    import cv2
+
+    photo = cv2.imread(str(sorted((data_dir / "london" / "neutral").glob("*.jpg"))[0]))
+    hi = np.ascontiguousarray(photo[100:580, 100:580, ::-1])  # 480 px of a real face
+    lo = cv2.resize(hi, (160, 160), interpolation=cv2.INTER_AREA)
+    pts = np.array([[30.2, 40.7], [120.5, 35.0], [80.0, 130.9]])
+    fine = FineImage.of(lo, 3, pts, margin=4)
+    assert (fine.x0, fine.y0) == (26, 31) and fine.image.shape == (3 * 105, 3 * 100, 3)
+    assert not fine.image.flags.writeable
+    # Pixel centres map onto pixel centres: the original pixels are kept (Lanczos at phase 0).
+    crop = lo[31:136, 26:126].astype(int)
+    assert np.abs(fine.image[1::3, 1::3].astype(int) - crop).max() <= 1
+    np.testing.assert_allclose(fine.points(pts), (pts - (26, 31)) * 3 + 1)
+    whole = FineImage.of(lo, 1)
+    assert whole.image.shape == lo.shape and (whole.x0, whole.y0) == (0, 0)
+    with pytest.raises(ValueError, match="factor"):
+        FineImage.of(lo, 0)
+
+    # A small similarity (about 5 degrees, 5% scale, a fractional shift): the truth samples the
+    # 3x original and averages each 3x3 block (what the camera's pixels would have been).
+    ang, sc, tx, ty = 0.09, 1.05, 1.3, -0.6
+    c, s_ = np.cos(ang) * sc, np.sin(ang) * sc
+    ys, xs = np.mgrid[0:100, 0:100].astype(np.float64) + 30
+
+    def where(x, y):
+        return c * (x - 80) - s_ * (y - 80) + 80 + tx, s_ * (x - 80) + c * (y - 80) + 80 + ty
+
+    truth = np.zeros((100, 100, 3))
+    for oy in range(3):
+        for ox in range(3):
+            mx, my = where(xs + (ox - 1) / 3, ys + (oy - 1) / 3)
+            truth += cv2.remap(hi, (mx * 3 + 1).astype(np.float32), (my * 3 + 1).astype(np.float32),
+                               cv2.INTER_LINEAR)
+    truth /= 9
+    mx, my = (m.astype(np.float32) for m in where(xs, ys))
+    whole3 = FineImage.of(lo, 3)
+    fx, fy = (m * 3 + 1 for m in (mx, my))
+
+    def rmse(img):
+        return float(np.sqrt(((img.astype(float) - truth) ** 2).mean()))
+
+    bicubic = rmse(cv2.remap(lo, mx, my, cv2.INTER_CUBIC))
+    bilinear = rmse(cv2.remap(lo, mx, my, cv2.INTER_LINEAR))
+    fine_bilinear = rmse(cv2.remap(whole3.image, fx, fy, cv2.INTER_LINEAR))
+    assert fine_bilinear < bicubic < bilinear

@@ -52,6 +52,7 @@ from ..model import (
     prepare_image,
 )
 from ..warp import (
+    FineImage,
     GridWarp,
     ReferenceFrame,
     delaunay_triangles,
@@ -62,7 +63,7 @@ from ..warp import (
 )
 from ._blend import alpha_blend, feather_mask
 from ._person import background_plate, person_matte
-from ._texture import RealTexture
+from ._texture import SUPERSAMPLE, RealTexture
 
 #: How a scene draws the face: the target's real pixels with exemplar mouths and eyes
 #: (``"texture"``, see :class:`~aamclone.render.RealTexture`) or the paper's ``A0 + A lam``.
@@ -82,8 +83,8 @@ class _Workspace:
     affines: np.ndarray  # (t, 2, 3) float64, per face triangle
     appearance: np.ndarray  # (h * w * C,) float32, the appearance laid out on the model frame
     appearance_u8: np.ndarray  # (h, w, C) uint8, the same rounded
-    delta: np.ndarray  # (H, W, C) float32, the appearance change warped into the frame
-    zeros: np.ndarray  # (h * w * C,) float32 zeros (the detail has no mean)
+    delta: np.ndarray  # (H, W, C) uint8, the appearance change warped into the frame, + 128
+    grey: np.ndarray  # (h * w * C,) float32 128s (the detail's zero, offset into uint8)
     layer: np.ndarray  # (H, W, C + 1) uint8, the person layer (frame + matte) warped
     lam: np.ndarray  # (l,) float32
     points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
@@ -102,8 +103,8 @@ class _Workspace:
             affines=np.zeros((n_triangles, 2, 3)),
             appearance=np.zeros(fh * fw * channels, dtype=np.float32),
             appearance_u8=np.zeros((fh, fw, channels), dtype=np.uint8),
-            delta=np.zeros((h, w, channels), dtype=np.float32),
-            zeros=np.zeros(fh * fw * channels, dtype=np.float32),
+            delta=np.zeros((h, w, channels), dtype=np.uint8),
+            grey=np.full(fh * fw * channels, DETAIL_ZERO, dtype=np.float32),
             layer=np.zeros((h, w, channels + 1), dtype=np.uint8),
             lam=np.zeros(n_params, dtype=np.float32),
             points=np.array(mesh_points, dtype=np.float64),
@@ -130,6 +131,18 @@ def _linear_combination(mean, components, weights, acc, out):
             acc[j] += w * row[j]
     for j in range(out.shape[0]):
         out[j] = np.uint8(min(max(acc[j] + 0.5, 0.0), 255.0))
+
+
+@njit(cache=True, nogil=True)
+def _add_detail(face, delta, tri):
+    """``face += delta - DETAIL_ZERO`` (saturated) where a triangle covers the pixel."""
+    for y in range(tri.shape[0]):
+        for x in range(tri.shape[1]):
+            if tri[y, x] < 0:
+                continue
+            for c in range(face.shape[2]):
+                v = np.int32(face[y, x, c]) + np.int32(delta[y, x, c]) - DETAIL_ZERO
+                face[y, x, c] = min(max(v, 0), 255)
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,6 +200,8 @@ class TargetScene:
     _extent: tuple[np.ndarray, np.ndarray] | None = field(init=False, repr=False)  # see over
     _background: GridWarp | None = field(init=False, repr=False)  # None: exact full-resolution warp
     _image_f32: np.ndarray | None = field(init=False, repr=False)
+    _fine: FineImage | None = field(init=False, repr=False)
+    _fine_points: np.ndarray | None = field(init=False, repr=False)
     _to_model: np.ndarray = field(init=False, repr=False)  # image -> frame (the pose inverted)
     _ring: np.ndarray = field(init=False, repr=False)  # (K, 2) original ring points
     _ring_weights: np.ndarray = field(init=False, repr=False)  # (K, n) outline interpolation
@@ -299,6 +314,7 @@ class TargetScene:
                                   (app.mean, app.components))
         else:
             renderer = "aam"
+        fine = None if texture is None else FineImage.of(image, SUPERSAMPLE, points)
         layer = plate = None
         if background == "still" and warp_step > 1:
             layer, plate = _person_layer(image, points)
@@ -336,6 +352,9 @@ class TargetScene:
                 eps=0.25 if layer is not None else None,
             ),
             _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
+            # The face is resampled from the frame's upsampled copy (see FineImage).
+            _fine=fine,
+            _fine_points=None if fine is None else fine.points(points),
             _to_model=invert_similarity(pose),
             _ring=ring_pts,
             # Ring point i follows ring_follow x the outline's (non-rigid) displacement. (Not
@@ -490,21 +509,22 @@ class TargetScene:
             sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
                         face_crop, work.affines, mx, my)
         else:
-            # The frame's own face, warped from its landmarks in one (bicubic) resampling ...
-            sample_mesh(self.image, self.points, face, frame.triangles, tri, x0, y0, face_crop,
-                        work.affines, mx, my, cv2.INTER_CUBIC)
+            # The frame's own face, warped from its landmarks in one resampling (bilinear, of
+            # its upsampled copy) ...
+            sample_mesh(self._fine.image, self._fine_points, face, frame.triangles, tri, x0, y0,
+                        face_crop, work.affines, mx, my, cv2.INTER_LINEAR)
             if self.appearance_detail > 0:
                 # ... plus the appearance model's change from the frame's own parameters ...
                 k = len(self._detail_components)
                 work.lam[:k] = (np.asarray(lam)[:k] - self._lam_frame[:k]) * self.appearance_detail
-                _linear_combination(work.zeros, self._detail_components, work.lam[:k],
-                                    work.appearance, work.appearance_u8.reshape(-1)[:0])
-                fh, fw = frame.shape
+                # In uint8 about DETAIL_ZERO, for bilinear resampling in fixed point (float32
+                # images are resampled in floating point: 4x slower).
+                _linear_combination(work.grey, self._detail_components, work.lam[:k],
+                                    work.appearance, work.appearance_u8.reshape(-1))
                 delta = work.delta[y0:y1, x0:x1]
-                sample_mesh(work.appearance.reshape(fh, fw, -1), frame.points, face,
-                            frame.triangles, tri, x0, y0, delta, work.affines, mx, my)
-                # (delta is 0 where no triangle covers: sample_mesh's constant border)
-                cv2.add(face_crop, delta, dst=face_crop, dtype=cv2.CV_8U)  # saturated
+                sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
+                            delta, work.affines, mx, my)
+                _add_detail(face_crop, delta, tri)
             # ... with the exemplars' mouth and eyes where the clone calls for them.
             self._texture.draw(face, np.asarray(shape, dtype=np.float64), lam, pose, tri,
                                x0, y0, face_crop, source)
@@ -551,6 +571,7 @@ def render_clone(
 
 
 # -- helpers ---------------------------------------------------------------------------------
+
 def _set_private(scene: TargetScene, **state) -> None:
     """Set a (frozen) scene's precomputed state, once, as it is made."""
     for name, value in state.items():
@@ -689,6 +710,8 @@ def _colour_gain(
 DETAIL_SIGMA = 1.0
 #: The appearance detail uses at most this many of the first (largest) modes.
 DETAIL_MODES = 64
+#: The appearance detail is resampled as uint8 about this value (changes of +-127 grey levels).
+DETAIL_ZERO = 128
 
 
 def _low_pass(frame: ReferenceFrame, components: np.ndarray, channels: int) -> np.ndarray:

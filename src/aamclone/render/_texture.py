@@ -2,7 +2,8 @@
 
 The paper renders ``A0 + A lam`` (Eq. 2). That PCA image is soft and, where the linearity
 assumption fails (eyes, teeth, glasses), doubled. A scene with real texture renders a clone from
-real pixels of the target instead, at native resolution and in one (bicubic) resampling:
+real pixels of the target instead, at native resolution and in one resampling (bilinear, of a
+copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
 
 * the **base** is the scene's own frame (the target's portrait), warped piecewise-affinely from its
   landmarks to the cloned shape: skin, glasses and hair keep their detail, and the face meets the
@@ -34,7 +35,7 @@ from numba import njit
 
 from ..landmarks import interocular_distance
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image
-from ..warp import ReferenceFrame, sample_mesh, warp_to_frame
+from ..warp import FineImage, ReferenceFrame, sample_mesh, warp_to_frame
 
 #: Regions of the iBUG 68-point scheme taken from exemplars: (landmarks that choose the
 #: exemplar, landmarks the mask is drawn around, horizontal and vertical growth of that polygon
@@ -61,6 +62,10 @@ SMOOTHING = 0.6
 #: SHAPE_SCALE units), the inside of the mouth starts to come from the driving frame; beyond
 #: the second value it comes from there alone.
 SOURCE_MOUTH = (3.0, 6.0)
+#: Real pixels (the base and the exemplars) are resampled bilinearly from copies upsampled
+#: this many times (:class:`~aamclone.warp.FineImage`): more faithful than bicubic resampling
+#: of the originals, at the same sharpness, and a quarter of its cost per frame.
+SUPERSAMPLE = 3
 #: iBUG 68 inner lips, the polygon of the mouth's inside.
 _INNER_LIPS = np.arange(60, 68)
 
@@ -224,6 +229,10 @@ class RealTexture:
                 or np.abs(lows[k] - base_low).mean() > 1.0]
         self.images = exemplars.images[keep]
         self.points = np.ascontiguousarray(exemplars.points[keep])
+        # Resampled bilinearly from upsampled copies (see FineImage), each cropped to its face.
+        self._fine = [FineImage.of(im, SUPERSAMPLE, p) for im, p in zip(self.images, self.points,
+                                                                       strict=True)]
+        self._fine_points = [f.points(p) for f, p in zip(self._fine, self.points, strict=True)]
         shapes = exemplars.shapes[keep]
         low = np.stack([base_low] + [lows[k] for k in keep])  # (K + 1, N * 3)
         px = frame.pixels
@@ -384,9 +393,9 @@ class RealTexture:
             my = np.empty((bh, bw), dtype=np.float32)
             patch = np.empty((bh, bw, 3), dtype=np.uint8)
             for j, wt in zip(idx, wts, strict=True):
-                sample_mesh(self.images[j], self.points[j], face, self.frame.triangles, sub,
-                            x0 + bx0, y0 + by0, patch, self._affines, mx, my, cv2.INTER_CUBIC,
-                            cv2.BORDER_REPLICATE)
+                sample_mesh(self._fine[j].image, self._fine_points[j], face,
+                            self.frame.triangles, sub, x0 + bx0, y0 + by0, patch, self._affines,
+                            mx, my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
                 _accumulate(acc, patch, sub, (wt * r.gains[j]).astype(np.float32))
             _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, float(wts.sum()))
         if source is not None and self._has_mouth and (self._source_mouth or 0.0) > 0.02:

@@ -13,9 +13,10 @@ from ._frame import (
 )
 from ._impl import render_from_frame, warp_to_frame
 from ._kernels import affine_map, scan_triangles, triangle_affines_into
-from ._mesh import GridWarp, rasterise, row_extents, sample_mesh
+from ._mesh import FineImage, GridWarp, rasterise, row_extents, sample_mesh
 
 __all__ = [
+    "FineImage",
     "GridWarp",
     "ReferenceFrame",
     "affine_map",

@@ -18,13 +18,15 @@ centre of the top-left pixel; images are indexed ``[y, x]`` (or ``[y, x, c]``).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 from numba import njit
 
 from . import _kernels
 
-__all__ = ["GridWarp", "rasterise", "row_extents", "sample_mesh"]
+__all__ = ["FineImage", "GridWarp", "rasterise", "row_extents", "sample_mesh"]
 
 
 def rasterise(points: np.ndarray, triangles: np.ndarray, x0: int, y0: int,
@@ -71,12 +73,71 @@ def sample_mesh(
     affines : (t, 2, 3) float64; map_x, map_y : (h, w) float32
         Scratch buffers.
     interpolation, border : int
-        ``cv2.remap``'s flags (bicubic keeps more of a real image's detail than bilinear).
+        ``cv2.remap``'s flags (bilinear is done in 1/32-pixel fixed point: twice as fast as
+        OpenCV 5's floating-point bilinear; for a real image's detail, sample a
+        :class:`FineImage` bilinearly rather than the image itself bicubically).
     """
     _kernels.triangle_affines_into(dst_points, src_points, triangles, affines)
     _kernels.affine_map(tri, affines, int(x0), int(y0), map_x, map_y)
-    cv2.remap(image, map_x, map_y, interpolation, dst=out, borderMode=border)
+    if interpolation == cv2.INTER_LINEAR:
+        # Bilinear in fixed point (1/32 pixel), twice as fast as from float maps, which
+        # OpenCV 5 interpolates in floating point; the conversion costs a tenth of that.
+        map1, map2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
+        cv2.remap(image, map1, map2, interpolation, dst=out, borderMode=border)
+    else:
+        cv2.remap(image, map_x, map_y, interpolation, dst=out, borderMode=border)
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class FineImage:
+    """A box of an image upsampled ``factor`` times (Lanczos), to be resampled bilinearly.
+
+    Resampling a real image with a small warp softens it (bilinear) or rings (bicubic). Bilinear
+    sampling of a copy upsampled 3x with Lanczos is more faithful than either: against the
+    same faces resampled from 3x higher-resolution originals (six London Set photos, random
+    similarities), the RMS error is 2.20 grey levels (bicubic 2.29, Lanczos 2.27, bilinear
+    2.83, 2x upsampled 2.21) and the sharpness (Laplacian variance against the truth) 0.93
+    (bicubic 0.91, 2x 0.83). It is also several times cheaper per frame than bicubic
+    resampling: the upsampling is paid once.
+
+    Build it with :meth:`of`; :meth:`points` maps points of the original image into it.
+    """
+
+    image: np.ndarray  # (factor h, factor w, C) uint8
+    factor: int
+    x0: int  # the box's top-left pixel in the original image
+    y0: int
+
+    @classmethod
+    def of(cls, image: np.ndarray, factor: int = 3, points: np.ndarray | None = None,
+           margin: int = 4) -> FineImage:
+        """``image`` upsampled, only the box around ``points`` (n, 2) grown by ``margin``
+        pixels when given (a mesh over the image samples only inside its points' hull)."""
+        if factor < 1:
+            raise ValueError(f"factor must be at least 1, got {factor}")
+        h, w = image.shape[:2]
+        x0 = y0 = 0
+        x1, y1 = w, h
+        if points is not None:
+            pts = np.asarray(points, dtype=np.float64)
+            x0 = max(int(np.floor(pts[:, 0].min())) - margin, 0)
+            y0 = max(int(np.floor(pts[:, 1].min())) - margin, 0)
+            x1 = min(int(np.ceil(pts[:, 0].max())) + margin + 1, w)
+            y1 = min(int(np.ceil(pts[:, 1].max())) + margin + 1, h)
+            if x1 <= x0 or y1 <= y0:
+                raise ValueError("the points lie outside the image")
+        box = np.ascontiguousarray(image[y0:y1, x0:x1])
+        fine = box if factor == 1 else cv2.resize(
+            box, ((x1 - x0) * factor, (y1 - y0) * factor), interpolation=cv2.INTER_LANCZOS4)
+        fine.setflags(write=False)
+        return cls(fine, int(factor), x0, y0)
+
+    def points(self, points: np.ndarray) -> np.ndarray:
+        """Points (n, 2) of the original image in the fine image's pixels (pixel centres:
+        ``x' = f (x - x0) + (f - 1) / 2``)."""
+        f = self.factor
+        return (np.asarray(points, dtype=np.float64) - (self.x0, self.y0)) * f + (f - 1) / 2.0
 
 
 @njit(cache=True, nogil=True)
@@ -352,10 +413,57 @@ def _bands(lo, hi, y0, y1, x0, x1, reach, band, alpha, ay0, ax0, min_hole):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _over_kernel(dst, plate, warped, original, bands, alpha, ay0, ax0, c):
-    # c is passed literally by the dispatch below, so that the channel loops have a constant
-    # trip count in each compiled variant.
+def _over_pixel(d, p, wv, x, c):
+    # Rounded (layer a + plate (255 - a)) / 255 in integers (exact at 0 and 255, which are
+    # most of a matte and are copied).
+    a = np.int32(wv[x, c])
+    if a == 0:
+        for k in range(c):
+            d[x, k] = p[x, k]
+    elif a == 255:
+        for k in range(c):
+            d[x, k] = wv[x, k]
+    else:
+        b = 255 - a
+        for k in range(c):
+            v = np.int32(wv[x, k]) * a + np.int32(p[x, k]) * b + 127
+            d[x, k] = (v + (v >> 8) + 1) >> 8
+
+
+@njit(cache=True, nogil=True)
+def _over3(dst, plate, warped, w32, o32, bands, alpha, ay0, ax0):
+    # Three colours and the coverage: a pixel of the layer is one uint32 (w32, o32), so "did
+    # not move" is one comparison.
     ah, aw = alpha.shape
+    for i in range(bands.shape[0]):
+        ya, yb, xa, xb = bands[i, 0], bands[i, 1], bands[i, 2], bands[i, 3]
+        for y in range(ya, yb):
+            r = y - ay0
+            in_alpha = 0 <= r < ah
+            d, p, wv, wr, orow = dst[y], plate[y], warped[y], w32[y], o32[y]
+            for x in range(xa, xb):
+                if wr[x] == orow[x]:
+                    continue  # the layer did not move here: dst keeps the frame
+                q = x - ax0
+                if in_alpha and 0 <= q < aw and alpha[r, q] == 255:
+                    continue  # drawn over afterwards
+                # _over_pixel written out: numba's inlining leaves its loops slow here (4x).
+                a = np.int32(wv[x, 3])
+                if a == 0:
+                    d[x, 0], d[x, 1], d[x, 2] = p[x, 0], p[x, 1], p[x, 2]
+                elif a == 255:
+                    d[x, 0], d[x, 1], d[x, 2] = wv[x, 0], wv[x, 1], wv[x, 2]
+                else:
+                    b = 255 - a
+                    for k in range(3):
+                        v = np.int32(wv[x, k]) * a + np.int32(p[x, k]) * b + 127
+                        d[x, k] = (v + (v >> 8) + 1) >> 8
+
+
+@njit(cache=True, nogil=True)
+def _over_any(dst, plate, warped, original, bands, alpha, ay0, ax0):
+    ah, aw = alpha.shape
+    c = dst.shape[2]
     for i in range(bands.shape[0]):
         ya, yb, xa, xb = bands[i, 0], bands[i, 1], bands[i, 2], bands[i, 3]
         for y in range(ya, yb):
@@ -365,34 +473,21 @@ def _over_kernel(dst, plate, warped, original, bands, alpha, ay0, ax0, c):
             for x in range(xa, xb):
                 q = x - ax0
                 if in_alpha and 0 <= q < aw and alpha[r, q] == 255:
-                    continue  # drawn over afterwards
+                    continue
                 same = True
                 for k in range(c + 1):
                     if wv[x, k] != o[x, k]:
                         same = False
-                if same:
-                    continue  # the layer did not move here: dst keeps the frame
-                a = np.int32(wv[x, c])
-                b = 255 - a
-                for k in range(c):
-                    # Rounded (layer a + plate (255 - a)) / 255 in integers (exact at 0, 255).
-                    v = np.int32(wv[x, k]) * a + np.int32(p[x, k]) * b + 127
-                    d[x, k] = (v + (v >> 8) + 1) >> 8
-
-
-@njit(cache=True, nogil=True)
-def _over3(dst, plate, warped, original, bands, alpha, ay0, ax0):
-    _over_kernel(dst, plate, warped, original, bands, alpha, ay0, ax0, 3)
-
-
-@njit(cache=True, nogil=True)
-def _over_any(dst, plate, warped, original, bands, alpha, ay0, ax0):
-    _over_kernel(dst, plate, warped, original, bands, alpha, ay0, ax0, dst.shape[2])
+                if not same:
+                    _over_pixel(d, p, wv, x, c)
 
 
 def _over_bands(dst, plate, warped, original, bands, alpha, ay0, ax0) -> None:
     """``dst = plate (1 - a) + warped[..., :C] a``, ``a = warped[..., C] / 255`` (uint8) over the
     ``bands`` blocks, except where ``warped`` equals ``original`` (there ``dst`` stays) and
     where the ``alpha`` box at ``(ax0, ay0)`` is 255."""
-    (_over3 if dst.shape[2] == 3 else _over_any)(dst, plate, warped, original, bands, alpha,
-                                                  ay0, ax0)
+    if dst.shape[2] == 3 and warped.flags.c_contiguous and original.flags.c_contiguous:
+        _over3(dst, plate, warped, warped.view(np.uint32)[..., 0],
+               original.view(np.uint32)[..., 0], bands, alpha, ay0, ax0)
+    else:
+        _over_any(dst, plate, warped, original, bands, alpha, ay0, ax0)
