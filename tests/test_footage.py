@@ -125,6 +125,7 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
                           head_motion=motion, workers=0) as session:
             for i, img in enumerate(frames):
                 outs.append(session.process(img, i / 7.5).outputs[0].copy())
+            scene = session.targets[0].scene
         results[motion] = outs
     pts = target.portrait[1]
     moving = background_change(results[1.0], pts)
@@ -135,6 +136,15 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
     # and above the face is dragged with the jaw and brows (measured: at most 0.095% of the
     # background); the rest is the portrait, pixel for pixel.
     assert still.max() < 1e-3
+    # With the head still, what the matte calls background is the portrait's own pixels except
+    # where hair moves over it (measured: at most 739 of 1.5 million pixels; 16,492 when the
+    # inpainted plate showed through around the person).
+    background = scene._layer[..., -1] == 0
+    changed = [int(((out != scene.image).any(axis=2) & background).sum())
+               for out in results[None]]
+    print(f"head still: background pixels unlike the portrait, at most {max(changed)} of "
+          f"{int(background.sum())}")
+    assert max(changed) < 2e-3 * background.sum()
     # The padding strip's edge is straight in every frame.
     for out in results[1.0]:
         edge = strip_edge(out)

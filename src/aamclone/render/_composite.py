@@ -197,6 +197,8 @@ class TargetScene:
     _texture: RealTexture | None = field(init=False, repr=False)
     _layer: np.ndarray | None = field(init=False, repr=False)  # (H, W, C + 1) frame + person matte
     _plate: np.ndarray | None = field(init=False, repr=False)  # (H, W, C) without the person
+    # The plate with the frame's own pixels wherever the matte is 0 (for a still head).
+    _plate_still: np.ndarray | None = field(init=False, repr=False)
     _extent: tuple[np.ndarray, np.ndarray] | None = field(init=False, repr=False)  # see over
     _background: GridWarp | None = field(init=False, repr=False)  # None: exact full-resolution warp
     _image_f32: np.ndarray | None = field(init=False, repr=False)
@@ -341,6 +343,8 @@ class TargetScene:
             _texture=texture,
             _layer=layer,
             _plate=plate,
+            _plate_still=None if layer is None else np.ascontiguousarray(
+                np.where(layer[..., -1:] == 0, image, plate)),
             # Rows' columns where the person is or the plate differs from the frame: the
             # layer's pass touches only those (and what the motion brings within reach).
             _extent=None if layer is None else row_extents(
@@ -457,7 +461,8 @@ class TargetScene:
         """
         work = self._work
         h, w = self.size
-        pose = self.pose if pose is None else np.asarray(pose, dtype=np.float64)
+        still = pose is None
+        pose = self.pose if still else np.asarray(pose, dtype=np.float64)
         if out is None:
             out = np.empty_like(self.image)
         elif out.shape != self.image.shape or out.dtype != np.uint8:
@@ -487,7 +492,12 @@ class TargetScene:
         moved = self.extended_points(face, pose)
         if self._layer is not None:
             np.copyto(out, self.image)
-            self._background.over(self._layer, self._plate, moved, out, self._extent,
+            # The plate is inpainted over the matte grown a little: a soft edge (or a halo the
+            # matte missed) left in it would trail behind a moving head as a ghost outline.
+            # A still head uncovers no background, which then stays the frame's, pixel for
+            # pixel, where the jaw or cheeks move the hair beside them.
+            plate = self._plate_still if still else self._plate
+            self._background.over(self._layer, plate, moved, out, self._extent,
                                   work.layer, None if alpha is None else (alpha, y0, x0))
         elif self._background is not None:
             self._background(self.image, moved, out)
