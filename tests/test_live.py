@@ -125,6 +125,59 @@ def test_video_sink_writes_every_target_atomically(models, videos, tmp_path):
     assert not list(tmp_path.glob("gone*")) and not list(tmp_path.glob(".gone*"))
 
 
+class _TargetRecorder:
+    """A TargetSink that keeps what it is given, and by which thread."""
+
+    per_target = True
+
+    def __init__(self) -> None:
+        self.frames: dict[int, list[np.ndarray]] = {}
+        self.threads: set[str] = set()
+        self.writes = 0
+        self.closed = False
+
+    def write_target(self, index, output):
+        self.frames.setdefault(index, []).append(output.copy())
+        self.threads.add(threading.current_thread().name)
+
+    def write(self, image, result):
+        self.writes += 1
+
+    def close(self):
+        self.closed = True
+
+
+def test_per_target_sinks_get_every_frame_in_order_from_the_rendering_threads(models, videos):
+    """A sink given when the pipeline is made gets each target's frames from the threads that
+    rendered them, in order, the same as the frames the pipeline yields; one added later gets
+    whole frames through ``write``."""
+    recorder, later = _TargetRecorder(), _TargetRecorder()
+    later.per_target = False
+    yielded = []
+    with ClonePipeline(_session(models), [recorder]) as p:
+        p.add_sink(later)
+        for _, result in p.frames(videos / "lp_d18.mp4", max_frames=15):
+            yielded.append([o.copy() for o in result.outputs])
+        with pytest.raises(ValueError, match="rendering threads"):
+            p.remove_sink(recorder)
+    assert recorder.closed and recorder.writes == 0 and later.writes == 15
+    assert sorted(recorder.frames) == [0, 1]
+    for i in (0, 1):
+        assert len(recorder.frames[i]) == 15
+        for got, want in zip(recorder.frames[i], yielded, strict=True):
+            np.testing.assert_array_equal(got, want[i])
+    assert threading.current_thread().name not in recorder.threads
+    # Pushed frames (one at a time) reach it too, in the caller's thread.
+    pushed = _TargetRecorder()
+    with ClonePipeline(_session(models), [pushed]) as p, \
+            open_frames(videos / "lp_d18.mp4") as frames:
+        outs = [[o.copy() for o in p.push(f.image, f.time_s).outputs]
+                for f in itertools.islice(frames, 3)]
+    for i in (0, 1):
+        for got, want in zip(pushed.frames[i], outs, strict=True):
+            np.testing.assert_array_equal(got, want[i])
+
+
 def test_y4m_round_trip(tmp_path, source_frames):
     path = tmp_path / "cam.y4m"
     with Y4MWriter(path, 30, (source_frames[0].shape[1], source_frames[0].shape[0])) as w:

@@ -333,10 +333,10 @@ def _clone(job: Job, runnable, source_model, options: BatchOptions, workers: int
             pipeline.run(frames, max_frames=options.max_frames,
                          on_frame=lambda _f, _r: counter.tick())
         except BaseException:
+            for s in sessions:  # first: their rendering threads may be writing to the sinks
+                s.close()
             for s in sinks:
                 s.abort()
-            for s in sessions:
-                s.close()
             raise
         pipeline.close()  # finishes the files (each renamed into place)
         counter.flush()

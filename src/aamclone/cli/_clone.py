@@ -85,8 +85,8 @@ def run(args: argparse.Namespace) -> int:
                 pipeline.run(frames, max_frames=args.max_frames,
                              on_frame=lambda _f, r: bar.update(note=r.status))
         except BaseException:
+            session.close()  # first: its rendering threads may be writing to the sink
             sink.abort()
-            session.close()
             raise
         pipeline.close()
     print(pipeline.stats.summary())

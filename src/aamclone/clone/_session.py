@@ -293,7 +293,7 @@ class CloneSession:
         return CloneFrame(res, p, lam, [], pose, image)
 
     def render(self, frame: CloneFrame, post=None,
-               after: list[Future] | None = None) -> list[Future]:
+               after: list[Future] | None = None, each=None) -> list[Future]:
         """Start rendering every target for an analysed frame; futures of the output frames.
 
         The outputs are the targets' own buffers: consume (copy or encode) them before the
@@ -304,6 +304,10 @@ class CloneSession:
         waits for its own previous job only (no barrier between frames) and renders into its
         spare buffer, so that the previous outputs stay valid while this frame renders (they
         are overwritten by the render after this one).
+
+        ``each(index, output)``, if given, is called by the rendering thread with every
+        target's output as soon as it is ready (a target's calls come in frame order): e.g. an
+        encoder that reads the frame while it is still in that core's cache.
         """
         if self._pending and after is not None:
             for f in after:  # settings change only between frames that are finished
@@ -316,7 +320,7 @@ class CloneSession:
                     t.spare = np.empty_like(t.last)
         previous = after if overlap else [None] * len(self.targets)
 
-        def job(t: Target, prev: Future | None):
+        def job(index: int, t: Target, prev: Future | None):
             if prev is not None:
                 prev.result()  # this target's previous frame: its state and buffers are free
             if t.active and frame.p is not None:
@@ -327,12 +331,15 @@ class CloneSession:
                     out = self._render(t, frame, t.last)
             else:
                 out = t.last
+            if each is not None:
+                each(index, out)
             return out if post is None else post(out)
 
         if self._pool is None:
-            return [_done(job(t, None)) for t in self.targets]
-        return [self._pool.submit(job, t, prev) if overlap or (t.active and frame.p is not None)
-                else _done(job(t, None)) for t, prev in zip(self.targets, previous, strict=True)]
+            return [_done(job(i, t, None)) for i, t in enumerate(self.targets)]
+        return [self._pool.submit(job, i, t, prev) if overlap or (t.active and frame.p is not None)
+                else _done(job(i, t, None))
+                for i, (t, prev) in enumerate(zip(self.targets, previous, strict=True))]
 
     def process(self, image: np.ndarray, time_s: float | None = None,
                 post=None) -> CloneFrame:
@@ -350,14 +357,15 @@ class CloneSession:
             frame.extras = [extra for _, extra in pairs]
         return frame
 
-    def stream(self, frames) -> Iterator[tuple[object, CloneFrame]]:
+    def stream(self, frames, each=None) -> Iterator[tuple[object, CloneFrame]]:
         """Clone a stream of :class:`~aamclone.video.Frame`, overlapping work across frames.
 
         While the targets of frame ``i`` render in the worker threads, frame ``i + 1`` is
         tracked on the calling thread, and its targets start rendering as each finishes frame
         ``i`` (into a second buffer), so that neither the slowest target nor the consumer of
         frame ``i`` holds the others up. Yields ``(frame, result)`` in order;
-        ``result.outputs`` are valid until the next item is requested.
+        ``result.outputs`` are valid until the next item is requested. ``each``: see
+        :meth:`render`.
         """
         pending = None
         with single_threaded_libraries():
@@ -365,14 +373,15 @@ class CloneSession:
                 analysed = self.analyse(item.image, item.time_s)
                 # Without rendering threads, rendering is done here and now, into the buffers
                 # of the previous frame: that one is consumed first.
-                futures = (self.render(analysed, after=pending[2] if pending else None)
+                futures = (self.render(analysed, after=pending[2] if pending else None,
+                                       each=each)
                            if self._pool is not None else None)
                 if pending is not None:
                     prev_item, prev, prev_futures = pending
                     prev.outputs = [f.result() for f in prev_futures]
                     yield prev_item, prev
                 if futures is None:
-                    futures = self.render(analysed)
+                    futures = self.render(analysed, each=each)
                 pending = (item, analysed, futures)
             if pending is not None:
                 prev_item, prev, futures = pending
