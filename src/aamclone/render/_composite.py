@@ -193,7 +193,10 @@ class TargetScene:
     appearance_detail: float
     # Precomputed state, set by from_image (not constructor options).
     _lam_frame: np.ndarray = field(init=False, repr=False)  # this frame in the appearance basis
-    _detail_components: np.ndarray | None = field(init=False, repr=False)  # low-passed
+    # The appearance detail's modes, low-passed, as int16 (k, N) times a scale (k,) each: the
+    # per-frame combination streams half the memory of float32 (at the precision of 1 in 32767).
+    _detail_components: np.ndarray | None = field(init=False, repr=False)
+    _detail_scale: np.ndarray | None = field(init=False, repr=False)
     _texture: RealTexture | None = field(init=False, repr=False)
     _layer: np.ndarray | None = field(init=False, repr=False)  # (H, W, C + 1) frame + person matte
     _plate: np.ndarray | None = field(init=False, repr=False)  # (H, W, C) without the person
@@ -338,8 +341,8 @@ class TargetScene:
             scene,
             _lam_frame=(params.lam.astype(np.float32) if app is aam.appearance_model
                         else _project(app, aam, image, points)),
-            _detail_components=None if texture is None or appearance_detail <= 0
-            else _low_pass(aam.frame, app_comps[:DETAIL_MODES], c),
+            **_detail(None if texture is None or appearance_detail <= 0
+                      else _low_pass(aam.frame, app_comps[:DETAIL_MODES], c)),
             _texture=texture,
             _layer=layer,
             _plate=plate,
@@ -387,8 +390,9 @@ class TargetScene:
         _set_private(
             scene,
             _lam_frame=_project(appearance_model, self.aam, self.image, self.points),
-            _detail_components=None if self._detail_components is None
-            else _low_pass(self.aam.frame, app_comps[:DETAIL_MODES], self.aam.channels),
+            **_detail(None if self._detail_components is None
+                      else _low_pass(self.aam.frame, app_comps[:DETAIL_MODES],
+                                     self.aam.channels)),
             _texture=None if self._texture is None else self._texture.copy(
                 (appearance_model.mean, appearance_model.components)),
             _app_mean=app_mean,
@@ -526,7 +530,8 @@ class TargetScene:
             if self.appearance_detail > 0:
                 # ... plus the appearance model's change from the frame's own parameters ...
                 k = len(self._detail_components)
-                work.lam[:k] = (np.asarray(lam)[:k] - self._lam_frame[:k]) * self.appearance_detail
+                work.lam[:k] = ((np.asarray(lam)[:k] - self._lam_frame[:k])
+                                * (self.appearance_detail * self._detail_scale))
                 # In uint8 about DETAIL_ZERO, for bilinear resampling in fixed point (float32
                 # images are resampled in floating point: 4x slower).
                 _linear_combination(work.grey, self._detail_components, work.lam[:k],
@@ -722,6 +727,16 @@ DETAIL_SIGMA = 1.0
 DETAIL_MODES = 64
 #: The appearance detail is resampled as uint8 about this value (changes of +-127 grey levels).
 DETAIL_ZERO = 128
+
+
+def _detail(components: np.ndarray | None) -> dict:
+    """The scene's ``_detail_components`` (int16) and ``_detail_scale`` for float ones."""
+    if components is None:
+        return {"_detail_components": None, "_detail_scale": None}
+    peak = np.abs(components).max(axis=1)
+    scale = np.where(peak > 0, peak / 32767.0, 1.0).astype(np.float32)
+    q = np.round(components / scale[:, None]).astype(np.int16)
+    return {"_detail_components": q, "_detail_scale": scale}
 
 
 def _low_pass(frame: ReferenceFrame, components: np.ndarray, channels: int) -> np.ndarray:
