@@ -132,12 +132,13 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
     still = background_change(results[None], pts)
     print(f"background changed: head motion on max {moving.max():.4%}, off max {still.max():.4%}")
     assert moving.max() < 0.01
-    # Without head motion only the face's deformation moves the person layer: long hair beside
-    # and above the face is dragged with the jaw and brows (measured: at most 0.095% of the
-    # background); the rest is the portrait, pixel for pixel.
-    assert still.max() < 1e-3
+    # Without head motion only the face's deformation moves the person layer, and the ring
+    # around the face follows it below the chin only: hair touching the cheeks and jaw still
+    # moves with them (measured: at most 0.033% of the background; 0.095% when the whole ring
+    # followed the jaw and dragged the hair beside it).
+    assert still.max() < 5e-4
     # With the head still, what the matte calls background is the portrait's own pixels except
-    # where hair moves over it (measured: at most 739 of 1.5 million pixels; 16,492 when the
+    # where hair moves over it (measured: at most 191 of 1.77 million pixels; 16,492 when the
     # inpainted plate showed through around the person).
     background = scene._layer[..., -1] == 0
     changed = [int(((out != scene.image).any(axis=2) & background).sum())

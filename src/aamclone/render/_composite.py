@@ -210,6 +210,8 @@ class TargetScene:
     _to_model: np.ndarray = field(init=False, repr=False)  # image -> frame (the pose inverted)
     _ring: np.ndarray = field(init=False, repr=False)  # (K, 2) original ring points
     _ring_weights: np.ndarray = field(init=False, repr=False)  # (K, n) outline interpolation
+    # The same for a still head: only the ring below the chin follows (the neck, the collar).
+    _ring_weights_still: np.ndarray = field(init=False, repr=False)
     _face_width: float = field(init=False, repr=False)  # face width in reference-frame pixels
     _app_mean: np.ndarray = field(init=False, repr=False)  # (h * w * C,) float32
     _app_components: np.ndarray = field(init=False, repr=False)  # (l, h * w * C) float32
@@ -368,6 +370,11 @@ class TargetScene:
             # following it above the nose kept hair above the face still when the brows rise,
             # but lowered lp_d19's self-reenactment gap from 0.41 to 0.34: measured, undone.)
             _ring_weights=weights * float(ring_follow),
+            # With the head still, hair beside and above the face hangs from the scalp, which
+            # does not move: a jaw that opens would otherwise drag it (and the background
+            # it hangs over would change).
+            _ring_weights_still=weights * float(ring_follow)
+            * (ring_pts[:, 1] > points[:, 1].max())[:, None],
             _face_width=face_width_frame,
             _app_mean=app_mean,
             _app_components=app_comps,
@@ -418,10 +425,13 @@ class TargetScene:
         """``(height, width)`` of the frame."""
         return self.image.shape[:2]
 
-    def extended_points(self, face: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    def extended_points(self, face: np.ndarray, pose: np.ndarray,
+                        still: bool = False) -> np.ndarray:
         """New positions ``(M, 2)`` of :attr:`mesh`'s points for a face at ``face`` (image px).
 
-        The returned array is the scene's work buffer (overwritten by the next call).
+        ``still``: the head keeps the frame's pose (no head motion), and the ring follows the
+        face's deformation below the chin only. The returned array is the scene's work buffer
+        (overwritten by the next call).
         """
         n, k = len(self.points), len(self._ring)
         out = self._work.points
@@ -430,7 +440,8 @@ class TargetScene:
         rigid = apply_transform(motion, self.points)
         out[n : n + k] = apply_transform(motion, self._ring)
         if self.ring_follow > 0:
-            out[n : n + k] += self._ring_weights @ (face - rigid)
+            weights = self._ring_weights_still if still else self._ring_weights
+            out[n : n + k] += weights @ (face - rigid)
         return out
 
     def render(
@@ -493,7 +504,7 @@ class TargetScene:
         # still background, only the person layer moves, over the background plate (which is
         # the frame itself wherever the person is not): only the bands of rows the person can
         # reach are resampled, less the pixels the face will cover.
-        moved = self.extended_points(face, pose)
+        moved = self.extended_points(face, pose, still)
         if self._layer is not None:
             np.copyto(out, self.image)
             # The plate is inpainted over the matte grown a little: a soft edge (or a halo the
