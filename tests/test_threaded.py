@@ -54,3 +54,36 @@ def test_threaded_writer_reports_worker_errors():
     w.write(np.zeros((4, 4, 3), np.uint8))
     with pytest.raises(MediaError, match="disk full"):
         w.close()
+
+
+def test_a_job_queued_after_another_runs_when_that_is_done_and_shares_its_failure():
+    """CloneSession's per-target chaining: the next frame's job of a target is queued only
+    once its previous job is done, so no rendering thread sits waiting inside a job."""
+    import threading
+    import time
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    from aamclone.clone._session import _queue_after
+
+    order: list[str] = []
+    gate = threading.Event()
+    with ThreadPoolExecutor(1) as pool:  # one thread: a job waiting inside it would deadlock
+        first = pool.submit(lambda: (gate.wait(5), order.append("first")))
+        second = _queue_after(pool, first, lambda: order.append("second") or 2)
+        other = pool.submit(lambda: order.append("other"))  # queued before second can run
+        time.sleep(0.05)
+        assert not second.done()
+        gate.set()
+        assert second.result(timeout=5) == 2 and other.result(timeout=5) is None
+        assert order == ["first", "other", "second"]
+        # Already done: runs at once; no predecessor: runs at once.
+        assert _queue_after(pool, second, lambda: 3).result(timeout=5) == 3
+        assert _queue_after(pool, None, lambda: 4).result(timeout=5) == 4
+        # A failed predecessor fails its successor without running it.
+        failed: Future = Future()
+        failed.set_exception(ValueError("frame 7"))
+        ran = []
+        after = _queue_after(pool, failed, lambda: ran.append(1))
+        with pytest.raises(ValueError, match="frame 7"):
+            after.result(timeout=5)
+        assert not ran
