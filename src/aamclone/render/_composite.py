@@ -133,18 +133,6 @@ def _linear_combination(mean, components, weights, acc, out):
         out[j] = np.uint8(min(max(acc[j] + 0.5, 0.0), 255.0))
 
 
-@njit(cache=True, nogil=True)
-def _add_detail(face, delta, tri):
-    """``face += delta - DETAIL_ZERO`` (saturated) where a triangle covers the pixel."""
-    for y in range(tri.shape[0]):
-        for x in range(tri.shape[1]):
-            if tri[y, x] < 0:
-                continue
-            for c in range(face.shape[2]):
-                v = np.int32(face[y, x, c]) + np.int32(delta[y, x, c]) - DETAIL_ZERO
-                face[y, x, c] = min(max(v, 0), 255)
-
-
 @dataclass(frozen=True, eq=False)
 class TargetScene:
     """One target frame prepared for compositing cloned faces into it; see :meth:`from_image`.
@@ -549,8 +537,10 @@ class TargetScene:
                                     work.appearance, work.appearance_u8.reshape(-1))
                 delta = work.delta[y0:y1, x0:x1]
                 sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
-                            delta, work.affines, mx, my)
-                _add_detail(face_crop, delta, tri)
+                            delta, work.affines, mx, my, border_value=DETAIL_ZERO)
+                # face + delta - DETAIL_ZERO, saturated (exact in addWeighted's arithmetic; 0
+                # where no triangle covers, whose delta is the border value).
+                cv2.addWeighted(face_crop, 1.0, delta, 1.0, -DETAIL_ZERO, dst=face_crop)
             # ... with the exemplars' mouth and eyes where the clone calls for them.
             self._texture.draw(face, np.asarray(shape, dtype=np.float64), lam, pose, tri,
                                x0, y0, face_crop, source)

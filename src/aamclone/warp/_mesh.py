@@ -55,6 +55,7 @@ def sample_mesh(
     map_y: np.ndarray,
     interpolation: int = cv2.INTER_LINEAR,
     border: int = cv2.BORDER_CONSTANT,
+    border_value: float = 0.0,
 ) -> np.ndarray:
     """Draw ``image``'s mesh (vertices ``src_points``) at ``dst_points`` into a box.
 
@@ -68,8 +69,8 @@ def sample_mesh(
     tri : (h, w) int32
         :func:`rasterise` of ``dst_points`` over the box at ``(x0, y0)``.
     out : (h, w, C)
-        The box of the destination, written in place (uncovered pixels: 0 with the constant
-        border).
+        The box of the destination, written in place (uncovered pixels: ``border_value``
+        with the constant border).
     affines : (t, 2, 3) float64; map_x, map_y : (h, w) float32
         Scratch buffers.
     interpolation, border : int
@@ -83,9 +84,11 @@ def sample_mesh(
         # Bilinear in fixed point (1/32 pixel), twice as fast as from float maps, which
         # OpenCV 5 interpolates in floating point; the conversion costs a tenth of that.
         map1, map2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
-        cv2.remap(image, map1, map2, interpolation, dst=out, borderMode=border)
+        cv2.remap(image, map1, map2, interpolation, dst=out, borderMode=border,
+                  borderValue=(border_value,) * 4)
     else:
-        cv2.remap(image, map_x, map_y, interpolation, dst=out, borderMode=border)
+        cv2.remap(image, map_x, map_y, interpolation, dst=out, borderMode=border,
+                  borderValue=(border_value,) * 4)
     return out
 
 
