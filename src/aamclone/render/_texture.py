@@ -227,12 +227,12 @@ class RealTexture:
         keep = [k for k in range(len(exemplars))
                 if np.abs(exemplars.shapes[k] - base_shape).max() > 0.02 * self._unit
                 or np.abs(lows[k] - base_low).mean() > 1.0]
-        self.images = exemplars.images[keep]
-        self.points = np.ascontiguousarray(exemplars.points[keep])
-        # Resampled bilinearly from upsampled copies (see FineImage), each cropped to its face.
-        self._fine = [FineImage.of(im, SUPERSAMPLE, p) for im, p in zip(self.images, self.points,
-                                                                       strict=True)]
-        self._fine_points = [f.points(p) for f, p in zip(self._fine, self.points, strict=True)]
+        # The exemplars kept are resampled bilinearly from upsampled copies (see FineImage),
+        # each cropped to its face; the originals are not kept.
+        self._fine = [FineImage.of(exemplars.images[k], SUPERSAMPLE, exemplars.points[k])
+                      for k in keep]
+        self._fine_points = [f.points(exemplars.points[k]) for f, k in zip(self._fine, keep,
+                                                                            strict=True)]
         shapes = exemplars.shapes[keep]
         low = np.stack([base_low] + [lows[k] for k in keep])  # (K + 1, N * 3)
         px = frame.pixels
