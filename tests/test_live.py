@@ -149,8 +149,9 @@ class _TargetRecorder:
 
 def test_per_target_sinks_get_every_frame_in_order_from_the_rendering_threads(models, videos):
     """A sink given when the pipeline is made gets each target's frames from the threads that
-    rendered them, in order, the same as the frames the pipeline yields; one added later gets
-    whole frames through ``write``."""
+    rendered them (the session's pool, and the caller, which renders while it waits), in order,
+    the same as the frames the pipeline yields; one added later gets whole frames through
+    ``write``."""
     recorder, later = _TargetRecorder(), _TargetRecorder()
     later.per_target = False
     yielded = []
@@ -166,7 +167,7 @@ def test_per_target_sinks_get_every_frame_in_order_from_the_rendering_threads(mo
         assert len(recorder.frames[i]) == 15
         for got, want in zip(recorder.frames[i], yielded, strict=True):
             np.testing.assert_array_equal(got, want[i])
-    assert threading.current_thread().name not in recorder.threads
+    assert any(name.startswith("aamclone-render") for name in recorder.threads)
     # Pushed frames (one at a time) reach it too, in the caller's thread.
     pushed = _TargetRecorder()
     with ClonePipeline(_session(models), [pushed]) as p, \

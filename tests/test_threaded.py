@@ -61,13 +61,15 @@ def test_a_job_queued_after_another_runs_when_that_is_done_and_shares_its_failur
     once its previous job is done, so no rendering thread sits waiting inside a job."""
     import threading
     import time
-    from concurrent.futures import Future, ThreadPoolExecutor
+    from concurrent.futures import Future
 
+    from aamclone._threads import HelpingPool
     from aamclone.clone._session import _queue_after
 
     order: list[str] = []
     gate = threading.Event()
-    with ThreadPoolExecutor(1) as pool:  # one thread: a job waiting inside it would deadlock
+    pool = HelpingPool(1)  # one thread: a job waiting inside it would deadlock
+    try:
         first = pool.submit(lambda: (gate.wait(5), order.append("first")))
         second = _queue_after(pool, first, lambda: order.append("second") or 2)
         other = pool.submit(lambda: order.append("other"))  # queued before second can run
@@ -87,3 +89,51 @@ def test_a_job_queued_after_another_runs_when_that_is_done_and_shares_its_failur
         with pytest.raises(ValueError, match="frame 7"):
             after.result(timeout=5)
         assert not ran
+    finally:
+        pool.shutdown()
+
+
+def test_the_caller_runs_queued_jobs_while_it_waits_and_shutdown_runs_what_is_queued():
+    """HelpingPool: while its one thread is busy, help_until runs the queued jobs on the
+    calling thread, in order, and returns once the awaited ones are done (whoever ran them);
+    a job's error is its future's; shutdown lets queued jobs run and refuses new ones."""
+    import threading
+    import time
+
+    from aamclone._threads import HelpingPool
+
+    with pytest.raises(ValueError, match="at least one thread"):
+        HelpingPool(0)
+    pool = HelpingPool(1, "test")
+    gate = threading.Event()
+    ran_on: list[tuple[str, str]] = []
+
+    def job(name: str) -> str:
+        ran_on.append((name, threading.current_thread().name))
+        return name
+
+    blocker = pool.submit(gate.wait, 5)  # holds the pool's thread
+    while not blocker.running():
+        time.sleep(0.001)
+    jobs = [pool.submit(job, f"j{i}") for i in range(3)]
+    failing = pool.submit(lambda: 1 / 0)
+    pool.help_until(jobs + [failing])
+    me = threading.current_thread().name
+    assert ran_on == [("j0", me), ("j1", me), ("j2", me)]
+    assert [j.result() for j in jobs] == ["j0", "j1", "j2"]
+    with pytest.raises(ZeroDivisionError):
+        failing.result()
+    assert not blocker.done()
+    # Waiting for a job the pool's thread runs: nothing is queued, the caller only waits.
+    gate.set()
+    pool.help_until([blocker])
+    assert blocker.result() is True
+    # Queued at shutdown: still run, on the pool's thread.
+    gate.clear()
+    blocker = pool.submit(gate.wait, 5)
+    late = pool.submit(job, "late")
+    threading.Timer(0.05, gate.set).start()
+    pool.shutdown()
+    assert late.result(timeout=0) == "late" and ran_on[-1] == ("late", "test-0")
+    with pytest.raises(RuntimeError, match="shutdown"):
+        pool.submit(job, "refused")

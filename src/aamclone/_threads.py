@@ -1,6 +1,11 @@
-"""Holding a process's numerical libraries to a number of threads."""
+"""Threads: holding a process's numerical libraries to a number of them, and a pool whose
+callers work while they wait."""
 
 from __future__ import annotations
+
+import collections
+import threading
+from concurrent.futures import Future
 
 
 def hold_threads(n: int) -> int:
@@ -20,3 +25,87 @@ def hold_threads(n: int) -> int:
     numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))  # loads its threading layer
     threadpool_limits(limits=n)  # last: it limits the libraries loaded so far
     return n if n > 1 else 0
+
+
+class HelpingPool:
+    """A pool of threads whose callers run queued jobs while they wait (:meth:`help_until`).
+
+    A session's caller tracks the next frame, then waits for the targets of the last: with a
+    thread per core besides it, three threads would compete for two cores, and the operating
+    system would preempt threads that hold the GIL while the others wait on it (measured on
+    2 cores, 6 targets with H.264: 4% fewer frames a second, median of 4 pairs). With one
+    thread fewer and a caller that renders whenever it would wait, the cores stay as busy
+    with no such preemption.
+
+    ``submit`` and ``shutdown`` as :class:`concurrent.futures.ThreadPoolExecutor`'s; jobs run
+    in the order they were submitted, and those queued at shutdown still run.
+    """
+
+    def __init__(self, threads: int, name: str = "aamclone") -> None:
+        if threads < 1:
+            raise ValueError(f"a pool needs at least one thread, got {threads}")
+        self._jobs: collections.deque = collections.deque()
+        self._cv = threading.Condition()
+        self._closed = False
+        self._threads = [threading.Thread(target=self._work, name=f"{name}-{i}", daemon=True)
+                         for i in range(threads)]
+        for t in self._threads:
+            t.start()
+
+    def submit(self, fn, *args) -> Future:
+        """Queue ``fn(*args)``; its future."""
+        future: Future = Future()
+        with self._cv:
+            if self._closed:
+                raise RuntimeError("cannot schedule new jobs after shutdown")
+            self._jobs.append((future, fn, args))
+            self._cv.notify_all()  # a worker or a caller in help_until
+        return future
+
+    @staticmethod
+    def _run(job) -> None:
+        future, fn, args = job
+        if not future.set_running_or_notify_cancel():
+            return
+        try:
+            future.set_result(fn(*args))
+        except BaseException as exc:
+            future.set_exception(exc)
+
+    def _work(self) -> None:
+        while True:
+            with self._cv:
+                while not self._jobs and not self._closed:
+                    self._cv.wait()
+                if not self._jobs:
+                    return  # shut down, and nothing left to run
+                job = self._jobs.popleft()
+            self._run(job)
+
+    def _wake(self, _future: Future | None = None) -> None:
+        with self._cv:
+            self._cv.notify_all()
+
+    def help_until(self, futures) -> None:
+        """Run queued jobs on the calling thread until all of ``futures`` are done (whoever
+        runs them)."""
+        pending = [f for f in futures if not f.done()]
+        for f in pending:
+            f.add_done_callback(self._wake)
+        while True:
+            with self._cv:
+                while not self._jobs and not all(f.done() for f in pending):
+                    self._cv.wait()
+                if all(f.done() for f in pending):
+                    return
+                job = self._jobs.popleft()
+            self._run(job)
+
+    def shutdown(self, wait: bool = True) -> None:
+        """Stop taking jobs; with ``wait``, return once the queued ones have run."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        if wait:
+            for t in self._threads:
+                t.join()

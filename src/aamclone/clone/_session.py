@@ -9,11 +9,12 @@ import contextlib
 import os
 import threading
 from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._threads import HelpingPool
 from ..errors import AamcloneError
 from ..fit import LOST, Tracking, TrackResult
 from ..model import AAM
@@ -98,8 +99,9 @@ class CloneSession:
         follow: 1 fully, 0.5 damped, None or 0 a still head.
     workers : int, optional
         Threads that render the targets (default: one per core, at most one per target; 0
-        renders on the calling thread). The rendering kernels release the GIL, and each target
-        has its own buffers.
+        renders on the calling thread). The calling thread is one of them: it renders while
+        it waits for the others, so the pool has ``workers - 1`` threads (one at least). The
+        rendering kernels release the GIL, and each target has its own buffers.
     renderer : {"texture", "aam"}
         How the targets' faces are drawn (see :class:`~aamclone.render.TargetScene`): from the
         target's real pixels and exemplars (default) or the paper's ``A0 + A lam``.
@@ -165,8 +167,9 @@ class CloneSession:
             self.targets.append(target)
         if workers is None:
             workers = max(1, min(os.cpu_count() or 1, len(self.targets)))
-        # Even one worker helps: it renders frame i while the caller tracks frame i + 1.
-        self._pool = ThreadPoolExecutor(workers) if workers > 0 else None
+        # Even one worker helps: it renders frame i while the caller tracks frame i + 1. The
+        # caller renders too while it waits, so the pool has a thread fewer (one at least).
+        self._pool = HelpingPool(max(workers - 1, 1), "aamclone-render") if workers > 0 else None
 
     def close(self) -> None:
         """Stop the rendering threads."""
@@ -311,8 +314,7 @@ class CloneSession:
         encoder that reads the frame while it is still in that core's cache.
         """
         if self._pending and after is not None:
-            for f in after:  # settings change only between frames that are finished
-                f.result()
+            self._wait(after)  # settings change only between frames that are finished
         self._apply_pending()
         overlap = after is not None and self._pool is not None
         if overlap:
@@ -340,6 +342,12 @@ class CloneSession:
                 if overlap or (t.active and frame.p is not None) else _done(job(i, t))
                 for i, (t, prev) in enumerate(zip(self.targets, previous, strict=True))]
 
+    def _wait(self, futures: list[Future]) -> list:
+        """The results of ``futures``, rendering queued jobs on this thread meanwhile."""
+        if self._pool is not None:
+            self._pool.help_until(futures)
+        return [f.result() for f in futures]
+
     def process(self, image: np.ndarray, time_s: float | None = None,
                 post=None) -> CloneFrame:
         """Track ``image`` and render every target (:meth:`analyse` then :meth:`render`).
@@ -349,9 +357,9 @@ class CloneSession:
         """
         frame = self.analyse(image, time_s)
         if post is None:
-            frame.outputs = [f.result() for f in self.render(frame)]
+            frame.outputs = self._wait(self.render(frame))
         else:
-            pairs = [f.result() for f in self.render(frame, lambda out: (out, post(out)))]
+            pairs = self._wait(self.render(frame, lambda out: (out, post(out))))
             frame.outputs = [out for out, _ in pairs]
             frame.extras = [extra for _, extra in pairs]
         return frame
@@ -377,18 +385,18 @@ class CloneSession:
                            if self._pool is not None else None)
                 if pending is not None:
                     prev_item, prev, prev_futures = pending
-                    prev.outputs = [f.result() for f in prev_futures]
+                    prev.outputs = self._wait(prev_futures)
                     yield prev_item, prev
                 if futures is None:
                     futures = self.render(analysed, each=each)
                 pending = (item, analysed, futures)
             if pending is not None:
                 prev_item, prev, futures = pending
-                prev.outputs = [f.result() for f in futures]
+                prev.outputs = self._wait(futures)
                 yield prev_item, prev
 
 
-def _queue_after(pool: ThreadPoolExecutor, prev: Future | None, fn, *args) -> Future:
+def _queue_after(pool: HelpingPool, prev: Future | None, fn, *args) -> Future:
     """``fn(*args)`` in ``pool`` once ``prev`` is done (at once without it); its future.
 
     The job is queued only when it can run: a job that waited inside a rendering thread for
