@@ -132,20 +132,21 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
     still = background_change(results[None], pts)
     print(f"background changed: head motion on max {moving.max():.4%}, off max {still.max():.4%}")
     assert moving.max() < 0.01
-    # Without head motion only the face's deformation moves the person layer, and the ring
-    # around the face follows it below the chin only: hair touching the cheeks and jaw still
-    # moves with them (measured: at most 0.033% of the background; 0.095% when the whole ring
-    # followed the jaw and dragged the hair beside it).
-    assert still.max() < 5e-4
-    # With the head still, what the matte calls background is the portrait's own pixels except
-    # where hair moves over it (measured: at most 191 of 1.77 million pixels; 16,492 when the
-    # inpainted plate showed through around the person).
+    # Without head motion only the face's deformation moves the person layer: the ring around
+    # the face follows it below the chin only, and the warp is pinned at the background and at
+    # the hair beyond 1.6 x the head's outline (above the chin). Not one of those pixels
+    # changes (measured before the pins: 0.033% of them, hair beside the jaw; 0.095% when the
+    # whole ring followed the jaw).
+    assert still.max() == 0.0
+    # ... and what the matte calls background is the portrait's own pixels, every one
+    # (measured before the pins: up to 208 of 1.77 million pixels, under hair edges that the
+    # jaw moved; 16,492 when the inpainted plate showed through around the person).
     background = scene._layer[..., -1] == 0
     changed = [int(((out != scene.image).any(axis=2) & background).sum())
                for out in results[None]]
     print(f"head still: background pixels unlike the portrait, at most {max(changed)} of "
           f"{int(background.sum())}")
-    assert max(changed) < 2e-3 * background.sum()
+    assert max(changed) == 0
     # The padding strip's edge is straight in every frame.
     for out in results[1.0]:
         edge = strip_edge(out)

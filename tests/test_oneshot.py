@@ -166,5 +166,10 @@ def test_photo_ground_truth_on_held_out_people(london):
     mouth = np.array([r.mouth_ratio for r in results])
     print("mouth ratios", np.round(mouth, 2))
     assert np.median(mouth) < 1.0
+    # The reference: the neutral photo with its mouth points counted as exactly the real
+    # smile's (on all 102 people: median ratio 0.59, <= 0.7 for 82%, at most 0.92).
+    perfect = np.array([r.perfect_mouth_ratio for r in results])
+    print("perfect-mouth ratios", np.round(perfect, 2))
+    assert np.median(perfect) < 0.8 and np.all(perfect < 1.0)
     assert all(r.identity_distance < 0.6 for r in results)
     assert np.median([r.sharpness_ratio for r in results]) > 0.75

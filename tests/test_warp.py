@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from skimage.transform import PiecewiseAffineTransform, warp
@@ -203,6 +204,20 @@ def test_grid_warp_over_matches_full_warp_and_composite():
     skipped[80:100, 85:115] = True  # alpha rows 5:25, columns 5:35 at y0 = 75, x0 = 80
     assert np.array_equal(out2[skipped], frame[skipped])
     assert np.array_equal(out2[~skipped], want[~skipped])
+
+    # Pinned at the background (coverage 0): every background pixel stays the frame's exactly,
+    # while the person away from its edge still moves (as far as without the pins).
+    background = cov == 0
+    pins = g.pinned(background)
+    assert pins.shape == (h // 4, w // 4) and set(np.unique(pins)) == {0.0, 1.0}
+    out4 = frame.copy()
+    assert g.over(layer, plate, moved, out4, extent, np.empty_like(layer), pinned=pins) > 0
+    assert np.array_equal(out4[background], frame[background])
+    assert not np.array_equal(want[background], frame[background])  # without: it changes
+    inside = cv2.erode(cov, np.ones((21, 21), np.uint8)) > 0  # 10 px in from the edge
+    assert np.array_equal(out4[inside], want[inside])
+    with pytest.raises(ValueError, match="mask"):
+        g.pinned(background[1:])
 
     # Nothing moves: nothing is touched.
     out3 = frame.copy()

@@ -35,6 +35,7 @@ import numpy as np
 from .._sampling import farthest_point_sample
 from ..errors import AamcloneError, MediaError
 from ..landmarks import eye_opening, get_landmarker, interocular_distance, mouth_opening
+from ..render import head_outline
 
 __all__ = [
     "FEATURES",
@@ -140,14 +141,8 @@ def background_change(frames: Sequence[np.ndarray], points: np.ndarray, threshol
     """
     first = cv2.cvtColor(np.ascontiguousarray(frames[0]), cv2.COLOR_RGB2GRAY).astype(np.int16)
     p = np.asarray(points, dtype=np.float64)
-    brow = p[17:27, 1].mean()
-    dome = p[0:17].copy()
-    dome[:, 1] = brow - 0.6 * (dome[:, 1] - brow)
-    head_pts = np.vstack([p, dome])
-    c = head_pts.mean(axis=0)
-    hull = cv2.convexHull(np.round((head_pts - c) * grow + c).astype(np.int32))
     head = np.zeros(first.shape, np.uint8)
-    cv2.fillConvexPoly(head, hull, 1)
+    cv2.fillConvexPoly(head, np.round(head_outline(p, grow)).astype(np.int32), 1)
     region = head == 0
     region[int(np.ceil(p[:, 1].max())):] = False
     n = max(int(region.sum()), 1)

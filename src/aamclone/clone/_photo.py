@@ -7,7 +7,11 @@ person *j*'s neutral-to-smile change (*j* another person, a one-shot model of *j
 tracking *j*'s smile), and the clone is compared with *i*'s real smile: landmark error over the
 inter-ocular distance after aligning on the eye corners and nose, identity (dlib embedding
 distance to *i*'s neutral photo), sharpness against the photo. The unchanged neutral photo is
-the baseline: a clone that moved nothing would score its error.
+the baseline: a clone that moved nothing would score its error. A second reference bounds what
+any driving of the mouth can reach: the neutral photo's error with its 20 mouth points counted
+as exactly the real smile's. What that leaves is mostly the
+jaw line and the brows, which differ between the two photos with the head's pose as much as
+with the smile.
 
 Convention: images are RGB uint8; points ``(68, 2)`` float ``(x, y)`` pixels.
 """
@@ -46,11 +50,19 @@ class PhotoTruth:
     mouth_error_neutral: float
     identity_distance: float  # clone vs the person's neutral photo (dlib; < 0.6: the same)
     sharpness_ratio: float
+    error_perfect_mouth: float = float("nan")  # the neutral photo's, its mouth counted exact
 
     @property
     def ratio(self) -> float:
         """Clone error over neutral-photo error (< 1: the clone is nearer the real smile)."""
         return self.error_clone / self.error_neutral if self.error_neutral > 0 else float("nan")
+
+    @property
+    def perfect_mouth_ratio(self) -> float:
+        """:attr:`ratio` of the neutral photo with its mouth points counted as exactly the real
+        smile's: what driving the mouth perfectly (and nothing else) would reach."""
+        return (self.error_perfect_mouth / self.error_neutral
+                if self.error_neutral > 0 else float("nan"))
 
     @property
     def mouth_ratio(self) -> float:
@@ -59,7 +71,8 @@ class PhotoTruth:
                 if self.mouth_error_neutral > 0 else float("nan"))
 
     def to_dict(self) -> dict:
-        return {**asdict(self), "ratio": self.ratio, "mouth_ratio": self.mouth_ratio}
+        return {**asdict(self), "ratio": self.ratio, "mouth_ratio": self.mouth_ratio,
+                "perfect_mouth_ratio": self.perfect_mouth_ratio}
 
 
 def photo_pairs(folder: str | os.PathLike, neutral: str = "neutral",
@@ -81,12 +94,15 @@ def photo_pairs(folder: str | os.PathLike, neutral: str = "neutral",
 MOUTH = slice(48, 68)
 
 
-def _error(points: np.ndarray, truth: np.ndarray, which: slice = slice(None)) -> float:
+def _error(points: np.ndarray, truth: np.ndarray, which: slice = slice(None),
+           exact: slice | None = None) -> float:
     """Mean landmark distance over the IOD after a similarity on the eye corners and nose
-    (of the points ``which``)."""
+    (of the points ``which``; the points ``exact`` counted as exactly right)."""
     moved = apply_transform(align_similarity(points, truth, cv2.RANSAC), points)
-    dist = np.linalg.norm(moved - truth, axis=1)[which]
-    return float(dist.mean() / interocular_distance(truth))
+    dist = np.linalg.norm(moved - truth, axis=1)
+    if exact is not None:
+        dist[exact] = 0.0
+    return float(dist[which].mean() / interocular_distance(truth))
 
 
 def photo_ground_truth(
@@ -152,6 +168,7 @@ def photo_ground_truth(
             identity_distance=float(np.linalg.norm(e[0] - e[1])),
             sharpness_ratio=face_hull_sharpness(clone, c_pts)
             / max(face_hull_sharpness(neutral, n_pts), 1e-9),
+            error_perfect_mouth=_error(n_pts, s_pts, exact=MOUTH),
         ))
         if len(images) < keep_images:
             images.append((neutral, clone.copy(), smile))
@@ -161,11 +178,12 @@ def photo_ground_truth(
 def format_photo_truth(results: Sequence[PhotoTruth], ratio_goal: float = 0.7,
                        identity_threshold: float = 0.6) -> str:
     """A per-person table and a summary line."""
-    lines = ["person  driver  err neutral  err clone  ratio  mouth ratio  identity  sharpness"]
+    lines = ["person  driver  err neutral  err clone  ratio  mouth ratio  perfect mouth  "
+             "identity  sharpness"]
     for r in results:
         lines.append(f"{r.person:<7} {r.driver:<7} {r.error_neutral:11.4f} {r.error_clone:10.4f} "
-                     f"{r.ratio:6.2f} {r.mouth_ratio:12.2f} {r.identity_distance:9.3f} "
-                     f"{r.sharpness_ratio:10.2f}")
+                     f"{r.ratio:6.2f} {r.mouth_ratio:12.2f} {r.perfect_mouth_ratio:14.2f} "
+                     f"{r.identity_distance:9.3f} {r.sharpness_ratio:10.2f}")
     if results:
         ratios = np.array([r.ratio for r in results])
         ident = np.array([r.identity_distance for r in results])
@@ -177,4 +195,9 @@ def format_photo_truth(results: Sequence[PhotoTruth], ratio_goal: float = 0.7,
             f"recognised (distance < {identity_threshold:g}) "
             f"{100 * np.mean(ident < identity_threshold):.0f}%; "
             f"median sharpness ratio {np.median(sharp):.2f}")
+        perfect = np.array([r.perfect_mouth_ratio for r in results])
+        lines.append(
+            f"reference: the neutral photo with its mouth counted as exactly the smile's reaches "
+            f"<= {ratio_goal:g} for {100 * np.mean(perfect <= ratio_goal):.0f}% (median ratio "
+            f"{np.median(perfect):.2f}); what it leaves is mostly the jaw line and brows")
     return "\n".join(lines)

@@ -6,7 +6,7 @@ the top-left pixel.
 
 from ._blend import alpha_blend, feather_mask, ramp_mask
 from ._composite import RENDERERS, TargetScene, render_clone
-from ._person import background_plate, person_matte
+from ._person import background_plate, head_outline, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
 from ._texture import RealTexture
 
@@ -20,6 +20,7 @@ __all__ = [
     "draw_mesh",
     "feather_mask",
     "grid",
+    "head_outline",
     "label_tile",
     "model_sheet",
     "person_matte",

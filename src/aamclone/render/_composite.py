@@ -62,12 +62,18 @@ from ..warp import (
     sample_mesh,
 )
 from ._blend import alpha_blend, feather_mask
-from ._person import background_plate, person_matte
+from ._person import background_plate, head_outline, person_matte
 from ._texture import SUPERSAMPLE, RealTexture
 
 #: How a scene draws the face: the target's real pixels with exemplar mouths and eyes
 #: (``"texture"``, see :class:`~aamclone.render.RealTexture`) or the paper's ``A0 + A lam``.
 RENDERERS = ("texture", "aam")
+
+#: With the head still, the person stays exactly put beyond this many times the head's outline
+#: above the chin (and the background everywhere) ...
+STILL_REACH = 1.6
+#: ... and its motion ebbs away over this fraction of the face width before it.
+STILL_FADE = 0.1
 
 __all__ = ["TargetScene", "render_clone"]
 
@@ -200,6 +206,7 @@ class TargetScene:
     _ring_weights: np.ndarray = field(init=False, repr=False)  # (K, n) outline interpolation
     # The same for a still head: only the ring below the chin follows (the neck, the collar).
     _ring_weights_still: np.ndarray = field(init=False, repr=False)
+    _pinned_still: np.ndarray | None = field(init=False, repr=False)
     _face_width: float = field(init=False, repr=False)  # face width in reference-frame pixels
     _app_mean: np.ndarray = field(init=False, repr=False)  # (h * w * C,) float32
     _app_components: np.ndarray = field(init=False, repr=False)  # (l, h * w * C) float32
@@ -313,6 +320,12 @@ class TargetScene:
         layer = plate = None
         if background == "still" and warp_step > 1:
             layer, plate = _person_layer(image, points)
+        background_warp = None if warp_step <= 1 else GridWarp(
+            mesh.points, mesh.triangles, (h, w), int(warp_step),
+            # A person layer over a plate may stay put where it moves less than a quarter
+            # pixel (the resampled box shrinks to the part that visibly moves).
+            eps=0.25 if layer is not None else None,
+        )
         image.setflags(write=False)
         scene = cls(
             aam=aam,
@@ -342,12 +355,7 @@ class TargetScene:
             # layer's pass touches only those (and what the motion brings within reach).
             _extent=None if layer is None else row_extents(
                 (layer[..., -1] > 0) | (plate != image).any(axis=2)),
-            # A person layer over a plate may stay put where it moves less than a quarter pixel
-            # (the resampled box shrinks to the part that visibly moves).
-            _background=None if warp_step <= 1 else GridWarp(
-                mesh.points, mesh.triangles, (h, w), int(warp_step),
-                eps=0.25 if layer is not None else None,
-            ),
+            _background=background_warp,
             _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
             # The face is resampled from the frame's upsampled copy (see FineImage).
             _fine=fine,
@@ -363,6 +371,11 @@ class TargetScene:
             # it hangs over would change).
             _ring_weights_still=weights * float(ring_follow)
             * (ring_pts[:, 1] > points[:, 1].max())[:, None],
+            # ... and the person's outline does not move either: the warp is pinned at every
+            # background pixel, which then stays the frame's exactly (the jaw's motion fades
+            # out within a few pixels of the hair's or shoulders' edge).
+            _pinned_still=None if layer is None else background_warp.pinned(
+                _still_mask(layer[..., -1], points), STILL_FADE * float(np.ptp(points[:, 0]))),
             _face_width=face_width_frame,
             _app_mean=app_mean,
             _app_components=app_comps,
@@ -501,7 +514,8 @@ class TargetScene:
             # pixel, where the jaw or cheeks move the hair beside them.
             plate = self._plate_still if still else self._plate
             self._background.over(self._layer, plate, moved, out, self._extent,
-                                  work.layer, None if alpha is None else (alpha, y0, x0))
+                                  work.layer, None if alpha is None else (alpha, y0, x0),
+                                  self._pinned_still if still else None)
         elif self._background is not None:
             self._background(self.image, moved, out)
         else:
@@ -587,6 +601,16 @@ def render_clone(
 
 
 # -- helpers ---------------------------------------------------------------------------------
+
+def _still_mask(matte: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """What stays exactly still with the head still: the background (``matte`` 0), and the
+    hair and shoulders beside and above the head farther than STILL_REACH times its outline
+    (they hang from a scalp that does not move; the neck below the chin may follow the jaw)."""
+    beyond = np.ones(matte.shape, np.uint8)
+    cv2.fillConvexPoly(beyond, np.round(head_outline(points, STILL_REACH)).astype(np.int32), 0)
+    beyond[int(np.ceil(points[:, 1].max())):] = 0
+    return (matte == 0) | (beyond > 0)
+
 
 def _set_private(scene: TargetScene, **state) -> None:
     """Set a (frozen) scene's precomputed state, once, as it is made."""

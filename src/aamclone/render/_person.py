@@ -21,7 +21,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["background_plate", "person_matte"]
+__all__ = ["background_plate", "head_outline", "person_matte"]
 
 #: GrabCut and inpainting run on a copy at most this many pixels on its long side.
 WORK_SIDE = 360
@@ -34,6 +34,21 @@ def _shrink(image: np.ndarray, side: int) -> tuple[np.ndarray, float]:
         return image, 1.0
     return cv2.resize(image, (max(int(round(w * s)), 2), max(int(round(h * s)), 2)),
                       interpolation=cv2.INTER_AREA), s
+
+
+def head_outline(points: np.ndarray, grow: float = 1.0) -> np.ndarray:
+    """The head's outline ``(k, 2)`` float64 (a convex polygon), grown ``grow`` times about its
+    centre: the hull of the 68 face ``points`` and of a forehead dome above the brows (the jaw
+    line mirrored about the brows at 0.6 of its depth), so that hair above the face counts as
+    head."""
+    p = np.asarray(points, dtype=np.float64)
+    brow = p[17:27, 1].mean()
+    dome = p[0:17].copy()
+    dome[:, 1] = brow - 0.6 * (dome[:, 1] - brow)
+    head = np.vstack([p, dome])
+    c = head.mean(axis=0)
+    hull = cv2.convexHull(head.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    return (hull - c) * grow + c
 
 
 def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.004) -> np.ndarray:

@@ -144,29 +144,34 @@ class FineImage:
 
 
 @njit(cache=True, nogil=True)
-def _coarse_displacement(tri_index, affines, step, eps, disp):
+def _coarse_displacement(tri_index, affines, step, eps, disp, weights):
     """Displacement of the piecewise affine warp at the coarse pixels; their moving box.
 
     Coarse pixel ``(c, r)`` sits at full-resolution ``(s c + (s - 1) / 2, s r + (s - 1) / 2)``
     (cv2.resize's pixel-centre convention); ``affines`` (t, 2, 3) map a full-resolution
     destination position to its source position. ``disp[r, c] = source - destination`` (0 where
-    no triangle covers the pixel). Returns the inclusive box ``(r0, r1, c0, c1)`` of the pixels
-    that move by more than ``eps`` (``r0 > r1`` when nothing moves).
+    no triangle covers the pixel), times ``weights[r, c]`` unless ``weights`` is empty. Returns
+    the inclusive box ``(r0, r1, c0, c1)`` of the pixels that move by more than ``eps``
+    (``r0 > r1`` when nothing moves).
     """
     h, w = tri_index.shape
     half = (step - 1) / 2.0
+    weighted = weights.shape[0] > 0
     r0, r1, c0, c1 = h, -1, w, -1
     for r in range(h):
         y = step * r + half
         for c in range(w):
             t = tri_index[r, c]
-            if t < 0:
+            if t < 0 or (weighted and weights[r, c] == 0.0):
                 disp[r, c, 0] = 0.0
                 disp[r, c, 1] = 0.0
                 continue
             x = step * c + half
             dx = affines[t, 0, 0] * x + affines[t, 0, 1] * y + affines[t, 0, 2] - x
             dy = affines[t, 1, 0] * x + affines[t, 1, 1] * y + affines[t, 1, 2] - y
+            if weighted:
+                dx *= weights[r, c]
+                dy *= weights[r, c]
             disp[r, c, 0] = dx
             disp[r, c, 1] = dy
             if abs(dx) > eps or abs(dy) > eps:
@@ -206,9 +211,38 @@ class GridWarp:
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
         self.identity = np.ascontiguousarray(np.dstack([xs, ys]))
 
-    def _moving_box(self, points: np.ndarray) -> tuple[int, int, int, int] | None:
-        """The coarse displacement for the mesh at ``points`` (into ``self.disp``) and the
-        full-resolution box ``(y0, y1, x0, x1)`` it moves (None if nothing moves)."""
+    def pinned(self, mask: np.ndarray, fade: float = 0.0) -> np.ndarray:
+        """Coarse weights ``(hc, wc)`` float32 that keep every pixel of ``mask`` (H, W) bool
+        exactly still, for :meth:`over`'s ``pinned``.
+
+        A weight is 0 at each coarse pixel that the interpolation of a masked pixel reads
+        (those within ``step`` of it, by a margin) and rises linearly to 1 over ``fade`` pixels
+        beyond (at once with ``fade`` 0), so that the motion ebbs away towards the mask instead
+        of stopping at a seam.
+        """
+        h, w = self.size
+        if mask.shape != (h, w):
+            raise ValueError(f"mask must be {(h, w)}, got {mask.shape}")
+        hc, wc = self.disp.shape[:2]
+        if not mask.any():
+            return np.ones((hc, wc), np.float32)
+        s = self.step
+        # Distance of every pixel to the mask; a coarse pixel is read within s (per axis) of
+        # its centre, so within sqrt(2) (s + 1) in all.
+        dist = cv2.distanceTransform(np.where(mask, 0, 255).astype(np.uint8), cv2.DIST_L2,
+                                     cv2.DIST_MASK_PRECISE)
+        rows = np.minimum(s * np.arange(hc) + (s - 1) // 2, h - 1)
+        cols = np.minimum(s * np.arange(wc) + (s - 1) // 2, w - 1)
+        d = dist[np.ix_(rows, cols)] - np.sqrt(2.0) * (s + 1)
+        if fade <= 0:
+            return np.ascontiguousarray(d > 0, dtype=np.float32)
+        return np.ascontiguousarray(np.clip(d / fade, 0.0, 1.0), dtype=np.float32)
+
+    def _moving_box(self, points: np.ndarray, pinned: np.ndarray | None = None
+                    ) -> tuple[int, int, int, int] | None:
+        """The coarse displacement for the mesh at ``points`` (into ``self.disp``; times the
+        ``pinned`` weights if given) and the full-resolution box ``(y0, y1, x0, x1)`` it moves
+        (None if nothing moves)."""
         s, (h, w) = self.step, self.size
         # Destination mesh in coarse pixel coordinates (inverse of x = s c + (s - 1) / 2).
         coarse_pts = (points - (s - 1) / 2.0) / s
@@ -216,7 +250,8 @@ class GridWarp:
         # dest -> source
         _kernels.triangle_affines_into(points, self.points, self.triangles, self.affines)
         r0, r1, c0, c1 = _coarse_displacement(self.tri_index, self.affines, s, self.EPS,
-                                              self.disp)
+                                              self.disp, _NO_WEIGHTS if pinned is None
+                                              else pinned)
         if r0 > r1:
             return None
         # Interpolation reaches one coarse pixel beyond the moving ones.
@@ -249,7 +284,8 @@ class GridWarp:
 
     def over(self, layer: np.ndarray, plate: np.ndarray, points: np.ndarray, out: np.ndarray,
              extent: tuple[np.ndarray, np.ndarray], warped: np.ndarray,
-             opaque: tuple[np.ndarray, int, int] | None = None) -> int:
+             opaque: tuple[np.ndarray, int, int] | None = None,
+             pinned: np.ndarray | None = None) -> int:
         """Warp a ``layer`` with a coverage channel from the mesh's positions to ``points`` and
         composite it over ``plate`` into ``out`` (a person over a still background).
 
@@ -277,6 +313,9 @@ class GridWarp:
         opaque : (alpha, y0, x0), optional
             A uint8 alpha box at ``(x0, y0)`` of something drawn over ``out`` afterwards, fully
             where it is 255 (the face): those pixels are skipped.
+        pinned : (hc, wc) float32, optional
+            :meth:`pinned` weights: the pixels of its mask stay exactly as ``out`` has them
+            (e.g. the background, with a head that keeps its pose).
 
         Returns
         -------
@@ -288,7 +327,7 @@ class GridWarp:
             if img.shape != (h, w, ch) or img.dtype != np.uint8:
                 raise ValueError(f"{name} must be uint8 {(h, w, ch)}, got {img.dtype} "
                                  f"{img.shape}")
-        box = self._moving_box(points)
+        box = self._moving_box(points, pinned)
         if box is None:
             return 0
         y0, y1, x0, x1 = box
@@ -336,6 +375,7 @@ class GridWarp:
 
 
 _NO_ALPHA = np.zeros((0, 0), dtype=np.uint8)
+_NO_WEIGHTS = np.zeros((0, 0), dtype=np.float32)
 
 
 def row_extents(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
