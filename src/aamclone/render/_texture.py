@@ -150,6 +150,71 @@ def _blend_faded(dst, patch, alpha, tri, gain, weight):
                 dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
 
 
+@njit(cache=True, nogil=True)
+def _candidate_d2(candidates, sel, shape, unit, norms, cross, gram, lam, n_app, out):
+    """Squared distances ``out`` (K + 1,) of the clone to a region's candidates: the shape
+    part, the mean squared distance in SHAPE_SCALE units of ``shape[sel]`` centred and over
+    ``unit`` to the ``(K + 1, 2 m)`` ``candidates`` (made by :func:`_centred`), plus, if
+    ``n_app`` > 0, the appearance part of :meth:`RealTexture.distances` (``norms - 2 cross lam
+    + lam gram lam`` over ``n_app`` values). One compiled pass, in place of a dozen small
+    numpy calls a region and frame."""
+    m = sel.shape[0]
+    mx, my = 0.0, 0.0
+    for i in range(m):
+        mx += shape[sel[i], 0]
+        my += shape[sel[i], 1]
+    mx /= m
+    my /= m
+    shape_norm = m * SHAPE_SCALE * SHAPE_SCALE
+    for k in range(candidates.shape[0]):
+        acc = 0.0
+        for i in range(m):
+            dx = candidates[k, 2 * i] - (shape[sel[i], 0] - mx) / unit
+            dy = candidates[k, 2 * i + 1] - (shape[sel[i], 1] - my) / unit
+            acc += dx * dx + dy * dy
+        out[k] = acc / shape_norm
+    if n_app > 0:
+        n_lam = lam.shape[0]
+        quad = 0.0
+        for a in range(n_lam):
+            row = 0.0
+            for b in range(n_lam):
+                row += gram[a, b] * lam[b]
+            quad += lam[a] * row
+        app_norm = n_app * APPEARANCE_SCALE * APPEARANCE_SCALE
+        for k in range(candidates.shape[0]):
+            dot = 0.0
+            for a in range(n_lam):
+                dot += cross[k, a] * lam[a]
+            out[k] += max(norms[k] - 2.0 * dot + quad, 0.0) / app_norm
+
+
+@njit(cache=True, nogil=True)
+def _smoothed_choice(d2, winner, previous, weights):
+    """The winner of the candidates at squared distances ``d2`` (hysteresis: the current
+    ``winner``, -1 for none, stays unless another is nearer by SWITCH_MARGIN), and into
+    ``weights`` the one-hot choice smoothed with ``previous`` (empty: none; SMOOTHING), weights
+    under 0.06 dropped, normalised. Returns the winner."""
+    best = 0
+    for k in range(1, d2.shape[0]):
+        if d2[k] < d2[best]:
+            best = k
+    if winner >= 0 and d2[winner] <= d2[best] + SWITCH_MARGIN:
+        best = winner
+    total = 0.0
+    for k in range(d2.shape[0]):
+        w = 1.0 if k == best else 0.0
+        if previous.shape[0] > 0:
+            w = SMOOTHING * w + (1.0 - SMOOTHING) * previous[k]
+        if w < 0.06:
+            w = 0.0
+        weights[k] = w
+        total += w
+    for k in range(d2.shape[0]):
+        weights[k] /= total
+    return best
+
+
 def _box(points: np.ndarray, pad: float, x0: int, y0: int, h: int, w: int
          ) -> tuple[int, int, int, int]:
     """The bounds ``(by0, by1, bx0, bx1)`` of ``points`` grown by ``pad``, relative to the box at
@@ -167,11 +232,9 @@ def _centred(shapes: np.ndarray, unit: float) -> np.ndarray:
     return (shapes - shapes.mean(axis=1, keepdims=True)).reshape(len(shapes), -1) / unit
 
 
-def _shape_d2(candidates: np.ndarray, points: np.ndarray, unit: float) -> np.ndarray:
-    """Squared RMS distances, in SHAPE_SCALE units, of ``points`` (m, 2) to the centred
-    ``candidates`` (K, 2 m) made by :func:`_centred`."""
-    q = _centred(points[None], unit)[0]
-    return ((candidates - q) ** 2).sum(axis=1) / len(points) / SHAPE_SCALE**2
+#: No appearance part for _candidate_d2 (norms, cross, gram, n, lam); no previous weights.
+_NO_APP = (np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)), 0, np.zeros(0))
+_NO_WEIGHTS = np.zeros(0)
 
 
 def _soften(mask: np.ndarray, sigma: float) -> None:
@@ -294,8 +357,9 @@ class RealTexture:
                 # the region's pixels: per frame O(K l + l^2) instead of O((K + l) pixels).
                 a = comps[:, r.app_index]
                 centred = r.app_candidates.astype(np.float64) - mean[r.app_index]
-                self._app_parts.append(((centred**2).sum(axis=1), centred @ a.T, a @ a.T,
-                                        len(r.app_index)))
+                self._app_parts.append((np.ascontiguousarray((centred**2).sum(axis=1)),
+                                        np.ascontiguousarray(centred @ a.T),
+                                        np.ascontiguousarray(a @ a.T), len(r.app_index)))
 
     def copy(self, appearance: tuple[np.ndarray, np.ndarray] | None = None) -> RealTexture:
         """The same precomputation with its own state (for another scene or thread), with
@@ -321,40 +385,39 @@ class RealTexture:
     def shape_distances(self, k: int, shape: np.ndarray) -> np.ndarray:
         """Squared shape distances (K + 1,) of region ``k``'s candidates (base first), in
         SHAPE_SCALE units."""
-        r = self.regions[k]
-        return _shape_d2(r.candidates, shape[r.choose], self._unit)
+        return self.distances(k, shape, None)
 
     def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None) -> np.ndarray:
         """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
-        d2 = self.shape_distances(k, shape)
+        r = self.regions[k]
+        out = np.empty(len(r.candidates))
+        shape = np.ascontiguousarray(shape, dtype=np.float64)
         if lam is not None and self._app_parts:
             norms, cross, gram, n = self._app_parts[k]
-            lam = np.asarray(lam, np.float64)
-            sq = norms - 2.0 * (cross @ lam) + lam @ gram @ lam
-            d2 += np.maximum(sq, 0.0) / n / APPEARANCE_SCALE**2
-        return d2
+            lam = np.ascontiguousarray(lam, dtype=np.float64)
+        else:
+            norms, cross, gram, n, lam = _NO_APP
+        _candidate_d2(r.candidates, r.choose, shape, self._unit, norms, cross, gram, lam, n,
+                      out)
+        return out
 
     def choose(self, k: int, shape: np.ndarray, lam: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray, float]:
-        """Exemplar indices and weights for region ``k``, and the base's weight (smoothed)."""
+        """Exemplar indices and weights for region ``k``, and the base's weight (smoothed).
+
+        One winner at a time (a blend of two different eyes or mouths is a blurred ghost):
+        the nearest candidate, but the current one is kept unless another is clearly nearer
+        (hysteresis, SWITCH_MARGIN); the smoothing over frames turns a change into a short
+        cross-fade.
+        """
         r = self.regions[k]
         d2 = self.distances(k, shape, lam)
-        # One winner at a time (a blend of two different eyes or mouths is a blurred ghost):
-        # the nearest candidate, but the current one is kept unless another is clearly nearer
-        # (hysteresis); the smoothing over frames turns a change into a short cross-fade.
-        best = int(np.argmin(d2))
-        if r.winner is not None and d2[r.winner] <= d2[best] + SWITCH_MARGIN:
-            best = r.winner
-        r.winner = best
-        w = np.zeros(len(d2))
-        w[best] = 1.0
-        if r.weights is not None:
-            w = SMOOTHING * w + (1 - SMOOTHING) * r.weights
-        w[w < 0.06] = 0.0
-        w /= w.sum()
+        w = np.empty(len(d2))
+        r.winner = int(_smoothed_choice(d2, -1 if r.winner is None else r.winner,
+                                        _NO_WEIGHTS if r.weights is None else r.weights, w))
         r.weights = w
         nz = np.flatnonzero(w[1:])
-        return nz.astype(np.int64), w[1:][nz], float(w[0])
+        return nz, w[1:][nz], float(w[0])
 
     # -- drawing -----------------------------------------------------------------------------
     def draw(self, face: np.ndarray, shape: np.ndarray, lam: np.ndarray | None,
@@ -407,7 +470,10 @@ class RealTexture:
         if self._mouth_candidates is None:
             return
         idx, cand = self._mouth_candidates
-        d2 = _shape_d2(cand, shape[idx], self._unit)
+        d2 = np.empty(len(cand))
+        norms, cross, gram, n, lam = _NO_APP
+        _candidate_d2(cand, idx, np.ascontiguousarray(shape, dtype=np.float64), self._unit,
+                      norms, cross, gram, lam, n, d2)
         lo, hi = SOURCE_MOUTH
         target = float(np.clip((np.sqrt(d2.min()) - lo) / (hi - lo), 0.0, 1.0))
         prev = self._source_mouth
