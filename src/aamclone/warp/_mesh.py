@@ -144,15 +144,17 @@ class FineImage:
 
 
 @njit(cache=True, nogil=True)
-def _coarse_displacement(tri_index, affines, step, eps, disp, weights):
+def _coarse_displacement(tri_index, affines, step, eps, disp, weights, source):
     """Displacement of the piecewise affine warp at the coarse pixels; their moving box.
 
     Coarse pixel ``(c, r)`` sits at full-resolution ``(s c + (s - 1) / 2, s r + (s - 1) / 2)``
     (cv2.resize's pixel-centre convention); ``affines`` (t, 2, 3) map a full-resolution
     destination position to its source position. ``disp[r, c] = source - destination`` (0 where
-    no triangle covers the pixel), times ``weights[r, c]`` unless ``weights`` is empty. Returns
-    the inclusive box ``(r0, r1, c0, c1)`` of the pixels that move by more than ``eps``
-    (``r0 > r1`` when nothing moves).
+    no triangle covers the pixel), times ``weights[r, c]`` unless ``weights`` is empty; and
+    ``source`` (h + 2, w + 2, 2), the source positions themselves with a ring of coarse pixels
+    around the frame (their displacement their nearest's), so that interpolating it reaches
+    every frame pixel. Returns the inclusive box ``(r0, r1, c0, c1)`` of the pixels that move
+    by more than ``eps`` (``r0 > r1`` when nothing moves).
     """
     h, w = tri_index.shape
     half = (step - 1) / 2.0
@@ -179,6 +181,14 @@ def _coarse_displacement(tri_index, affines, step, eps, disp, weights):
                 r1 = max(r1, r)
                 c0 = min(c0, c)
                 c1 = max(c1, c)
+    for r in range(h + 2):
+        y = step * (r - 1) + half
+        rr = min(max(r - 1, 0), h - 1)
+        for c in range(w + 2):
+            x = step * (c - 1) + half
+            cc = min(max(c - 1, 0), w - 1)
+            source[r, c, 0] = x + disp[rr, cc, 0]
+            source[r, c, 1] = y + disp[rr, cc, 1]
     return r0, r1, c0, c1
 
 
@@ -208,8 +218,7 @@ class GridWarp:
         self.tri_index = np.empty((hc, wc), dtype=np.int32)
         self.affines = np.zeros((len(self.triangles), 2, 3))
         self.disp = np.empty((hc, wc, 2), dtype=np.float32)
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-        self.identity = np.ascontiguousarray(np.dstack([xs, ys]))
+        self.source = np.empty((hc + 2, wc + 2, 2), dtype=np.float32)  # see _warp_block
 
     def pinned(self, mask: np.ndarray, fade: float = 0.0) -> np.ndarray:
         """Coarse weights ``(hc, wc)`` float32 that keep every pixel of ``mask`` (H, W) bool
@@ -251,7 +260,7 @@ class GridWarp:
         _kernels.triangle_affines_into(points, self.points, self.triangles, self.affines)
         r0, r1, c0, c1 = _coarse_displacement(self.tri_index, self.affines, s, self.EPS,
                                               self.disp, _NO_WEIGHTS if pinned is None
-                                              else pinned)
+                                              else pinned, self.source)
         if r0 > r1:
             return None
         # Interpolation reaches one coarse pixel beyond the moving ones.
@@ -352,24 +361,27 @@ class GridWarp:
 
     def _warp_block(self, image: np.ndarray, ya: int, yb: int, xa: int, xb: int,
                     dst: np.ndarray) -> None:
-        """Resample ``image`` into ``dst[ya:yb, xa:xb]`` with the coarse displacement
+        """Resample ``image`` into ``dst[ya:yb, xa:xb]`` with the coarse source positions
         interpolated over that block only.
 
         The coarse block (with a margin of one cell, beyond which interpolation would replicate
-        edges) is resized by exactly ``step``: cv2.resize's pixel centres then fall where the
+        edges; :attr:`source` has a ring of cells around the frame for the blocks at its
+        border) is resized by exactly ``step``: cv2.resize's pixel centres then fall where the
         coarse values were computed, ``s c + (s - 1) / 2``, whatever the frame's size (resizing
         the whole coarse grid to the frame's size would stretch it by ``ceil(w / s) s / w``).
-        The map is displacement + pixel grid, in fixed point for cv2.remap (what it converts
-        float maps to internally anyway; faster with the conversion)."""
+        Bilinear interpolation of the positions is that of the displacements plus the pixel
+        grid, exactly, without a full-resolution grid to add. The map goes to cv2.remap in
+        fixed point (what it converts float maps to internally anyway; faster with the
+        conversion)."""
         s = self.step
-        hc, wc = self.disp.shape[:2]
-        ra, rb = max(ya // s - 1, 0), min((yb - 1) // s + 2, hc)
-        ca, cb = max(xa // s - 1, 0), min((xb - 1) // s + 2, wc)
-        block = cv2.resize(self.disp[ra:rb, ca:cb], ((cb - ca) * s, (rb - ra) * s),
+        # Source rows/columns (ring-padded) from the cell before ya to the one after yb - 1.
+        ra, rb = ya // s, (yb - 1) // s + 3
+        ca, cb = xa // s, (xb - 1) // s + 3
+        block = cv2.resize(self.source[ra:rb, ca:cb], ((cb - ca) * s, (rb - ra) * s),
                            interpolation=cv2.INTER_LINEAR)
-        oy, ox = ya - ra * s, xa - ca * s
-        m = cv2.add(block[oy: oy + yb - ya, ox: ox + xb - xa], self.identity[ya:yb, xa:xb])
-        m1, m2 = cv2.convertMaps(m, None, cv2.CV_16SC2)
+        oy, ox = ya - (ra - 1) * s, xa - (ca - 1) * s
+        m1, m2 = cv2.convertMaps(block[oy: oy + yb - ya, ox: ox + xb - xa], None,
+                                 cv2.CV_16SC2)
         cv2.remap(image, m1, m2, cv2.INTER_LINEAR, dst=dst[ya:yb, xa:xb],
                   borderMode=cv2.BORDER_REPLICATE)
 
