@@ -184,6 +184,9 @@ class VideoWriter:
         self._rate = _exact_rate(fps)
         self._coded = (self.size[0] + self.size[0] % 2, self.size[1] + self.size[1] % 2)
         self._crf, self._preset, self._threads = int(crf), str(preset), int(threads)
+        # The I420 frame, reused: the encoder copies it in (x264 takes its input pictures
+        # into its own frames when given them), so the next frame may overwrite it.
+        self._yuv = np.empty((self._coded[1] * 3 // 2, self._coded[0]), np.uint8)
         self.n_written = 0
         self._closed = False
         self._audio: _AudioCopy | None = None
@@ -245,9 +248,10 @@ class VideoWriter:
         if self._coded != self.size:
             pad = ((0, self._coded[1] - height), (0, self._coded[0] - width), (0, 0))
             rgb = np.pad(rgb, pad, mode="edge")
-        # OpenCV's SIMD RGB -> I420 conversion is several times cheaper than swscale's.
-        yuv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV_I420)
-        frame = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
+        # OpenCV's SIMD RGB -> I420 conversion is several times cheaper than swscale's; the
+        # frame wraps its buffer (from_ndarray's copy, with the GIL held, cost 0.3 ms).
+        cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV_I420, dst=self._yuv)
+        frame = av.VideoFrame.from_numpy_buffer(self._yuv, format="yuv420p")
         frame.pts = self.n_written
         frame.time_base = 1 / self._rate
         try:
