@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..model import AAM, similarity_basis
+from ..model import AAM, similarity_basis, similarity_scale
 from ..warp import ReferenceFrame, warp_to_frame
 from . import _kernels
 
@@ -419,7 +419,7 @@ class LucasKanadeFitter:
             # Blur so that the image is sampled at the coarse frame's density without aliasing:
             # one coarse frame pixel covers ``scale * step`` image pixels.
             t, _, _ = self._project(initial_points, None, 4)
-            scale = float(np.sqrt(abs(np.linalg.det(t[:, :2])))) * self._coarse_step
+            scale = similarity_scale(t) * self._coarse_step
             sigma = 0.5 * np.sqrt(max(scale**2 - 1.0, 0.0))
             blurred = cv2.GaussianBlur(grey, (0, 0), sigma) if sigma > 0.3 else grey
             first = self.coarse.fit(image, initial_points, max_iters, 4 * tol, grey=blurred)

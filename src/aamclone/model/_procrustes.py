@@ -70,8 +70,9 @@ def similarity_about(
 
 
 def similarity_scale(transform: np.ndarray) -> float:
-    """The isotropic scale of a similarity."""
-    return float(np.sqrt(abs(np.linalg.det(transform[:, :2]))))
+    """The isotropic scale of a similarity (the root of its linear part's determinant)."""
+    (a, b), (c, d) = transform[0, :2], transform[1, :2]
+    return float(abs(float(a) * float(d) - float(b) * float(c)) ** 0.5)  # np.linalg.det: 15 us
 
 
 def generalized_procrustes(

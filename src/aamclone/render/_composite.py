@@ -50,6 +50,7 @@ from ..model import (
     compose,
     invert_similarity,
     prepare_image,
+    similarity_scale,
 )
 from ..warp import (
     FineImage,
@@ -497,7 +498,7 @@ class TargetScene:
             tri = rasterise(face, frame.triangles, x0, y0, work.tri_index[y0:y1, x0:x1])
             cov = work.coverage[y0:y1, x0:x1]
             cv2.compare(tri, -1, cv2.CMP_GT, dst=cov)  # 255 where a triangle covers the pixel
-            scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
+            scale = similarity_scale(pose)
             radius = int(round(self.feather * self._face_width * scale))  # 0: hard edge
             alpha = feather_mask(cov, radius, out=work.alpha[y0:y1, x0:x1])
 

@@ -34,7 +34,7 @@ import numpy as np
 from numba import njit
 
 from ..landmarks import interocular_distance
-from ..model import Exemplars, apply_transform, fit_similarity, prepare_image
+from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
 from ..warp import FineImage, ReferenceFrame, sample_mesh, warp_to_frame
 
 #: Regions of the iBUG 68-point scheme taken from exemplars: (landmarks that choose the
@@ -213,6 +213,36 @@ def _smoothed_choice(d2, winner, previous, weights):
     for k in range(d2.shape[0]):
         weights[k] /= total
     return best
+
+
+@njit(cache=True, nogil=True)
+def _region_outline(shape, outline, gx, gy, pose, pad, x0, y0, h, w, shifted):
+    """A region's outline in the face's box: ``shape[outline]`` grown ``(gx, gy)`` about its
+    mean, through ``pose``; its bounds grown by ``pad`` as :func:`_box` gives them, returned,
+    and into ``shifted`` (m, 2) int32 the outline relative to the bounds' corner in 1/16 px
+    (for cv2's shifted polygons)."""
+    m = outline.shape[0]
+    cx, cy = 0.0, 0.0
+    for i in range(m):
+        cx += shape[outline[i], 0]
+        cy += shape[outline[i], 1]
+    cx /= m
+    cy /= m
+    px = np.empty(m)
+    py = np.empty(m)
+    for i in range(m):
+        gxv = (shape[outline[i], 0] - cx) * gx + cx
+        gyv = (shape[outline[i], 1] - cy) * gy + cy
+        px[i] = pose[0, 0] * gxv + pose[0, 1] * gyv + pose[0, 2]
+        py[i] = pose[1, 0] * gxv + pose[1, 1] * gyv + pose[1, 2]
+    bx0 = max(int(np.floor(px.min() - pad)) - x0, 0)
+    by0 = max(int(np.floor(py.min() - pad)) - y0, 0)
+    bx1 = min(int(np.ceil(px.max() + pad)) - x0 + 1, w)
+    by1 = min(int(np.ceil(py.max() + pad)) - y0 + 1, h)
+    for i in range(m):
+        shifted[i, 0] = np.int32(np.rint((px[i] - (x0 + bx0)) * 16.0))
+        shifted[i, 1] = np.int32(np.rint((py[i] - (y0 + by0)) * 16.0))
+    return by0, by1, bx0, bx1
 
 
 def _box(points: np.ndarray, pad: float, x0: int, y0: int, h: int, w: int
@@ -431,24 +461,22 @@ class RealTexture:
         whose inner mouth is used when no exemplar's mouth is near the clone's.
         """
         h, w = tri.shape
-        scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
+        scale = similarity_scale(pose)
         self._update_source_mouth(shape)
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, shape, lam)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
             if len(idx) == 0 or base_w > 0.98:
                 continue
-            poly = shape[r.outline]
-            c = poly.mean(axis=0)
-            poly = apply_transform(pose, (poly - c) * r.growth + c)
             sigma = r.feather * self._unit * scale
-            by0, by1, bx0, bx1 = _box(poly, 2.5 * sigma + 2, x0, y0, h, w)
+            shifted = np.empty((len(r.outline), 2), np.int32)
+            by0, by1, bx0, bx1 = _region_outline(shape, r.outline, r.growth[0], r.growth[1],
+                                                 pose, 2.5 * sigma + 2, x0, y0, h, w, shifted)
             if bx1 <= bx0 or by1 <= by0:
                 continue
             bh, bw = by1 - by0, bx1 - bx0
             sub = tri[by0:by1, bx0:bx1]
             alpha = np.zeros((bh, bw), dtype=np.uint8)
-            shifted = np.round((poly - (x0 + bx0, y0 + by0)) * 16).astype(np.int32)
             cv2.fillConvexPoly(alpha, cv2.convexHull(shifted), 255, cv2.LINE_AA, 4)
             _soften(alpha, sigma)
             acc = np.zeros((bh, bw, 3), dtype=np.float32)
@@ -486,7 +514,7 @@ class RealTexture:
         image, points = source
         h, w = tri.shape
         poly = face[_INNER_LIPS]
-        scale = float(np.sqrt(abs(np.linalg.det(pose[:, :2]))))
+        scale = similarity_scale(pose)
         sigma = 0.02 * self._unit * scale
         lips = face[48:60]
         by0, by1, bx0, bx1 = _box(lips, 3 * sigma + 3, x0, y0, h, w)
