@@ -216,11 +216,31 @@ def _smoothed_choice(d2, winner, previous, weights):
 
 
 @njit(cache=True, nogil=True)
+def _bounds(xs, ys, pad, x0, y0, h, w):
+    """The bounds ``(by0, by1, bx0, bx1)`` of the points ``(xs, ys)`` grown by ``pad``, relative
+    to the box at ``(x0, y0)`` of size ``(h, w)`` and clipped to it (empty when ``by1 <= by0``
+    or ``bx1 <= bx0``)."""
+    bx0 = max(int(np.floor(xs.min() - pad)) - x0, 0)
+    by0 = max(int(np.floor(ys.min() - pad)) - y0, 0)
+    bx1 = min(int(np.ceil(xs.max() + pad)) - x0 + 1, w)
+    by1 = min(int(np.ceil(ys.max() + pad)) - y0 + 1, h)
+    return by0, by1, bx0, bx1
+
+
+@njit(cache=True, nogil=True)
+def _shift16(xs, ys, ox, oy, shifted):
+    """``shifted`` (m, 2) int32: the points relative to ``(ox, oy)`` in 1/16 px, rounded (for
+    cv2's polygons with ``shift=4``)."""
+    for i in range(xs.shape[0]):
+        shifted[i, 0] = np.int32(np.rint((xs[i] - ox) * 16.0))
+        shifted[i, 1] = np.int32(np.rint((ys[i] - oy) * 16.0))
+
+
+@njit(cache=True, nogil=True)
 def _region_outline(shape, outline, gx, gy, pose, pad, x0, y0, h, w, shifted):
     """A region's outline in the face's box: ``shape[outline]`` grown ``(gx, gy)`` about its
-    mean, through ``pose``; its bounds grown by ``pad`` as :func:`_box` gives them, returned,
-    and into ``shifted`` (m, 2) int32 the outline relative to the bounds' corner in 1/16 px
-    (for cv2's shifted polygons)."""
+    mean, through ``pose``; returns its :func:`_bounds` grown by ``pad``, and writes into
+    ``shifted`` (m, 2) int32 the outline relative to their corner (:func:`_shift16`)."""
     m = outline.shape[0]
     cx, cy = 0.0, 0.0
     for i in range(m):
@@ -235,25 +255,8 @@ def _region_outline(shape, outline, gx, gy, pose, pad, x0, y0, h, w, shifted):
         gyv = (shape[outline[i], 1] - cy) * gy + cy
         px[i] = pose[0, 0] * gxv + pose[0, 1] * gyv + pose[0, 2]
         py[i] = pose[1, 0] * gxv + pose[1, 1] * gyv + pose[1, 2]
-    bx0 = max(int(np.floor(px.min() - pad)) - x0, 0)
-    by0 = max(int(np.floor(py.min() - pad)) - y0, 0)
-    bx1 = min(int(np.ceil(px.max() + pad)) - x0 + 1, w)
-    by1 = min(int(np.ceil(py.max() + pad)) - y0 + 1, h)
-    for i in range(m):
-        shifted[i, 0] = np.int32(np.rint((px[i] - (x0 + bx0)) * 16.0))
-        shifted[i, 1] = np.int32(np.rint((py[i] - (y0 + by0)) * 16.0))
-    return by0, by1, bx0, bx1
-
-
-def _box(points: np.ndarray, pad: float, x0: int, y0: int, h: int, w: int
-         ) -> tuple[int, int, int, int]:
-    """The bounds ``(by0, by1, bx0, bx1)`` of ``points`` grown by ``pad``, relative to the box at
-    ``(x0, y0)`` of size ``(h, w)`` and clipped to it (empty when ``by1 <= by0`` or
-    ``bx1 <= bx0``)."""
-    bx0 = max(int(np.floor(points[:, 0].min() - pad)) - x0, 0)
-    by0 = max(int(np.floor(points[:, 1].min() - pad)) - y0, 0)
-    bx1 = min(int(np.ceil(points[:, 0].max() + pad)) - x0 + 1, w)
-    by1 = min(int(np.ceil(points[:, 1].max() + pad)) - y0 + 1, h)
+    by0, by1, bx0, bx1 = _bounds(px, py, pad, x0, y0, h, w)
+    _shift16(px, py, x0 + bx0, y0 + by0, shifted)
     return by0, by1, bx0, bx1
 
 
@@ -503,7 +506,8 @@ class RealTexture:
         _candidate_d2(cand, idx, np.ascontiguousarray(shape, dtype=np.float64), self._unit,
                       norms, cross, gram, lam, n, d2)
         lo, hi = SOURCE_MOUTH
-        target = float(np.clip((np.sqrt(d2.min()) - lo) / (hi - lo), 0.0, 1.0))
+        # (min/max: np.clip on a scalar costs 40 us)
+        target = min(max((float(d2.min()) ** 0.5 - lo) / (hi - lo), 0.0), 1.0)
         prev = self._source_mouth
         self._source_mouth = target if prev is None else (
             SMOOTHING * target + (1 - SMOOTHING) * prev)
@@ -517,13 +521,14 @@ class RealTexture:
         scale = similarity_scale(pose)
         sigma = 0.02 * self._unit * scale
         lips = face[48:60]
-        by0, by1, bx0, bx1 = _box(lips, 3 * sigma + 3, x0, y0, h, w)
+        by0, by1, bx0, bx1 = _bounds(lips[:, 0], lips[:, 1], 3 * sigma + 3, x0, y0, h, w)
         if bx1 - bx0 < 3 or by1 - by0 < 3:
             return
         bh, bw = by1 - by0, bx1 - bx0
         sub = tri[by0:by1, bx0:bx1]
         inner = np.zeros((bh, bw), dtype=np.uint8)
-        shifted = np.round((poly - (x0 + bx0, y0 + by0)) * 16).astype(np.int32)
+        shifted = np.empty((len(poly), 2), np.int32)
+        _shift16(poly[:, 0], poly[:, 1], x0 + bx0, y0 + by0, shifted)
         cv2.fillPoly(inner, [shifted], 255, cv2.LINE_AA, 4)
         if inner.max() == 0:
             return
@@ -535,14 +540,15 @@ class RealTexture:
                     my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
         # Colour: the source's lips against the clone's (already drawn) lips.
         lip_mask = np.zeros((bh, bw), dtype=np.uint8)
-        cv2.fillPoly(lip_mask, [np.round((lips - (x0 + bx0, y0 + by0)) * 16).astype(np.int32)],
-                     255, cv2.LINE_AA, 4)
+        lip_poly = np.empty((len(lips), 2), np.int32)
+        _shift16(lips[:, 0], lips[:, 1], x0 + bx0, y0 + by0, lip_poly)
+        cv2.fillPoly(lip_mask, [lip_poly], 255, cv2.LINE_AA, 4)
         region = out[by0:by1, bx0:bx1]
         gain = np.ones(3)
         n, lips_clone, lips_source = _lip_means(region, patch, lip_mask, inner, sub)
         if n > 8:
             # Per channel, from lips to lips: the driving face's light and skin tone made the
             # target's (bluish studio light on warm skin would give a lavender tongue).
-            gain = np.clip(lips_clone / np.maximum(lips_source, 1.0), 0.7, 1.4)
+            gain = np.minimum(np.maximum(lips_clone / np.maximum(lips_source, 1.0), 0.7), 1.4)
         _soften(inner, sigma)
         _blend_faded(region, patch, inner, sub, gain, float(weight))
