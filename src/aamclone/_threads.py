@@ -27,6 +27,16 @@ def hold_threads(n: int) -> int:
     return n if n > 1 else 0
 
 
+def run_into(future: Future, fn, args: tuple) -> None:
+    """Run ``fn(*args)`` for ``future``: its result or its error (nothing if cancelled)."""
+    if not future.set_running_or_notify_cancel():
+        return
+    try:
+        future.set_result(fn(*args))
+    except BaseException as exc:
+        future.set_exception(exc)
+
+
 class HelpingPool:
     """A pool of threads whose callers run queued jobs while they wait (:meth:`help_until`).
 
@@ -64,13 +74,7 @@ class HelpingPool:
 
     @staticmethod
     def _run(job) -> None:
-        future, fn, args = job
-        if not future.set_running_or_notify_cancel():
-            return
-        try:
-            future.set_result(fn(*args))
-        except BaseException as exc:
-            future.set_exception(exc)
+        run_into(*job)
 
     def _work(self) -> None:
         while True:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._threads import HelpingPool
+from .._threads import HelpingPool, run_into
 from ..errors import AamcloneError
 from ..fit import LOST, Tracking, TrackResult
 from ..model import AAM
@@ -407,12 +407,7 @@ def _queue_after(pool: HelpingPool, prev: Future | None, fn, *args) -> Future:
     out: Future = Future()
 
     def run() -> None:
-        if not out.set_running_or_notify_cancel():
-            return
-        try:
-            out.set_result(fn(*args))
-        except BaseException as exc:
-            out.set_exception(exc)
+        run_into(out, fn, args)
 
     def start(done: Future | None = None) -> None:
         if done is not None and done.exception() is not None:

@@ -150,6 +150,16 @@ def _blend_faded(dst, patch, alpha, tri, gain, weight):
                 dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _mean_of(points, idx):
+    """The mean ``(x, y)`` of ``points[idx]``."""
+    mx, my = 0.0, 0.0
+    for i in range(idx.shape[0]):
+        mx += points[idx[i], 0]
+        my += points[idx[i], 1]
+    return mx / idx.shape[0], my / idx.shape[0]
+
+
 @njit(cache=True, nogil=True)
 def _candidate_d2(candidates, sel, shape, unit, norms, cross, gram, lam, n_app, out):
     """Squared distances ``out`` (K + 1,) of the clone to a region's candidates: the shape
@@ -159,12 +169,7 @@ def _candidate_d2(candidates, sel, shape, unit, norms, cross, gram, lam, n_app, 
     + lam gram lam`` over ``n_app`` values). One compiled pass, in place of a dozen small
     numpy calls a region and frame."""
     m = sel.shape[0]
-    mx, my = 0.0, 0.0
-    for i in range(m):
-        mx += shape[sel[i], 0]
-        my += shape[sel[i], 1]
-    mx /= m
-    my /= m
+    mx, my = _mean_of(shape, sel)
     shape_norm = m * SHAPE_SCALE * SHAPE_SCALE
     for k in range(candidates.shape[0]):
         acc = 0.0
@@ -242,12 +247,7 @@ def _region_outline(shape, outline, gx, gy, pose, pad, x0, y0, h, w, shifted):
     mean, through ``pose``; returns its :func:`_bounds` grown by ``pad``, and writes into
     ``shifted`` (m, 2) int32 the outline relative to their corner (:func:`_shift16`)."""
     m = outline.shape[0]
-    cx, cy = 0.0, 0.0
-    for i in range(m):
-        cx += shape[outline[i], 0]
-        cy += shape[outline[i], 1]
-    cx /= m
-    cy /= m
+    cx, cy = _mean_of(shape, outline)
     px = np.empty(m)
     py = np.empty(m)
     for i in range(m):
