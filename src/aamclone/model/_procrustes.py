@@ -70,7 +70,12 @@ def similarity_about(
 
 
 def similarity_scale(transform: np.ndarray) -> float:
-    """The isotropic scale of a similarity (the root of its linear part's determinant)."""
+    """The isotropic scale of a similarity (the root of its linear part's determinant).
+
+    >>> import numpy as np
+    >>> similarity_scale(np.array([[1.2, -1.6, 5.0], [1.6, 1.2, -2.0]]))  # 2, turned 53 deg
+    2.0
+    """
     (a, b), (c, d) = transform[0, :2], transform[1, :2]
     return float(abs(float(a) * float(d) - float(b) * float(c)) ** 0.5)  # np.linalg.det: 15 us
 
