@@ -27,7 +27,7 @@ def hold_threads(n: int) -> int:
     return n if n > 1 else 0
 
 
-def run_into(future: Future, fn, args: tuple) -> None:
+def _run_into(future: Future, fn, args: tuple) -> None:
     """Run ``fn(*args)`` for ``future``: its result or its error (nothing if cancelled)."""
     if not future.set_running_or_notify_cancel():
         return
@@ -42,13 +42,14 @@ class HelpingPool:
 
     A session's caller tracks the next frame, then waits for the targets of the last: with a
     thread per core besides it, three threads would compete for two cores, and the operating
-    system would preempt threads that hold the GIL while the others wait on it (measured on
-    2 cores, 6 targets with H.264: 4% fewer frames a second, median of 4 pairs). With one
+    system would preempt threads that hold the GIL while the others wait on it. With one
     thread fewer and a caller that renders whenever it would wait, the cores stay as busy
-    with no such preemption.
+    with no such preemption (measured on 2 cores, 6 targets with H.264: 3.9% more frames a
+    second than a ThreadPoolExecutor, median of 7 back-to-back pairs).
 
-    ``submit`` and ``shutdown`` as :class:`concurrent.futures.ThreadPoolExecutor`'s; jobs run
-    in the order they were submitted, and those queued at shutdown still run.
+    ``submit`` and ``shutdown`` as :class:`concurrent.futures.ThreadPoolExecutor`'s (and
+    :meth:`put`, for a future made beforehand); jobs run in the order they were queued, and
+    those queued at shutdown still run.
     """
 
     def __init__(self, threads: int, name: str = "aamclone") -> None:
@@ -65,16 +66,16 @@ class HelpingPool:
     def submit(self, fn, *args) -> Future:
         """Queue ``fn(*args)``; its future."""
         future: Future = Future()
+        self.put(future, fn, args)
+        return future
+
+    def put(self, future: Future, fn, args: tuple) -> None:
+        """Queue ``fn(*args)`` to give ``future`` its result (or error)."""
         with self._cv:
             if self._closed:
                 raise RuntimeError("cannot schedule new jobs after shutdown")
             self._jobs.append((future, fn, args))
             self._cv.notify_all()  # a worker or a caller in help_until
-        return future
-
-    @staticmethod
-    def _run(job) -> None:
-        run_into(*job)
 
     def _work(self) -> None:
         while True:
@@ -84,7 +85,7 @@ class HelpingPool:
                 if not self._jobs:
                     return  # shut down, and nothing left to run
                 job = self._jobs.popleft()
-            self._run(job)
+            _run_into(*job)
 
     def _wake(self, _future: Future | None = None) -> None:
         with self._cv:
@@ -103,7 +104,7 @@ class HelpingPool:
                 if all(f.done() for f in pending):
                     return
                 job = self._jobs.popleft()
-            self._run(job)
+            _run_into(*job)
 
     def shutdown(self, wait: bool = True) -> None:
         """Stop taking jobs; with ``wait``, return once the queued ones have run."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._threads import HelpingPool, run_into
+from .._threads import HelpingPool
 from ..errors import AamcloneError
 from ..fit import LOST, Tracking, TrackResult
 from ..model import AAM
@@ -406,15 +406,12 @@ def _queue_after(pool: HelpingPool, prev: Future | None, fn, *args) -> Future:
     """
     out: Future = Future()
 
-    def run() -> None:
-        run_into(out, fn, args)
-
     def start(done: Future | None = None) -> None:
         if done is not None and done.exception() is not None:
             out.set_exception(done.exception())
             return
         try:
-            pool.submit(run)
+            pool.put(out, fn, args)
         except RuntimeError as exc:  # the pool was shut down meanwhile
             out.set_exception(exc)
 
