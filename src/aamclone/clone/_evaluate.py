@@ -35,7 +35,7 @@ import numpy as np
 from .._sampling import farthest_point_sample
 from ..errors import AamcloneError, MediaError
 from ..landmarks import eye_opening, get_landmarker, interocular_distance, mouth_opening
-from ..render import head_outline
+from ..render import beside_and_above_head
 
 __all__ = [
     "FEATURES",
@@ -140,11 +140,7 @@ def background_change(frames: Sequence[np.ndarray], points: np.ndarray, threshol
     (T,) float64, 0 for the first frame.
     """
     first = cv2.cvtColor(np.ascontiguousarray(frames[0]), cv2.COLOR_RGB2GRAY).astype(np.int16)
-    p = np.asarray(points, dtype=np.float64)
-    head = np.zeros(first.shape, np.uint8)
-    cv2.fillConvexPoly(head, np.round(head_outline(p, grow)).astype(np.int32), 1)
-    region = head == 0
-    region[int(np.ceil(p[:, 1].max())):] = False
+    region = beside_and_above_head(points, first.shape, grow)
     n = max(int(region.sum()), 1)
     out = np.zeros(len(frames))
     for i, f in enumerate(frames):

@@ -6,7 +6,7 @@ the top-left pixel.
 
 from ._blend import alpha_blend, feather_mask, ramp_mask
 from ._composite import RENDERERS, TargetScene, render_clone
-from ._person import background_plate, head_outline, person_matte
+from ._person import background_plate, beside_and_above_head, head_outline, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
 from ._texture import RealTexture
 
@@ -16,6 +16,7 @@ __all__ = [
     "TargetScene",
     "alpha_blend",
     "background_plate",
+    "beside_and_above_head",
     "contact_sheet",
     "draw_mesh",
     "feather_mask",

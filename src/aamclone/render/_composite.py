@@ -63,7 +63,7 @@ from ..warp import (
     sample_mesh,
 )
 from ._blend import alpha_blend, feather_mask
-from ._person import background_plate, head_outline, person_matte
+from ._person import background_plate, beside_and_above_head, person_matte
 from ._texture import SUPERSAMPLE, RealTexture
 
 #: How a scene draws the face: the target's real pixels with exemplar mouths and eyes
@@ -374,7 +374,7 @@ class TargetScene:
             * (ring_pts[:, 1] > points[:, 1].max())[:, None],
             # ... and the person's outline does not move either: the warp is pinned at every
             # background pixel, which then stays the frame's exactly (the jaw's motion fades
-            # out within a few pixels of the hair's or shoulders' edge).
+            # out over STILL_FADE face widths before the hair's or shoulders' edge).
             _pinned_still=None if layer is None else background_warp.pinned(
                 _still_mask(layer[..., -1], points), STILL_FADE * float(np.ptp(points[:, 0]))),
             _face_width=face_width_frame,
@@ -607,10 +607,7 @@ def _still_mask(matte: np.ndarray, points: np.ndarray) -> np.ndarray:
     """What stays exactly still with the head still: the background (``matte`` 0), and the
     hair and shoulders beside and above the head farther than STILL_REACH times its outline
     (they hang from a scalp that does not move; the neck below the chin may follow the jaw)."""
-    beyond = np.ones(matte.shape, np.uint8)
-    cv2.fillConvexPoly(beyond, np.round(head_outline(points, STILL_REACH)).astype(np.int32), 0)
-    beyond[int(np.ceil(points[:, 1].max())):] = 0
-    return (matte == 0) | (beyond > 0)
+    return (matte == 0) | beside_and_above_head(points, matte.shape, STILL_REACH)
 
 
 def _set_private(scene: TargetScene, **state) -> None:

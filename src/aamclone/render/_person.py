@@ -21,7 +21,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["background_plate", "head_outline", "person_matte"]
+__all__ = ["background_plate", "beside_and_above_head", "head_outline", "person_matte"]
 
 #: GrabCut and inpainting run on a copy at most this many pixels on its long side.
 WORK_SIDE = 360
@@ -49,6 +49,18 @@ def head_outline(points: np.ndarray, grow: float = 1.0) -> np.ndarray:
     c = head.mean(axis=0)
     hull = cv2.convexHull(head.astype(np.float32)).reshape(-1, 2).astype(np.float64)
     return (hull - c) * grow + c
+
+
+def beside_and_above_head(points: np.ndarray, size: tuple[int, int], grow: float) -> np.ndarray:
+    """The pixels ``(H, W)`` bool of a frame of ``size`` outside :func:`head_outline` grown
+    ``grow`` times and above the chin (the lowest of the 68 ``points``): background and hair
+    beside and above the head, but not the shoulders below it."""
+    p = np.asarray(points, dtype=np.float64)
+    head = np.zeros(size, np.uint8)
+    cv2.fillConvexPoly(head, np.round(head_outline(p, grow)).astype(np.int32), 1)
+    region = head == 0
+    region[int(np.ceil(p[:, 1].max())):] = False
+    return region
 
 
 def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.004) -> np.ndarray:

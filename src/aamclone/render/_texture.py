@@ -423,15 +423,19 @@ class RealTexture:
     def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None) -> np.ndarray:
         """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
         r = self.regions[k]
-        out = np.empty(len(r.candidates))
-        shape = np.ascontiguousarray(shape, dtype=np.float64)
-        if lam is not None and self._app_parts:
-            norms, cross, gram, n = self._app_parts[k]
-            lam = np.ascontiguousarray(lam, dtype=np.float64)
-        else:
-            norms, cross, gram, n, lam = _NO_APP
-        _candidate_d2(r.candidates, r.choose, shape, self._unit, norms, cross, gram, lam, n,
-                      out)
+        if lam is None or not self._app_parts:
+            return self._d2(r.candidates, r.choose, shape)
+        norms, cross, gram, n = self._app_parts[k]
+        return self._d2(r.candidates, r.choose, shape, norms, cross, gram, n,
+                        np.ascontiguousarray(lam, dtype=np.float64))
+
+    def _d2(self, candidates, sel, shape, *appearance) -> np.ndarray:
+        """:func:`_candidate_d2` of ``shape`` (n, 2) to ``candidates``, with the appearance
+        part ``(norms, cross, gram, n, lam)`` if given."""
+        norms, cross, gram, n, lam = appearance or _NO_APP
+        out = np.empty(len(candidates))
+        _candidate_d2(candidates, sel, np.ascontiguousarray(shape, dtype=np.float64),
+                      self._unit, norms, cross, gram, lam, n, out)
         return out
 
     def choose(self, k: int, shape: np.ndarray, lam: np.ndarray | None = None
@@ -501,10 +505,7 @@ class RealTexture:
         if self._mouth_candidates is None:
             return
         idx, cand = self._mouth_candidates
-        d2 = np.empty(len(cand))
-        norms, cross, gram, n, lam = _NO_APP
-        _candidate_d2(cand, idx, np.ascontiguousarray(shape, dtype=np.float64), self._unit,
-                      norms, cross, gram, lam, n, d2)
+        d2 = self._d2(cand, idx, shape)
         lo, hi = SOURCE_MOUTH
         # (min/max: np.clip on a scalar costs 40 us)
         target = min(max((float(d2.min()) ** 0.5 - lo) / (hi - lo), 0.0), 1.0)
@@ -549,6 +550,6 @@ class RealTexture:
         if n > 8:
             # Per channel, from lips to lips: the driving face's light and skin tone made the
             # target's (bluish studio light on warm skin would give a lavender tongue).
-            gain = np.minimum(np.maximum(lips_clone / np.maximum(lips_source, 1.0), 0.7), 1.4)
+            gain = np.clip(lips_clone / np.maximum(lips_source, 1.0), 0.7, 1.4)
         _soften(inner, sigma)
         _blend_faded(region, patch, inner, sub, gain, float(weight))

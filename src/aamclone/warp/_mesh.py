@@ -80,15 +80,13 @@ def sample_mesh(
     """
     _kernels.triangle_affines_into(dst_points, src_points, triangles, affines)
     _kernels.affine_map(tri, affines, int(x0), int(y0), map_x, map_y)
+    maps = (map_x, map_y)
     if interpolation == cv2.INTER_LINEAR:
         # Bilinear in fixed point (1/32 pixel), twice as fast as from float maps, which
         # OpenCV 5 interpolates in floating point; the conversion costs a tenth of that.
-        map1, map2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
-        cv2.remap(image, map1, map2, interpolation, dst=out, borderMode=border,
-                  borderValue=(border_value,) * 4)
-    else:
-        cv2.remap(image, map_x, map_y, interpolation, dst=out, borderMode=border,
-                  borderValue=(border_value,) * 4)
+        maps = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
+    cv2.remap(image, *maps, interpolation, dst=out, borderMode=border,
+              borderValue=(border_value,) * 4)
     return out
 
 
