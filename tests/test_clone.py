@@ -14,7 +14,13 @@ import cv2
 import numpy as np
 import pytest
 
-from aamclone.clone import GAIN_REGIONS_68, HeadMotion, Mapping, check_compatible
+from aamclone.clone import (
+    GAIN_REGIONS_68,
+    OPENING_REGIONS_68,
+    HeadMotion,
+    Mapping,
+    check_compatible,
+)
 from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
     DlibLandmarker,
@@ -104,8 +110,8 @@ def test_target_reference_maps_the_targets_base_expression_onto_its_mean(data):
     zeros = np.zeros(src.appearance_model.n_params)
     p = src.project(data["best_image"], data["best_points"]).p
     for tgt, _, _ in data["targets"].values():
-        m = Mapping.between(src, tgt, "map-residual", k=None)
-        assert m.reference == "target" and np.abs(m.reference_p).max() > 0
+        m = Mapping.between(src, tgt, "map-residual", k=None, reference="target")
+        assert np.abs(m.reference_p).max() > 0
         assert np.all(np.abs(m.reference_p - src.shape_model.param_mean)
                       <= 2 * src.shape_model.param_std + 1e-9)
         base, _ = m.apply(m.reference_p, zeros)
@@ -114,8 +120,39 @@ def test_target_reference_maps_the_targets_base_expression_onto_its_mean(data):
         shape, _ = m.apply(p, zeros)
         shifted, _ = mean.apply(p - m.reference_p, zeros)
         np.testing.assert_allclose(shape, shifted, atol=1e-9)
+    same = Mapping.between(src, src, "map-residual", k=None, reference="target")
+    np.testing.assert_allclose(same.reference_p, 0, atol=1e-9)
+
+
+def _centred_heights(displacement: np.ndarray) -> np.ndarray:
+    """The vertical displacement of each opening's points about their mean."""
+    return np.concatenate([displacement[idx, 1] - displacement[idx, 1].mean()
+                           for idx in OPENING_REGIONS_68])
+
+
+def test_openings_reference_takes_the_targets_openings_and_not_its_face_shape(data):
+    """The default reference, "openings", is the source's rendition of the target's mouth and
+    eye openings only: its displacement from the source's mean opens or closes them as the
+    target-mean rendition does, but moves the rest of the face (jaw, nose, brows: the target's
+    face shape and pose) much less."""
+    src = data["source"]
+    s_s = src.shape_model.components
+    rest = np.concatenate([GAIN_REGIONS_68[r] for r in ("jaw", "nose", "brows")])
+    for tgt, _, _ in data["targets"].values():
+        m = Mapping.between(src, tgt, "map-residual", k=None)
+        assert m.reference == "openings"
+        assert np.all(np.abs(m.reference_p - src.shape_model.param_mean)
+                      <= 2 * src.shape_model.param_std + 1e-9)
+        whole = Mapping.between(src, tgt, "map-residual", k=None, reference="target")
+        d_open = (m.reference_p @ s_s).reshape(-1, 2)
+        d_whole = (whole.reference_p @ s_s).reshape(-1, 2)
+        rms = [float(np.sqrt((d[rest] ** 2).sum(axis=1).mean())) for d in (d_open, d_whole)]
+        assert rms[0] < 0.5 * rms[1], rms
+        assert np.corrcoef(_centred_heights(d_open), _centred_heights(d_whole))[0, 1] > 0.8
     same = Mapping.between(src, src, "map-residual", k=None)
     np.testing.assert_allclose(same.reference_p, 0, atol=1e-9)
+    with pytest.raises(ValueError, match="reference must be one of"):
+        Mapping.between(src, src, "map", reference="portrait")
 
 
 def test_residual_weight_one_reproduces_normalised_displacement(data):

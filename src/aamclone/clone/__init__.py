@@ -20,17 +20,19 @@ from ._evaluate import (
     pick_expression_frames,
     target_real_frames,
 )
-from ._mapping import METHODS, Mapping, check_compatible
+from ._mapping import METHODS, REFERENCES, Mapping, check_compatible
 from ._motion import HeadMotion
 from ._photo import PhotoTruth, format_photo_truth, photo_ground_truth, photo_pairs
 from ._reenact import ReenactmentResult, align_face, face_ssim, format_reenactment, self_reenactment
-from ._regions import GAIN_REGIONS_68, vertex_gains
+from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
 from ._session import CloneFrame, CloneSession, Target, single_threaded_libraries
 
 __all__ = [
     "FEATURES",
     "GAIN_REGIONS_68",
+    "OPENING_REGIONS_68",
     "METHODS",
+    "REFERENCES",
     "CloneEvaluation",
     "FaceMemo",
     "CloneFrame",

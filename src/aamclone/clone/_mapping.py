@@ -26,12 +26,15 @@ import numpy as np
 
 from ..errors import IncompatibleModelsError
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
-from ._regions import vertex_gains
+from ._regions import OPENING_REGIONS_68, vertex_gains
 
-__all__ = ["METHODS", "Mapping", "check_compatible"]
+__all__ = ["METHODS", "REFERENCES", "Mapping", "check_compatible"]
 
 #: The mapping methods, in the order of the paper's Figure 4 (A, B, C).
 METHODS = ("substitute", "map", "map-residual")
+
+#: What source displacements can be measured from (see :meth:`Mapping.between`).
+REFERENCES = ("openings", "target", "mean")
 
 
 def check_compatible(source: AAM, target: AAM) -> None:
@@ -145,7 +148,8 @@ class Mapping:
         The options given to :meth:`between`.
     reference_p : (r,) float64
         The source parameters that displacements are measured from (zeros for
-        ``reference="mean"``; the source's rendition of the target's base for ``"target"``).
+        ``reference="mean"``; the source's rendition of the target's base for ``"target"``, or
+        of its mouth and eye openings for ``"openings"``).
     """
 
     source: AAM
@@ -192,7 +196,7 @@ class Mapping:
         gain: float = 1.0,
         region_gains: dict[str, float] | None = None,
         appearance_gain: float = 1.0,
-        reference: str = "target",
+        reference: str = "openings",
     ) -> Mapping:
         """Precompute the mapping from ``source`` parameters to ``target`` shapes/parameters.
 
@@ -222,15 +226,25 @@ class Mapping:
             regions ``jaw``, ``brows``, ``nose``, ``eyes``, ``mouth`` (68-point models only).
         appearance_gain : float
             Gain on the mapped appearance parameters (after clamping).
-        reference : {"target", "mean"}
+        reference : {"openings", "target", "mean"}
             The expression the source's displacements are measured from. ``"mean"`` is the
             paper's: the source's mean shape, which assumes that the two models' mean
-            expressions are alike (Section 5 names this limitation). ``"target"`` (default):
-            the source's own rendition of the *target's* base expression (the target's mean
-            shape projected onto the source model, within ``±2 σ``), so that a source frame
-            showing the target's mean expression maps onto the target's mean, and a mouth that
-            the target's data mostly shows closed is not over-closed (or under-opened). A
-            one-shot source (a single neutral photo) always measures from its own mean.
+            expressions are alike (Section 5 names this limitation): a mouth that the target's
+            data mostly shows closed is then over-closed, or under-opened. ``"target"``: the
+            source's own rendition of the *target's* mean shape (projected onto the source
+            model, within ``±2 σ``), so that a source frame showing the target's mean
+            expression maps onto the target's mean; but that rendition carries the target's
+            face shape and head pose too (a target that mostly looks down, a wider jaw), and
+            measuring from it moves them into the clone: the target's face is distorted
+            (``lp_d6`` onto the head-turned ``franck``: 93% of frames recognised as him).
+            ``"openings"`` (default): the same rendition of the target's mean, but of its
+            openings only -- the vertical shape of the lips and of each eye about their own
+            centres (68-point models; other schemes use ``"target"``). Face shape, where the
+            features sit, their widths and the pose in the shape are measured from the source's
+            mean. Over 15 source-target pairs of the shared clips, this met the evaluation's
+            mouth and identity goals on 11 pairs (``"target"``: 9), with the mean identity
+            distance 0.412 (0.441). A one-shot source (a single neutral photo) always measures
+            from its own mean.
 
         Raises
         ------
@@ -420,8 +434,9 @@ def _check_options(method: str, residual_weight: float, appearance_residual: flo
             raise ValueError(f"{name} must be in [0, 1], got {v}")
     if k is not None and k <= 0:
         raise ValueError(f"k must be positive (or None for no clamping), got {k}")
-    if reference not in ("target", "mean"):
-        raise ValueError(f"reference must be 'target' or 'mean', got {reference!r}")
+    if reference not in REFERENCES:
+        raise ValueError(f"reference must be one of {', '.join(map(repr, REFERENCES))}, "
+                         f"got {reference!r}")
 
 
 @dataclass(frozen=True)
@@ -449,9 +464,12 @@ class _ShapeRelation:
         p_ref = np.zeros(ss.n_params)
         # A one-shot source's mean is its own neutral photo: displacements from it are already
         # the expression (projecting another face onto its borrowed modes would add identity).
-        if reference == "target" and not source.info.get("one_shot"):
+        if reference != "mean" and not source.info.get("one_shot"):
             aligned = apply_transform(sim, st.mean)
             p_ref = s_s @ (aligned - ss.mean).ravel()
+            if reference == "openings" and source.n_points == 68:
+                # The rendition's openings only, back in the source's parameters.
+                p_ref = s_s @ _openings((p_ref @ s_s).reshape(-1, 2)).ravel()
             lim = 2.0 * ss.param_std
             p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
         s_t_rot = _rotate_rows(s_t, rot.T)
@@ -463,6 +481,16 @@ class _ShapeRelation:
         res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
         shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
         return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual)
+
+
+def _openings(displacement: np.ndarray) -> np.ndarray:
+    """The part of a (68, 2) displacement that opens or closes the mouth and the eyes: the
+    vertical displacement of each opening's points about their mean (zero elsewhere)."""
+    out = np.zeros_like(displacement)
+    for idx in OPENING_REGIONS_68:
+        dy = displacement[idx, 1]
+        out[idx, 1] = dy - dy.mean()
+    return out
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,10 @@ GAIN_REGIONS_68: dict[str, np.ndarray] = {
     "mouth": np.concatenate([_R["outer_lips"], _R["inner_lips"]]),
 }
 
+#: The openings of a 68-point face (the mouth, each eye), vertex indices each.
+OPENING_REGIONS_68: tuple[np.ndarray, ...] = (
+    GAIN_REGIONS_68["mouth"], np.asarray(_R["right_eye"]), np.asarray(_R["left_eye"]))
+
 
 def vertex_gains(n_points: int, gain: float, region_gains: dict[str, float] | None) -> np.ndarray:
     """Per-vertex gain ``(n,)``: the global ``gain`` times the gain of the vertex's region.
