@@ -16,10 +16,13 @@ import pytest
 
 from aamclone.clone import (
     GAIN_REGIONS_68,
+    ONE_PERSON,
     OPENING_REGIONS_68,
     HeadMotion,
     Mapping,
     check_compatible,
+    one_person,
+    portrait_distance,
 )
 from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
@@ -131,7 +134,7 @@ def _centred_heights(displacement: np.ndarray) -> np.ndarray:
 
 
 def test_openings_reference_takes_the_targets_openings_and_not_its_face_shape(data):
-    """The default reference, "openings", is the source's rendition of the target's mouth and
+    """The "openings" reference is the source's rendition of the target's mouth and
     eye openings only: its displacement from the source's mean opens or closes them as the
     target-mean rendition does, but moves the rest of the face (jaw, nose, brows: the target's
     face shape and pose) much less."""
@@ -139,8 +142,7 @@ def test_openings_reference_takes_the_targets_openings_and_not_its_face_shape(da
     s_s = src.shape_model.components
     rest = np.concatenate([GAIN_REGIONS_68[r] for r in ("jaw", "nose", "brows")])
     for tgt, _, _ in data["targets"].values():
-        m = Mapping.between(src, tgt, "map-residual", k=None)
-        assert m.reference == "openings"
+        m = Mapping.between(src, tgt, "map-residual", k=None, reference="openings")
         assert np.all(np.abs(m.reference_p - src.shape_model.param_mean)
                       <= 2 * src.shape_model.param_std + 1e-9)
         whole = Mapping.between(src, tgt, "map-residual", k=None, reference="target")
@@ -149,10 +151,32 @@ def test_openings_reference_takes_the_targets_openings_and_not_its_face_shape(da
         rms = [float(np.sqrt((d[rest] ** 2).sum(axis=1).mean())) for d in (d_open, d_whole)]
         assert rms[0] < 0.5 * rms[1], rms
         assert np.corrcoef(_centred_heights(d_open), _centred_heights(d_whole))[0, 1] > 0.8
-    same = Mapping.between(src, src, "map-residual", k=None)
+    same = Mapping.between(src, src, "map-residual", k=None, reference="openings")
     np.testing.assert_allclose(same.reference_p, 0, atol=1e-9)
     with pytest.raises(ValueError, match="reference must be one of"):
         Mapping.between(src, src, "map", reference="portrait")
+
+
+def test_auto_reference_is_the_whole_face_for_one_person_and_the_openings_for_two(data):
+    """The default reference, "auto", measures from the rendition of the target's whole mean
+    between two models of one person (their means differ in expression and pose only) and
+    from its openings between two people; which is which comes from the portraits."""
+    src = data["source"]
+    idx = range(2, clip_length("lp_d18"), 6)  # other frames of the source's clip
+    again = build(*landmarked("lp_d18", idx, data["lm"]), frame=src.frame)
+    assert portrait_distance(src, src) == 0.0
+    assert portrait_distance(src, again) < ONE_PERSON[0] and one_person(src, again) == 1.0
+    auto = Mapping.between(src, again, "map-residual", k=None)
+    assert auto.reference == "auto" and auto.one_person == 1.0
+    whole = Mapping.between(src, again, "map-residual", k=None, reference="target")
+    np.testing.assert_allclose(auto.reference_p, whole.reference_p, atol=1e-12)
+    assert np.abs(auto.reference_p).max() > 0
+    for tgt, _, _ in data["targets"].values():
+        assert portrait_distance(src, tgt) > ONE_PERSON[1]
+        auto = Mapping.between(src, tgt, "map-residual", k=None)
+        assert auto.one_person == 0.0
+        openings = Mapping.between(src, tgt, "map-residual", k=None, reference="openings")
+        np.testing.assert_allclose(auto.reference_p, openings.reference_p, atol=1e-12)
 
 
 def test_residual_weight_one_reproduces_normalised_displacement(data):

@@ -20,6 +20,7 @@ from ._evaluate import (
     pick_expression_frames,
     target_real_frames,
 )
+from ._identity import ONE_PERSON, one_person, portrait_distance
 from ._mapping import METHODS, REFERENCES, Mapping, check_compatible
 from ._motion import HeadMotion
 from ._photo import PhotoTruth, format_photo_truth, photo_ground_truth, photo_pairs
@@ -30,6 +31,7 @@ from ._session import CloneFrame, CloneSession, Target, single_threaded_librarie
 __all__ = [
     "FEATURES",
     "GAIN_REGIONS_68",
+    "ONE_PERSON",
     "OPENING_REGIONS_68",
     "METHODS",
     "REFERENCES",
@@ -46,6 +48,8 @@ __all__ = [
     "align_face",
     "background_change",
     "check_compatible",
+    "one_person",
+    "portrait_distance",
     "evaluate_clone",
     "face_features",
     "face_hull_sharpness",

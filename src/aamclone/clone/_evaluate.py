@@ -36,6 +36,7 @@ from .._sampling import farthest_point_sample
 from ..errors import AamcloneError, MediaError
 from ..landmarks import eye_opening, get_landmarker, interocular_distance, mouth_opening
 from ..render import beside_and_above_head
+from ._identity import DLIB_SAME_PERSON
 
 __all__ = [
     "FEATURES",
@@ -51,9 +52,6 @@ __all__ = [
 
 #: The expression features, in report order.
 FEATURES = ("mouth_opening", "mouth_width", "eye_opening", "brow_height")
-
-#: dlib's face-verification threshold on the embedding distance.
-DLIB_SAME_PERSON = 0.6
 
 
 def face_features(points: np.ndarray) -> np.ndarray:

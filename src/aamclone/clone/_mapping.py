@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import IncompatibleModelsError
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
+from ._identity import one_person
 from ._regions import OPENING_REGIONS_68, vertex_gains
 
 __all__ = ["METHODS", "REFERENCES", "Mapping", "check_compatible"]
@@ -34,7 +35,7 @@ __all__ = ["METHODS", "REFERENCES", "Mapping", "check_compatible"]
 METHODS = ("substitute", "map", "map-residual")
 
 #: What source displacements can be measured from (see :meth:`Mapping.between`).
-REFERENCES = ("openings", "target", "mean")
+REFERENCES = ("auto", "openings", "target", "mean")
 
 
 def check_compatible(source: AAM, target: AAM) -> None:
@@ -149,7 +150,10 @@ class Mapping:
     reference_p : (r,) float64
         The source parameters that displacements are measured from (zeros for
         ``reference="mean"``; the source's rendition of the target's base for ``"target"``, or
-        of its mouth and eye openings for ``"openings"``).
+        of its mouth and eye openings for ``"openings"``, or a blend of the two for ``"auto"``).
+    one_person : float
+        With ``reference="auto"``: how surely source and target are one person (0..1, from
+        their portraits), the weight of the ``"target"`` reference in the blend.
     """
 
     source: AAM
@@ -170,6 +174,7 @@ class Mapping:
     appearance_gain: float
     reference: str
     reference_p: np.ndarray
+    one_person: float
     # Precomputed per-frame operators (see apply), set by between() (not constructor options).
     _p_op: np.ndarray | None = field(init=False, repr=False)
     _basis: np.ndarray = field(init=False, repr=False)
@@ -196,7 +201,7 @@ class Mapping:
         gain: float = 1.0,
         region_gains: dict[str, float] | None = None,
         appearance_gain: float = 1.0,
-        reference: str = "openings",
+        reference: str = "auto",
     ) -> Mapping:
         """Precompute the mapping from ``source`` parameters to ``target`` shapes/parameters.
 
@@ -226,7 +231,7 @@ class Mapping:
             regions ``jaw``, ``brows``, ``nose``, ``eyes``, ``mouth`` (68-point models only).
         appearance_gain : float
             Gain on the mapped appearance parameters (after clamping).
-        reference : {"openings", "target", "mean"}
+        reference : {"auto", "openings", "target", "mean"}
             The expression the source's displacements are measured from. ``"mean"`` is the
             paper's: the source's mean shape, which assumes that the two models' mean
             expressions are alike (Section 5 names this limitation): a mouth that the target's
@@ -237,14 +242,19 @@ class Mapping:
             face shape and head pose too (a target that mostly looks down, a wider jaw), and
             measuring from it moves them into the clone: the target's face is distorted
             (``lp_d6`` onto the head-turned ``franck``: 93% of frames recognised as him).
-            ``"openings"`` (default): the same rendition of the target's mean, but of its
-            openings only -- the vertical shape of the lips and of each eye about their own
-            centres (68-point models; other schemes use ``"target"``). Face shape, where the
-            features sit, their widths and the pose in the shape are measured from the source's
-            mean. Over 15 source-target pairs of the shared clips, this met the evaluation's
-            mouth and identity goals on 11 pairs (``"target"``: 9), with the mean identity
-            distance 0.412 (0.441). A one-shot source (a single neutral photo) always measures
-            from its own mean.
+            ``"openings"``: the same rendition of the target's mean, but of its openings only
+            -- the vertical shape of the lips and of each eye about their own centres (68-point
+            models; other schemes use ``"target"``). Face shape, where the features sit, their
+            widths and the pose in the shape are measured from the source's mean. Over 15
+            pairs of different people from the shared clips, this met the evaluation's mouth
+            and identity goals on 11 pairs (``"target"``: 9), with the mean identity distance
+            0.412 (0.441). Between two models of *one* person, though, the means differ in
+            expression and pose only, and ``"target"`` is right (self-reenactment of the 11
+            shared clips: median gap closed 0.53 with it, 0.45 with ``"openings"``).
+            ``"auto"`` (default): ``"target"`` for one person, ``"openings"`` for two, judged
+            by dlib's embeddings of the two portraits (see :func:`one_person`; blended when
+            unsure). A one-shot source (a single neutral photo) always measures from its own
+            mean.
 
         Raises
         ------
@@ -257,7 +267,8 @@ class Mapping:
         _check_options(method, residual_weight, appearance_residual, k, reference)
         region_gains = dict(region_gains) if region_gains else None
         g = np.repeat(vertex_gains(target.n_points, gain, region_gains), 2)  # (2n,) x and y
-        rel = _ShapeRelation.of(source, target, reference)
+        same = one_person(source, target) if reference == "auto" else float("nan")
+        rel = _ShapeRelation.of(source, target, reference, same)
         a_s, a_t = source.appearance_model, target.appearance_model
         appearance_R = a_t.components.astype(np.float64) @ a_s.components.astype(np.float64).T
         build = _substitute_operators if method == "substitute" else _mapped_operators
@@ -283,6 +294,7 @@ class Mapping:
             appearance_gain=float(appearance_gain),
             reference=reference,
             reference_p=rel.reference_p,
+            one_person=same,
         )
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
@@ -452,7 +464,7 @@ class _ShapeRelation:
     shape_residual: np.ndarray
 
     @classmethod
-    def of(cls, source: AAM, target: AAM, reference: str) -> _ShapeRelation:
+    def of(cls, source: AAM, target: AAM, reference: str, same: float) -> _ShapeRelation:
         ss, st = source.shape_model, target.shape_model
         # Similarity taking the target's base shape onto the source's: compare like with like
         # by turning the target's vectors into the source's orientation (unit length is kept).
@@ -467,9 +479,11 @@ class _ShapeRelation:
         if reference != "mean" and not source.info.get("one_shot"):
             aligned = apply_transform(sim, st.mean)
             p_ref = s_s @ (aligned - ss.mean).ravel()
-            if reference == "openings" and source.n_points == 68:
+            w = {"target": 1.0, "openings": 0.0}.get(reference, same)
+            if w < 1 and source.n_points == 68:
                 # The rendition's openings only, back in the source's parameters.
-                p_ref = s_s @ _openings((p_ref @ s_s).reshape(-1, 2)).ravel()
+                openings = s_s @ _openings((p_ref @ s_s).reshape(-1, 2)).ravel()
+                p_ref = w * p_ref + (1.0 - w) * openings
             lim = 2.0 * ss.param_std
             p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
         s_t_rot = _rotate_rows(s_t, rot.T)
