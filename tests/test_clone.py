@@ -30,7 +30,7 @@ from aamclone.landmarks import (
     ibug68_reference,
     mouth_opening,
 )
-from aamclone.model import AAM, build_aam, fit_similarity
+from aamclone.model import AAM, apply_transform, build_aam, fit_similarity
 from aamclone.render import TargetScene
 from conftest import clip_frames, clip_length
 
@@ -171,6 +171,15 @@ def test_auto_reference_is_the_whole_face_for_one_person_and_the_openings_for_tw
     whole = Mapping.between(src, again, "map-residual", k=None, reference="target")
     np.testing.assert_allclose(auto.reference_p, whole.reference_p, atol=1e-12)
     assert np.abs(auto.reference_p).max() > 0
+    # One person: a source frame maps onto its own shape, moved into the target's frame
+    # (what "target" leaves of the target's mean that the source cannot render is taken off).
+    p = src.project(data["best_image"], data["best_points"]).p
+    zeros = np.zeros(src.appearance_model.n_params)
+    sim = fit_similarity(again.shape_model.mean, src.shape_model.mean)
+    inverse = np.linalg.inv(np.vstack([sim, [0, 0, 1]]))[:2]
+    own = apply_transform(inverse, src.shape_model.instance(p))
+    np.testing.assert_allclose(auto.apply(p, zeros)[0], own, atol=1e-9)
+    assert np.abs(whole.apply(p, zeros)[0] - own).max() > 0.1  # "target" leaves some out
     for tgt, _, _ in data["targets"].values():
         assert portrait_distance(src, tgt) > ONE_PERSON[1]
         auto = Mapping.between(src, tgt, "map-residual", k=None)

@@ -253,8 +253,12 @@ class Mapping:
             shared clips: median gap closed 0.53 with it, 0.45 with ``"openings"``).
             ``"auto"`` (default): ``"target"`` for one person, ``"openings"`` for two, judged
             by dlib's embeddings of the two portraits (see :func:`one_person`; blended when
-            unsure). A one-shot source (a single neutral photo) always measures from its own
-            mean.
+            unsure). For one person it also takes off the target's base what the rendition
+            cannot express of the target's mean (a mouth that the target's data shows open and
+            the source's never does), so that with ``"map-residual"`` and no clamping a source
+            frame maps onto its own shape, only moved into the target's frame (self-reenactment
+            of the 11 shared clips: median gap closed 0.58 against 0.53 without it). A one-shot
+            source (a single neutral photo) always measures from its own mean.
 
         Raises
         ------
@@ -300,7 +304,7 @@ class Mapping:
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
             "_basis": np.ascontiguousarray(ops.basis),
             "_res": None if ops.res is None else np.ascontiguousarray(ops.res),
-            "_mean": np.ascontiguousarray(st.mean.ravel(), dtype=np.float64),
+            "_mean": np.ascontiguousarray(st.mean.ravel() + rel.base_offset, dtype=np.float64),
             "_a_op": None if ops.a_op is None else np.ascontiguousarray(ops.a_op),
             "_src_shape_limits": ops.src_shape,
             "_tgt_shape_limits": ops.tgt_shape,
@@ -462,6 +466,7 @@ class _ShapeRelation:
     reference_p: np.ndarray
     shape_R: np.ndarray
     shape_residual: np.ndarray
+    base_offset: np.ndarray  # (2n,) added to the target's mean (target coordinates)
 
     @classmethod
     def of(cls, source: AAM, target: AAM, reference: str, same: float) -> _ShapeRelation:
@@ -474,6 +479,7 @@ class _ShapeRelation:
         s_s = ss.components.astype(np.float64)  # (r, 2n)
         s_t = st.components.astype(np.float64)  # (q, 2n)
         p_ref = np.zeros(ss.n_params)
+        offset = np.zeros(2 * ss.n_points)
         # A one-shot source's mean is its own neutral photo: displacements from it are already
         # the expression (projecting another face onto its borrowed modes would add identity).
         if reference != "mean" and not source.info.get("one_shot"):
@@ -486,6 +492,12 @@ class _ShapeRelation:
                 p_ref = w * p_ref + (1.0 - w) * openings
             lim = 2.0 * ss.param_std
             p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
+            if reference == "auto" and same > 0:
+                # One person: what the rendition cannot express of the target's mean (a mouth
+                # that one model's data shows open and the other's never) is expression too;
+                # taken off the target's base, a source frame maps onto its own shape.
+                missing = aligned - ss.mean - (p_ref @ s_s).reshape(-1, 2)
+                offset = -same * _rotate_rows(missing.reshape(1, -1), rot)[0] / scale
         s_t_rot = _rotate_rows(s_t, rot.T)
         shape_R = s_t_rot @ s_s.T  # (q, r), Eq. 3
         # Residual (Eq. 4): what each unit source vector loses in the target space,
@@ -494,7 +506,7 @@ class _ShapeRelation:
         # back would remove the missing component twice over. We add back the part missing.
         res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
         shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
-        return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual)
+        return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset)
 
 
 def _openings(displacement: np.ndarray) -> np.ndarray:
