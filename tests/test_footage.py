@@ -151,3 +151,25 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
     for out in results[1.0]:
         edge = strip_edge(out)
         assert np.ptp(edge) <= 1.0
+
+
+def test_a_head_turned_target_follows_the_mouth_and_stays_itself(tmp_path, videos, capsys):
+    """Issue 9's goal on the target whose head turns (franck, the FGNet talking face), as a
+    user runs it: ``aamclone evaluate lp_d6.mp4 --target franck.mp4``. Measured: mouth
+    opening r 0.95, amplitude 0.76, recognised as franck in 30 of 30 frames (with the mapping
+    from the target's whole mean shape, before the "auto" reference: 0.91, 0.67 and 28 of 30)."""
+    import json
+
+    out = tmp_path / "eval.json"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["evaluate", str(videos / "lp_d6.mp4"), "--target", str(videos / "franck.mp4"),
+                     "--method", "map-residual", "--json", str(out)]) == 0
+    print(capsys.readouterr().out[-700:])
+    result = json.loads(out.read_text())["results"]["franck"]["map-residual"]
+    mouth = result["features"]["mouth_opening"]
+    assert result["n_frames"] == 30 and result["no_face_frames"] == []
+    assert mouth["correlation"] >= 0.85
+    assert 0.7 <= mouth["amplitude_ratio"] <= 1.4
+    assert result["recognised_as_target"] == 1.0
+    assert result["distance_to_target"] < result["distance_to_source"]
