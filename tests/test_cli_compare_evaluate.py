@@ -128,6 +128,8 @@ def test_evaluate_tables_and_json(videos, models, tmp_path, capsys):
     for name in ("d10", "d0"):
         for m in METHODS:
             assert f"lp_d18.mp4 -> {name}, {m}\n" in text
+    assert text.count("two people, displacements measured from the target's mouth and eye "
+                      "openings") == 2
     summary = text[text.index("summary"):text.index("wrote")].splitlines()
     assert all(h in summary[1] for h in ("mouth-open r", "mouth-open amp", "width r", "eyes r",
                                           "brows r", "d target", "d source", "as target",
@@ -141,6 +143,9 @@ def test_evaluate_tables_and_json(videos, models, tmp_path, capsys):
     assert set(doc["results"]) == {"d10", "d0"}
     for name in ("d10", "d0"):
         assert doc["targets"][name]["reference"].startswith("12 training frames")
+        # Different people: the mapping measured from the target's openings only.
+        assert doc["targets"][name]["portrait_distance"] > 0.6
+        assert doc["targets"][name]["one_person"] == 0.0
         assert set(doc["results"][name]) == set(METHODS)
         for m in METHODS:
             r = doc["results"][name][m]

@@ -121,7 +121,14 @@ def _finite(obj):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..clone import FaceMemo, evaluate_clone, format_evaluation, target_real_frames
+    from ..clone import (
+        FaceMemo,
+        evaluate_clone,
+        format_evaluation,
+        one_person,
+        portrait_distance,
+        target_real_frames,
+    )
 
     if args.photo_pairs:
         return run_photo_pairs(args)
@@ -144,6 +151,9 @@ def run(args: argparse.Namespace) -> int:
 
     memo = FaceMemo()
     refs = [target_real_frames(m, n) for n, m in targets]
+    # What the default mapping reference ("auto") made of each pair.
+    people = [(portrait_distance(source_model, m), one_person(source_model, m))
+              for _, m in targets]
     results: dict[str, dict] = {n: {} for n in names}
     with Progress(len(targets) * len(methods), "evaluating") as bar:
         for k, name in enumerate(names):
@@ -159,6 +169,11 @@ def run(args: argparse.Namespace) -> int:
           f"{args.every} x i)")
     for k, name in enumerate(names):
         print(f"\ntarget {name}: reference = {refs[k][1]}")
+        d, same = people[k]
+        print(f"portraits {d:.2f} apart in dlib's embedding: "
+              + ("one person, displacements measured from the target's whole mean"
+                 if same == 1 else "two people, displacements measured from the target's "
+                 "mouth and eye openings" if same == 0 else f"one person with weight {same:.2f}"))
         for m in methods:
             print()
             print(format_evaluation(results[name][m], title=f"{src_name} -> {name}, {m}"))
@@ -169,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         doc = {
             "source": str(args.source),
-            "targets": {n: {"reference": refs[k][1]} for k, n in enumerate(names)},
+            "targets": {n: {"reference": refs[k][1], "portrait_distance": people[k][0],
+                            "one_person": people[k][1]} for k, n in enumerate(names)},
             "methods": methods,
             "frames_cloned": n_seen,
             "tracking": counts,
