@@ -123,9 +123,9 @@ def _finite(obj):
 def run(args: argparse.Namespace) -> int:
     from ..clone import (
         FaceMemo,
+        Mapping,
         evaluate_clone,
         format_evaluation,
-        one_person,
         portrait_distance,
         target_real_frames,
     )
@@ -151,8 +151,8 @@ def run(args: argparse.Namespace) -> int:
 
     memo = FaceMemo()
     refs = [target_real_frames(m, n) for n, m in targets]
-    # What the default mapping reference ("auto") made of each pair.
-    people = [(portrait_distance(source_model, m), one_person(source_model, m))
+    # What the mapping's reference ("auto", the sessions' default) made of each pair.
+    people = [(portrait_distance(source_model, m), Mapping.between(source_model, m).one_person)
               for _, m in targets]
     results: dict[str, dict] = {n: {} for n in names}
     with Progress(len(targets) * len(methods), "evaluating") as bar:
@@ -170,10 +170,15 @@ def run(args: argparse.Namespace) -> int:
     for k, name in enumerate(names):
         print(f"\ntarget {name}: reference = {refs[k][1]}")
         d, same = people[k]
-        print(f"portraits {d:.2f} apart in dlib's embedding: "
-              + ("one person, displacements measured from the target's whole mean"
-                 if same == 1 else "two people, displacements measured from the target's "
-                 "mouth and eye openings" if same == 0 else f"one person with weight {same:.2f}"))
+        if np.isnan(same):
+            made = "a one-shot source: displacements measured from its own photo"
+        elif same == 1:
+            made = "one person, displacements measured from the target's whole mean"
+        elif same == 0:
+            made = "two people, displacements measured from the target's mouth and eye openings"
+        else:
+            made = f"unsure: the two references blended, the whole mean at weight {same:.2f}"
+        print(f"portraits {d:.2f} apart in dlib's embedding: {made}")
         for m in methods:
             print()
             print(format_evaluation(results[name][m], title=f"{src_name} -> {name}, {m}"))

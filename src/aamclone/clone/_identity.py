@@ -9,6 +9,7 @@ target's own face shape, which they are not.
 from __future__ import annotations
 
 import threading
+import weakref
 
 import numpy as np
 
@@ -25,23 +26,27 @@ DLIB_SAME_PERSON = 0.6
 ONE_PERSON = (0.4, DLIB_SAME_PERSON)
 
 _lock = threading.Lock()
-_embeddings: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # id(image) -> (image, embedding)
+# id(portrait image) -> its embedding; an entry goes when its image does (so ids stay unique,
+# and a long-running process does not keep every portrait it has seen).
+_embeddings: dict[int, np.ndarray] = {}
 
 
 def _embedding(model: AAM) -> np.ndarray | None:
     if model.portrait is None or model.n_points != 68:
         return None
     image, points = model.portrait
+    key = id(image)
     with _lock:
-        hit = _embeddings.get(id(image))
-        if hit is not None and hit[0] is image:
-            return hit[1]
+        hit = _embeddings.get(key)
+    if hit is not None:
+        return hit
     from ..landmarks import get_landmarker
 
     found = np.asarray(get_landmarker("dlib").embedding(image, points), dtype=np.float64)
     with _lock:
-        # The image is kept referenced, so that its id stays unique while cached.
-        _embeddings[id(image)] = (image, found)
+        if key not in _embeddings:
+            _embeddings[key] = found
+            weakref.finalize(image, _embeddings.pop, key, None)
     return found
 
 

@@ -153,7 +153,8 @@ class Mapping:
         of its mouth and eye openings for ``"openings"``, or a blend of the two for ``"auto"``).
     one_person : float
         With ``reference="auto"``: how surely source and target are one person (0..1, from
-        their portraits), the weight of the ``"target"`` reference in the blend.
+        their portraits), the weight of the ``"target"`` reference in the blend (NaN for the
+        other references, and for a one-shot source, which measures from its own mean).
     """
 
     source: AAM
@@ -271,8 +272,7 @@ class Mapping:
         _check_options(method, residual_weight, appearance_residual, k, reference)
         region_gains = dict(region_gains) if region_gains else None
         g = np.repeat(vertex_gains(target.n_points, gain, region_gains), 2)  # (2n,) x and y
-        same = one_person(source, target) if reference == "auto" else float("nan")
-        rel = _ShapeRelation.of(source, target, reference, same)
+        rel = _ShapeRelation.of(source, target, reference)
         a_s, a_t = source.appearance_model, target.appearance_model
         appearance_R = a_t.components.astype(np.float64) @ a_s.components.astype(np.float64).T
         build = _substitute_operators if method == "substitute" else _mapped_operators
@@ -298,7 +298,7 @@ class Mapping:
             appearance_gain=float(appearance_gain),
             reference=reference,
             reference_p=rel.reference_p,
-            one_person=same,
+            one_person=rel.one_person,
         )
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
@@ -467,9 +467,10 @@ class _ShapeRelation:
     shape_R: np.ndarray
     shape_residual: np.ndarray
     base_offset: np.ndarray  # (2n,) added to the target's mean (target coordinates)
+    one_person: float  # "auto": the weight of the whole rendition (NaN otherwise)
 
     @classmethod
-    def of(cls, source: AAM, target: AAM, reference: str, same: float) -> _ShapeRelation:
+    def of(cls, source: AAM, target: AAM, reference: str) -> _ShapeRelation:
         ss, st = source.shape_model, target.shape_model
         # Similarity taking the target's base shape onto the source's: compare like with like
         # by turning the target's vectors into the source's orientation (unit length is kept).
@@ -480,11 +481,14 @@ class _ShapeRelation:
         s_t = st.components.astype(np.float64)  # (q, 2n)
         p_ref = np.zeros(ss.n_params)
         offset = np.zeros(2 * ss.n_points)
+        same = float("nan")
         # A one-shot source's mean is its own neutral photo: displacements from it are already
         # the expression (projecting another face onto its borrowed modes would add identity).
         if reference != "mean" and not source.info.get("one_shot"):
             aligned = apply_transform(sim, st.mean)
             p_ref = s_s @ (aligned - ss.mean).ravel()
+            if reference == "auto":  # judged from the portraits only where it is used
+                same = one_person(source, target)
             w = {"target": 1.0, "openings": 0.0}.get(reference, same)
             if w < 1 and source.n_points == 68:
                 # The rendition's openings only, back in the source's parameters.
@@ -506,7 +510,7 @@ class _ShapeRelation:
         # back would remove the missing component twice over. We add back the part missing.
         res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
         shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
-        return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset)
+        return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset, same)
 
 
 def _openings(displacement: np.ndarray) -> np.ndarray:
