@@ -180,3 +180,42 @@ def test_reenact_reports_a_missing_clip(tmp_path, capsys):
     assert code == 1
     assert "nope.mp4" in captured.out + captured.err
     assert "Traceback" not in captured.err
+
+
+def test_a_mouth_a_little_wider_than_the_widest_exemplar_opens_onto_the_driving_mouth(
+        clone_models, videos):
+    """Stretched open by 0.05 IOD past the target's widest exemplar, a mouth is still near it in
+    shape, but the stretched lips show no more teeth: its inside comes from the driving frame
+    (lp_d19's broad smiles were rendered 0.11 IOD open for 0.18)."""
+    from aamclone.landmarks import interocular_distance
+    from aamclone.video import read_frames
+
+    target = clone_models["d0"][1]
+    image, points = target.portrait
+    scene = TargetScene.from_image(target, image, points)
+    ex = target.exemplars
+    k = int(np.argmax([mouth_opening(s) for s in ex.shapes]))
+    wide = ex.shapes[k].copy()
+    lower = np.r_[5:12, 55:60, 64:68]
+    wide[lower, 1] += 0.05 * interocular_distance(wide)
+    assert mouth_opening(wide) == pytest.approx(mouth_opening(ex.shapes[k]) + 0.05, abs=0.01)
+    lm = get_landmarker("dlib")
+    frames = read_frames(videos / "lp_d18.mp4", list(range(60, 160, 8)))
+    found = [(f.image, lm(f.image)) for f in frames]
+    src_img, src_lm = max(found, key=lambda x: mouth_opening(x[1].points))
+    lam = np.zeros(target.appearance_model.n_params)
+    for _ in range(5):
+        scene.render(wide, lam, source=(src_img, src_lm.points))
+    # The shape alone would not ask for it: the nearest mouth is within SOURCE_MOUTH's start.
+    from aamclone.render._texture import SOURCE_MOUTH
+
+    mouth = scene.texture.regions[0]
+    assert mouth.name == "mouth"
+    assert scene.texture.shape_distances(0, wide).min() ** 0.5 < SOURCE_MOUTH[0]
+    print(f"driving mouth's weight {scene.texture._source_mouth:.2f}")
+    assert scene.texture._source_mouth > 0.9
+    # ... and an exemplar's own opening keeps the target's mouth.
+    scene.texture.reset()
+    for _ in range(5):
+        scene.render(ex.shapes[k], lam, source=(src_img, src_lm.points))
+    assert scene.texture._source_mouth < 0.02

@@ -469,8 +469,9 @@ class TargetScene:
             Written in place (a new array otherwise).
         source : (image, points), optional
             The driving frame (RGB) and its landmarks. With the texture renderer, a mouth
-            opened wider than any of the target's exemplars shows takes its inside (teeth,
-            tongue) from here, colour-matched, rather than from stretched lips.
+            unlike any of the target's exemplars, or opened wider than the one drawn, takes
+            its inside (teeth, tongue) from here, colour-matched, rather than from stretched
+            lips.
 
         Returns
         -------

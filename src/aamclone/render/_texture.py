@@ -17,8 +17,9 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
   One exemplar is used at a time per region, changed only when another is clearly nearer, with
   a short cross-fade over frames (a blend of two different eyes is a ghost); each exemplar is
   colour-matched to the base around the region, whose mask is feathered. Where the base itself
-  is nearest, it is used unchanged; a mouth opened wider than any exemplar shows takes its
-  inside (teeth, tongue) from the driving frame, colour-matched to the clone's lips.
+  is nearest, it is used unchanged; a mouth unlike any exemplar's, or opened wider than the
+  exemplar drawn, takes its inside (teeth, tongue) from the driving frame, colour-matched to
+  the clone's lips.
 
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left
 pixel; model shapes are in the model's reference-frame pixels; images RGB uint8.
@@ -33,7 +34,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from ..landmarks import interocular_distance
+from ..landmarks import interocular_distance, mouth_opening
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
 from ..warp import FineImage, ReferenceFrame, sample_mesh, warp_to_frame
 
@@ -62,6 +63,12 @@ SMOOTHING = 0.6
 #: SHAPE_SCALE units), the inside of the mouth starts to come from the driving frame; beyond
 #: the second value it comes from there alone.
 SOURCE_MOUTH = (3.0, 6.0)
+#: ... and also when the clone's mouth opens wider than the mouth drawn (the openings of the
+#: chosen exemplars, by their weights) by the first value (inner-lip gap in IODs), fully from
+#: the second: a half-open mouth stretched open shows no more teeth, only taller lips
+#: (lp_d19's broad smiles, 0.18 IOD open, were rendered 0.11 open, by dlib, from his widest
+#: exemplar, 0.14).
+OPEN_DEFICIT = (0.01, 0.04)
 #: Real pixels (the base and the exemplars) are resampled bilinearly from copies upsampled
 #: this many times (:class:`~aamclone.warp.FineImage`): more faithful than bicubic resampling
 #: of the originals, at the same sharpness, and a quarter of its cost per frame.
@@ -369,6 +376,9 @@ class RealTexture:
             idx = np.asarray(IBUG68_REGIONS["mouth"][0])
             self._mouth_candidates = (idx, _centred(
                 np.concatenate([base_shape[None, idx], shapes[:, idx]]), self._unit))
+            # (K + 1,) the base's and the exemplars' mouth openings.
+            self._openings = np.array([mouth_opening(base_shape)]
+                                      + [mouth_opening(q) for q in shapes])
 
     @staticmethod
     def _mask(points, outline, gx, gy, shape) -> np.ndarray:
@@ -469,7 +479,6 @@ class RealTexture:
         """
         h, w = tri.shape
         scale = similarity_scale(pose)
-        self._update_source_mouth(shape)
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, shape, lam)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
@@ -496,19 +505,26 @@ class RealTexture:
                             mx, my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
                 _accumulate(acc, patch, sub, (wt * r.gains[j]).astype(np.float32))
             _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, float(wts.sum()))
+        if self._has_mouth:
+            # The mouth drawn: the base's, or the mouth region's choice (smoothed weights).
+            mouth = next((r.weights for r in self.regions if r.name == "mouth"), None)
+            drawn = float(self._openings[0] if mouth is None else mouth @ self._openings)
+            self._update_source_mouth(shape, drawn)
         if source is not None and self._has_mouth and (self._source_mouth or 0.0) > 0.02:
             self._draw_source_mouth(face, pose, tri, x0, y0, out, source, self._source_mouth)
 
-    def _update_source_mouth(self, shape: np.ndarray) -> None:
+    def _update_source_mouth(self, shape: np.ndarray, drawn: float) -> None:
         """The driving mouth's weight (smoothed over frames) for the clone's ``shape``: how far
-        its mouth is from the nearest of the base's and the exemplars' (SOURCE_MOUTH)."""
-        if self._mouth_candidates is None:
-            return
+        its mouth is from the nearest of the base's and the exemplars' (SOURCE_MOUTH), or how
+        much wider it opens than the mouth ``drawn`` (OPEN_DEFICIT), whichever asks more."""
         idx, cand = self._mouth_candidates
         d2 = self._d2(cand, idx, shape)
         lo, hi = SOURCE_MOUTH
         # (min/max: np.clip on a scalar costs 40 us)
         target = min(max((float(d2.min()) ** 0.5 - lo) / (hi - lo), 0.0), 1.0)
+        lo, hi = OPEN_DEFICIT
+        deficit = mouth_opening(shape) - drawn
+        target = max(target, min(max((deficit - lo) / (hi - lo), 0.0), 1.0))
         prev = self._source_mouth
         self._source_mouth = target if prev is None else (
             SMOOTHING * target + (1 - SMOOTHING) * prev)
