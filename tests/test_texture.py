@@ -219,3 +219,34 @@ def test_a_mouth_a_little_wider_than_the_widest_exemplar_opens_onto_the_driving_
     for _ in range(5):
         scene.render(ex.shapes[k], lam, source=(src_img, src_lm.points))
     assert scene.texture._source_mouth < 0.02
+
+
+def test_eyes_change_exemplar_at_once_and_the_mouth_cross_fades(target):
+    """Two eyes cross-faded show two irises (lp_d10's self-reenactment was mid-fade in a third
+    of its frames): an eye region's weights are one exemplar's in every frame."""
+    from aamclone.landmarks import eye_opening
+
+    image, points = target.portrait
+    scene = TargetScene.from_image(target, image, points)
+    ex = target.exemplars
+    lam = np.zeros(target.appearance_model.n_params)
+    regions = {r.name: r for r in scene.texture.regions}
+
+    def run(feature):
+        # From the exemplar where the feature is most closed to the one where it is most open.
+        values = [feature(s) for s in ex.shapes]
+        scene.texture.reset()
+        seen = {name: [] for name in regions}
+        for shape in [ex.shapes[int(np.argmin(values))]] * 4 + [
+                ex.shapes[int(np.argmax(values))]] * 4:
+            scene.render(shape, lam)
+            for name, r in regions.items():
+                seen[name].append((r.winner, float(r.weights.max())))
+        return seen
+
+    eyes, mouth = run(eye_opening), run(mouth_opening)
+    for name, seen in (("right_eye", eyes), ("left_eye", eyes), ("mouth", mouth)):
+        assert seen[name][3][0] != seen[name][-1][0], f"{name} did not change exemplar"
+    for name in ("right_eye", "left_eye"):
+        assert all(top == 1.0 for _, top in eyes[name]), eyes[name]
+    assert min(top for _, top in mouth["mouth"][4:]) < 0.9  # a cross-fade

@@ -14,9 +14,10 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
   the target's own lids, the eyes look where the appearance parameters say. Nearness adds the
   region's shape distance and its appearance distance (the candidate's real pixels against the
   appearance model's ``A0 + A lam`` there), so gaze and teeth count, which landmarks do not show.
-  One exemplar is used at a time per region, changed only when another is clearly nearer, with
-  a short cross-fade over frames (a blend of two different eyes is a ghost); each exemplar is
-  colour-matched to the base around the region, whose mask is feathered. Where the base itself
+  One exemplar is used at a time per region, changed only when another is clearly nearer: the
+  mouth with a short cross-fade over frames, the eyes at once (a blend of two different eyes
+  is a ghost, and real gaze moves in jumps); each exemplar is colour-matched to the base
+  around the region, whose mask is feathered. Where the base itself
   is nearest, it is used unchanged; a mouth unlike any exemplar's, or opened wider than the
   exemplar drawn, takes its inside (teeth, tongue) from the driving frame, colour-matched to
   the clone's lips.
@@ -57,8 +58,15 @@ APPEARANCE_SCALE = 6.0
 #: A region changes exemplar only when another candidate is nearer by this much (squared
 #: distance units): no flicker between near-equals.
 SWITCH_MARGIN = 2.0
-#: Weights are smoothed over frames (exponentially, this much of the new frame's).
+#: Weights are smoothed over frames (exponentially, this much of the new frame's): a change
+#: of mouth is a cross-fade over about three frames.
 SMOOTHING = 0.6
+#: ... but the eyes change at once: two eyes cross-faded show two irises where the gaze moved
+#: (lp_d10's driven by her own second half were mid-fade in 32-40% of frames, doubled), and
+#: real gaze moves in jumps. The clone's eyes change from frame to frame no more than the real
+#: eyes do (95th percentile of the mean change in the eye boxes, lp_d10: 17.7 grey levels,
+#: real 23.6; lp_d6: 16.4, real 18.6).
+REGION_SMOOTHING = {"right_eye": 1.0, "left_eye": 1.0}
 #: When even the nearest exemplar's mouth is this far from the clone's (shape distance in
 #: SHAPE_SCALE units), the inside of the mouth starts to come from the driving frame; beyond
 #: the second value it comes from there alone.
@@ -202,11 +210,11 @@ def _candidate_d2(candidates, sel, shape, unit, norms, cross, gram, lam, n_app, 
 
 
 @njit(cache=True, nogil=True)
-def _smoothed_choice(d2, winner, previous, weights):
+def _smoothed_choice(d2, winner, previous, weights, smoothing):
     """The winner of the candidates at squared distances ``d2`` (hysteresis: the current
     ``winner``, -1 for none, stays unless another is nearer by SWITCH_MARGIN), and into
-    ``weights`` the one-hot choice smoothed with ``previous`` (empty: none; SMOOTHING), weights
-    under 0.06 dropped, normalised. Returns the winner."""
+    ``weights`` the one-hot choice smoothed with ``previous`` (empty: none; ``smoothing`` of
+    the new frame's), weights under 0.06 dropped, normalised. Returns the winner."""
     best = 0
     for k in range(1, d2.shape[0]):
         if d2[k] < d2[best]:
@@ -217,7 +225,7 @@ def _smoothed_choice(d2, winner, previous, weights):
     for k in range(d2.shape[0]):
         w = 1.0 if k == best else 0.0
         if previous.shape[0] > 0:
-            w = SMOOTHING * w + (1.0 - SMOOTHING) * previous[k]
+            w = smoothing * w + (1.0 - smoothing) * previous[k]
         if w < 0.06:
             w = 0.0
         weights[k] = w
@@ -454,14 +462,15 @@ class RealTexture:
 
         One winner at a time (a blend of two different eyes or mouths is a blurred ghost):
         the nearest candidate, but the current one is kept unless another is clearly nearer
-        (hysteresis, SWITCH_MARGIN); the smoothing over frames turns a change into a short
-        cross-fade.
+        (hysteresis, SWITCH_MARGIN); the smoothing over frames (REGION_SMOOTHING) turns a
+        change of mouth into a short cross-fade.
         """
         r = self.regions[k]
         d2 = self.distances(k, shape, lam)
         w = np.empty(len(d2))
         r.winner = int(_smoothed_choice(d2, -1 if r.winner is None else r.winner,
-                                        _NO_WEIGHTS if r.weights is None else r.weights, w))
+                                        _NO_WEIGHTS if r.weights is None else r.weights, w,
+                                        REGION_SMOOTHING.get(r.name, SMOOTHING)))
         r.weights = w
         nz = np.flatnonzero(w[1:])
         return nz, w[1:][nz], float(w[0])
