@@ -180,12 +180,24 @@ def test_auto_reference_is_the_whole_face_for_one_person_and_the_openings_for_tw
     own = apply_transform(inverse, src.shape_model.instance(p))
     np.testing.assert_allclose(auto.apply(p, zeros)[0], own, atol=1e-9)
     assert np.abs(whole.apply(p, zeros)[0] - own).max() > 0.1  # "target" leaves some out
+    # ... however far beyond the target's data it goes: the paper's 3 sigma limit holds the
+    # target's shape parameters only between two people (a source's own expression is its).
+    far = src.shape_model.param_mean + 2.9 * src.shape_model.param_std * np.sign(
+        np.arange(src.shape_model.n_params) % 2 - 0.5)
+    one = Mapping.between(src, again, "map-residual", k=3.0)
+    np.testing.assert_allclose(one.apply(far, zeros)[0],
+                               Mapping.between(src, again, "map-residual", k=None)
+                               .apply(far, zeros)[0], atol=1e-9)
+    held = 0
     for tgt, _, _ in data["targets"].values():
         assert portrait_distance(src, tgt) > ONE_PERSON[1]
         auto = Mapping.between(src, tgt, "map-residual", k=None)
         assert auto.one_person == 0.0
         openings = Mapping.between(src, tgt, "map-residual", k=None, reference="openings")
         np.testing.assert_allclose(auto.reference_p, openings.reference_p, atol=1e-12)
+        clamped = Mapping.between(src, tgt, "map-residual", k=3.0).apply(far, zeros)[0]
+        held += np.abs(clamped - auto.apply(far, zeros)[0]).max() > 0.5
+    assert held > 0
 
 
 def test_residual_weight_one_reproduces_normalised_displacement(data):

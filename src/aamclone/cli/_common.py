@@ -55,7 +55,8 @@ def add_mapping_options(
     p.add_argument("--brows-gain", type=float, help="extra gain on the brows")
     p.add_argument("--appearance-gain", type=float, default=1.0, help="gain on appearance")
     p.add_argument("--clamp", type=float, default=3.0,
-                   help="hold mapped parameters within ±CLAMP sd of the target (0: off; 3)")
+                   help="hold mapped parameters within ±CLAMP sd of the target (0: off; 3); "
+                        "the shape only between two people")
     p.add_argument("--ellipsoid", action="store_true",
                    help="clamp on the Mahalanobis distance instead of per parameter")
     p.add_argument("--residual-weight", type=float, default=1.0,

@@ -222,6 +222,10 @@ class Mapping:
             Hold mapped parameters within ``±k σ`` of the *target's* training data (the paper:
             3); for ``"substitute"`` (and for the residual term of ``"map-residual"``) the
             source parameters are held within the *source's* ``±k σ``. None: no clamping.
+            With ``reference="auto"`` the target's *shape* limits widen with the weight of one
+            person, ``k / (1 - w)``, and go at ``w = 1``: a source's own expressions are the
+            target's person's, however far beyond the target's data they go (self-reenactment
+            of ``lp_d3``: mouth amplitude 0.60 held, 0.88 not).
         ellipsoid : bool
             Clamp the Mahalanobis distance to ``k`` instead of each parameter to its box.
         gain : float
@@ -582,8 +586,16 @@ def _mapped_operators(source, target, rel, appearance_R, g, method, residual_wei
         app_model, a_op = a_t, appearance_R
     limits = {}
     if k is not None:
-        limits = dict(tgt_shape=_Limits.of(st.param_mean, st.param_std, k, ellipsoid),
-                      tgt_app=_Limits.of(a_t.param_mean, a_t.param_std, k, ellipsoid, extra))
+        # Between two models of one person the source's own expressions are that person's,
+        # however far beyond the target's data they go: the target's shape limits widen with
+        # the weight of one person (none at 1). lp_d3's second half opens her mouth wider
+        # than her first half does; held within the first half's 3 sigma, her clones opened it
+        # at 0.71 of the tracked amplitude (0.95 without).
+        same = rel.one_person if np.isfinite(rel.one_person) else 0.0
+        k_shape = None if same >= 1.0 else k / (1.0 - same)
+        limits = dict(tgt_app=_Limits.of(a_t.param_mean, a_t.param_std, k, ellipsoid, extra))
+        if k_shape is not None:
+            limits["tgt_shape"] = _Limits.of(st.param_mean, st.param_std, k_shape, ellipsoid)
         if res is not None:
             limits["src_shape"] = _Limits.of(ss.param_mean, ss.param_std, k, ellipsoid)
     return _Operators(rel.shape_R / rel.scale, rel.target_vectors * g, res, a_op, app_model,

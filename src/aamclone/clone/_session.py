@@ -87,7 +87,8 @@ class CloneSession:
         Tracks the source (built on ``source``).
     method : {"substitute", "map", "map-residual"}
     k : float or None
-        Hold mapped parameters within ``±k σ`` of the target's training data (None: no limit).
+        Hold mapped parameters within ``±k σ`` of the target's training data (None: no limit;
+        the shape's limits widen for one person, see :meth:`Mapping.between`).
     ellipsoid : bool
         Ellipsoidal (Mahalanobis) limit instead of a per-parameter box.
     residual_weight : float
