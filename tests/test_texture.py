@@ -35,6 +35,28 @@ def face_box(points, pad=0.15):
     return slice(max(y0, 0), y1), slice(max(x0, 0), x1)
 
 
+def widest_opened(exemplars, by):
+    """The exemplar whose mouth opens widest, and its shape with the jaw and lower lip moved
+    down by ``by`` inter-ocular distances."""
+    from aamclone.landmarks import interocular_distance
+
+    k = int(np.argmax([mouth_opening(s) for s in exemplars.shapes]))
+    wide = exemplars.shapes[k].copy()
+    wide[np.r_[5:12, 55:60, 64:68], 1] += by * interocular_distance(wide)
+    return k, wide
+
+
+def open_driving_mouth(videos):
+    """A driving frame with an open mouth, and its landmarks: lp_d18's widest of a few."""
+    from aamclone.video import read_frames
+
+    lm = get_landmarker("dlib")
+    frames = read_frames(videos / "lp_d18.mp4", list(range(60, 160, 8)))
+    found = [(f.image, lm(f.image)) for f in frames]
+    image, landmarks = max(found, key=lambda x: mouth_opening(x[1].points))
+    return image, landmarks.points
+
+
 def test_exemplars_are_the_training_frames_at_native_resolution(target, tmp_path):
     ex = target.exemplars
     assert ex is not None and len(ex) == target.info["n_images"]
@@ -103,27 +125,19 @@ def test_an_open_mouth_comes_from_the_targets_own_exemplar(target):
 
 
 def test_a_mouth_wider_than_any_exemplar_opens_onto_the_driving_mouth(clone_models, videos):
-    from aamclone.video import read_frames
-
     target = clone_models["d0"][1]
     image, points = target.portrait
     scene = TargetScene.from_image(target, image, points)
     # The target's widest exemplar mouth, opened a good deal further.
     ex = target.exemplars
-    wide = ex.shapes[int(np.argmax([mouth_opening(s) for s in ex.shapes]))].copy()
-    lower = np.r_[5:12, 55:60, 64:68]
-    wide[lower, 1] += 0.25 * np.ptp(wide[:, 1])
-    # A driving frame with an open mouth: lp_d18's widest.
-    lm = get_landmarker("dlib")
-    frames = read_frames(videos / "lp_d18.mp4", list(range(60, 160, 8)))
-    found = [(f.image, lm(f.image)) for f in frames]
-    src_img, src_lm = max(found, key=lambda x: mouth_opening(x[1].points))
+    _, wide = widest_opened(ex, 0.45)
+    source = open_driving_mouth(videos)
     lam = np.zeros(target.appearance_model.n_params)
     for _ in range(4):
         without = scene.render(wide, lam).copy()
     scene.texture.reset()
     for _ in range(4):
-        with_source = scene.render(wide, lam, source=(src_img, src_lm.points))
+        with_source = scene.render(wide, lam, source=source)
     face = apply_transform(scene.pose, wide)
     inner = np.zeros(image.shape[:2], np.uint8)
     import cv2
@@ -187,25 +201,16 @@ def test_a_mouth_a_little_wider_than_the_widest_exemplar_opens_onto_the_driving_
     """Stretched open by 0.05 IOD past the target's widest exemplar, a mouth is still near it in
     shape, but the stretched lips show no more teeth: its inside comes from the driving frame
     (lp_d19's broad smiles were rendered 0.11 IOD open for 0.18)."""
-    from aamclone.landmarks import interocular_distance
-    from aamclone.video import read_frames
-
     target = clone_models["d0"][1]
     image, points = target.portrait
     scene = TargetScene.from_image(target, image, points)
     ex = target.exemplars
-    k = int(np.argmax([mouth_opening(s) for s in ex.shapes]))
-    wide = ex.shapes[k].copy()
-    lower = np.r_[5:12, 55:60, 64:68]
-    wide[lower, 1] += 0.05 * interocular_distance(wide)
+    k, wide = widest_opened(ex, 0.05)
     assert mouth_opening(wide) == pytest.approx(mouth_opening(ex.shapes[k]) + 0.05, abs=0.01)
-    lm = get_landmarker("dlib")
-    frames = read_frames(videos / "lp_d18.mp4", list(range(60, 160, 8)))
-    found = [(f.image, lm(f.image)) for f in frames]
-    src_img, src_lm = max(found, key=lambda x: mouth_opening(x[1].points))
+    source = open_driving_mouth(videos)
     lam = np.zeros(target.appearance_model.n_params)
     for _ in range(5):
-        scene.render(wide, lam, source=(src_img, src_lm.points))
+        scene.render(wide, lam, source=source)
     # The shape alone would not ask for it: the nearest mouth is within SOURCE_MOUTH's start.
     from aamclone.render._texture import SOURCE_MOUTH
 
@@ -217,7 +222,7 @@ def test_a_mouth_a_little_wider_than_the_widest_exemplar_opens_onto_the_driving_
     # ... and an exemplar's own opening keeps the target's mouth.
     scene.texture.reset()
     for _ in range(5):
-        scene.render(ex.shapes[k], lam, source=(src_img, src_lm.points))
+        scene.render(ex.shapes[k], lam, source=source)
     assert scene.texture._source_mouth < 0.02
 
 
