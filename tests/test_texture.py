@@ -255,3 +255,29 @@ def test_eyes_change_exemplar_at_once_and_the_mouth_cross_fades(target):
     for name in ("right_eye", "left_eye"):
         assert all(top == 1.0 for _, top in eyes[name]), eyes[name]
     assert min(top for _, top in mouth["mouth"][4:]) < 0.9  # a cross-fade
+
+
+def test_both_eyes_come_from_one_exemplar(target):
+    """Gaze and lids move together: with each eye nearest a different exemplar, both still come
+    from one (chosen apart, one eye looked ahead while the other looked aside)."""
+    from aamclone.landmarks import eye_opening
+
+    image, points = target.portrait
+    scene = TargetScene.from_image(target, image, points)
+    ex = target.exemplars
+    openings = [eye_opening(s) for s in ex.shapes]
+    a, b = int(np.argmin(openings)), int(np.argmax(openings))
+    mixed = ex.shapes[a].copy()  # the right eye of the most closed, the left of the most open
+    left = np.arange(42, 48)
+    mixed[left] = ex.shapes[b][left] - ex.shapes[b][left].mean(axis=0) + mixed[left].mean(axis=0)
+    texture = scene.texture
+    k = {r.name: i for i, r in enumerate(texture.regions)}
+    apart = [int(np.argmin(texture.shape_distances(k[eye], mixed)))
+             for eye in ("right_eye", "left_eye")]
+    assert apart[0] != apart[1]  # each eye alone is nearest a different candidate
+    lam = np.zeros(target.appearance_model.n_params)
+    for _ in range(3):
+        scene.render(mixed, lam)
+        right, left_eye = (texture.regions[k[e]] for e in ("right_eye", "left_eye"))
+        assert right.winner == left_eye.winner
+        np.testing.assert_array_equal(right.weights, left_eye.weights)

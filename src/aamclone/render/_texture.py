@@ -15,8 +15,9 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
   region's shape distance and its appearance distance (the candidate's real pixels against the
   appearance model's ``A0 + A lam`` there), so gaze and teeth count, which landmarks do not show.
   One exemplar is used at a time per region, changed only when another is clearly nearer: the
-  mouth with a short cross-fade over frames, the eyes at once (a blend of two different eyes
-  is a ghost, and real gaze moves in jumps); each exemplar is colour-matched to the base
+  mouth with a short cross-fade over frames, the eyes at once and both from one exemplar (a
+  blend of two different eyes is a ghost, real gaze moves in jumps, and the two eyes move
+  together); each exemplar is colour-matched to the base
   around the region, whose mask is feathered. Where the base itself
   is nearest, it is used unchanged; a mouth unlike any exemplar's, or opened wider than the
   exemplar drawn, takes its inside (teeth, tongue) from the driving frame, colour-matched to
@@ -67,6 +68,10 @@ SMOOTHING = 0.6
 #: eyes do (95th percentile of the mean change in the eye boxes, lp_d10: 17.7 grey levels,
 #: real 23.6; lp_d6: 16.4, real 18.6).
 REGION_SMOOTHING = {"right_eye": 1.0, "left_eye": 1.0}
+#: Regions chosen together, by their mean distance: both eyes come from one exemplar, since
+#: gaze and lids move together (chosen apart, one eye looked ahead for two frames while the
+#: other looked aside with the real ones: lp_d10, frames 303-304).
+COUPLED = {"right_eye": "left_eye", "left_eye": "right_eye"}
 #: When even the nearest exemplar's mouth is this far from the clone's (shape distance in
 #: SHAPE_SCALE units), the inside of the mouth starts to come from the driving frame; beyond
 #: the second value it comes from there alone.
@@ -368,6 +373,9 @@ class RealTexture:
             self.regions.append(_Region(
                 name, np.asarray(outline), (gx, gy), feather, idx, cand, app_index,
                 np.ascontiguousarray(low[:, app_index]), gains))
+        names = [r.name for r in self.regions]
+        self._partner = [names.index(COUPLED[r.name]) if COUPLED.get(r.name) in names else None
+                         for r in self.regions]
         # Per region: the candidates' squared norms about the mean, their products with
         # the components, the components' Gram matrix, the number of values (see distances).
         self._app_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
@@ -467,6 +475,9 @@ class RealTexture:
         """
         r = self.regions[k]
         d2 = self.distances(k, shape, lam)
+        partner = self._partner[k]
+        if partner is not None:  # (both regions then make the same choice, frame by frame)
+            d2 = 0.5 * (d2 + self.distances(partner, shape, lam))
         w = np.empty(len(d2))
         r.winner = int(_smoothed_choice(d2, -1 if r.winner is None else r.winner,
                                         _NO_WEIGHTS if r.weights is None else r.weights, w,
