@@ -17,11 +17,10 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
   One exemplar is used at a time per region, changed only when another is clearly nearer: the
   mouth with a short cross-fade over frames, the eyes at once and both from one exemplar (a
   blend of two different eyes is a ghost, real gaze moves in jumps, and the two eyes move
-  together); each exemplar is colour-matched to the base
-  around the region, whose mask is feathered. Where the base itself
-  is nearest, it is used unchanged; a mouth unlike any exemplar's, or opened wider than the
-  exemplar drawn, takes its inside (teeth, tongue) from the driving frame, colour-matched to
-  the clone's lips.
+  together); each exemplar is colour-matched to the base around the region, whose mask is
+  feathered. Where the base itself is nearest, it is used unchanged; a mouth unlike any
+  exemplar's, or opened wider than the exemplar drawn, takes its inside (teeth, tongue) from
+  the driving frame, colour-matched to the clone's lips.
 
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left
 pixel; model shapes are in the model's reference-frame pixels; images RGB uint8.
