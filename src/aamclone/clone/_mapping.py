@@ -589,8 +589,8 @@ def _mapped_operators(source, target, rel, appearance_R, g, method, residual_wei
         # Between two models of one person the source's own expressions are that person's,
         # however far beyond the target's data they go: the target's shape limits widen with
         # the weight of one person (none at 1). lp_d3's second half opens her mouth wider
-        # than her first half does; held within the first half's 3 sigma, her clones opened it
-        # at 0.71 of the tracked amplitude (0.95 without).
+        # than her first half does; held within the first half's 3 sigma, her mapped mouths
+        # opened at amplitude 0.71 (against dlib's on the real frames), tracked at 0.95.
         same = rel.one_person if np.isfinite(rel.one_person) else 0.0
         k_shape = None if same >= 1.0 else k / (1.0 - same)
         limits = dict(tgt_app=_Limits.of(a_t.param_mean, a_t.param_std, k, ellipsoid, extra))

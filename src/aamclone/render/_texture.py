@@ -463,9 +463,9 @@ class RealTexture:
                       self._unit, norms, cross, gram, lam, n, out)
         return out
 
-    def choose(self, k: int, shape: np.ndarray, lam: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray, float]:
-        """Exemplar indices and weights for region ``k``, and the base's weight (smoothed).
+    def choose(self, k: int, d2: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
+        """Exemplar indices and weights for region ``k``, and the base's weight (smoothed),
+        given every region's :meth:`distances` ``d2`` (coupled regions use their mean).
 
         One winner at a time (a blend of two different eyes or mouths is a blurred ghost):
         the nearest candidate, but the current one is kept unless another is clearly nearer
@@ -473,12 +473,11 @@ class RealTexture:
         change of mouth into a short cross-fade.
         """
         r = self.regions[k]
-        d2 = self.distances(k, shape, lam)
         partner = self._partner[k]
-        if partner is not None:  # (both regions then make the same choice, frame by frame)
-            d2 = 0.5 * (d2 + self.distances(partner, shape, lam))
-        w = np.empty(len(d2))
-        r.winner = int(_smoothed_choice(d2, -1 if r.winner is None else r.winner,
+        # (Coupled, both regions make the same choice, frame by frame.)
+        d = d2[k] if partner is None else 0.5 * (d2[k] + d2[partner])
+        w = np.empty(len(d))
+        r.winner = int(_smoothed_choice(d, -1 if r.winner is None else r.winner,
                                         _NO_WEIGHTS if r.weights is None else r.weights, w,
                                         REGION_SMOOTHING.get(r.name, SMOOTHING)))
         r.weights = w
@@ -498,8 +497,9 @@ class RealTexture:
         """
         h, w = tri.shape
         scale = similarity_scale(pose)
+        d2 = [self.distances(k, shape, lam) for k in range(len(self.regions))]
         for k, r in enumerate(self.regions):
-            idx, wts, base_w = self.choose(k, shape, lam)
+            idx, wts, base_w = self.choose(k, d2)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
             if len(idx) == 0 or base_w > 0.98:
                 continue
