@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import FEATURES, METHODS, pick_expression_frames
+from aamclone.clone import FEATURES, GAZE, METHODS, pick_expression_frames
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.video import read_frames, read_image
 
@@ -149,7 +149,7 @@ def test_evaluate_tables_and_json(videos, models, tmp_path, capsys):
         assert set(doc["results"][name]) == set(METHODS)
         for m in METHODS:
             r = doc["results"][name][m]
-            assert r["n_frames"] == 10 and set(r["features"]) == set(FEATURES)
+            assert r["n_frames"] == 10 and set(r["features"]) == {*FEATURES, GAZE}
             assert len(r["per_frame"]["clone_features"]) == 10
             mouth = r["features"]["mouth_opening"]
             # Frames 65, 78 and 117 open the mouth. Measured (all methods): mouth-opening

@@ -13,6 +13,7 @@ import pytest
 
 from aamclone.clone import (
     FEATURES,
+    GAZE,
     Mapping,
     evaluate_clone,
     face_features,
@@ -109,7 +110,7 @@ def test_evaluate_real_clone(clip):
     for name in FEATURES:
         assert name in table
     d = ev.as_dict()
-    assert d["no_face_frames"] == [3] and set(d["features"]) == set(FEATURES)
+    assert d["no_face_frames"] == [3] and set(d["features"]) == {*FEATURES, GAZE}
 
 
 def test_evaluate_checks_lengths(clip):

@@ -177,3 +177,33 @@ def test_box_and_registry(landmarker):
     assert made.upsample == 1 and made.scheme == "ibug68" and made.n_points == 68
     with pytest.raises(ValueError, match="unknown landmarker"):
         get_landmarker("nope")
+
+
+def test_iris_positions_follow_the_gaze(landmarker):
+    """lp_d10 looks to the image's left in frame 300, ahead in 350 and right in 264 (looked at:
+    the irises measured -0.23, 0.00 and +0.23 eye widths from the eyes' middles)."""
+    from aamclone.landmarks import gaze, iris_positions
+
+    frames = {f.index: f.image for f in read_frames(VIDEOS / "lp_d10.mp4", [264, 300, 350])}
+    found = {i: landmarker(im).points for i, im in frames.items()}
+    x = {i: gaze(frames[i], found[i])[0] for i in frames}
+    assert x[300] < -0.15 and abs(x[350]) < 0.06 and x[264] > 0.15, x
+    both = iris_positions(frames[300], found[300])
+    assert both.shape == (2, 2) and np.all(np.isfinite(both))
+    assert abs(both[0, 0] - both[1, 0]) < 0.05  # the two eyes agree
+    # A mirror image looks the other way (its landmarks mirrored and relabelled).
+    image, pts = frames[300], found[300]
+    mirror = np.ascontiguousarray(image[:, ::-1])
+    flip = np.r_[16:-1:-1, 26:16:-1, 27:31, 35:30:-1, 45:41:-1, 47:45:-1, 39:35:-1, 41:39:-1,
+                 54:47:-1, 59:54:-1, 64:59:-1, 67:64:-1]
+    mirrored = pts[flip] * [-1, 1] + [image.shape[1] - 1, 0]
+    assert gaze(mirror, mirrored)[0] == pytest.approx(-x[300], abs=0.03)
+    # Scale-free: the same face at twice the size.
+    big = np.repeat(np.repeat(image, 2, axis=0), 2, axis=1)
+    np.testing.assert_allclose(iris_positions(big, pts * 2 + 0.5), both, atol=0.03)
+    # Lids closed: no iris to find.
+    shut = pts.copy()
+    shut[[37, 38, 40, 41, 43, 44, 46, 47], 1] = pts[[36, 36, 39, 39, 42, 42, 45, 45], 1].mean()
+    assert np.all(np.isnan(iris_positions(image, shut)))
+    with pytest.raises(ValueError):
+        iris_positions(image, pts[:60])

@@ -6,13 +6,14 @@ not ground truth), and lp_d18 / lp_d0 clips for self-reenactment.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import face_hull_sharpness, face_ssim, self_reenactment
+from aamclone.clone import face_hull_sharpness, face_ssim, format_reenactment, self_reenactment
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
 from aamclone.render import TargetScene
@@ -172,6 +173,15 @@ def test_self_reenactment_beats_a_still_photo(videos):
     assert 0.4 < res.sharpness_ratio < 1.5
     assert res.sheet.ndim == 3 and res.sheet.shape[0] > 3 * 200
     assert res.per_frame["ssim"].shape == (len(res.frames), 3)
+    assert res.per_frame["gaze"].shape == (len(res.frames), 2)
+    assert np.isfinite(res.correlations["gaze"])
+    # A feature the real frames hardly move is marked: its correlation is the landmarks' noise.
+    assert res.spreads["mouth_opening"] > 0.02
+    moving = dataclasses.replace(res, spreads={"mouth_opening": 0.1, "gaze": 0.1})
+    assert "*" not in format_reenactment([moving])
+    still = dataclasses.replace(res, spreads={"mouth_opening": 0.005, "gaze": 0.1})
+    table = format_reenactment([still])
+    assert table.splitlines()[1].count("*") == 1 and "hardly move" in table
 
 
 def test_reenact_command(videos, tmp_path, capsys):
@@ -281,3 +291,27 @@ def test_both_eyes_come_from_one_exemplar(target):
         right, left_eye = (texture.regions[k[e]] for e in ("right_eye", "left_eye"))
         assert right.winner == left_eye.winner
         np.testing.assert_array_equal(right.weights, left_eye.weights)
+
+
+def test_the_clones_eyes_look_where_the_driving_eyes_look(target, videos):
+    """Landmarks do not show gaze: the eyes are chosen by the driving face's irises too, and a
+    base chosen for them is drawn from its own pixels (the appearance model's change would move
+    its iris as a ghost). lp_d10 looks left in frame 300 and right in 264 (irises -0.23 and
+    +0.23 eye widths); her clone at one and the same neutral shape follows each."""
+    from aamclone.landmarks import gaze
+    from aamclone.video import read_frames
+
+    lm = get_landmarker("dlib")
+    image, points = target.portrait
+    scene = TargetScene.from_image(target, image, points)
+    shape = own_shape(target, points)
+    lam = np.zeros(target.appearance_model.n_params)
+    looks = {}
+    for frame in read_frames(videos / "lp_d10.mp4", [264, 300]):
+        driving = lm(frame.image).points
+        scene.texture.reset()
+        clone = scene.render(shape, lam, source=(frame.image, driving))
+        looks[frame.index] = (gaze(frame.image, driving)[0], gaze(clone, lm(clone).points)[0])
+    for i, (driver, clone) in looks.items():
+        assert clone == pytest.approx(driver, abs=0.06), (i, looks)
+    assert looks[264][1] - looks[300][1] > 0.3, looks

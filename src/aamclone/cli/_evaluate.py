@@ -41,6 +41,7 @@ _SUMMARY = (
     ("mouth-open amp", lambda e: _num(e.features["mouth_opening"].amplitude_ratio, 2)),
     ("width r", lambda e: _num(e.features["mouth_width"].correlation, 2)),
     ("eyes r", lambda e: _num(e.features["eye_opening"].correlation, 2)),
+    ("gaze r", lambda e: _num(e.features["gaze"].correlation, 2)),
     ("brows r", lambda e: _num(e.features["brow_height"].correlation, 2)),
     ("d target", lambda e: _num(e.distance_to_target, 3)),
     ("d source", lambda e: _num(e.distance_to_source, 3)),
@@ -58,7 +59,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Clone SOURCE onto each target with each method and measure the rendered frames "
             "(every EVERY-th of the first MAX_FRAMES) with the dlib landmarker and face "
             "embedding: per expression feature (mouth opening and width, eye opening, brow "
-            "height) the correlation with the source over time and the amplitude ratio; "
+            "height, and the gaze found between the eye landmarks) the correlation with the "
+            "source over time and the amplitude ratio; "
             "identity (embedding distance to the target's real frames and to the source, "
             "share recognised as the target); sharpness relative to the target's real frames; "
             "frames where no face is found. Prints a table per target and method and a "

@@ -31,7 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "after aligning on eye corners and nose, beside a still photo of the person (the "
             "clip's first frame) and the next real frame; the share of the gap between still "
             "photo and real video that the clone closes; sharpness relative to the real frames; "
-            "correlation of mouth opening, eye opening and brow height with the real frames."
+            "correlation of mouth opening, eye opening, gaze and brow height with the real "
+            "frames."
         ),
     )
     p.add_argument("videos", nargs="+", metavar="VIDEO", help="clips of one person each")
@@ -70,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
             failed.append(path.name)
             continue
         results.append(res)
-        print(format_reenactment([res]).splitlines()[-1], flush=True)
+        print(format_reenactment([res]).splitlines()[1], flush=True)  # its row (no heading)
         if sheets is not None:
             out = sheets / f"{path.stem}_reenact.png"
             write_image(out, res.sheet)

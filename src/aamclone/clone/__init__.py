@@ -9,12 +9,14 @@ Convention: model shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixe
 from ..model import similarity_about  # re-exported: the head-motion helpers' own
 from ._evaluate import (
     FEATURES,
+    GAZE,
     CloneEvaluation,
     FaceMemo,
     FeatureAgreement,
     background_change,
     evaluate_clone,
     face_features,
+    face_gaze,
     face_hull_sharpness,
     format_evaluation,
     pick_expression_frames,
@@ -30,6 +32,7 @@ from ._session import CloneFrame, CloneSession, Target, single_threaded_librarie
 
 __all__ = [
     "FEATURES",
+    "GAZE",
     "GAIN_REGIONS_68",
     "ONE_PERSON",
     "OPENING_REGIONS_68",
@@ -52,6 +55,7 @@ __all__ = [
     "portrait_distance",
     "evaluate_clone",
     "face_features",
+    "face_gaze",
     "face_hull_sharpness",
     "face_ssim",
     "format_evaluation",

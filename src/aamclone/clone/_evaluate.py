@@ -11,6 +11,9 @@ Per frame, scale-free expression features from the 68 landmarks:
 ``eye_opening``    eyelid gap / eye width, mean of both eyes
 ``brow_height``    brow centre to eye centre distance / IOD, mean of both sides
 
+and, from the images between the eye landmarks, ``gaze``: the horizontal iris position in eye
+widths, mean of both eyes (:func:`~aamclone.landmarks.gaze`).
+
 (IOD: inter-ocular distance between the eye centres.) Over a sequence, per feature: the Pearson
 correlation between source and clone over time and the amplitude ratio ``std(clone) /
 std(source)``. Identity: mean embedding distance of each clone frame to the target's real frames
@@ -34,17 +37,19 @@ import numpy as np
 
 from .._sampling import farthest_point_sample
 from ..errors import AamcloneError, MediaError
-from ..landmarks import eye_opening, get_landmarker, interocular_distance, mouth_opening
+from ..landmarks import eye_opening, gaze, get_landmarker, interocular_distance, mouth_opening
 from ..render import beside_and_above_head
 from ._identity import DLIB_SAME_PERSON
 
 __all__ = [
     "FEATURES",
+    "GAZE",
     "background_change",
     "CloneEvaluation",
     "FeatureAgreement",
     "evaluate_clone",
     "face_features",
+    "face_gaze",
     "face_hull_sharpness",
     "pick_expression_frames",
     "format_evaluation",
@@ -76,6 +81,17 @@ def face_features(points: np.ndarray) -> np.ndarray:
         np.hypot(*(p[22:27].mean(axis=0) - p[42:48].mean(axis=0))),
     ]
     return np.array([mouth_opening(p), mouth_width, eye_opening(p), np.mean(brows) / iod])
+
+
+#: The feature measured in the images, not the landmarks: where the eyes look (the mean of
+#: both eyes' horizontal iris positions, eye widths; :func:`~aamclone.landmarks.gaze`).
+GAZE = "gaze"
+
+
+def face_gaze(images: Sequence[np.ndarray], points: Sequence[np.ndarray | None]) -> np.ndarray:
+    """The horizontal gaze of each face (``(T,)``, eye widths, NaN where no face or iris)."""
+    return np.array([np.nan if p is None else gaze(im, p)[0]
+                     for im, p in zip(images, points, strict=True)])
 
 
 #: Weights of the features (mouth opening and width, eye opening, brow height) in
@@ -177,7 +193,8 @@ class CloneEvaluation:
     Attributes
     ----------
     features : dict
-        Feature name -> :class:`FeatureAgreement`.
+        Feature name -> :class:`FeatureAgreement`: those of :data:`FEATURES`, and
+        :data:`GAZE`.
     n_frames : int
         Clone (= source) frames evaluated.
     no_face_frames : list of int
@@ -198,7 +215,8 @@ class CloneEvaluation:
     threshold : float
     per_frame : dict
         Arrays: ``source_features`` and ``clone_features`` ``(T, 4)`` (NaN where no face),
-        ``distance_to_target``, ``distance_to_source``, ``sharpness`` ``(T,)``.
+        ``source_gaze`` and ``clone_gaze``, ``distance_to_target``, ``distance_to_source``,
+        ``sharpness`` ``(T,)``.
     """
 
     features: dict[str, FeatureAgreement]
@@ -373,6 +391,9 @@ def evaluate_clone(
     features = {
         name: _agreement(src_feat[:, i], cln_feat[:, i]) for i, name in enumerate(FEATURES)
     }
+    src_gaze = face_gaze(source_frames, src_pts)
+    cln_gaze = face_gaze(clone_frames, cln_pts)
+    features[GAZE] = _agreement(src_gaze, cln_gaze)
 
     sharp = np.array([
         np.nan if p is None else face_hull_sharpness(f, p)
@@ -409,6 +430,8 @@ def evaluate_clone(
         per_frame={
             "source_features": src_feat,
             "clone_features": cln_feat,
+            "source_gaze": src_gaze,
+            "clone_gaze": cln_gaze,
             "distance_to_target": d_t,
             "distance_to_source": d_s,
             "sharpness": sharp,

@@ -13,7 +13,8 @@ landmarks on the image itself), and compared by SSIM (grey, Gaussian window sigm
 real face's outline (the hull of its 68 points). ``gap_closed = (clone - still) / (next - still)``
 on the mean SSIMs: 0 is no better than a photo, 1 is as good as real video. Also: the sharpness
 ratio (variance of the Laplacian in the face, clone over real) and the correlation over time of
-the expression features (mouth opening, eye opening, brow height) between clone and real frames.
+the expression features (mouth opening, eye opening, brow height) and of the gaze (the irises'
+position between the eye landmarks) between clone and real frames.
 
 Convention: images are RGB uint8 ``(H, W, 3)``; landmarks ``(68, 2)`` float ``(x, y)`` pixels.
 """
@@ -35,11 +36,16 @@ from ..errors import AamcloneError, TrainingDataError
 from ..fit import default_tracker
 from ..landmarks import get_landmarker
 from ..video import open_frames, read_frames
-from ._evaluate import FEATURES, _agreement, face_features, face_hull_sharpness
+from ._evaluate import FEATURES, GAZE, _agreement, face_features, face_gaze, face_hull_sharpness
 from ._session import CloneSession
 
 __all__ = ["ReenactmentResult", "align_face", "face_ssim", "format_reenactment",
            "self_reenactment"]
+
+#: Spreads (std over the real frames) under which a feature counts as still, and its
+#: correlation is marked: the mouth opening (IODs; dlib's inner lips on a closed mouth move
+#: about 0.007 IOD from frame to frame, a pixel on a 150-pixel face) and the gaze (eye widths).
+STILL = {"mouth_opening": 0.02, GAZE: 0.03}
 
 #: Landmarks the alignment uses: eye corners and the nose (iBUG 68).
 ALIGN_POINTS = (36, 39, 42, 45, 27, 28, 29, 30, 31, 33, 35)
@@ -114,16 +120,21 @@ class ReenactmentResult:
     sharpness_ratio : float
         Mean clone face sharpness / mean real face sharpness.
     correlations : dict
-        Feature name -> correlation over time of the clone's and the real frames' feature.
+        Feature name (those of :data:`~aamclone.clone.FEATURES`, and ``"gaze"``) ->
+        correlation over time of the clone's and the real frames' feature.
     amplitudes : dict
         Feature name -> ``std(clone) / std(real)``.
+    spreads : dict
+        Feature name -> ``std(real)``: a correlation over a feature that hardly moves (a mouth
+        that never opens, eyes that look ahead throughout) measures the landmarks' noise, and
+        the table marks it (:data:`STILL`).
     no_face : int
         Evaluated clone frames in which no face was found (left out of the means).
     fps : float
         Tracking + cloning speed of the run (frames a second, this machine).
     per_frame : dict
         ``ssim`` (T, 3) clone / still / next; ``sharpness`` (T, 2) clone / real; ``features``
-        (T, 2, 4) clone / real.
+        (T, 2, 4) clone / real; ``gaze`` (T, 2) clone / real.
     sheet : (H, W, 3) uint8
         Rows: real / clone / still photo (aligned), a few frames across the driving part.
     """
@@ -138,6 +149,7 @@ class ReenactmentResult:
     sharpness_ratio: float
     correlations: dict[str, float]
     amplitudes: dict[str, float]
+    spreads: dict[str, float]
     no_face: int
     fps: float
     per_frame: dict[str, np.ndarray] = field(repr=False)
@@ -229,7 +241,7 @@ def self_reenactment(
     still_pts = points(still)
     if still_pts is None:
         raise AamcloneError(f"{video}: no face in the first frame (the still photo)")
-    evaluated, ssim, sharp, feats, sheet_cols = [], [], [], [], []
+    evaluated, ssim, sharp, feats, gazes, sheet_cols = [], [], [], [], [], []
     no_face = 0
     for i in sorted(clones):
         if i + 1 not in real:
@@ -251,6 +263,7 @@ def self_reenactment(
         # Sharpness on each image as it is (aligning resamples, which blurs).
         sharp.append([face_hull_sharpness(clones[i], c_pts), face_hull_sharpness(real[i], r_pts)])
         feats.append([face_features(c_pts), face_features(r_pts)])
+        gazes.append(face_gaze([clones[i], real[i]], [c_pts, r_pts]))
         evaluated.append(i)
         sheet_cols.append((i, real[i], aligned[0], aligned[1], r_pts))
     if not evaluated:
@@ -262,6 +275,8 @@ def self_reenactment(
     gap = (m_clone - m_still) / (m_next - m_still) if m_next > m_still else float("nan")
     # How each feature of the clone follows the real frames (the real ones are the reference).
     agree = {f: _agreement(feat_a[:, 1, k], feat_a[:, 0, k]) for k, f in enumerate(FEATURES)}
+    gaze_a = np.array(gazes)
+    agree[GAZE] = _agreement(gaze_a[:, 1], gaze_a[:, 0])
     corr = {f: a.correlation for f, a in agree.items()}
     amp = {f: a.amplitude_ratio for f, a in agree.items()}
     picks = np.unique(np.linspace(0, len(sheet_cols) - 1, min(sheet_frames, len(sheet_cols)))
@@ -278,9 +293,10 @@ def self_reenactment(
         sharpness_ratio=float(np.nanmean(sharp_a[:, 0]) / max(np.nanmean(sharp_a[:, 1]), 1e-9)),
         correlations=corr,
         amplitudes=amp,
+        spreads={f: a.source_std for f, a in agree.items()},
         no_face=no_face,
         fps=fps,
-        per_frame={"ssim": ssim_a, "sharpness": sharp_a, "features": feat_a},
+        per_frame={"ssim": ssim_a, "sharpness": sharp_a, "features": feat_a, "gaze": gaze_a},
         sheet=sheet,
     )
 
@@ -315,32 +331,42 @@ def _num(x: float, digits: int = 3) -> str:
 
 
 def format_reenactment(results: list[ReenactmentResult]) -> str:
-    """A table, one row per clip and a median row."""
+    """A table, one row per clip and a median row; a correlation over a feature that hardly
+    moves in the real frames (:data:`STILL`) is marked ``*``, with a note under the table."""
     head = (f"{'clip':<14}{'frames':>7}{'SSIM clone':>11}{'still':>7}{'next':>7}{'gap':>7}"
-            f"{'sharp':>7}{'mouth r':>8}{'mouth amp':>10}{'eyes r':>7}{'brows r':>8}"
-            f"{'no face':>8}{'fps':>6}")
+            f"{'sharp':>7}{'mouth r':>9}{'mouth amp':>10}{'eyes r':>7}{'gaze r':>8}"
+            f"{'brows r':>8}{'no face':>8}{'fps':>6}")
     lines = [head]
 
-    def row(name, n, r):
+    def row(name, n, r, marks=("", "")):
         return (f"{name:<14}{n:>7}{_num(r['ssim_clone']):>11}{_num(r['ssim_still']):>7}"
                 f"{_num(r['ssim_next']):>7}{_num(r['gap_closed'], 2):>7}"
-                f"{_num(r['sharpness_ratio'], 2):>7}{_num(r['mouth_r'], 2):>8}"
+                f"{_num(r['sharpness_ratio'], 2):>7}{_num(r['mouth_r'], 2) + marks[0]:>9}"
                 f"{_num(r['mouth_amp'], 2):>10}{_num(r['eyes_r'], 2):>7}"
+                f"{_num(r['gaze_r'], 2) + marks[1]:>8}"
                 f"{_num(r['brows_r'], 2):>8}{r['no_face']:>8}{_num(r['fps'], 0):>6}")
 
     table = []
+    still = False
     for res in results:
         d = dict(ssim_clone=res.ssim_clone, ssim_still=res.ssim_still, ssim_next=res.ssim_next,
                  gap_closed=res.gap_closed, sharpness_ratio=res.sharpness_ratio,
                  mouth_r=res.correlations["mouth_opening"],
                  mouth_amp=res.amplitudes["mouth_opening"],
-                 eyes_r=res.correlations["eye_opening"],
+                 eyes_r=res.correlations["eye_opening"], gaze_r=res.correlations[GAZE],
                  brows_r=res.correlations["brow_height"], no_face=str(res.no_face), fps=res.fps)
         table.append(d)
-        lines.append(row(res.name, len(res.frames), d))
+        marks = tuple("*" if res.spreads.get(f, math.inf) < lim else " "
+                      for f, lim in STILL.items())
+        still = still or "*" in marks
+        lines.append(row(res.name, len(res.frames), d, marks))
     if len(results) > 1:
         med = {k: float(np.nanmedian([d[k] for d in table])) for k in table[0]
                if k != "no_face"}
         med["no_face"] = str(sum(r.no_face for r in results))
-        lines.append(row("median", sum(len(r.frames) for r in results), med))
+        lines.append(row("median", sum(len(r.frames) for r in results), med, (" ", " ")))
+    if still:
+        lines.append(f"*: the real frames hardly move it (std under {STILL['mouth_opening']} IOD "
+                     f"for the mouth opening, {STILL[GAZE]} eye widths for the gaze), so its "
+                     "correlation mostly measures the landmarks' noise")
     return "\n".join(lines)

@@ -6,6 +6,7 @@ Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import threading
 from collections.abc import Iterator
@@ -17,6 +18,7 @@ import numpy as np
 from .._threads import HelpingPool
 from ..errors import AamcloneError
 from ..fit import LOST, Tracking, TrackResult
+from ..landmarks import iris_positions
 from ..model import AAM
 from ..render import TargetScene
 from ._mapping import Mapping
@@ -71,6 +73,15 @@ class CloneFrame:
     @property
     def track_ms(self) -> float:
         return self.track.track_ms
+
+    @functools.cached_property
+    def source_irises(self) -> np.ndarray | None:
+        """Where the source's eyes look (:func:`~aamclone.landmarks.iris_positions`, (2, 2)),
+        found once a frame for every target; None without a 68-point face."""
+        pts = self.track.points
+        if self.image is None or pts.shape != (68, 2) or not np.all(np.isfinite(pts)):
+            return None
+        return iris_positions(self.image, pts)
 
 
 class CloneSession:
@@ -283,7 +294,8 @@ class CloneSession:
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
         target_pose = None if t.motion.damping == 0.0 else moved
-        source = None if frame.image is None else (frame.image, frame.source_points)
+        source = (None if frame.image is None
+                  else (frame.image, frame.source_points, frame.source_irises))
         return t.scene.render(shape, lam_t, target_pose, out=out, source=source)
 
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:

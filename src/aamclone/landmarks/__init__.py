@@ -7,11 +7,14 @@ Files (``read_landmarks``, ``write_landmarks``, ``find_landmark_file``): iBUG ``
 Scheme: ``IBUG68_REGIONS``, ``interocular_distance``, and ``ibug68_reference()`` -- a canonical
 mean frontal shape with a fixed triangulation that keeps the eyes and the inner mouth separate.
 
+Gaze: ``iris_positions`` and ``gaze`` find the irises in an image between a face's eye landmarks.
+
 Automatic: the ``Landmarker`` interface, ``DlibLandmarker`` (HOG detector + 68-point predictor +
 128-d face embedding), ``get_landmarker(name)``.
 """
 
 from ._dlib import DlibLandmarker
+from ._gaze import gaze, iris_positions
 from ._ibug68 import (
     IBUG68_CONSTRAINT_POLYGONS,
     IBUG68_INNER_REGIONS,
@@ -50,9 +53,11 @@ __all__ = [
     "eye_centres",
     "eye_opening",
     "find_landmark_file",
+    "gaze",
     "get_landmarker",
     "ibug68_reference",
     "interocular_distance",
+    "iris_positions",
     "mouth_opening",
     "polygon_area",
     "read_landmarks",

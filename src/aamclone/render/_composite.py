@@ -311,13 +311,13 @@ class TargetScene:
         face_width_frame = float(np.ptp(aam.frame.points[:, 0]))
         work = _Workspace.make((h, w), c, len(aam.frame.triangles), aam.frame.shape,
                                app.n_params, mesh.points)
-        texture = None
+        texture = fine = None
         if renderer == "texture" and aam.exemplars is not None and c == 3:
+            fine = FineImage.of(image, SUPERSAMPLE, points)
             texture = RealTexture(aam.frame, aam.exemplars, image, points,
-                                  (app.mean, app.components))
+                                  (app.mean, app.components), base=fine)
         else:
             renderer = "aam"
-        fine = None if texture is None else FineImage.of(image, SUPERSAMPLE, points)
         layer = plate = None
         if background == "still" and warp_step > 1:
             layer, plate = _person_layer(image, points)
@@ -452,7 +452,7 @@ class TargetScene:
         lam: np.ndarray,
         pose: np.ndarray | None = None,
         out: np.ndarray | None = None,
-        source: tuple[np.ndarray, np.ndarray] | None = None,
+        source: tuple | None = None,
     ) -> np.ndarray:
         """Composite a face of shape ``shape`` and appearance ``lam`` into the frame.
 
@@ -467,11 +467,13 @@ class TargetScene:
             :class:`~aamclone.clone.HeadMotion` to move the head).
         out : (H, W, C) uint8, optional
             Written in place (a new array otherwise).
-        source : (image, points), optional
-            The driving frame (RGB) and its landmarks. With the texture renderer, a mouth
-            unlike any of the target's exemplars, or opened wider than the one drawn, takes
-            its inside (teeth, tongue) from here, colour-matched, rather than from stretched
-            lips.
+        source : (image, points) or (image, points, irises), optional
+            The driving frame (RGB), its landmarks, and where its eyes look
+            (:func:`~aamclone.landmarks.iris_positions`; found here if not given). With the
+            texture renderer, a mouth unlike any of the target's exemplars, or opened wider
+            than the one drawn, takes its inside (teeth, tongue) from here, colour-matched,
+            rather than from stretched lips, and the eyes are chosen looking where the
+            driving eyes look.
 
         Returns
         -------

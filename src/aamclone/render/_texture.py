@@ -11,16 +11,19 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
 * the **mouth** and each **eye** come from the target's exemplars (its real training frames,
   :class:`~aamclone.model.Exemplars`) nearest the clone in that region, each warped straight from
   its own pixels by its own landmarks: a mouth opens onto the target's own teeth, a blink closes
-  the target's own lids, the eyes look where the appearance parameters say. Nearness adds the
+  the target's own lids, the eyes look where the driving eyes look. Nearness adds the
   region's shape distance and its appearance distance (the candidate's real pixels against the
-  appearance model's ``A0 + A lam`` there), so gaze and teeth count, which landmarks do not show.
+  appearance model's ``A0 + A lam`` there), so teeth count, which landmarks do not show; the
+  eyes' adds where the driving eyes look (their irises, found in the driving frame), so the
+  clone looks where the driver looks.
   One exemplar is used at a time per region, changed only when another is clearly nearer: the
   mouth with a short cross-fade over frames, the eyes at once and both from one exemplar (a
   blend of two different eyes is a ghost, real gaze moves in jumps, and the two eyes move
   together); each exemplar is colour-matched to the base around the region, whose mask is
-  feathered. Where the base itself is nearest, it is used unchanged; a mouth unlike any
-  exemplar's, or opened wider than the exemplar drawn, takes its inside (teeth, tongue) from
-  the driving frame, colour-matched to the clone's lips.
+  feathered. Where the base itself is nearest, it is used unchanged (in the eyes, its own
+  pixels without the appearance model's change); a mouth unlike any exemplar's, or opened
+  wider than the exemplar drawn, takes its inside (teeth, tongue) from the driving frame,
+  colour-matched to the clone's lips.
 
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left
 pixel; model shapes are in the model's reference-frame pixels; images RGB uint8.
@@ -35,7 +38,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from ..landmarks import interocular_distance, mouth_opening
+from ..landmarks import interocular_distance, iris_positions, mouth_opening
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
 from ..warp import FineImage, ReferenceFrame, sample_mesh, warp_to_frame
 
@@ -81,12 +84,30 @@ SOURCE_MOUTH = (3.0, 6.0)
 #: (lp_d19's broad smiles, 0.18 IOD open, were rendered 0.11 open, by dlib, from his widest
 #: exemplar, 0.14).
 OPEN_DEFICIT = (0.01, 0.04)
+#: The eyes' distance also counts where they look: the driving face's horizontal iris
+#: positions (:func:`~aamclone.landmarks.iris_positions`, eye widths) against each
+#: candidate's, less GAZE_TOLERANCE (about the estimate's noise from frame to frame), over
+#: GAZE_SCALE, squared. Landmarks do not show gaze, and the appearance model, a PCA of the
+#: whole face, shows little of it (self-reenactment, gaze correlation with the real frames:
+#: franck 0.15 -> 0.86, lp_d3 0.24 -> 0.88, lp_d6 0.51 -> 0.82). The vertical position is
+#: left out: it moves with the lids, which the shape distance already weighs (with it, eye
+#: opening followed less: lp_d18 r 0.78 -> 0.61). A candidate whose iris is not found (lids
+#: narrowed onto it) counts as GAZE_MISSING eye widths away.
+GAZE_SCALE = 0.02
+GAZE_TOLERANCE = 0.01
+GAZE_MISSING = 0.1
+#: Regions where the base, when it is chosen, is drawn from its own pixels over the face
+#: (which has the appearance model's change added, see ``TargetScene``): that change, a PCA
+#: of the whole face, moves an iris as a ghost, half here and half there.
+BASE_REAL = ("right_eye", "left_eye")
 #: Real pixels (the base and the exemplars) are resampled bilinearly from copies upsampled
 #: this many times (:class:`~aamclone.warp.FineImage`): more faithful than bicubic resampling
 #: of the originals, at the same sharpness, and a quarter of its cost per frame.
 SUPERSAMPLE = 3
 #: iBUG 68 inner lips, the polygon of the mouth's inside.
 _INNER_LIPS = np.arange(60, 68)
+#: The regions that are eyes, and which row of :func:`iris_positions` each is.
+_EYE_REGIONS = {"right_eye": 0, "left_eye": 1}
 
 
 @dataclass
@@ -319,11 +340,14 @@ class RealTexture:
     regions : dict, optional
         Region definitions (default :data:`IBUG68_REGIONS` for 68-point models; other schemes
         get the base only).
+    base : FineImage, optional
+        The scene's upsampled copy of ``image`` (made here if not given), drawn where the base
+        is chosen in the regions :data:`BASE_REAL`.
     """
 
     def __init__(self, frame: ReferenceFrame, exemplars: Exemplars, image: np.ndarray,
                  points: np.ndarray, appearance: tuple[np.ndarray, np.ndarray] | None = None,
-                 regions: dict | None = None) -> None:
+                 regions: dict | None = None, base: FineImage | None = None) -> None:
         n = len(frame.points)
         if exemplars.n_points != n:
             raise ValueError(f"exemplars have {exemplars.n_points} points, the frame {n}")
@@ -349,6 +373,8 @@ class RealTexture:
         self._fine_points = [f.points(exemplars.points[k]) for f, k in zip(self._fine, keep,
                                                                             strict=True)]
         shapes = exemplars.shapes[keep]
+        self._base_fine = base if base is not None else FineImage.of(image, SUPERSAMPLE, points)
+        self._base_fine_points = self._base_fine.points(points)
         low = np.stack([base_low] + [lows[k] for k in keep])  # (K + 1, N * 3)
         px = frame.pixels
         self.regions: list[_Region] = []
@@ -372,6 +398,12 @@ class RealTexture:
             self.regions.append(_Region(
                 name, np.asarray(outline), (gx, gy), feather, idx, cand, app_index,
                 np.ascontiguousarray(low[:, app_index]), gains))
+        # (K + 1, 2, 2) where the base's and the exemplars' eyes look (NaN: not found), and
+        # which eye (0 right, 1 left) each region is, if any.
+        self._irises = np.stack([iris_positions(image, points)]
+                                + [iris_positions(exemplars.images[k], exemplars.points[k])
+                                   for k in keep]) if self.regions else np.zeros((0, 2, 2))
+        self._eye_of = [_EYE_REGIONS.get(r.name) for r in self.regions]
         names = [r.name for r in self.regions]
         self._partner = [names.index(COUPLED[r.name]) if COUPLED.get(r.name) in names else None
                          for r in self.regions]
@@ -487,21 +519,25 @@ class RealTexture:
     # -- drawing -----------------------------------------------------------------------------
     def draw(self, face: np.ndarray, shape: np.ndarray, lam: np.ndarray | None,
              pose: np.ndarray, tri: np.ndarray, x0: int, y0: int, out: np.ndarray,
-             source: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+             source: tuple | None = None) -> None:
         """Blend the exemplar regions into ``out``, the face's box at ``(x0, y0)`` of the frame.
 
         ``face`` (n, 2) is the clone's shape in frame pixels, ``shape`` the same in the model
         frame, ``pose`` the similarity between them, ``tri`` the face's triangle index over the
-        box (from ``scan_triangles``); ``source`` (image, points) is the driving frame,
-        whose inner mouth is used when no exemplar's mouth is near the clone's.
+        box (from ``scan_triangles``); ``source`` (image, points[, iris positions]) is the
+        driving frame: its inner mouth is used when no exemplar's mouth is near the clone's,
+        and its gaze chooses the eyes.
         """
         h, w = tri.shape
         scale = similarity_scale(pose)
         d2 = [self.distances(k, shape, lam) for k in range(len(self.regions))]
+        if source is not None and any(e is not None for e in self._eye_of):
+            self._add_gaze(d2, source)
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, d2)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
-            if len(idx) == 0 or base_w > 0.98:
+            real_base = r.name in BASE_REAL and base_w > 0.0
+            if not real_base and (len(idx) == 0 or base_w > 0.98):
                 continue
             sigma = r.feather * self._unit * scale
             shifted = np.empty((len(r.outline), 2), np.int32)
@@ -523,7 +559,14 @@ class RealTexture:
                             self.frame.triangles, sub, x0 + bx0, y0 + by0, patch, self._affines,
                             mx, my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
                 _accumulate(acc, patch, sub, (wt * r.gains[j]).astype(np.float32))
-            _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, float(wts.sum()))
+            total = float(wts.sum())
+            if real_base:
+                sample_mesh(self._base_fine.image, self._base_fine_points, face,
+                            self.frame.triangles, sub, x0 + bx0, y0 + by0, patch, self._affines,
+                            mx, my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
+                _accumulate(acc, patch, sub, np.full(3, base_w, np.float32))
+                total += base_w
+            _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, total)
         if self._has_mouth:
             # The mouth drawn: the base's, or the mouth region's choice (smoothed weights).
             mouth = next((r.weights for r in self.regions if r.name == "mouth"), None)
@@ -531,6 +574,20 @@ class RealTexture:
             self._update_source_mouth(shape, drawn)
         if source is not None and self._has_mouth and (self._source_mouth or 0.0) > 0.02:
             self._draw_source_mouth(face, pose, tri, x0, y0, out, source, self._source_mouth)
+
+    def _add_gaze(self, d2: list[np.ndarray], source: tuple) -> None:
+        """Add to each eye region's distances ``d2`` how far its candidates' irises are from
+        the driving face's (GAZE_SCALE); ``source`` is (image, points[, iris positions])."""
+        irises = source[2] if len(source) > 2 else iris_positions(source[0], source[1])
+        if irises is None:
+            return
+        for k, eye in enumerate(self._eye_of):
+            if eye is None or not np.isfinite(irises[eye, 0]):
+                continue  # a closed eye: its lids say enough
+            off = np.abs(self._irises[:, eye, 0] - irises[eye, 0])
+            off = np.where(np.isfinite(off), np.maximum(off - GAZE_TOLERANCE, 0.0),
+                           GAZE_MISSING)
+            d2[k] += (off / GAZE_SCALE) ** 2
 
     def _update_source_mouth(self, shape: np.ndarray, drawn: float) -> None:
         """The driving mouth's weight (smoothed over frames) for the clone's ``shape``: how far
@@ -551,7 +608,7 @@ class RealTexture:
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
         """The driving frame's inner mouth (inside the clone's inner lips), colour-matched to
         the clone's lips, blended in with ``weight``."""
-        image, points = source
+        image, points = source[:2]
         h, w = tri.shape
         poly = face[_INNER_LIPS]
         scale = similarity_scale(pose)
