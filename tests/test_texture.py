@@ -177,9 +177,11 @@ def test_self_reenactment_beats_a_still_photo(videos):
     assert np.isfinite(res.correlations["gaze"])
     # A feature the real frames hardly move is marked: its correlation is the landmarks' noise.
     assert res.spreads["mouth_opening"] > 0.02
-    moving = dataclasses.replace(res, spreads={"mouth_opening": 0.1, "gaze": 0.1})
+    moving = dataclasses.replace(res, spreads={"mouth_opening": 0.1, "eye_opening": 0.1,
+                                               "gaze": 0.1})
     assert "*" not in format_reenactment([moving])
-    still = dataclasses.replace(res, spreads={"mouth_opening": 0.005, "gaze": 0.1})
+    still = dataclasses.replace(res, spreads={"mouth_opening": 0.005, "eye_opening": 0.1,
+                                              "gaze": 0.1})
     table = format_reenactment([still])
     assert table.splitlines()[1].count("*") == 1 and "hardly move" in table
 

@@ -44,8 +44,9 @@ __all__ = ["ReenactmentResult", "align_face", "face_ssim", "format_reenactment",
 
 #: Spreads (std over the real frames) under which a feature counts as still, and its
 #: correlation is marked: the mouth opening (IODs; dlib's inner lips on a closed mouth move
-#: about 0.007 IOD from frame to frame, a pixel on a 150-pixel face) and the gaze (eye widths).
-STILL = {"mouth_opening": 0.02, GAZE: 0.03}
+#: about 0.007 IOD from frame to frame, a pixel on a 150-pixel face), the eye opening (eye
+#: widths) and the gaze (eye widths).
+STILL = {"mouth_opening": 0.02, "eye_opening": 0.02, GAZE: 0.03}
 
 #: Landmarks the alignment uses: eye corners and the nose (iBUG 68).
 ALIGN_POINTS = (36, 39, 42, 45, 27, 28, 29, 30, 31, 33, 35)
@@ -334,16 +335,16 @@ def format_reenactment(results: list[ReenactmentResult]) -> str:
     """A table, one row per clip and a median row; a correlation over a feature that hardly
     moves in the real frames (:data:`STILL`) is marked ``*``, with a note under the table."""
     head = (f"{'clip':<14}{'frames':>7}{'SSIM clone':>11}{'still':>7}{'next':>7}{'gap':>7}"
-            f"{'sharp':>7}{'mouth r':>9}{'mouth amp':>10}{'eyes r':>7}{'gaze r':>8}"
+            f"{'sharp':>7}{'mouth r':>9}{'mouth amp':>10}{'eyes r':>8}{'gaze r':>8}"
             f"{'brows r':>8}{'no face':>8}{'fps':>6}")
     lines = [head]
 
-    def row(name, n, r, marks=("", "")):
+    def row(name, n, r, marks=("", "", "")):
         return (f"{name:<14}{n:>7}{_num(r['ssim_clone']):>11}{_num(r['ssim_still']):>7}"
                 f"{_num(r['ssim_next']):>7}{_num(r['gap_closed'], 2):>7}"
                 f"{_num(r['sharpness_ratio'], 2):>7}{_num(r['mouth_r'], 2) + marks[0]:>9}"
-                f"{_num(r['mouth_amp'], 2):>10}{_num(r['eyes_r'], 2):>7}"
-                f"{_num(r['gaze_r'], 2) + marks[1]:>8}"
+                f"{_num(r['mouth_amp'], 2):>10}{_num(r['eyes_r'], 2) + marks[1]:>8}"
+                f"{_num(r['gaze_r'], 2) + marks[2]:>8}"
                 f"{_num(r['brows_r'], 2):>8}{r['no_face']:>8}{_num(r['fps'], 0):>6}")
 
     table = []
@@ -364,9 +365,10 @@ def format_reenactment(results: list[ReenactmentResult]) -> str:
         med = {k: float(np.nanmedian([d[k] for d in table])) for k in table[0]
                if k != "no_face"}
         med["no_face"] = str(sum(r.no_face for r in results))
-        lines.append(row("median", sum(len(r.frames) for r in results), med, (" ", " ")))
+        lines.append(row("median", sum(len(r.frames) for r in results), med, (" ",) * 3))
     if still:
         lines.append(f"*: the real frames hardly move it (std under {STILL['mouth_opening']} IOD "
-                     f"for the mouth opening, {STILL[GAZE]} eye widths for the gaze), so its "
-                     "correlation mostly measures the landmarks' noise")
+                     f"for the mouth opening, {STILL['eye_opening']} eye widths for the eye "
+                     f"opening, {STILL[GAZE]} for the gaze), so its correlation mostly measures "
+                     "the landmarks' noise")
     return "\n".join(lines)
