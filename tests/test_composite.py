@@ -154,6 +154,38 @@ def test_head_motion_moves_the_face(setup):
     assert abs(shift[1]) < 3.0
 
 
+def _outer_areas(scene, moved):
+    """Signed areas of the scene mesh's triangles that have a point beyond the face."""
+    t = scene.mesh.triangles[(scene.mesh.triangles >= len(scene.points)).any(axis=1)]
+    a, b, c = moved[t[:, 0]], moved[t[:, 1]], moved[t[:, 2]]
+    return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+
+
+def test_the_frame_does_not_tear_when_the_head_moves_towards_its_border(setup):
+    """A head pushed most of the way to the border of a tight frame would fold the triangles
+    between it and the border (the hair beside it torn into streaks, as lp_d3's was): the head
+    goes only as far as the frame can follow; a small motion is kept as it is."""
+    scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
+    shape = aam.shape_model.instance(expr.p)
+    h, w = scene.size
+    room = float(scene.points[:, 0].min())  # from the face to the frame's left border
+    before = _outer_areas(scene, scene.mesh.points)
+    for shift, kept in ((0.05 * room, True), (0.9 * room, False)):
+        pose = scene.pose.copy()
+        pose[0, 2] -= shift
+        free = scene.tear_free_pose(shape, pose)
+        assert np.array_equal(free, pose) == kept, shift
+        moved = scene.extended_points(apply_transform(free, shape), free)
+        assert np.all(_outer_areas(scene, moved) / before > 0.29), shift
+        if not kept:
+            # It still moves towards the border, as far as the frame allows.
+            assert 0.1 * room < scene.pose[0, 2] - free[0, 2] < shift
+            folded = scene.extended_points(apply_transform(pose, shape), pose)
+            assert np.any(_outer_areas(scene, folded) / before < 0.3)  # as asked, it tore
+    out = scene.render(shape, expr.lam, pose=pose)
+    assert out.shape == (h, w, 3)
+
+
 def test_substitute_appearance_and_checks(setup):
     scene, aam, expr = setup["scene"], setup["aam"], setup["expr"]
     scene = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],

@@ -50,6 +50,7 @@ from ..model import (
     compose,
     invert_similarity,
     prepare_image,
+    similarity_about,
     similarity_scale,
 )
 from ..warp import (
@@ -75,6 +76,15 @@ RENDERERS = ("texture", "aam")
 STILL_REACH = 1.6
 #: ... and its motion ebbs away over this fraction of the face width before it.
 STILL_FADE = 0.1
+#: The frame's mesh has a ring this many face widths beyond the face's hull that moves with
+#: the face's outline (see _extended_mesh).
+INNER_RING = 0.12
+#: The head moves only as far as the frame's mesh can follow it without tearing: a pose that
+#: would fold a triangle around the face, or squash one under this fraction of its area (a
+#: head pushed against the border of a tight crop), is brought back towards the frame's own
+#: pose until none does. Folded, the hair beside the face was torn into streaks (lp_d3's head
+#: moving 70 px towards the border of her 512 px frame).
+MIN_AREA = 0.3
 
 __all__ = ["TargetScene", "render_clone"]
 
@@ -204,6 +214,9 @@ class TargetScene:
     _fine_points: np.ndarray | None = field(init=False, repr=False)
     _to_model: np.ndarray = field(init=False, repr=False)  # image -> frame (the pose inverted)
     _ring: np.ndarray = field(init=False, repr=False)  # (K, 2) original ring points
+    # The mesh's triangles beyond the face, and their signed areas in the frame (MIN_AREA).
+    _outer_triangles: np.ndarray = field(init=False, repr=False)
+    _outer_areas: np.ndarray = field(init=False, repr=False)
     _ring_weights: np.ndarray = field(init=False, repr=False)  # (K, n) outline interpolation
     # The same for a still head: only the ring below the chin follows (the neck, the collar).
     _ring_weights_still: np.ndarray = field(init=False, repr=False)
@@ -297,7 +310,8 @@ class TargetScene:
         pose = params.pose
 
         # -- the extended mesh: the face, a moving ring around it, a fixed outer ring --------
-        mesh, ring_pts, weights = _extended_mesh(points, apply_transform(pose, aam.frame.points),
+        mesh, ring_pts, weights, follow = _extended_mesh(
+            points, apply_transform(pose, aam.frame.points),
                                                  (h, w), ring, outer, n_ring)
 
         # -- colour match at the seam ---------------------------------------------------------
@@ -363,14 +377,15 @@ class TargetScene:
             _fine_points=None if fine is None else fine.points(points),
             _to_model=invert_similarity(pose),
             _ring=ring_pts,
+            **_outer_triangles(mesh, len(points)),
             # Ring point i follows ring_follow x the outline's (non-rigid) displacement. (Not
             # following it above the nose kept hair above the face still when the brows rise,
             # but lowered lp_d19's self-reenactment gap from 0.41 to 0.34: measured, undone.)
-            _ring_weights=weights * float(ring_follow),
+            _ring_weights=weights * follow(float(ring_follow))[:, None],
             # With the head still, hair beside and above the face hangs from the scalp, which
             # does not move: a jaw that opens would otherwise drag it (and the background
             # it hangs over would change).
-            _ring_weights_still=weights * float(ring_follow)
+            _ring_weights_still=weights * follow(float(ring_follow))[:, None]
             * (ring_pts[:, 1] > points[:, 1].max())[:, None],
             # ... and the person's outline does not move either: the warp is pinned at every
             # background pixel, which then stays the frame's exactly (the jaw's motion fades
@@ -446,6 +461,44 @@ class TargetScene:
             out[n : n + k] += weights @ (face - rigid)
         return out
 
+    def _squashed(self, shape: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """Which of the mesh's triangles beyond the face (bool, ``_outer_triangles``) a face of
+        ``shape`` at ``pose`` folds or squashes under MIN_AREA of their area."""
+        moved = self.extended_points(apply_transform(pose, shape), pose)
+        t = self._outer_triangles
+        a, b, c = moved[t[:, 0]], moved[t[:, 1]], moved[t[:, 2]]
+        area = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
+        return area / self._outer_areas < MIN_AREA
+
+    def tear_free_pose(self, shape: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """``pose`` (2, 3), or if the frame's mesh cannot follow the head there without
+        tearing (MIN_AREA), the pose nearest it on the way from the frame's own pose that it
+        can (the motion's scale, angle and shift about the face, by bisection to 1/128 of
+        the way).
+
+        Triangles that the expression squashes at the frame's own pose already (a chin that
+        drops past the bottom of a tight frame) do not hold the head back.
+        """
+        shape = np.asarray(shape, dtype=np.float64)
+        if len(self._outer_triangles) == 0:
+            return pose
+        bad = self._squashed(shape, pose)
+        if not bad.any():
+            return pose
+        own = self._squashed(shape, self.pose)
+        if not (bad & ~own).any():
+            return pose
+        centre = self.points.mean(axis=0)  # the motion is taken about the frame's face
+        lo, hi = 0.0, 1.0
+        for _ in range(7):
+            mid = 0.5 * (lo + hi)
+            if (self._squashed(shape, _pose_between(self.pose, pose, mid, centre)) & ~own).any():
+                hi = mid
+            else:
+                lo = mid
+        return _pose_between(self.pose, pose, lo, centre)
+
     def render(
         self,
         shape: np.ndarray,
@@ -482,7 +535,7 @@ class TargetScene:
         work = self._work
         h, w = self.size
         still = pose is None
-        pose = self.pose if still else np.asarray(pose, dtype=np.float64)
+        pose = self.pose if still else self.tear_free_pose(shape, np.asarray(pose, np.float64))
         if out is None:
             out = np.empty_like(self.image)
         elif out.shape != self.image.shape or out.dtype != np.uint8:
@@ -619,13 +672,54 @@ def _set_private(scene: TargetScene, **state) -> None:
         object.__setattr__(scene, name, value)
 
 
+def _outer_triangles(mesh: ReferenceFrame, n_face: int) -> dict:
+    """The scene's ``_outer_triangles`` (those of ``mesh`` with a point beyond the first
+    ``n_face``) and ``_outer_areas`` (their signed areas, as :meth:`TargetScene._mesh_holds`
+    computes them)."""
+    t = mesh.triangles[(mesh.triangles >= n_face).any(axis=1)]
+    p = mesh.points
+    a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    keep = np.abs(area) > 1e-6  # (a degenerate triangle has no area to lose)
+    return {"_outer_triangles": np.ascontiguousarray(t[keep]), "_outer_areas": area[keep]}
+
+
+def _pose_between(a: np.ndarray, b: np.ndarray, t: float, centre: np.ndarray) -> np.ndarray:
+    """The pose (2, 3) ``t`` of the way from ``a`` to ``b``: the motion between them (an image
+    similarity) taken about ``centre`` (image pixels), its scale geometrically and its angle
+    and shift linearly, after ``a``."""
+    m = compose(b, invert_similarity(a))
+    scale = similarity_scale(m)
+    angle = float(np.arctan2(m[1, 0], m[0, 0]))
+    shift = apply_transform(m, centre[None])[0] - centre
+    return compose(similarity_about(centre, scale ** t, t * angle, t * shift), a)
+
+
+def _room(points: np.ndarray, directions: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Distance (k,) from each of ``points`` along its unit direction to the frame's border
+    (0 for a point outside the frame)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(directions[:, 0] > 0, (w - 1 - points[:, 0]) / directions[:, 0],
+                      np.where(directions[:, 0] < 0, -points[:, 0] / directions[:, 0], np.inf))
+        ty = np.where(directions[:, 1] > 0, (h - 1 - points[:, 1]) / directions[:, 1],
+                      np.where(directions[:, 1] < 0, -points[:, 1] / directions[:, 1], np.inf))
+    return np.maximum(np.minimum(tx, ty), 0.0)
+
+
 def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int, int],
                    ring: float, outer: float, n_ring: int):
-    """The frame's mesh: the face ``points``, a ring ``ring`` face widths beyond their hull
-    (it moves with the face), an outer ring at ``outer`` widths and the frame's border (both
-    fixed). Triangulated with the face points at ``model_points`` (the model's mesh in the
-    frame), so that the face triangles are the model's own. Returns the mesh, the ring's
-    points and their outline interpolation weights (K, n)."""
+    """The frame's mesh: the face ``points``; a close ring INNER_RING face widths beyond their
+    hull that moves with the face outline; a ring ``ring`` widths beyond, which moves with the
+    head and follows part of the outline's deformation; an outer ring at ``outer`` widths and
+    the frame's border (both fixed). Triangulated with the face points at ``model_points`` (the
+    model's mesh in the frame), so that the face triangles are the model's own. Returns the
+    mesh, the rings' points (2 K, 2), their outline interpolation weights (2 K, n), and a
+    function of ``ring_follow`` giving each ring point's share (2 K,) of the outline's
+    deformation.
+
+    (With the ring alone, triangles ran from the jaw straight to the fixed points: a jaw that
+    moved out across one, as a turning head's does, folded it and tore the hair beside it.)
+    """
     h, w = size
     hull = ConvexHull(points)
     hull_idx = hull.vertices  # counter-clockwise in (x, y)
@@ -634,7 +728,12 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     along, weights = _resample_outline(points, hull_idx, n_ring)
     out_dir = along - centre
     out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
-    ring_pts = along + ring * width * out_dir
+    # Each ring point no farther out than a share of the way to the frame's border: a ring
+    # beyond (or at) the border folds its triangles as soon as the face moves towards it.
+    room = _room(along, out_dir, w, h)
+    ring_pts = np.vstack([along + np.minimum(INNER_RING * width, 0.25 * room)[:, None] * out_dir,
+                          along + np.minimum(ring * width, 0.6 * room)[:, None] * out_dir])
+    weights = np.vstack([weights, weights])
     outer_pts = along + outer * width * out_dir
     inside = (
         (outer_pts[:, 0] > 1) & (outer_pts[:, 0] < w - 2)
@@ -657,7 +756,11 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     remap[used_fixed] = n + k + np.arange(len(used_fixed))
     mesh_pts = np.vstack([original[: n + k], original[used_fixed]])
     mesh = ReferenceFrame(mesh_pts, remap[tri].astype(np.int32), (h, w))
-    return mesh, ring_pts, weights
+
+    def follow(ring_follow: float) -> np.ndarray:
+        return np.r_[np.ones(n_ring), np.full(n_ring, ring_follow)]
+
+    return mesh, ring_pts, weights, follow
 
 
 def _person_layer(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
