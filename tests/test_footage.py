@@ -124,8 +124,11 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
         with CloneSession(source, [("hd", target)], default_tracker(source),
                           head_motion=motion, workers=0) as session:
             for i, img in enumerate(frames):
-                outs.append(session.process(img, i / 7.5).outputs[0].copy())
+                res = session.process(img, i / 7.5)
+                outs.append(res.outputs[0].copy())
             scene = session.targets[0].scene
+            # Where the source's eyes look is found once a frame, for every target.
+            assert res.source_irises.shape == (2, 2) and np.isfinite(res.source_irises).all()
         results[motion] = outs
     pts = target.portrait[1]
     moving = background_change(results[1.0], pts)
