@@ -461,16 +461,6 @@ class TargetScene:
             out[n : n + k] += weights @ (face - rigid)
         return out
 
-    def _squashed(self, shape: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        """Which of the mesh's triangles beyond the face (bool, ``_outer_triangles``) a face of
-        ``shape`` at ``pose`` folds or squashes under MIN_AREA of their area."""
-        moved = self.extended_points(apply_transform(pose, shape), pose)
-        t = self._outer_triangles
-        a, b, c = moved[t[:, 0]], moved[t[:, 1]], moved[t[:, 2]]
-        area = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-                - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
-        return area / self._outer_areas < MIN_AREA
-
     def tear_free_pose(self, shape: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """``pose`` (2, 3), or if the frame's mesh cannot follow the head there without
         tearing (MIN_AREA), the pose nearest it on the way from the frame's own pose that it
@@ -480,24 +470,15 @@ class TargetScene:
         Triangles that the expression squashes at the frame's own pose already (a chin that
         drops past the bottom of a tight frame) do not hold the head back.
         """
-        shape = np.asarray(shape, dtype=np.float64)
         if len(self._outer_triangles) == 0:
             return pose
-        bad = self._squashed(shape, pose)
-        if not bad.any():
-            return pose
-        own = self._squashed(shape, self.pose)
-        if not (bad & ~own).any():
-            return pose
         centre = self.points.mean(axis=0)  # the motion is taken about the frame's face
-        lo, hi = 0.0, 1.0
-        for _ in range(7):
-            mid = 0.5 * (lo + hi)
-            if (self._squashed(shape, _pose_between(self.pose, pose, mid, centre)) & ~own).any():
-                hi = mid
-            else:
-                lo = mid
-        return _pose_between(self.pose, pose, lo, centre)
+        t = _tear_free_fraction(np.ascontiguousarray(shape, dtype=np.float64),
+                                self.pose, np.ascontiguousarray(pose, dtype=np.float64),
+                                centre, self._to_model, self.points, self._ring,
+                                self._ring_weights, self.mesh.points, self._outer_triangles,
+                                self._outer_areas, MIN_AREA)
+        return pose if t >= 1.0 else _pose_between(self.pose, pose, t, centre)
 
     def render(
         self,
@@ -704,6 +685,110 @@ def _room(points: np.ndarray, directions: np.ndarray, w: int, h: int) -> np.ndar
         ty = np.where(directions[:, 1] > 0, (h - 1 - points[:, 1]) / directions[:, 1],
                       np.where(directions[:, 1] < 0, -points[:, 1] / directions[:, 1], np.inf))
     return np.maximum(np.minimum(tx, ty), 0.0)
+
+
+@njit(cache=True, nogil=True)
+def _pose_between_into(a, b, t, cx, cy, out):
+    """:func:`_pose_between` into ``out`` (2, 3), compiled."""
+    # m = b a^-1
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    i00, i01, i10, i11 = a[1, 1] / det, -a[0, 1] / det, -a[1, 0] / det, a[0, 0] / det
+    i02 = -(i00 * a[0, 2] + i01 * a[1, 2])
+    i12 = -(i10 * a[0, 2] + i11 * a[1, 2])
+    m00 = b[0, 0] * i00 + b[0, 1] * i10
+    m01 = b[0, 0] * i01 + b[0, 1] * i11
+    m02 = b[0, 0] * i02 + b[0, 1] * i12 + b[0, 2]
+    m10 = b[1, 0] * i00 + b[1, 1] * i10
+    m11 = b[1, 0] * i01 + b[1, 1] * i11
+    m12 = b[1, 0] * i02 + b[1, 1] * i12 + b[1, 2]
+    scale = abs(m00 * m11 - m01 * m10) ** 0.5
+    angle = np.arctan2(m10, m00)
+    sx = m00 * cx + m01 * cy + m02 - cx
+    sy = m10 * cx + m11 * cy + m12 - cy
+    st = scale ** t
+    ca, sa = st * np.cos(t * angle), st * np.sin(t * angle)
+    tx = cx - (ca * cx - sa * cy) + t * sx
+    ty = cy - (sa * cx + ca * cy) + t * sy
+    for r in range(2):
+        out[0, r] = ca * a[0, r] - sa * a[1, r]
+        out[1, r] = sa * a[0, r] + ca * a[1, r]
+    out[0, 2] = ca * a[0, 2] - sa * a[1, 2] + tx
+    out[1, 2] = sa * a[0, 2] + ca * a[1, 2] + ty
+
+
+@njit(cache=True, nogil=True)
+def _squashed_count(shape, pose, to_model, points, ring, weights, tris, areas, min_area,
+                    moved, skip, flags):
+    """How many triangles ``tris`` (those not ``skip``) a face of ``shape`` at ``pose`` folds
+    or squashes under ``min_area`` of their ``areas``, with :meth:`TargetScene.extended_points`
+    (not still) into ``moved`` (its fixed points already there); each one's verdict into
+    ``flags``."""
+    n, k = shape.shape[0], ring.shape[0]
+    for i in range(n):
+        x, y = shape[i, 0], shape[i, 1]
+        moved[i, 0] = pose[0, 0] * x + pose[0, 1] * y + pose[0, 2]
+        moved[i, 1] = pose[1, 0] * x + pose[1, 1] * y + pose[1, 2]
+    m00 = pose[0, 0] * to_model[0, 0] + pose[0, 1] * to_model[1, 0]
+    m01 = pose[0, 0] * to_model[0, 1] + pose[0, 1] * to_model[1, 1]
+    m02 = pose[0, 0] * to_model[0, 2] + pose[0, 1] * to_model[1, 2] + pose[0, 2]
+    m10 = pose[1, 0] * to_model[0, 0] + pose[1, 1] * to_model[1, 0]
+    m11 = pose[1, 0] * to_model[0, 1] + pose[1, 1] * to_model[1, 1]
+    m12 = pose[1, 0] * to_model[0, 2] + pose[1, 1] * to_model[1, 2] + pose[1, 2]
+    for j in range(k):
+        x, y = ring[j, 0], ring[j, 1]
+        rx = m00 * x + m01 * y + m02
+        ry = m10 * x + m11 * y + m12
+        for i in range(n):
+            w = weights[j, i]
+            if w != 0.0:
+                px, py = points[i, 0], points[i, 1]
+                rx += w * (moved[i, 0] - (m00 * px + m01 * py + m02))
+                ry += w * (moved[i, 1] - (m10 * px + m11 * py + m12))
+        moved[n + j, 0] = rx
+        moved[n + j, 1] = ry
+    count = 0
+    for t in range(tris.shape[0]):
+        flags[t] = False
+        if skip[t]:
+            continue
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        area = ((moved[b, 0] - moved[a, 0]) * (moved[c, 1] - moved[a, 1])
+                - (moved[c, 0] - moved[a, 0]) * (moved[b, 1] - moved[a, 1]))
+        if area / areas[t] < min_area:
+            flags[t] = True
+            count += 1
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _tear_free_fraction(shape, pose0, pose1, centre, to_model, points, ring, weights,
+                        mesh_points, tris, areas, min_area):
+    """The share (1: all) of the way from ``pose0`` to ``pose1`` the head can go without a
+    triangle beyond the face folding or squashing (see :meth:`TargetScene.tear_free_pose`)."""
+    moved = mesh_points.copy()
+    m = tris.shape[0]
+    none = np.zeros(m, np.bool_)
+    own = np.zeros(m, np.bool_)
+    flags = np.zeros(m, np.bool_)
+    if _squashed_count(shape, pose1, to_model, points, ring, weights, tris, areas, min_area,
+                       moved, none, flags) == 0:
+        return 1.0
+    _squashed_count(shape, pose0, to_model, points, ring, weights, tris, areas, min_area,
+                    moved, none, own)
+    if _squashed_count(shape, pose1, to_model, points, ring, weights, tris, areas, min_area,
+                       moved, own, flags) == 0:
+        return 1.0  # only what the expression squashes at the frame's own pose
+    pose = np.empty((2, 3))
+    lo, hi = 0.0, 1.0
+    for _ in range(7):
+        mid = 0.5 * (lo + hi)
+        _pose_between_into(pose0, pose1, mid, centre[0], centre[1], pose)
+        if _squashed_count(shape, pose, to_model, points, ring, weights, tris, areas,
+                           min_area, moved, own, flags) > 0:
+            hi = mid
+        else:
+            lo = mid
+    return lo
 
 
 def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int, int],
