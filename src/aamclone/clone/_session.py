@@ -294,8 +294,10 @@ class CloneSession:
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
         target_pose = None if t.motion.damping == 0.0 else moved
-        source = (None if frame.image is None
-                  else (frame.image, frame.source_points, frame.source_irises))
+        texture = t.scene.texture
+        source = None if frame.image is None else (
+            frame.image, frame.source_points,
+            frame.source_irises if texture is not None and texture.uses_gaze else None)
         return t.scene.render(shape, lam_t, target_pose, out=out, source=source)
 
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:

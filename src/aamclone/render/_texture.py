@@ -440,6 +440,11 @@ class RealTexture:
         cv2.fillConvexPoly(m, cv2.convexHull(np.round(poly).astype(np.int32)), 1)
         return m.astype(bool)
 
+    @property
+    def uses_gaze(self) -> bool:
+        """Whether the driving face's irises choose anything here (the scene has eye regions)."""
+        return any(e is not None for e in self._eye_of)
+
     def set_appearance(self, appearance: tuple[np.ndarray, np.ndarray] | None) -> None:
         """Use this appearance basis ``(mean, components)`` for the parameters of :meth:`draw`."""
         self._app_parts = []
@@ -535,7 +540,7 @@ class RealTexture:
         h, w = tri.shape
         scale = similarity_scale(pose)
         d2 = [self.distances(k, shape, lam) for k in range(len(self.regions))]
-        if source is not None and any(e is not None for e in self._eye_of):
+        if source is not None and self.uses_gaze:
             self._add_gaze(d2, source)
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, d2)
