@@ -76,9 +76,9 @@ RENDERERS = ("texture", "aam")
 STILL_REACH = 1.6
 #: ... and its motion ebbs away over this fraction of the face width before it.
 STILL_FADE = 0.1
-#: The frame's mesh has a ring this many face widths beyond the face's hull that moves with
-#: the face's outline (see _extended_mesh).
-INNER_RING = 0.12
+#: The frame's moving ring lies no farther out than this share of the way to the frame's
+#: border (see _extended_mesh).
+RING_ROOM = 0.6
 #: The head moves only as far as the frame's mesh can follow it without tearing: a pose that
 #: would fold a triangle around the face, or squash one under this fraction of its area (a
 #: head pushed against the border of a tight crop), is brought back towards the frame's own
@@ -310,7 +310,7 @@ class TargetScene:
         pose = params.pose
 
         # -- the extended mesh: the face, a moving ring around it, a fixed outer ring --------
-        mesh, ring_pts, weights, follow = _extended_mesh(
+        mesh, ring_pts, weights = _extended_mesh(
             points, apply_transform(pose, aam.frame.points),
                                                  (h, w), ring, outer, n_ring)
 
@@ -381,11 +381,11 @@ class TargetScene:
             # Ring point i follows ring_follow x the outline's (non-rigid) displacement. (Not
             # following it above the nose kept hair above the face still when the brows rise,
             # but lowered lp_d19's self-reenactment gap from 0.41 to 0.34: measured, undone.)
-            _ring_weights=weights * follow(float(ring_follow))[:, None],
+            _ring_weights=weights * float(ring_follow),
             # With the head still, hair beside and above the face hangs from the scalp, which
             # does not move: a jaw that opens would otherwise drag it (and the background
             # it hangs over would change).
-            _ring_weights_still=weights * follow(float(ring_follow))[:, None]
+            _ring_weights_still=weights * float(ring_follow)
             * (ring_pts[:, 1] > points[:, 1].max())[:, None],
             # ... and the person's outline does not move either: the warp is pinned at every
             # background pixel, which then stays the frame's exactly (the jaw's motion fades
@@ -793,17 +793,17 @@ def _tear_free_fraction(shape, pose0, pose1, centre, to_model, points, ring, wei
 
 def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int, int],
                    ring: float, outer: float, n_ring: int):
-    """The frame's mesh: the face ``points``; a close ring INNER_RING face widths beyond their
-    hull that moves with the face outline; a ring ``ring`` widths beyond, which moves with the
-    head and follows part of the outline's deformation; an outer ring at ``outer`` widths and
-    the frame's border (both fixed). Triangulated with the face points at ``model_points`` (the
-    model's mesh in the frame), so that the face triangles are the model's own. Returns the
-    mesh, the rings' points (2 K, 2), their outline interpolation weights (2 K, n), and a
-    function of ``ring_follow`` giving each ring point's share (2 K,) of the outline's
-    deformation.
+    """The frame's mesh: the face ``points``, a ring ``ring`` face widths beyond their hull (it
+    moves with the face), an outer ring at ``outer`` widths and the frame's border (both
+    fixed). Each ring point lies no farther out than RING_ROOM of the way to the border.
+    Triangulated with the face points at ``model_points`` (the model's mesh in the frame), so
+    that the face triangles are the model's own. Returns the mesh, the ring's points and
+    their outline interpolation weights (K, n).
 
-    (With the ring alone, triangles ran from the jaw straight to the fixed points: a jaw that
-    moved out across one, as a turning head's does, folded it and tore the hair beside it.)
+    (A ring at or beyond the border of a tight frame folded its triangles as soon as the face
+    moved towards it, and tore the hair beside the face. A second ring, close to the face and
+    moving with its outline, was tried too: the London photo pairs' median error ratio rose
+    0.92 -> 0.98, its thin triangles squashed by a smile, and lp_d3 needs only this one.)
     """
     h, w = size
     hull = ConvexHull(points)
@@ -813,12 +813,8 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     along, weights = _resample_outline(points, hull_idx, n_ring)
     out_dir = along - centre
     out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
-    # Each ring point no farther out than a share of the way to the frame's border: a ring
-    # beyond (or at) the border folds its triangles as soon as the face moves towards it.
     room = _room(along, out_dir, w, h)
-    ring_pts = np.vstack([along + np.minimum(INNER_RING * width, 0.25 * room)[:, None] * out_dir,
-                          along + np.minimum(ring * width, 0.6 * room)[:, None] * out_dir])
-    weights = np.vstack([weights, weights])
+    ring_pts = along + np.minimum(ring * width, RING_ROOM * room)[:, None] * out_dir
     outer_pts = along + outer * width * out_dir
     inside = (
         (outer_pts[:, 0] > 1) & (outer_pts[:, 0] < w - 2)
@@ -841,11 +837,7 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     remap[used_fixed] = n + k + np.arange(len(used_fixed))
     mesh_pts = np.vstack([original[: n + k], original[used_fixed]])
     mesh = ReferenceFrame(mesh_pts, remap[tri].astype(np.int32), (h, w))
-
-    def follow(ring_follow: float) -> np.ndarray:
-        return np.r_[np.ones(n_ring), np.full(n_ring, ring_follow)]
-
-    return mesh, ring_pts, weights, follow
+    return mesh, ring_pts, weights
 
 
 def _person_layer(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
