@@ -94,8 +94,8 @@ OPEN_DEFICIT = (0.01, 0.04)
 #: opening followed less: lp_d18 r 0.78 -> 0.61). A candidate whose iris is not found (lids
 #: narrowed onto it) counts as GAZE_MISSING eye widths away (0.04 let franck's narrow-eyed
 #: exemplars in whatever the gaze: his clones' gaze r 0.93 -> 0.36). The gaze costs some of
-#: the lids' say: cross-person, eye-opening r fell (median 0.77 -> 0.66) as the gaze r rose
-#: (0.36 -> 0.74). Capping the term at 9 units traded back (lp_d10's five pairs: eye-opening
+#: the lids' say: cross-person, eye-opening r fell (median 0.77 -> 0.67) as the gaze r rose
+#: (0.36 -> 0.76). Capping the term at 9 units traded back (lp_d10's five pairs: eye-opening
 #: r 0.66 -> 0.73, gaze r 0.90 -> 0.71): a clone that looks elsewhere is the worse miss.
 GAZE_SCALE = 0.02
 GAZE_TOLERANCE = 0.01
