@@ -339,12 +339,14 @@ def format_reenactment(results: list[ReenactmentResult]) -> str:
             f"{'brows r':>8}{'no face':>8}{'fps':>6}")
     lines = [head]
 
-    def row(name, n, r, marks=("", "", "")):
+    def row(name, n, r, mark=None):
+        mark = mark or {f: " " for f in STILL}
         return (f"{name:<14}{n:>7}{_num(r['ssim_clone']):>11}{_num(r['ssim_still']):>7}"
                 f"{_num(r['ssim_next']):>7}{_num(r['gap_closed'], 2):>7}"
-                f"{_num(r['sharpness_ratio'], 2):>7}{_num(r['mouth_r'], 2) + marks[0]:>9}"
-                f"{_num(r['mouth_amp'], 2):>10}{_num(r['eyes_r'], 2) + marks[1]:>8}"
-                f"{_num(r['gaze_r'], 2) + marks[2]:>8}"
+                f"{_num(r['sharpness_ratio'], 2):>7}"
+                f"{_num(r['mouth_r'], 2) + mark['mouth_opening']:>9}"
+                f"{_num(r['mouth_amp'], 2):>10}{_num(r['eyes_r'], 2) + mark['eye_opening']:>8}"
+                f"{_num(r['gaze_r'], 2) + mark[GAZE]:>8}"
                 f"{_num(r['brows_r'], 2):>8}{r['no_face']:>8}{_num(r['fps'], 0):>6}")
 
     table = []
@@ -357,15 +359,15 @@ def format_reenactment(results: list[ReenactmentResult]) -> str:
                  eyes_r=res.correlations["eye_opening"], gaze_r=res.correlations[GAZE],
                  brows_r=res.correlations["brow_height"], no_face=str(res.no_face), fps=res.fps)
         table.append(d)
-        marks = tuple("*" if res.spreads.get(f, math.inf) < lim else " "
-                      for f, lim in STILL.items())
-        still = still or "*" in marks
+        marks = {f: "*" if res.spreads.get(f, math.inf) < lim else " "
+                 for f, lim in STILL.items()}
+        still = still or "*" in marks.values()
         lines.append(row(res.name, len(res.frames), d, marks))
     if len(results) > 1:
         med = {k: float(np.nanmedian([d[k] for d in table])) for k in table[0]
                if k != "no_face"}
         med["no_face"] = str(sum(r.no_face for r in results))
-        lines.append(row("median", sum(len(r.frames) for r in results), med, (" ",) * 3))
+        lines.append(row("median", sum(len(r.frames) for r in results), med))
     if still:
         lines.append(f"*: the real frames hardly move it (std under {STILL['mouth_opening']} IOD "
                      f"for the mouth opening, {STILL['eye_opening']} eye widths for the eye "

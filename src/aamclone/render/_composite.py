@@ -50,7 +50,6 @@ from ..model import (
     compose,
     invert_similarity,
     prepare_image,
-    similarity_about,
     similarity_scale,
 )
 from ..warp import (
@@ -310,8 +309,7 @@ class TargetScene:
         pose = params.pose
 
         # -- the extended mesh: the face, a moving ring around it, a fixed outer ring --------
-        mesh, ring_pts, weights = _extended_mesh(
-            points, apply_transform(pose, aam.frame.points),
+        mesh, ring_pts, weights = _extended_mesh(points, apply_transform(pose, aam.frame.points),
                                                  (h, w), ring, outer, n_ring)
 
         # -- colour match at the seam ---------------------------------------------------------
@@ -478,7 +476,12 @@ class TargetScene:
                                 centre, self._to_model, self.points, self._ring,
                                 self._ring_weights, self.mesh.points, self._outer_triangles,
                                 self._outer_areas, MIN_AREA)
-        return pose if t >= 1.0 else _pose_between(self.pose, pose, t, centre)
+        if t >= 1.0:
+            return pose
+        out = np.empty((2, 3))
+        _pose_between_into(self.pose, np.asarray(pose, dtype=np.float64), t, centre[0],
+                           centre[1], out)
+        return out
 
     def render(
         self,
@@ -655,7 +658,7 @@ def _set_private(scene: TargetScene, **state) -> None:
 
 def _outer_triangles(mesh: ReferenceFrame, n_face: int) -> dict:
     """The scene's ``_outer_triangles`` (those of ``mesh`` with a point beyond the first
-    ``n_face``) and ``_outer_areas`` (their signed areas, as :meth:`TargetScene._mesh_holds`
+    ``n_face``) and ``_outer_areas`` (their signed areas, as :func:`_squashed_count`
     computes them)."""
     t = mesh.triangles[(mesh.triangles >= n_face).any(axis=1)]
     p = mesh.points
@@ -663,17 +666,6 @@ def _outer_triangles(mesh: ReferenceFrame, n_face: int) -> dict:
     area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
     keep = np.abs(area) > 1e-6  # (a degenerate triangle has no area to lose)
     return {"_outer_triangles": np.ascontiguousarray(t[keep]), "_outer_areas": area[keep]}
-
-
-def _pose_between(a: np.ndarray, b: np.ndarray, t: float, centre: np.ndarray) -> np.ndarray:
-    """The pose (2, 3) ``t`` of the way from ``a`` to ``b``: the motion between them (an image
-    similarity) taken about ``centre`` (image pixels), its scale geometrically and its angle
-    and shift linearly, after ``a``."""
-    m = compose(b, invert_similarity(a))
-    scale = similarity_scale(m)
-    angle = float(np.arctan2(m[1, 0], m[0, 0]))
-    shift = apply_transform(m, centre[None])[0] - centre
-    return compose(similarity_about(centre, scale ** t, t * angle, t * shift), a)
 
 
 def _room(points: np.ndarray, directions: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -689,7 +681,9 @@ def _room(points: np.ndarray, directions: np.ndarray, w: int, h: int) -> np.ndar
 
 @njit(cache=True, nogil=True)
 def _pose_between_into(a, b, t, cx, cy, out):
-    """:func:`_pose_between` into ``out`` (2, 3), compiled."""
+    """The pose ``t`` of the way from ``a`` to ``b`` (2, 3 each) into ``out``: the motion
+    between them (an image similarity) taken about ``(cx, cy)`` (image pixels), its scale
+    geometrically and its angle and shift linearly, after ``a``."""
     # m = b a^-1
     det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
     i00, i01, i10, i11 = a[1, 1] / det, -a[0, 1] / det, -a[1, 0] / det, a[0, 0] / det
@@ -775,8 +769,7 @@ def _tear_free_fraction(shape, pose0, pose1, centre, to_model, points, ring, wei
         return 1.0
     _squashed_count(shape, pose0, to_model, points, ring, weights, tris, areas, min_area,
                     moved, none, own)
-    if _squashed_count(shape, pose1, to_model, points, ring, weights, tris, areas, min_area,
-                       moved, own, flags) == 0:
+    if not (flags & ~own).any():
         return 1.0  # only what the expression squashes at the frame's own pose
     pose = np.empty((2, 3))
     lo, hi = 0.0, 1.0
