@@ -51,8 +51,11 @@ def hd_frame(image: np.ndarray, size: tuple[int, int], height: float, x: float, 
     s = height * out_h / h
     small = cv2.resize(image, (int(round(w * s)), int(round(h * s))), interpolation=cv2.INTER_AREA)
     sh, sw = small.shape[:2]
+    if sh > out_h or sw > out_w - pad:
+        raise ValueError(f"the clip scaled to {sw}x{sh} does not fit a {out_w}x{out_h} frame "
+                         f"beside its {pad}-pixel padding strip; give a smaller --height")
     x0 = min(max(int(round(x * out_w - sw / 2)), pad), out_w - sw)
-    y0 = int(round(0.4 * out_h - sh / 2))
+    y0 = min(max(int(round(0.4 * out_h - sh / 2)), 0), out_h - sh)
     out = cv2.copyMakeBorder(small, y0, out_h - sh - y0, x0, out_w - sw - x0,
                              cv2.BORDER_REPLICATE)
     dark = tuple(int(v) for v in np.median(small[:4].reshape(-1, 3), axis=0) * 0.55)
@@ -92,7 +95,12 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int)
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.lower().split("x"))
-    out = make_hd_clip(args.src, args.dst, (w, h), args.height, args.x, args.yaw, args.frames)
+    try:
+        out = make_hd_clip(args.src, args.dst, (w, h), args.height, args.x, args.yaw,
+                           args.frames)
+    except ValueError as e:
+        print(f"{args.src}: {e}", file=sys.stderr)
+        return 1
     print(f"wrote {out}")
     return 0
 
