@@ -13,12 +13,15 @@ from aamclone.build import (
     build_from_media,
     canonical_frame,
     choose_frames,
+    choose_portrait,
+    neutrality,
     normalised_shape,
     scan_frames,
+    usable_frames,
 )
 from aamclone.cli import main
 from aamclone.errors import MediaError, NoFaceError, TrainingDataError
-from aamclone.landmarks import get_landmarker, interocular_distance
+from aamclone.landmarks import get_landmarker, interocular_distance, mouth_opening
 from aamclone.model import load_aam
 from aamclone.video import VideoWriter, count_frames, read_frames, read_image
 
@@ -79,6 +82,51 @@ def test_chosen_frames_cover_the_range_of_expression(data_dir, landmarker):
     assert covering_radius(picks) < 0.8 * covering_radius(even)
     frames = [stats[i].index for i in picks]
     assert max(frames) - min(frames) > 0.5 * seen
+
+
+def test_portrait_is_the_persons_neutral_face(data_dir, landmarker):
+    """Every clone is drawn from the portrait. lp_d3 talks, frowns and looks surprised; the
+    frame nearest her training frames' mean shape (the old choice) showed her surprised, mouth
+    open, looking aside: more expressive than 83% of her frames."""
+    path = data_dir / "videos" / "lp_d3.mp4"
+    stats, _, _ = scan_frames(path, landmarker)
+    usable, _ = usable_frames(stats)
+    score = neutrality([stats[i] for i in usable])
+    best = choose_portrait(stats, usable)
+    model, selection, _ = build_from_media(path, n_frames=15)
+    assert len(selection.chosen) == model.info["n_images"] == 15
+    chosen = model.info["frames"][model.info["portrait"]]
+    assert chosen == stats[best].index and chosen in selection.chosen
+    assert np.allclose(model.portrait[1], stats[best].points)
+    # Measured: mouth closed (0.00 IOD), among the 2% most neutral of the 310 usable frames
+    # (score 7.5; the median frame 15.5). The old portrait: 0.27 IOD open, score 33.9.
+    assert mouth_opening(model.portrait[1]) < 0.03
+    mine = score[usable.index(best)]
+    assert (score < mine).mean() < 0.05, (score < mine).mean()
+    # ... and the sharper half of the frames it was chosen from.
+    sharp = np.array([stats[i].sharpness for i in usable])
+    assert stats[best].sharpness >= np.median(sharp)
+
+
+def test_neutrality_ranks_expressions_above_the_rest_face(data_dir, landmarker):
+    """An open mouth, a lopsided mouth, raised brows: each makes a face less neutral."""
+    from aamclone.build import FrameStats
+    from aamclone.landmarks import ibug68_reference
+
+    rest = ibug68_reference()["points"].astype(np.float64)
+    iod = interocular_distance(rest)
+
+    def stats_of(points):
+        return FrameStats(0, points, 1.0, 1.0, 0.0, np.zeros(1))
+
+    faces = [rest.copy() for _ in range(4)]
+    faces[1][[56, 57, 58, 65, 66, 67]] += (0.0, 0.15 * iod)  # the jaw drops: mouth open
+    faces[2][48:68] += (0.08 * iod, 0.0)  # the mouth pulled to one side
+    faces[3][17:27] -= (0.0, 0.1 * iod)  # brows raised
+    # The medians are taken over the faces given: three rest faces keep them at rest.
+    score = neutrality([stats_of(f) for f in faces + [rest, rest, rest]])
+    assert score[0] == pytest.approx(score[4])
+    assert all(score[k] > score[0] + 2.0 for k in (1, 2, 3)), score
 
 
 def test_model_from_photos_with_automatic_landmarks(data_dir, tmp_path, landmarker):
@@ -164,3 +212,16 @@ def test_video_has_audio_probe_works(data_dir):
     # Sanity check of the data itself: the clips decode with PyAV.
     with av.open(str(data_dir / "videos" / "lp_d0.mp4")) as c:
         assert c.streams.video[0].average_rate > 0
+
+
+def test_build_aam_uses_the_portrait_given(imm1):
+    from aamclone.model import build_aam
+
+    images, shapes = imm1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = build_aam(images[:9], shapes[:9], portrait=4)
+        assert model.info["portrait"] == 4
+        assert np.array_equal(model.portrait[0], images[4])
+        with pytest.raises(TrainingDataError, match="portrait 9 out of range for 9 images"):
+            build_aam(images[:9], shapes[:9], portrait=9)

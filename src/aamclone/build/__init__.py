@@ -28,10 +28,13 @@ from ._select import (
     build_from_media,
     canonical_frame,
     choose_frames,
+    choose_portrait,
     face_box_sharpness,
     head_turn,
+    neutrality,
     normalised_shape,
     scan_frames,
+    usable_frames,
 )
 from ._target import model_from
 from ._training import list_images, load_labelled
@@ -47,6 +50,7 @@ __all__ = [
     "build_one_shot",
     "canonical_frame",
     "choose_frames",
+    "choose_portrait",
     "face_box_sharpness",
     "farthest_point_sample",
     "head_turn",
@@ -55,8 +59,10 @@ __all__ = [
     "load_expression_basis",
     "load_labelled",
     "model_from",
+    "neutrality",
     "normalised_shape",
     "one_shot_face",
     "one_shot_from_file",
     "scan_frames",
+    "usable_frames",
 ]

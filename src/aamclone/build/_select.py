@@ -168,6 +168,31 @@ TURN_SPREAD = 0.2
 TURN_HARD_LIMIT = 0.7
 
 
+def usable_frames(stats: list[FrameStats], min_quality: float = 0.6,
+                  max_turn: float | None = None) -> tuple[list[int], dict[str, int]]:
+    """The frames (indices into ``stats``) fit to train on, and counts of those refused by
+    reason: see :func:`choose_frames` for the limits."""
+    rejected = {"poor landmark fit": 0, "head turned": 0, "blurred": 0}
+    if not stats:
+        return [], rejected
+    sharp_floor = 0.5 * float(np.median([s.sharpness for s in stats]))
+    quality_floor = min(min_quality, 0.7 * float(np.median([s.quality for s in stats])))
+    if max_turn is None:
+        frontal = float(np.percentile([s.turn for s in stats], 20))
+        max_turn = min(TURN_HARD_LIMIT, max(0.35, frontal + TURN_SPREAD))
+    ok = []
+    for i, s in enumerate(stats):
+        if s.quality < quality_floor:
+            rejected["poor landmark fit"] += 1
+        elif s.turn > max_turn:
+            rejected["head turned"] += 1
+        elif s.sharpness < sharp_floor:
+            rejected["blurred"] += 1
+        else:
+            ok.append(i)
+    return ok, rejected
+
+
 def choose_frames(
     stats: list[FrameStats],
     n: int = 18,
@@ -189,24 +214,7 @@ def choose_frames(
     starts from the frame nearest the median shape; frames within ``min_gap`` frames of a chosen
     one are not taken (near duplicates).
     """
-    rejected = {"poor landmark fit": 0, "head turned": 0, "blurred": 0}
-    if not stats:
-        return [], rejected
-    sharp_floor = 0.5 * float(np.median([s.sharpness for s in stats]))
-    quality_floor = min(min_quality, 0.7 * float(np.median([s.quality for s in stats])))
-    if max_turn is None:
-        frontal = float(np.percentile([s.turn for s in stats], 20))
-        max_turn = min(TURN_HARD_LIMIT, max(0.35, frontal + TURN_SPREAD))
-    ok = []
-    for i, s in enumerate(stats):
-        if s.quality < quality_floor:
-            rejected["poor landmark fit"] += 1
-        elif s.turn > max_turn:
-            rejected["head turned"] += 1
-        elif s.sharpness < sharp_floor:
-            rejected["blurred"] += 1
-        else:
-            ok.append(i)
+    ok, rejected = usable_frames(stats, min_quality, max_turn)
     if not ok:
         return [], rejected
     shapes = np.stack([normalised_shape(stats[i].points) for i in ok])
@@ -251,6 +259,72 @@ def _portrait_scores(stats: list[FrameStats], scheme: str) -> list[float]:
     med_eye, med_mouth = np.nanmedian(eyes), np.nanmedian(mouths)
     ok = (eyes >= 0.9 * med_eye) & (eyes <= 1.15 * med_eye) & (mouths <= med_mouth + 0.03)
     return np.where(ok, sharp, sharp * 1e-3).tolist()
+
+
+#: How far from neutral a frame's face is, per feature (IODs of the aligned shape, except the
+#: eye opening, a fraction of its median, and the head turn): one unit of each costs the
+#: same. See :func:`neutrality`.
+NEUTRAL_SCALES = {"mouth_open": 0.02, "mouth_asymmetry": 0.02, "lips": 0.03,
+                  "mouth_width": 0.05, "brows": 0.03, "eyes": 0.1, "turn": 0.05, "nod": 0.03}
+#: iBUG 68 mouth points and their mirror images (left for right).
+_MOUTH = np.arange(48, 68)
+_MOUTH_MIRROR = np.array([54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55,
+                          64, 63, 62, 61, 60, 67, 66, 65])
+
+
+def neutrality(stats: list[FrameStats]) -> np.ndarray:
+    """How far each frame's face is from the person's neutral face (0: neutral; 68 points).
+
+    The sum, in units of :data:`NEUTRAL_SCALES`, of: the mouth's opening (a neutral mouth is
+    closed), its asymmetry (the mean distance of its points from their mirror images about the
+    nose: a lopsided mouth, a bitten lip), the lips' height beyond the opening above the
+    clip's 20th percentile (a pout), and the differences from the person's median of the
+    mouth's width (a smile), the brows' height over the eyes (raised or knit), the eyes'
+    opening, the nose's length (a nod); plus the head's turn. Shapes are similarity-aligned,
+    in IODs.
+    """
+    q = np.stack([normalised_shape(s.points).reshape(-1, 2) for s in stats])
+    sc = NEUTRAL_SCALES
+    mouth = np.array([mouth_opening(p) for p in q])
+    mirrored = q[:, _MOUTH_MIRROR] * (-1.0, 1.0)
+    mirrored[:, :, 0] += 2.0 * q[:, 33:34, 0]
+    asym = np.linalg.norm(q[:, _MOUTH] - mirrored, axis=2).mean(axis=1)
+    lips = q[:, 57, 1] - q[:, 51, 1] - mouth
+    width = q[:, 54, 0] - q[:, 48, 0]
+    brows = q[:, 36:48, 1].mean(axis=1) - q[:, 17:27, 1].mean(axis=1)
+    eyes = np.array([eye_opening(p) for p in q])
+    nose = q[:, 33, 1] - q[:, 27, 1]
+    turn = np.array([s.turn for s in stats])
+
+    def off(v: np.ndarray) -> np.ndarray:
+        return np.abs(v - np.nanmedian(v))
+
+    score = (mouth / sc["mouth_open"] + asym / sc["mouth_asymmetry"]
+             + np.maximum(lips - np.nanpercentile(lips, 20), 0.0) / sc["lips"]
+             + off(width) / sc["mouth_width"] + off(brows) / sc["brows"]
+             + off(eyes) / (sc["eyes"] * np.nanmedian(eyes)) + turn / sc["turn"]
+             + off(nose) / sc["nod"])
+    return np.where(np.isfinite(score), score, np.inf)
+
+
+def choose_portrait(stats: list[FrameStats], usable: list[int]) -> int | None:
+    """The frame (index into ``stats``) every clone of the person is drawn from: the most
+    neutral (:func:`neutrality`) of the sharper half of the ``usable`` frames (68-point
+    landmarks; None otherwise; the sharpest of those as near to neutral was tried: it lowered
+    the self-reenactment's median sharpness ratio, 0.84 -> 0.81).
+
+    Chosen among the training frames instead (which cover the range of expression, and are
+    not all sharp), the frame nearest the mean shape showed lp_d6 with her tongue out, lp_d3
+    surprised and looking aside, franck with his eyes half shut and lp_d0 grinning, in every
+    clone, wherever no exemplar was drawn over it.
+    """
+    if not usable or len(stats[usable[0]].points) != 68:
+        return None
+    sharp = np.array([stats[i].sharpness for i in usable])
+    score = neutrality([stats[i] for i in usable])
+    score = np.where(sharp >= np.median(sharp), score, np.inf)
+    best = int(np.argmin(score))
+    return usable[best] if np.isfinite(score[best]) else None
 
 
 def build_from_media(
@@ -298,6 +372,13 @@ def build_from_media(
     min_gap = 1 if isinstance(source, Path) and source.is_dir() else 3
     picks, more = choose_frames(stats, n_frames, min_gap=min_gap)
     rejected.update(more)
+    # The portrait: the most neutral frame, in place of the training frame most like it.
+    portrait = choose_portrait(stats, usable_frames(stats)[0]) if picks else None
+    if portrait is not None and portrait not in picks:
+        target = normalised_shape(stats[portrait].points)
+        nearest = min(range(len(picks)), key=lambda k: float(np.linalg.norm(
+            normalised_shape(stats[picks[k]].points) - target)))
+        picks[nearest] = portrait
     if len(picks) < MIN_IMAGES:
         why = ", ".join(f"{v} {k}" for k, v in rejected.items() if v) or "too few frames"
         main = max(rejected, key=rejected.get) if any(rejected.values()) else None
@@ -334,6 +415,7 @@ def build_from_media(
         scheme=landmarker.scheme,
         info=info,
         portrait_scores=_portrait_scores([stats[i] for i in picks], landmarker.scheme),
+        portrait=None if portrait is None else picks.index(portrait),
         **build_kwargs,
     )
     return model, Selection(indices, [stats[i] for i in picks], seen, rejected), images

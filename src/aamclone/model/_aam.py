@@ -185,6 +185,7 @@ def build_aam(
     info: dict | None = None,
     exemplars: bool = True,
     portrait_scores: Sequence[float] | None = None,
+    portrait: int | None = None,
 ) -> AAM:
     """Build a person-specific AAM from images and their landmarks.
 
@@ -215,6 +216,8 @@ def build_aam(
         A quality score per image (e.g. sharpness): the portrait is then the best-scoring of
         the images whose shape is nearly as close to the base as the nearest one's (within
         half a standard deviation).
+    portrait : int, optional
+        Use training image ``portrait`` as the portrait (the scores are then not used).
     """
     k = len(images)
     shapes_arr = _check_training_set(images, shapes, base)
@@ -248,7 +251,10 @@ def build_aam(
         appearance_variance,
         n_appearance,
     )
-    nearest = _portrait_index(shape_model, aligned, base, portrait_scores)
+    if portrait is not None and not 0 <= portrait < k:
+        raise TrainingDataError(f"portrait {portrait} out of range for {k} images")
+    nearest = (int(portrait) if portrait is not None
+               else _portrait_index(shape_model, aligned, base, portrait_scores))
     image = np.asarray(images[nearest])
     if image.ndim == 2:
         image = np.repeat(image[:, :, None], 3, axis=2)
