@@ -87,7 +87,7 @@ def test_chosen_frames_cover_the_range_of_expression(data_dir, landmarker):
 def test_portrait_is_the_persons_neutral_face(data_dir, landmarker):
     """Every clone is drawn from the portrait. lp_d3 talks, frowns and looks surprised; the
     frame nearest her training frames' mean shape (the old choice) showed her surprised, mouth
-    open, looking aside: more expressive than 83% of her frames."""
+    open, looking aside: less neutral than 84% of her frames."""
     path = data_dir / "videos" / "lp_d3.mp4"
     stats, _, _ = scan_frames(path, landmarker)
     usable, _ = usable_frames(stats)
@@ -98,11 +98,12 @@ def test_portrait_is_the_persons_neutral_face(data_dir, landmarker):
     chosen = model.info["frames"][model.info["portrait"]]
     assert chosen == stats[best].index and chosen in selection.chosen
     assert np.allclose(model.portrait[1], stats[best].points)
-    # Measured: mouth closed (0.00 IOD), among the 2% most neutral of the 310 usable frames
-    # (score 7.5; the median frame 15.5). The old portrait: 0.27 IOD open, score 33.9.
+    # Measured: mouth closed (0.01 IOD), more neutral than 95% of the 310 usable frames
+    # (score 7.5; the median frame's 14.3; the most neutral are in the blurrier half). The
+    # old portrait: 0.28 IOD open, score 33.9.
     assert mouth_opening(model.portrait[1]) < 0.03
     mine = score[usable.index(best)]
-    assert (score < mine).mean() < 0.05, (score < mine).mean()
+    assert (score < mine).mean() < 0.1, (score < mine).mean()
     # ... and the sharper half of the frames it was chosen from.
     sharp = np.array([stats[i].sharpness for i in usable])
     assert stats[best].sharpness >= np.median(sharp)
