@@ -414,7 +414,10 @@ def build_from_media(
         grey=grey,
         scheme=landmarker.scheme,
         info=info,
-        portrait_scores=_portrait_scores([stats[i] for i in picks], landmarker.scheme),
+        # (The scores choose a portrait among the training frames only where no neutral
+        # frame was chosen: another scheme than iBUG 68.)
+        portrait_scores=(_portrait_scores([stats[i] for i in picks], landmarker.scheme)
+                         if portrait is None else None),
         portrait=None if portrait is None else picks.index(portrait),
         **build_kwargs,
     )
