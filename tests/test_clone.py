@@ -28,6 +28,7 @@ from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
     DlibLandmarker,
     ibug68_reference,
+    interocular_distance,
     mouth_opening,
 )
 from aamclone.model import AAM, apply_transform, build_aam, fit_similarity
@@ -60,7 +61,8 @@ def build(images, points, frame=None) -> AAM:
 
 
 def make_data() -> dict:
-    """The source model, its widest-open-mouth frame, and two target models on its frame."""
+    """The source model, its widest-open and most shut mouth frames, and two target models
+    on its frame."""
     lm = DlibLandmarker()
     # Source: every 4th frame of lp_d18, to find its widest-open mouth.
     s_img, s_pts = landmarked("lp_d18", range(0, clip_length("lp_d18"), 4), lm)
@@ -68,6 +70,7 @@ def make_data() -> dict:
     pick = np.linspace(0, len(s_img) - 1, N_TRAIN).round().astype(int)
     source = build([s_img[i] for i in pick], [s_pts[i] for i in pick])
     best = int(np.argmax(openings))
+    shut = int(np.argmin(openings))
     targets = {}
     for name in ("lp_d10", "lp_d0"):
         idx = np.linspace(0, clip_length(name) - 1, N_TRAIN).round().astype(int)
@@ -79,6 +82,8 @@ def make_data() -> dict:
         "best_image": s_img[best],
         "best_points": s_pts[best],
         "best_opening": float(openings[best]),
+        "shut_image": s_img[shut],
+        "shut_points": s_pts[shut],
         "targets": targets,
     }
 
@@ -155,6 +160,36 @@ def test_openings_reference_takes_the_targets_openings_and_not_its_face_shape(da
     np.testing.assert_allclose(same.reference_p, 0, atol=1e-9)
     with pytest.raises(ValueError, match="reference must be one of"):
         Mapping.between(src, src, "map", reference="portrait")
+
+
+def test_openings_reference_parts_the_lips_as_the_target_and_maps_shut_onto_shut(data):
+    """The source's rendition of the target's openings has the target's mean mouth opening
+    (the projection onto the source's few modes alone misses by up to 0.05 IOD), so the
+    source's shut mouth maps onto a shut mouth, not onto crossed lips, and its widest
+    opening onto as wide a one."""
+    src = data["source"]
+    zeros = np.zeros(src.appearance_model.n_params)
+    shut = src.project(data["shut_image"], data["shut_points"]).p
+    wide = src.project(data["best_image"], data["best_points"]).p
+
+    def signed_gaps(points):  # lower inner lip below the upper one: positive
+        iod = interocular_distance(points)
+        return [(points[lo, 1] - points[up, 1]) / iod for up, lo in ((61, 67), (62, 66), (63, 65))]
+
+    for name, (tgt, _, _) in data["targets"].items():
+        m = Mapping.between(src, tgt, "map-residual", k=None)
+        assert m.one_person == 0.0
+        rendition = src.shape_model.instance(m.reference_p)
+        assert mouth_opening(rendition) == pytest.approx(
+            mouth_opening(tgt.shape_model.mean.reshape(-1, 2)), abs=0.005), name
+        # The source's shut lips press together (its gaps -0.003 to -0.006 IOD); without the
+        # correction lp_d10's crossed by 0.03-0.04.
+        closed = m.apply(shut, zeros)[0]
+        gaps = np.array([signed_gaps(x) for x in (closed, src.shape_model.instance(shut))])
+        assert np.abs(gaps[0] - gaps[1]).max() < 0.02, (name, gaps)
+        opened = mouth_opening(m.apply(wide, zeros)[0])
+        assert opened == pytest.approx(mouth_opening(src.shape_model.instance(wide)),
+                                       rel=0.2), name
 
 
 def test_auto_reference_is_the_whole_face_for_one_person_and_the_openings_for_two(data):

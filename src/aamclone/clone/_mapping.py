@@ -25,9 +25,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IncompatibleModelsError
+from ..landmarks import interocular_distance
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
 from ._identity import one_person
-from ._regions import OPENING_REGIONS_68, vertex_gains
+from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
 
 __all__ = ["METHODS", "REFERENCES", "Mapping", "check_compatible"]
 
@@ -249,8 +250,11 @@ class Mapping:
             (``lp_d6`` onto the head-turned ``franck``: 93% of frames recognised as him).
             ``"openings"``: the same rendition of the target's mean, but of its openings only
             -- the vertical shape of the lips and of each eye about their own centres (68-point
-            models; other schemes use ``"target"``). Face shape, where the features sit, their
-            widths and the pose in the shape are measured from the source's mean. Over 15
+            models; other schemes use ``"target"``), with its inner lips then parted exactly
+            as the target mean's (in inter-ocular distances), the face outside the mouth kept:
+            a shut source mouth maps onto a shut one, not onto crossed lips. Face shape, where
+            the features sit, their widths and the pose in the shape are measured from the
+            source's mean. Over 15
             pairs of different people from the shared clips, this met the evaluation's mouth
             and identity goals on 11 pairs (``"target"``: 9), with the mean identity distance
             0.412 (0.441). Between two models of *one* person, though, the means differ in
@@ -495,8 +499,12 @@ class _ShapeRelation:
                 same = one_person(source, target)
             w = {"target": 1.0, "openings": 0.0}.get(reference, same)
             if w < 1 and source.n_points == 68:
-                # The rendition's openings only, back in the source's parameters.
+                # The rendition's openings only, back in the source's parameters; its lips
+                # then parted exactly as the target's mean's (the projection onto the source's
+                # few modes misses: lp_d19's rendition of lp_d3's 0.09 IOD was 0.13, and every
+                # mapped mouth was 0.04 IOD more shut, its lips crossed when his were shut).
                 openings = s_s @ _openings((p_ref @ s_s).reshape(-1, 2)).ravel()
+                openings = _with_mouth_gap(ss, openings, aligned)
                 p_ref = w * p_ref + (1.0 - w) * openings
             lim = 2.0 * ss.param_std
             p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
@@ -515,6 +523,37 @@ class _ShapeRelation:
         res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
         shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
         return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset, same)
+
+
+#: iBUG 68 inner-lip pairs (upper, lower) whose vertical gaps are the mouth's opening.
+_LIP_PAIRS = ((61, 67), (62, 66), (63, 65))
+
+
+def _with_mouth_gap(ss, p: np.ndarray, aligned: np.ndarray) -> np.ndarray:
+    """Source parameters ``p`` changed for their rendition's inner lips to part as the
+    target's ``aligned`` mean's do (in inter-ocular distances), moving the face outside the
+    mouth (jaw, brows, eyes, nose) as little as the source's modes allow.
+
+    ``ss`` the source's shape model; ``aligned`` (68, 2) the target's mean in the source's
+    reference frame. Points are ``(x, y)`` with y down: a lower lip's y is the larger."""
+    n = ss.n_points
+    gaps = np.zeros((len(_LIP_PAIRS), 2 * n))
+    for k, (upper, lower) in enumerate(_LIP_PAIRS):
+        gaps[k, 2 * lower + 1], gaps[k, 2 * upper + 1] = 1.0, -1.0
+    mean = ss.mean.reshape(-1, 2).astype(np.float64)
+    s_s = ss.components.astype(np.float64)
+    want = (gaps @ aligned.ravel()) * (interocular_distance(mean) / interocular_distance(aligned))
+    miss = want - gaps @ (mean.ravel() + p @ s_s)
+    rest = np.setdiff1d(np.arange(n), GAIN_REGIONS_68["mouth"])
+    rest_xy = np.stack([2 * rest, 2 * rest + 1], axis=1).ravel()
+    # Least squares in units of the source's standard deviations: the gaps weigh 100 times a
+    # point outside the mouth (in pixels), and a small ridge keeps parameters sane where the
+    # modes cannot part the lips alone.
+    sd = np.asarray(ss.param_std, dtype=np.float64)
+    a_gap = (gaps @ s_s.T) * sd
+    a_rest = s_s[:, rest_xy].T * sd
+    lhs = 100.0 * a_gap.T @ a_gap + a_rest.T @ a_rest + 1e-2 * np.eye(len(sd))
+    return p + np.linalg.solve(lhs, 100.0 * a_gap.T @ miss) * sd
 
 
 def _openings(displacement: np.ndarray) -> np.ndarray:
