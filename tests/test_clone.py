@@ -26,6 +26,7 @@ from aamclone.clone import (
 )
 from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
+    IBUG68_INNER_LIP_PAIRS,
     DlibLandmarker,
     ibug68_reference,
     interocular_distance,
@@ -174,7 +175,7 @@ def test_openings_reference_parts_the_lips_as_the_target_and_maps_shut_onto_shut
 
     def signed_gaps(points):  # lower inner lip below the upper one: positive
         iod = interocular_distance(points)
-        return [(points[lo, 1] - points[up, 1]) / iod for up, lo in ((61, 67), (62, 66), (63, 65))]
+        return [(points[lo, 1] - points[up, 1]) / iod for up, lo in IBUG68_INNER_LIP_PAIRS]
 
     for name, (tgt, _, _) in data["targets"].items():
         m = Mapping.between(src, tgt, "map-residual", k=None)

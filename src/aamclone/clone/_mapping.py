@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IncompatibleModelsError
-from ..landmarks import interocular_distance
+from ..landmarks import IBUG68_INNER_LIP_PAIRS, interocular_distance
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
 from ._identity import one_person
 from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
@@ -525,10 +525,6 @@ class _ShapeRelation:
         return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset, same)
 
 
-#: iBUG 68 inner-lip pairs (upper, lower) whose vertical gaps are the mouth's opening.
-_LIP_PAIRS = ((61, 67), (62, 66), (63, 65))
-
-
 def _with_mouth_gap(ss, p: np.ndarray, aligned: np.ndarray) -> np.ndarray:
     """Source parameters ``p`` changed for their rendition's inner lips to part as the
     target's ``aligned`` mean's do (in inter-ocular distances), moving the face outside the
@@ -537,13 +533,13 @@ def _with_mouth_gap(ss, p: np.ndarray, aligned: np.ndarray) -> np.ndarray:
     ``ss`` the source's shape model; ``aligned`` (68, 2) the target's mean in the source's
     reference frame. Points are ``(x, y)`` with y down: a lower lip's y is the larger."""
     n = ss.n_points
-    gaps = np.zeros((len(_LIP_PAIRS), 2 * n))
-    for k, (upper, lower) in enumerate(_LIP_PAIRS):
+    gaps = np.zeros((len(IBUG68_INNER_LIP_PAIRS), 2 * n))
+    for k, (upper, lower) in enumerate(IBUG68_INNER_LIP_PAIRS):
         gaps[k, 2 * lower + 1], gaps[k, 2 * upper + 1] = 1.0, -1.0
-    mean = ss.mean.reshape(-1, 2).astype(np.float64)
     s_s = ss.components.astype(np.float64)
-    want = (gaps @ aligned.ravel()) * (interocular_distance(mean) / interocular_distance(aligned))
-    miss = want - gaps @ (mean.ravel() + p @ s_s)
+    scale = interocular_distance(ss.mean) / interocular_distance(aligned)
+    want = (gaps @ aligned.ravel()) * scale
+    miss = want - gaps @ ss.instance(p).ravel()
     rest = np.setdiff1d(np.arange(n), GAIN_REGIONS_68["mouth"])
     rest_xy = np.stack([2 * rest, 2 * rest + 1], axis=1).ravel()
     # Least squares in units of the source's standard deviations: the gaps weigh 100 times a

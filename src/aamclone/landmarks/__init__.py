@@ -17,6 +17,7 @@ from ._dlib import DlibLandmarker
 from ._gaze import gaze, iris_positions
 from ._ibug68 import (
     IBUG68_CONSTRAINT_POLYGONS,
+    IBUG68_INNER_LIP_PAIRS,
     IBUG68_INNER_REGIONS,
     IBUG68_OUTLINE,
     IBUG68_REGIONS,
@@ -41,6 +42,7 @@ from ._landmarker import (
 
 __all__ = [
     "IBUG68_CONSTRAINT_POLYGONS",
+    "IBUG68_INNER_LIP_PAIRS",
     "IBUG68_INNER_REGIONS",
     "IBUG68_OUTLINE",
     "IBUG68_REGIONS",

@@ -115,7 +115,8 @@ def interocular_distance(points: np.ndarray) -> np.ndarray | float:
     return float(d) if d.ndim == 0 else d
 
 
-_INNER_LIP_PAIRS = ((61, 67), (62, 66), (63, 65))
+#: Inner-lip landmark pairs (upper, lower) whose gaps are the mouth's opening.
+IBUG68_INNER_LIP_PAIRS = ((61, 67), (62, 66), (63, 65))
 # Each eye: (outer corner, inner corner, (upper, lower) lid pairs).
 _EYE_LIDS = ((36, 39, ((37, 41), (38, 40))), (42, 45, ((43, 47), (44, 46))))
 
@@ -129,7 +130,7 @@ def mouth_opening(points: np.ndarray) -> float:
     iod = interocular_distance(p)
     if not iod > 0:
         return float("nan")
-    return float(np.mean([np.hypot(*(p[a] - p[b])) for a, b in _INNER_LIP_PAIRS]) / iod)
+    return float(np.mean([np.hypot(*(p[a] - p[b])) for a, b in IBUG68_INNER_LIP_PAIRS]) / iod)
 
 
 def eye_opening(points: np.ndarray) -> float:
