@@ -116,3 +116,40 @@ def test_fit_reports_its_work_and_validates(person):
     assert result.n_iterations == 5 and result.fit_ms > 0
     with pytest.raises(ValueError):
         fitter.fit(image, truth[:10])
+
+
+@pytest.mark.parametrize("cls", [ProjectOutFitter, SimultaneousFitter])
+def test_anchor_draws_the_fit_to_its_points(person, cls):
+    """``anchor`` adds the squared distance to given points to what the fit minimises: held
+    hard, the fit ends on them (their nearest model shape), unheld on the face, and between
+    for a moderate weight. The anchor here is the truth shifted 6 px right."""
+    aam, data = person
+    fitter = cls(aam, n_pixels=10_000)
+    image, truth = data[9]
+    start = perturb(truth, np.random.default_rng(3))
+    anchor = truth + (6.0, 0.0)
+    anchor_model = fitter.fit(image, anchor, max_iters=0).points  # its projection, unrefined
+    ends = {w: fitter.fit(image, start, max_iters=50, anchor=anchor, anchor_weight=w).points
+            for w in (0.0, 0.3, 1e4)}
+    to_truth = {w: mean_error(e, truth) for w, e in ends.items()}
+    to_anchor = {w: mean_error(e, anchor_model) for w, e in ends.items()}
+    print(f"{cls.algorithm}: to the truth {to_truth}, to the anchor {to_anchor}")
+    assert to_truth[0.0] < 1.5
+    assert to_anchor[1e4] < 0.3
+    assert to_truth[0.0] < to_truth[0.3] < to_truth[1e4]
+    assert to_anchor[1e4] < to_anchor[0.3] < to_anchor[0.0]
+    with pytest.raises(ValueError):
+        fitter.fit(image, start, anchor=anchor[:10], anchor_weight=1.0)
+
+
+def test_no_iterations_evaluates_the_start(person):
+    """``max_iters=0``: the start's projection onto the model, with its residual and quality."""
+    aam, data = person
+    fitter = ProjectOutFitter(aam, n_pixels=10_000)
+    image, truth = data[9]
+    result = fitter.fit(image, truth, max_iters=0)
+    _, p = fitter.project_shape(truth, iterations=4)
+    assert result.n_iterations == 0 and result.converged
+    np.testing.assert_allclose(result.p, p, atol=1e-9)
+    assert mean_error(result.points, truth) < 2.0 and result.quality > 0.6
+    assert fitter.fit(np.zeros_like(image), truth, max_iters=0).quality < 0.35

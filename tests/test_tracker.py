@@ -7,8 +7,9 @@ below measure agreement with dlib, not accuracy. The model is built from 15 fram
 
 Measured when written (median point error / inter-ocular distance over the 150 frames,
 10 000-pixel project-out fitter): 0.034 with ``init="landmarker"`` (the default), 0.043 with
-``init="previous"``; median 1.4 ms a frame for ``"previous"`` (landmarker not called), 2.7-3 ms
-for ``"landmarker"`` (dlib's predictor included), on a shared 2-core machine.
+``init="previous"``, and 0.026 with the landmarker's points held as the fit's ``anchor``
+(now the default); median 1.4 ms a frame for ``"previous"`` (landmarker not called),
+2.7-3 ms for ``"landmarker"`` (dlib's predictor included), on a shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -113,3 +114,39 @@ def test_simultaneous_and_options(setup):
     assert np.median(np.array(err) / iod[:45]) < 0.07
     with pytest.raises(ValueError):
         Tracker(aam, lm, fitter="nope")
+
+
+def test_mouth_held_to_the_landmarker(setup):
+    """By default a 68-point fit is held to the landmarker's points, the mouth most
+    (``IBUG68_ANCHOR``): the model's appearance cannot explain a tongue or a lopsided grin it
+    has not seen, and the image term alone moves the lips off them. Unheld (``anchor=0``)
+    the tracked mouth opening follows dlib's less; held, the points stay as steady as the
+    image makes them, steadier than the landmarker's own (whole pixels).
+
+    Measured when written (mouth-opening r with dlib, mouth error in IODs, median
+    frame-to-frame acceleration of the points in IODs): held 0.80, 0.020, 0.029; unheld 0.75,
+    0.032, 0.028; dlib's own points' acceleration 0.042."""
+    from aamclone.fit import IBUG68_ANCHOR
+    from aamclone.landmarks import mouth_opening
+
+    aam, lm, frames, truth, iod = setup
+    ref = np.array([mouth_opening(t) for t in truth])
+    stats = {}
+    for name, anchor in (("held", None), ("unheld", 0.0)):
+        tracker = Tracker(aam, lm, anchor=anchor)
+        pts = np.stack([r.points for r in run(tracker, frames)])
+        opening = np.array([mouth_opening(p) for p in pts])
+        mouth_err = np.linalg.norm(pts[:, 48:] - truth[:, 48:], axis=2).mean(axis=1) / iod
+        accel = np.linalg.norm(pts[2:] - 2 * pts[1:-1] + pts[:-2], axis=2).mean(axis=1) / iod[1:-1]
+        stats[name] = (np.corrcoef(opening, ref)[0, 1], np.median(mouth_err), np.median(accel))
+    raw = np.linalg.norm(truth[2:] - 2 * truth[1:-1] + truth[:-2], axis=2).mean(axis=1)
+    stats["dlib"] = (1.0, 0.0, np.median(raw / iod[1:-1]))
+    print({k: tuple(round(float(x), 4) for x in v) for k, v in stats.items()})
+    np.testing.assert_array_equal(Tracker(aam, lm).anchor, IBUG68_ANCHOR)
+    assert np.all(Tracker(aam, lm, init="previous").anchor == 0)
+    assert stats["held"][0] > stats["unheld"][0] + 0.01
+    assert stats["held"][1] < stats["unheld"][1]
+    assert stats["held"][2] < min(0.8 * stats["dlib"][2], 1.2 * stats["unheld"][2])
+    for bad in (-1.0, np.ones(5)):
+        with pytest.raises(ValueError, match="anchor"):
+            Tracker(aam, lm, anchor=bad)

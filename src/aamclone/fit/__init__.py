@@ -10,6 +10,7 @@ centre of the top-left pixel; images are RGB uint8 ``(H, W, 3)`` or grey ``(H, W
 
 from ._lk import FitResult, LucasKanadeFitter, ProjectOutFitter, SimultaneousFitter, to_grey
 from ._tracker import (
+    IBUG68_ANCHOR,
     LOST,
     REDETECTED,
     TRACKED,
@@ -23,6 +24,7 @@ from ._tracker import (
 )
 
 __all__ = [
+    "IBUG68_ANCHOR",
     "LOST",
     "REDETECTED",
     "TRACKED",

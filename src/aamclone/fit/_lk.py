@@ -387,6 +387,8 @@ class LucasKanadeFitter:
         max_iters: int = 20,
         tol: float = 0.02,
         grey: np.ndarray | None = None,
+        anchor: np.ndarray | None = None,
+        anchor_weight: float = 1.0,
     ) -> FitResult:
         """Fit the model to ``image`` starting from ``initial_points``.
 
@@ -396,11 +398,22 @@ class LucasKanadeFitter:
         initial_points : (n, 2) float
             Starting shape in image pixels (projected onto the model first).
         max_iters : int
-            At most this many Gauss-Newton iterations.
+            At most this many Gauss-Newton iterations (0: the start's projection onto the
+            model, evaluated: its residual, appearance and quality).
         tol : float
             Stop when an update moves the points by less than this (RMS, image pixels).
         grey : (H, W) array, optional
             The image already converted to grey (skips the conversion).
+        anchor : (n, 2) float, optional
+            Points (image pixels) the fit is also drawn to, e.g. a landmarker's: each
+            Gauss-Newton step minimises the image residual plus ``anchor_weight`` times the
+            mean curvature of that residual (``trace(H) / q``) times the squared distance of the
+            mesh from ``anchor`` (in the reference frame). Where the appearance model cannot
+            explain the image (a tongue, teeth it never saw) the image term alone pulls the
+            mesh off the face; the anchor holds it, and the image term still gives sub-pixel,
+            steady points where the landmarker's jitter (its points are whole pixels).
+        anchor_weight : float
+            Strength of the anchor (0: none).
 
         Returns
         -------
@@ -425,6 +438,21 @@ class LucasKanadeFitter:
             first = self.coarse.fit(image, initial_points, max_iters, 4 * tol, grey=blurred)
             initial_points, n_coarse = first.points, first.n_iterations
         transform, p, points = self._project(initial_points, None, 4)
+        if max_iters <= 0:
+            # No refinement: the start's projection, with its residual and appearance.
+            _, residual = self._iterate(grey, points)
+            return FitResult(
+                points=points, pose=transform, p=p, lam=self._final_appearance(),
+                n_iterations=n_coarse, residual=float(residual),
+                quality=self.quality(residual, p) * self.contrast_quality(), converged=True,
+                fit_ms=(time.perf_counter() - t0) * 1e3,
+            )
+        if anchor is not None and np.any(np.asarray(anchor_weight) > 0):
+            anchor = np.asarray(anchor, dtype=np.float64)
+            if anchor.shape != self._mean.shape:
+                raise ValueError(f"anchor must be {self._mean.shape}, got {anchor.shape}")
+        else:
+            anchor = None
         # Gauss-Newton with backtracking: the residual at the current points comes with the next
         # step, so a step that made the fit worse is undone and retried at half length from the
         # best points so far (no extra warps). This stops the oscillation and divergence that
@@ -435,12 +463,16 @@ class LucasKanadeFitter:
         converged = False
         it = 0
         residual = np.inf
+        best_cost = np.inf
         for it in range(1, max_iters + 1):  # noqa: B007 - ``it`` is reported
             dq, residual = self._iterate(grey, points)
             if not np.all(np.isfinite(dq)) or not np.isfinite(residual):
                 break
-            if residual <= best_res:
-                best_res = residual
+            cost = residual
+            if anchor is not None:
+                dq, cost = self._anchored(dq, residual, points, transform, anchor, anchor_weight)
+            if cost <= best_cost:
+                best_cost, best_res = cost, residual
                 best = (points, transform, p, dq, self._lam)
                 step = min(1.0, 2.0 * step)
             else:
@@ -475,6 +507,35 @@ class LucasKanadeFitter:
 
     def _final_appearance(self) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def _gauss_newton_hessian(self) -> np.ndarray:  # pragma: no cover - abstract
+        """The (q, q) Gauss-Newton matrix of the last :meth:`_iterate`."""
+        raise NotImplementedError
+
+    def _anchored(self, dq, residual, points, transform, anchor, weight):
+        """The step ``dq`` of the image term alone, re-solved with the anchor's term added;
+        and the cost (RMS-like, grey levels) of the image term and the anchor's together.
+
+        In the reference frame the mesh is to move by ``-B dq`` (the inverse compositional
+        update), so the anchor adds ``mu B^T W B`` to the Gauss-Newton matrix (``mu w I`` for
+        one weight ``w``: ``B`` is orthonormal) and ``mu B^T W r`` to its right-hand side, with
+        ``W`` the points' weights, ``mu = trace(H) / q`` and ``r`` the mesh's offset from the
+        anchor mapped into the reference frame by the pose's linear part.
+        """
+        h = self._gauss_newton_hessian()
+        mu = float(np.trace(h)) / len(h)
+        r = (points - anchor) @ np.linalg.inv(transform[:, :2]).T
+        w = np.broadcast_to(np.asarray(weight, dtype=np.float64), (len(r),))
+        wr = (w[:, None] * r).ravel()
+        key = w.tobytes()
+        if getattr(self, "_prior_key", None) != key:  # the same weights frame after frame
+            self._prior_key = key
+            self._prior = self._B.T @ (np.repeat(w, 2)[:, None] * self._B)  # w I if all equal
+        prior = self._prior
+        dq = np.linalg.solve(h + mu * prior, h @ dq + mu * (self._B.T @ wr))
+        n = len(self._err)
+        cost = float(np.sqrt(residual * residual + mu * float(wr @ r.ravel()) / n))
+        return dq, cost
 
 
 class ProjectOutFitter(LucasKanadeFitter):
@@ -515,6 +576,9 @@ class ProjectOutFitter(LucasKanadeFitter):
 
     def _final_appearance(self) -> np.ndarray:
         return np.asarray(getattr(self, "_lam", np.zeros(self.n_appearance)), dtype=np.float64)
+
+    def _gauss_newton_hessian(self) -> np.ndarray:
+        return self._hessian
 
 
 class SimultaneousFitter(LucasKanadeFitter):
@@ -574,6 +638,7 @@ class SimultaneousFitter(LucasKanadeFitter):
         h = bx.T @ self._wxx @ bx + cross + cross.T + by.T @ self._wyy @ by
         self._lam = lam
         rms = float(np.sqrt(float(self._err @ self._err) / len(self._err)))
+        self._h = h
         try:
             dq = np.linalg.solve(h, b)
         except np.linalg.LinAlgError:
@@ -582,3 +647,6 @@ class SimultaneousFitter(LucasKanadeFitter):
 
     def _final_appearance(self) -> np.ndarray:
         return np.asarray(self._lam, dtype=np.float64)
+
+    def _gauss_newton_hessian(self) -> np.ndarray:
+        return self._h

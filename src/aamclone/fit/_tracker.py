@@ -42,6 +42,18 @@ TRACKED, REDETECTED, LOST = TrackStatus.TRACKED, TrackStatus.REDETECTED, TrackSt
 
 _FITTERS = {"project-out": ProjectOutFitter, "simultaneous": SimultaneousFitter}
 
+#: How strongly each iBUG 68 point of the fit is held to the landmarker's (``anchor`` of
+#: :meth:`LucasKanadeFitter.fit`, in units of the image term's mean curvature): the mouth
+#: (points 48-67) 1.0, the rest 0.1. Unheld, the fit drifts where the appearance model cannot
+#: explain the face: on lp_d6's tongue-out and lopsided mouths it opened shut lips and
+#: moved the lower lip onto the chin (mouth-opening r with dlib on every frame 0.93, error
+#: 0.026 IOD; self-reenactment mouth r 0.70). Held like this: 0.96 and 0.022, and 0.82. The
+#: other points gain little from the landmarker and would take on its jitter (its points are
+#: whole pixels): frame-to-frame acceleration of the points (median, IODs) on cap13_edit2
+#: 0.0036 unheld, 0.0060 like this, 0.0100 with the landmarker's points projected onto the
+#: model unrefined, 0.0232 the landmarker's own.
+IBUG68_ANCHOR = np.r_[np.full(48, 0.1), np.full(20, 1.0)]
+
 
 @dataclass
 class TrackResult:
@@ -186,7 +198,8 @@ class Tracker:
         inter-ocular distances) and cannot drift when the model does not cover an expression
         (``lp_d18.mp4``: 0.058 vs 0.11); on IMM stills with human annotation, dlib's points
         refined by the AAM are as accurate as dlib's alone (0.024 IOD on eye and mouth corners
-        and chin). It costs dlib's predictor every frame (median about 2.9 ms a frame in all,
+        and chin). The fit is then held to the landmarker's points (``anchor``). It costs
+        dlib's predictor every frame (median about 2.9 ms a frame in all,
         against 1.2 ms for ``"previous"``, on a loaded 2-core machine).
     redetect_every : int, optional
         Also search the whole frame every this many frames.
@@ -204,6 +217,10 @@ class Tracker:
         :class:`~aamclone.fit.LucasKanadeFitter`).
     fps : float
         Frame rate assumed for smoothing when :meth:`track` is given no time.
+    anchor : float or (n,) float, optional
+        With ``init="landmarker"``, how strongly the fit is held to the landmarker's points
+        (a weight, or one per point; 0 lets the image alone decide; see
+        :meth:`LucasKanadeFitter.fit`). Default :data:`IBUG68_ANCHOR` for 68 points, else 0.
     """
 
     def __init__(
@@ -219,6 +236,7 @@ class Tracker:
         tol: float = 0.05,
         n_pixels: int | None = 10_000,
         fps: float = 30.0,
+        anchor: float | np.ndarray | None = None,
     ) -> None:
         if isinstance(fitter, str):
             try:
@@ -245,6 +263,12 @@ class Tracker:
         self.max_iters = int(max_iters)
         self.tol = float(tol)
         self.fps = float(fps)
+        if anchor is None:
+            anchor = IBUG68_ANCHOR if init == "landmarker" and aam.n_points == 68 else 0.0
+        anchor = np.array(anchor, dtype=np.float64)
+        if anchor.ndim > 1 or np.any(anchor < 0) or anchor.size not in (1, aam.n_points):
+            raise ValueError(f"anchor must be a weight >= 0 or one per point, got {anchor}")
+        self.anchor = anchor
         self.reset()
 
     def reset(self) -> None:
@@ -305,14 +329,15 @@ class Tracker:
         prev = self._previous
         due = self.redetect_every is not None and self._since_detection + 1 >= self.redetect_every
         if prev is not None and not due:
-            start = prev.points
+            start, anchor = prev.points, None
             if self.init == "landmarker":
                 called = True
                 found = self._landmarks(image, self._box(prev.points))
                 if found is not None:
-                    start = found
+                    start = anchor = found
             result = self.fitter.fit(
-                image, start, max_iters=self.max_iters, tol=self.tol, grey=grey
+                image, start, max_iters=self.max_iters, tol=self.tol, grey=grey,
+                anchor=anchor, anchor_weight=self.anchor,
             )
             iterations += result.n_iterations
             self._since_detection += 1
@@ -322,7 +347,8 @@ class Tracker:
             if found is None:
                 return self._lost(t0, called)
             result = self.fitter.fit(
-                image, found, max_iters=2 * self.max_iters, tol=self.tol, grey=grey
+                image, found, max_iters=2 * self.max_iters, tol=self.tol, grey=grey,
+                anchor=found if self.init == "landmarker" else None, anchor_weight=self.anchor,
             )
             iterations += result.n_iterations
             status = REDETECTED
