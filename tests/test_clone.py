@@ -470,3 +470,42 @@ def test_head_motion_damping():
                                target[:, :2] @ d[:, :2], atol=1e-12)
     with pytest.raises(ValueError):
         HeadMotion(centre, 1.5)
+
+
+def test_pose_smoothing_steadies_jitter_and_follows_a_turn(data):
+    """The head pose the targets follow is smoothed (One-Euro, ``pose_smoothing`` Hz at rest):
+    a pose jittering by a pixel either way from frame to frame moves the targets much less,
+    and a steady move is followed with little lag."""
+    from aamclone.clone import CloneSession
+    from aamclone.fit import TrackResult
+
+    src = data["source"]
+    image, points = data["best_image"], data["best_points"]
+
+    class Scripted:  # a tracker that reports the given points
+        def __init__(self, offsets):
+            self.offsets = iter(offsets)
+
+        def track(self, image, time_s=None):
+            return TrackResult("tracked", points + next(self.offsets), None, 0.0)
+
+        def reset(self):
+            pass
+
+    n = 30
+    jitter = [np.array([(-1.0) ** k, 0.0]) for k in range(n)]
+    ramp = [np.array([4.0 * k, 0.0]) for k in range(n)]  # 120 px/s at 30 fps
+    shifts = {}
+    for smoothing in (None, 1.0):
+        for name, offsets in (("jitter", jitter), ("ramp", ramp)):
+            session = CloneSession(src, [], Scripted(offsets), workers=0,
+                                   pose_smoothing=smoothing)
+            poses = [session.analyse(image, k / 30).pose for k in range(n)]
+            shifts[smoothing, name] = np.array([p[0, 2] for p in poses]) - poses[0][0, 2]
+    raw_jitter = np.ptp(shifts[None, "jitter"][10:])
+    smooth_jitter = np.ptp(shifts[1.0, "jitter"][10:])
+    lag = shifts[None, "ramp"][-1] - shifts[1.0, "ramp"][-1]
+    print(f"jitter {raw_jitter:.2f} -> {smooth_jitter:.2f} px; lag on the ramp {lag:.2f} px")
+    assert raw_jitter > 1.5
+    assert smooth_jitter < 0.35 * raw_jitter
+    assert abs(lag) < 4.0  # under a frame's move

@@ -28,7 +28,13 @@ from ._motion import HeadMotion
 from ._photo import PhotoTruth, format_photo_truth, photo_ground_truth, photo_pairs
 from ._reenact import ReenactmentResult, align_face, face_ssim, format_reenactment, self_reenactment
 from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
-from ._session import CloneFrame, CloneSession, Target, single_threaded_libraries
+from ._session import (
+    POSE_SMOOTHING,
+    CloneFrame,
+    CloneSession,
+    Target,
+    single_threaded_libraries,
+)
 
 __all__ = [
     "FEATURES",
@@ -42,6 +48,7 @@ __all__ = [
     "FaceMemo",
     "CloneFrame",
     "CloneSession",
+    "POSE_SMOOTHING",
     "FeatureAgreement",
     "HeadMotion",
     "ReenactmentResult",

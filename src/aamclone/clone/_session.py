@@ -17,9 +17,9 @@ import numpy as np
 
 from .._threads import HelpingPool
 from ..errors import AamcloneError
-from ..fit import LOST, Tracking, TrackResult
+from ..fit import LOST, OneEuroFilter, Tracking, TrackResult
 from ..landmarks import iris_positions
-from ..model import AAM
+from ..model import AAM, apply_transform, fit_similarity
 from ..render import TargetScene
 from ._mapping import Mapping
 from ._motion import HeadMotion
@@ -41,6 +41,16 @@ class Target:
     spare: np.ndarray | None = field(default=None, repr=False)
     # Scenes by appearance basis, so that switching methods back and forth is free.
     _scenes: dict = field(default_factory=dict, repr=False)
+
+
+#: Cut-off at rest (Hz) of the One-Euro filter on the head pose the targets follow. The
+#: tracked pose jitters from frame to frame (the landmarker's points are whole pixels), and a
+#: target that follows it shakes, with the background bent around it. Measured on the
+#: self-reenactment of lp_d19 (lp_d6), the frame-to-frame flicker of the clone's face (median
+#: absolute second difference, grey levels): 2.51 (7.46) unsmoothed, 2.09 (6.78) smoothed; the
+#: real frames' 0.74 (6.83). SSIM in the face over the 11 clips: mean 0.8693 -> 0.8696 (lp_d19
+#: 0.842 -> 0.837, lp_d6 0.844 -> 0.847).
+POSE_SMOOTHING = 1.0
 
 
 @dataclass
@@ -122,6 +132,11 @@ class CloneSession:
         real pixels (see :class:`~aamclone.render.TargetScene`).
     background : {"still", "warp"}
         Whether the person moves over a still background or the whole frame is warped.
+    pose_smoothing : OneEuroFilter, float or None
+        The source's head pose, which the targets follow, is smoothed over time by a One-Euro
+        filter (:class:`~aamclone.fit.OneEuroFilter`, or one with this cut-off at rest in Hz;
+        the cut-off rises with the speed, so a turn passes with little lag); None: as
+        tracked. Default :data:`POSE_SMOOTHING`.
     """
 
     def __init__(
@@ -142,9 +157,18 @@ class CloneSession:
         renderer: str = "texture",
         appearance_detail: float = 1.0,
         background: str = "still",
+        pose_smoothing: OneEuroFilter | float | None = POSE_SMOOTHING,
     ) -> None:
         self.source = source
         self.tracker = tracker
+        # The head pose, smoothed as the image positions of three frame points about the face.
+        centre = source.frame.points.mean(axis=0)
+        half = 0.5 * float(np.ptp(source.frame.points[:, 0]))
+        self._pose_points = centre + np.array([[0.0, 0.0], [half, 0.0], [0.0, half]])
+        if isinstance(pose_smoothing, int | float):
+            pose_smoothing = OneEuroFilter(min_cutoff=float(pose_smoothing), beta=0.05)
+        self._pose_filter: OneEuroFilter | None = pose_smoothing
+        self._analysed = 0
         self.targets: list[Target] = []
         self.head_motion = float(head_motion or 0.0)
         self._pending: dict = {}
@@ -303,10 +327,17 @@ class CloneSession:
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
         """Track ``image`` and compute the source's parameters (nothing is rendered yet)."""
         res = self.tracker.track(image, time_s)
+        t = self._analysed / 30.0 if time_s is None else float(time_s)
+        self._analysed += 1
         if res.status == LOST:
+            if self._pose_filter is not None:
+                self._pose_filter.reset()
             return CloneFrame(res, None, None, [])
         # The source's parameters in the source model (pose apart), and its RGB appearance.
         pose, p = self.source.shape_model.fit(res.points, iterations=2)
+        if self._pose_filter is not None:
+            moved = self._pose_filter(apply_transform(pose, self._pose_points), t)
+            pose = fit_similarity(self._pose_points, moved)
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
         return CloneFrame(res, p, lam, [], pose, image)
 
