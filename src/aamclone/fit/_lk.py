@@ -388,7 +388,7 @@ class LucasKanadeFitter:
         tol: float = 0.02,
         grey: np.ndarray | None = None,
         anchor: np.ndarray | None = None,
-        anchor_weight: float = 1.0,
+        anchor_weight: float | np.ndarray = 1.0,
     ) -> FitResult:
         """Fit the model to ``image`` starting from ``initial_points``.
 
@@ -410,10 +410,10 @@ class LucasKanadeFitter:
             mean curvature of that residual (``trace(H) / q``) times the squared distance of the
             mesh from ``anchor`` (in the reference frame). Where the appearance model cannot
             explain the image (a tongue, teeth it never saw) the image term alone pulls the
-            mesh off the face; the anchor holds it, and the image term still gives sub-pixel,
-            steady points where the landmarker's jitter (its points are whole pixels).
-        anchor_weight : float
-            Strength of the anchor (0: none).
+            mesh off the face; the anchor holds it, while the image term keeps the points
+            sub-pixel and steady where the landmarker's points jitter (they are whole pixels).
+        anchor_weight : float or (n,) float
+            Strength of the anchor, one for all points or one per point (0: none).
 
         Returns
         -------
