@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from aamclone.build import build_from_media
-from aamclone.clone import align_face, face_ssim
+from aamclone.clone import align_face, face_mask, face_ssim
 from aamclone.landmarks import get_landmarker
 from aamclone.video import open_frames, read_frames
 from aamclone.warp import FineImage, rasterise, sample_mesh
@@ -40,13 +40,6 @@ from aamclone.warp import FineImage, rasterise, sample_mesh
 
 def grey(image):
     return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
-
-
-def face_region(points, size):
-    """The convex hull of the landmarks, as ``aamclone reenact`` compares faces."""
-    mask = np.zeros(size, dtype=np.uint8)
-    cv2.fillConvexPoly(mask, cv2.convexHull(np.round(points).astype(np.int32)), 1)
-    return mask
 
 
 def warp_onto(image, src_points, dst_points, triangles, under):
@@ -90,7 +83,7 @@ def ceiling(video: Path, split: float, every: int = 3, max_frames: int = 300) ->
         if real_pts is None or next_pts is None or still_pts is None:
             continue
         size = images[i].shape[:2]
-        mask = face_region(real_pts, size)
+        mask = face_mask(real_pts, size)
         real_grey = grey(images[i])
 
         def score(image, _real=real_grey, _mask=mask):

@@ -26,7 +26,14 @@ from ._identity import ONE_PERSON, one_person, portrait_distance
 from ._mapping import METHODS, REFERENCES, Mapping, check_compatible
 from ._motion import HeadMotion
 from ._photo import PhotoTruth, format_photo_truth, photo_ground_truth, photo_pairs
-from ._reenact import ReenactmentResult, align_face, face_ssim, format_reenactment, self_reenactment
+from ._reenact import (
+    ReenactmentResult,
+    align_face,
+    face_mask,
+    face_ssim,
+    format_reenactment,
+    self_reenactment,
+)
 from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
 from ._session import (
     POSE_SMOOTHING,
@@ -64,6 +71,7 @@ __all__ = [
     "face_features",
     "face_gaze",
     "face_hull_sharpness",
+    "face_mask",
     "face_ssim",
     "format_evaluation",
     "format_photo_truth",

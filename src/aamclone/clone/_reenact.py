@@ -92,7 +92,9 @@ def align_face(image: np.ndarray, points: np.ndarray, onto: np.ndarray,
                           borderMode=cv2.BORDER_CONSTANT)
 
 
-def _face_mask(points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def face_mask(points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The face compared by :func:`face_ssim`: the convex hull of ``points`` (n, 2), as a
+    ``(height, width) = size`` uint8 mask (1 inside)."""
     mask = np.zeros(size, dtype=np.uint8)
     hull = cv2.convexHull(np.round(points).astype(np.int32))
     cv2.fillConvexPoly(mask, hull, 1)
@@ -256,7 +258,7 @@ def self_reenactment(
             no_face += 1
             continue
         size = real[i].shape[:2]
-        mask = _face_mask(r_pts, size)
+        mask = face_mask(r_pts, size)
         g_real = _grey(real[i])
         aligned = [align_face(im, p, r_pts, size)
                    for im, p in ((clones[i], c_pts), (still, still_pts), (real[i + 1], n_pts))]
