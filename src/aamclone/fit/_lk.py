@@ -451,6 +451,7 @@ class LucasKanadeFitter:
             anchor = np.asarray(anchor, dtype=np.float64)
             if anchor.shape != self._mean.shape:
                 raise ValueError(f"anchor must be {self._mean.shape}, got {anchor.shape}")
+            weights, prior = self._anchor_prior(anchor_weight)
         else:
             anchor = None
         # Gauss-Newton with backtracking: the residual at the current points comes with the next
@@ -470,7 +471,7 @@ class LucasKanadeFitter:
                 break
             cost = residual
             if anchor is not None:
-                dq, cost = self._anchored(dq, residual, points, transform, anchor, anchor_weight)
+                dq, cost = self._anchored(dq, residual, points, transform, anchor, weights, prior)
             if cost <= best_cost:
                 best_cost, best_res = cost, residual
                 best = (points, transform, p, dq, self._lam)
@@ -512,7 +513,17 @@ class LucasKanadeFitter:
         """The (q, q) Gauss-Newton matrix of the last :meth:`_iterate`."""
         raise NotImplementedError
 
-    def _anchored(self, dq, residual, points, transform, anchor, weight):
+    def _anchor_prior(self, weight) -> tuple[np.ndarray, np.ndarray]:
+        """The anchor's per-point weights ``w`` (n,) and ``B^T W B`` (q, q) (``w I`` if all
+        are equal: ``B`` is orthonormal), kept while the weights stay the same."""
+        w = np.broadcast_to(np.asarray(weight, dtype=np.float64), (len(self._mean),))
+        key = w.tobytes()
+        if getattr(self, "_prior_key", None) != key:  # the same weights frame after frame
+            self._prior_key = key
+            self._prior = self._B.T @ (np.repeat(w, 2)[:, None] * self._B)
+        return w, self._prior
+
+    def _anchored(self, dq, residual, points, transform, anchor, w, prior):
         """The step ``dq`` of the image term alone, re-solved with the anchor's term added;
         and the cost (RMS-like, grey levels) of the image term and the anchor's together.
 
@@ -525,13 +536,7 @@ class LucasKanadeFitter:
         h = self._gauss_newton_hessian()
         mu = float(np.trace(h)) / len(h)
         r = (points - anchor) @ np.linalg.inv(transform[:, :2]).T
-        w = np.broadcast_to(np.asarray(weight, dtype=np.float64), (len(r),))
         wr = (w[:, None] * r).ravel()
-        key = w.tobytes()
-        if getattr(self, "_prior_key", None) != key:  # the same weights frame after frame
-            self._prior_key = key
-            self._prior = self._B.T @ (np.repeat(w, 2)[:, None] * self._B)  # w I if all equal
-        prior = self._prior
         dq = np.linalg.solve(h + mu * prior, h @ dq + mu * (self._B.T @ wr))
         n = len(self._err)
         cost = float(np.sqrt(residual * residual + mu * float(wr @ r.ravel()) / n))
