@@ -254,12 +254,12 @@ class Mapping:
             as the target mean's (in inter-ocular distances), the face outside the mouth kept:
             a shut source mouth maps onto a shut one, not onto crossed lips. Face shape, where
             the features sit, their widths and the pose in the shape are measured from the
-            source's mean. Over 15
-            pairs of different people from the shared clips, this met the evaluation's mouth
-            and identity goals on 11 pairs (``"target"``: 9), with the mean identity distance
-            0.412 (0.441). Between two models of *one* person, though, the means differ in
-            expression and pose only, and ``"target"`` is right (self-reenactment of the 11
-            shared clips: median gap closed 0.53 with it, 0.45 with ``"openings"``).
+            source's mean. Over 15 pairs of different people from the shared clips, this met
+            the evaluation's mouth and identity goals on 11 pairs (``"target"``: 9), with the
+            mean identity distance 0.412 (0.441). Between two models of *one* person, though,
+            the means differ in expression and pose only, and ``"target"`` is right
+            (self-reenactment of the 11 shared clips: median gap closed 0.53 with it, 0.45
+            with ``"openings"``).
             ``"auto"`` (default): ``"target"`` for one person, ``"openings"`` for two, judged
             by dlib's embeddings of the two portraits (see :func:`one_person`; blended when
             unsure). For one person it also takes off the target's base what the rendition
