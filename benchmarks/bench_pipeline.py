@@ -7,7 +7,8 @@ without and with H.264 encoding, for:
 
 - ``aamclone``: what ``aamclone clone`` does (``live.ClonePipeline`` with a ``VideoSink``):
   decoding in a thread ahead, targets rendered by a thread pool (and by the caller while
-  it waits) while the next frame is tracked, BLAS held to one thread, each target's frame
+  it waits) while the next frame is tracked (in a process of its own on Linux:
+  ``CloneSession(track_process=...)``), BLAS held to one thread, each target's frame
   encoded by the thread that rendered it (x264 preset ultrafast, 1 thread each);
 - ``sequential``: the same work on one thread (no prefetch, no pool, encoders inline, x264's
   own threading, preset veryfast) -- the baseline, measured in the same run;

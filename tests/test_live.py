@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import signal
 import socket
 import struct
 import threading
@@ -15,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from aamclone.clone import CloneSession
+from aamclone.clone import CloneSession, can_fork
 from aamclone.fit import default_tracker
 from aamclone.live import (
     ClonePipeline,
@@ -29,7 +31,7 @@ from aamclone.live import (
     encode_jpeg,
     letterbox,
 )
-from aamclone.video import Y4MWriter, open_frames, read_frames
+from aamclone.video import Frame, Y4MWriter, open_frames, read_frames
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +67,59 @@ def test_pipeline_run_equals_frame_by_frame(models, videos):
     for a, b in zip(run_out, pushed, strict=True):
         for x, y in zip(a, b, strict=True):
             np.testing.assert_array_equal(x, y)
+
+
+needs_fork = pytest.mark.skipif(not can_fork(), reason="a tracking process needs a fork, "
+                                "two cores and no other thread")
+
+
+@needs_fork
+def test_tracking_process_gives_the_frames_of_tracking_here(models, videos):
+    """Streams tracked by a process of their own give the very results (points, parameters,
+    frames) of those tracked in this one, and the process ends with the session."""
+    runs = {}
+    for forked in (True, False):
+        session = _session(models, track_process=forked)
+        assert session.track_process is forked
+        process = session._tracking._process if forked else None
+        got = runs[forked] = []
+        with ClonePipeline(session) as p:
+            for _, r in p.frames(videos / "lp_d18.mp4", max_frames=20):
+                got.append((r.track.points.copy(), r.p.copy(), r.source_irises,
+                            [o.copy() for o in r.outputs]))
+        if forked:
+            assert not process.is_alive()
+    for (pa, qa, ia, oa), (pb, qb, ib, ob) in zip(runs[True], runs[False], strict=True):
+        np.testing.assert_array_equal(pa, pb)
+        np.testing.assert_array_equal(qa, qb)
+        np.testing.assert_array_equal(ia, ib)
+        for x, y in zip(oa, ob, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+@needs_fork
+def test_tracking_process_that_dies_or_fails(models, source_frames):
+    """A tracking process killed mid-stream: a warning, and the stream goes on tracking here
+    (the face found again); an error in the process (a float frame) is raised here."""
+    frames = [Frame(i, i / 30, im) for i, im in enumerate(source_frames[:12])]
+
+    def killed_after_four():
+        for f in frames:
+            if f.index == 4:
+                os.kill(session._tracking._process.pid, signal.SIGKILL)
+            yield f
+
+    with _session(models, track_process=True) as session:
+        with pytest.warns(RuntimeWarning, match="tracking in this process from here on"):
+            results = [r for _, r in session.stream(killed_after_four())]
+        assert not session.track_process
+        assert [r.status for r in results][3:6] == ["tracked", "redetected", "tracked"]
+        assert all(np.all(np.isfinite(r.source_points)) for r in results)
+    with _session(models, track_process=True) as session:
+        bad = Frame(0, 0.0, source_frames[0].astype(np.float32))
+        with pytest.raises(ValueError, match="uint8"):
+            list(session.stream([bad]))
+        assert session.track_process  # an error of the frame, not of the process
 
 
 def test_settings_change_between_frames_from_another_thread(models, source_frames):

@@ -42,6 +42,7 @@ from ._session import (
     Target,
     single_threaded_libraries,
 )
+from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
 __all__ = [
     "FEATURES",
@@ -62,8 +63,11 @@ __all__ = [
     "Mapping",
     "PhotoTruth",
     "Target",
+    "TrackingProcess",
+    "TrackingProcessError",
     "align_face",
     "background_change",
+    "can_fork",
     "check_compatible",
     "one_person",
     "portrait_distance",

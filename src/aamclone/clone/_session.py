@@ -9,6 +9,7 @@ import contextlib
 import functools
 import os
 import threading
+import warnings
 from collections.abc import Iterator
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -17,12 +18,13 @@ import numpy as np
 
 from .._threads import HelpingPool
 from ..errors import AamcloneError
-from ..fit import LOST, OneEuroFilter, Tracking, TrackResult
+from ..fit import LOST, OneEuroFilter, Tracker, Tracking, TrackResult
 from ..landmarks import iris_positions
 from ..model import AAM, apply_transform, fit_similarity
 from ..render import TargetScene
 from ._mapping import Mapping
 from ._motion import HeadMotion
+from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
 
 @dataclass
@@ -137,6 +139,16 @@ class CloneSession:
         filter (:class:`~aamclone.fit.OneEuroFilter`, or one with this cut-off at rest in Hz;
         the cut-off rises with the speed, so a turn passes with little lag); None: as
         tracked. Default :data:`POSE_SMOOTHING`.
+    track_process : bool, optional
+        Whether :meth:`stream` tracks in a process of its own, forked now (see
+        :class:`~aamclone.clone.TrackingProcess`), so that the tracking, which holds the GIL
+        for much of its time, runs beside the rendering threads instead of taking turns with
+        them. The results are the same. Default: where it can (:func:`can_fork`: Linux, more
+        than one core, no other thread running), the session has rendering threads
+        (``workers`` not 0) and ``tracker`` is a :class:`~aamclone.fit.Tracker` (not a
+        replay). The tracker's state is then that process's: :meth:`stream`
+        continues it, while :meth:`process` and :meth:`analyse` use the session's own
+        tracker, which streams leave as it was.
     """
 
     def __init__(
@@ -158,6 +170,7 @@ class CloneSession:
         appearance_detail: float = 1.0,
         background: str = "still",
         pose_smoothing: OneEuroFilter | float | None = POSE_SMOOTHING,
+        track_process: bool | None = None,
     ) -> None:
         self.source = source
         self.tracker = tracker
@@ -205,13 +218,29 @@ class CloneSession:
             workers = max(1, min(os.cpu_count() or 1, len(self.targets)))
         # Even one worker helps: it renders frame i while the caller tracks frame i + 1. The
         # caller renders too while it waits, so the pool has a thread fewer (one at least).
+        if track_process is None:
+            # Only a tracker of its own (a replay is fed by the parent, frame by frame).
+            track_process = workers > 0 and isinstance(tracker, Tracker) and can_fork()
+        elif track_process and not can_fork():
+            raise ValueError("track_process needs a fork (Linux), more than one core and no "
+                             "thread but the caller's (start the session before others)")
+        # Forked before the rendering threads start (see TrackingProcess).
+        self._tracking = TrackingProcess(self) if track_process else None
         self._pool = HelpingPool(max(workers - 1, 1), "aamclone-render") if workers > 0 else None
 
+    @property
+    def track_process(self) -> bool:
+        """Whether :meth:`stream` tracks in a process of its own."""
+        return self._tracking is not None
+
     def close(self) -> None:
-        """Stop the rendering threads."""
+        """Stop the rendering threads and the tracking process."""
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+        if self._tracking is not None:
+            self._tracking.close()
+            self._tracking = None
 
     def __enter__(self) -> CloneSession:
         return self
@@ -414,16 +443,16 @@ class CloneSession:
         """Clone a stream of :class:`~aamclone.video.Frame`, overlapping work across frames.
 
         While the targets of frame ``i`` render in the worker threads, frame ``i + 1`` is
-        tracked on the calling thread, and its targets start rendering as each finishes frame
-        ``i`` (into a second buffer), so that neither the slowest target nor the consumer of
-        frame ``i`` holds the others up. Yields ``(frame, result)`` in order;
-        ``result.outputs`` are valid until the next item is requested. ``each``: see
-        :meth:`render`.
+        tracked (in a process of its own with ``track_process``), and its targets start
+        rendering as each finishes frame ``i`` (into a second buffer), so that neither the
+        slowest target nor the consumer of frame ``i`` holds the others up. Yields
+        ``(frame, result)`` in order; ``result.outputs`` are valid until the next item is
+        requested. ``each``: see :meth:`render`.
         """
         pending = None
         with single_threaded_libraries():
             for item in frames:
-                analysed = self.analyse(item.image, item.time_s)
+                analysed = self._analyse_ahead(item.image, item.time_s)
                 # Without rendering threads, rendering is done here and now, into the buffers
                 # of the previous frame: that one is consumed first.
                 futures = (self.render(analysed, after=pending[2] if pending else None,
@@ -441,6 +470,29 @@ class CloneSession:
                 prev.outputs = self._wait(futures)
                 yield prev_item, prev
 
+    def _analyse_ahead(self, image: np.ndarray, time_s: float | None) -> CloneFrame:
+        """:meth:`analyse` by the tracking process if there is one (here, from now on, if it
+        has died)."""
+        if self._tracking is None:
+            return self.analyse(image, time_s)
+        gaze = any(t.scene.texture is not None and t.scene.texture.uses_gaze
+                   for t in self.targets if t.active)
+        try:
+            track, p, lam, pose, irises = self._tracking.analyse(image, time_s, gaze)
+        except TrackingProcessError as exc:
+            warnings.warn(f"{exc}: tracking in this process from here on (the face is "
+                          "detected again)", RuntimeWarning, stacklevel=3)
+            self._tracking.close()
+            self._tracking = None
+            self.tracker.reset()
+            if self._pose_filter is not None:
+                self._pose_filter.reset()
+            return self.analyse(image, time_s)
+        self._analysed += 1
+        frame = CloneFrame(track, p, lam, [], pose, image)
+        if irises is not None:
+            frame.__dict__["source_irises"] = irises  # found by the child (cached_property)
+        return frame
 
 def _queue_after(pool: HelpingPool, prev: Future | None, fn, *args) -> Future:
     """``fn(*args)`` in ``pool`` once ``prev`` is done (at once without it); its future.

@@ -279,6 +279,12 @@ class Tracker:
         if self.smoothing is not None:
             self.smoothing.reset()
 
+    def load(self) -> None:
+        """Load the landmarker's model files now (its ``load()``, if it has one)."""
+        load = getattr(self.landmarker, "load", None)
+        if load is not None:
+            load()
+
     # -- helpers ----------------------------------------------------------------------------
     def _box(self, points: np.ndarray):
         maker = getattr(self.landmarker, "box_from_points", None)

@@ -172,6 +172,11 @@ class DlibLandmarker(Landmarker):
             boxes = [b.scaled(1.0 / s) for b in boxes]
         return sorted(boxes, key=lambda b: -b.score)
 
+    def load(self) -> None:
+        """Load the detector and the predictor now (1.7 s; otherwise on first use)."""
+        _detector()
+        _predictor()
+
     # -- landmarks -------------------------------------------------------------------------
 
     def box_from_points(self, points: np.ndarray) -> Box:

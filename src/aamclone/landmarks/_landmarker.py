@@ -131,6 +131,11 @@ class Landmarker(ABC):
     def fit(self, image: np.ndarray, box: Box) -> Landmarks:
         """Fit the landmarks to the face in ``box`` (a detector box or :meth:`box_from_points`)."""
 
+    def load(self) -> None:
+        """Load the model files now (otherwise on first use: e.g. before a process is forked
+        that will use them, so that each child does not load them again). Default: nothing."""
+        return None
+
     def box_from_points(self, points: np.ndarray) -> Box:
         """A box for :meth:`fit` from landmarks of the same scheme (default: their bounds)."""
         return Box.from_points(points)

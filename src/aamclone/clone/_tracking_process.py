@@ -1,0 +1,161 @@
+"""A session's tracking in a process of its own, so that it does not hold up the rendering.
+
+dlib's landmarker holds Python's GIL for the whole of its call (2.5 ms a frame here; two
+threads calling it take 2.3 times as long as one), and the tracker's Gauss-Newton steps are
+many small NumPy calls: while a frame is tracked, the threads that render the previous one
+wait for the GIL more than they run. Measured on 2 cores, one target (lp_d6 -> lp_d10, H.264):
+the tracking thread and the rendering thread together ran at 17.2 ms a frame where the
+rendering alone takes 12.7 (tracking 7.8); the whole loop ran at 42 fps, and at 64 fps with
+the tracking taken off it.
+
+:class:`TrackingProcess` forks the session's process when the session is made, before its
+rendering threads start (so the tracker, its models and its state are the child's without
+being serialised, and no other thread's state is torn in the child), and runs
+:meth:`CloneSession.analyse` there. Each frame goes through shared memory; the answer (the
+tracker's result, the source's parameters, where its eyes look) comes back through a pipe. The
+parent waits for it in a system call, which releases the GIL, and renders meanwhile.
+
+Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)`` pixels.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import mmap
+import multiprocessing
+import os
+import sys
+import threading
+import traceback
+import warnings
+
+import numpy as np
+
+__all__ = ["TrackingProcess", "can_fork"]
+
+#: The shared frame buffer (bytes; anonymous memory, only what frames use is ever touched): a
+#: 4K RGB frame fits. Larger frames go through the pipe.
+BUFFER_BYTES = 32 << 20
+#: How long (seconds) the child gets to finish on :meth:`TrackingProcess.close` before it is
+#: killed.
+CLOSE_TIMEOUT_S = 2.0
+
+
+def can_fork() -> bool:
+    """Whether a tracking process can be made here and now: a fork (Linux; macOS's system
+    libraries are not safe to use in a forked child), more than one core to run it on, and no
+    thread besides this one (a thread's objects are freed in a forked child, and a decoder's
+    freed there waits for ever on its own worker threads)."""
+    return (sys.platform.startswith("linux") and hasattr(os, "fork")
+            and (os.cpu_count() or 1) > 1 and threading.active_count() == 1)
+
+
+class TrackingProcessError(RuntimeError):
+    """The tracking process ended without answering (killed, or out of memory)."""
+
+
+class TrackingProcess:
+    """``session.analyse`` run in a forked child process, one frame at a time.
+
+    Parameters
+    ----------
+    session : CloneSession
+        Forked as it is now: the child analyses with its tracker, source model and pose filter,
+        and their state continues there (the parent's copies are left as they are). Fork it
+        before the session starts threads of its own.
+    """
+
+    def __init__(self, session) -> None:
+        # The landmarker's files loaded once, here, rather than by every child (1.7 s).
+        load = getattr(session.tracker, "load", None)
+        if load is not None:
+            load()
+        self._buf = mmap.mmap(-1, BUFFER_BYTES)  # anonymous and shared: the child has it too
+        ctx = multiprocessing.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._process = ctx.Process(target=_serve, args=(session, child, self._buf),
+                                    name="aamclone-tracking", daemon=True)
+        # Forked with OpenCV and BLAS held to one thread, which the child keeps: their pools'
+        # threads do not exist in a child, and reconfiguring OpenCV's there waits on them for
+        # ever.
+        from ._session import single_threaded_libraries
+
+        with warnings.catch_warnings(), single_threaded_libraries():
+            # Python 3.12+ warns on forking a process with threads (native ones, here).
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self._process.start()
+        child.close()
+        self._closed = False
+
+    def analyse(self, image: np.ndarray, time_s: float | None, gaze: bool = False):
+        """The child's ``(track, p, lam, pose, irises)`` for ``image`` (its error re-raised);
+        ``irises`` is None unless ``gaze`` asks for where the eyes look."""
+        if self._closed:
+            raise TrackingProcessError("the tracking process is closed")
+        image = np.asarray(image)
+        if image.dtype == np.uint8 and image.nbytes <= BUFFER_BYTES:
+            np.copyto(np.frombuffer(self._buf, np.uint8, image.size).reshape(image.shape),
+                      image)
+            message = (image.shape, time_s, gaze)
+        else:
+            message = (np.ascontiguousarray(image), time_s, gaze)
+        try:
+            self._conn.send(message)
+            ok, answer = self._conn.recv()
+        except (EOFError, OSError) as exc:
+            self._closed = True
+            raise TrackingProcessError(
+                f"the tracking process ended without answering (exit code "
+                f"{self._process.exitcode})") from exc
+        if not ok:
+            raise answer
+        return answer
+
+    def close(self) -> None:
+        """End the child (killed if it does not finish within CLOSE_TIMEOUT_S)."""
+        if not self._closed:
+            self._closed = True
+            with contextlib.suppress(OSError):
+                self._conn.send(None)
+        self._process.join(CLOSE_TIMEOUT_S)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+        self._conn.close()
+        self._buf.close()
+
+    def __enter__(self) -> TrackingProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _serve(session, conn, buf: mmap.mmap) -> None:
+    """The child's loop: analyse each frame sent until ``None``."""
+    # What the parent made is never collected here: a decoder freed in a forked child can wait
+    # for ever on its worker threads (which the child does not have), and collecting would
+    # copy pages the child only reads.
+    gc.freeze()
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return  # the parent is gone
+        if message is None:
+            return
+        frame, time_s, gaze = message
+        try:
+            if isinstance(frame, tuple):
+                # A copy: the tracker may keep the frame, and the parent reuses the buffer.
+                frame = np.frombuffer(buf, np.uint8, int(np.prod(frame))).reshape(frame).copy()
+            result = session.analyse(frame, time_s)
+            irises = result.source_irises if gaze and result.p is not None else None
+            answer = (True, (result.track, result.p, result.lam, result.pose, irises))
+        except Exception as exc:  # handed to the parent, which raises it
+            answer = (False, exc)
+        try:
+            conn.send(answer)
+        except Exception:  # an error that cannot be pickled: its text instead
+            conn.send((False, RuntimeError("".join(traceback.format_exception(answer[1])))))
