@@ -69,8 +69,8 @@ def test_pipeline_run_equals_frame_by_frame(models, videos):
             np.testing.assert_array_equal(x, y)
 
 
-needs_fork = pytest.mark.skipif(not can_fork(), reason="a tracking process needs a fork, "
-                                "two cores and no other thread")
+needs_fork = pytest.mark.skipif(not can_fork(alone=False),
+                                reason="a tracking process needs a fork and two cores")
 
 
 @needs_fork

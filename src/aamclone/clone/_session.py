@@ -144,7 +144,8 @@ class CloneSession:
         :class:`~aamclone.clone.TrackingProcess`), so that the tracking, which holds the GIL
         for much of its time, runs beside the rendering threads instead of taking turns with
         them. The results are the same. Default: where it can (:func:`can_fork`: Linux, more
-        than one core, no other thread running), the session has rendering threads
+        than one core, no other thread running; True forks beside other threads too, which
+        is safe unless one of them is using a video decoder), the session has rendering threads
         (``workers`` not 0) and ``tracker`` is a :class:`~aamclone.fit.Tracker` (not a
         replay). The tracker's state is then that process's: :meth:`stream`
         continues it, while :meth:`process` and :meth:`analyse` use the session's own
@@ -221,9 +222,8 @@ class CloneSession:
         if track_process is None:
             # Only a tracker of its own (a replay is fed by the parent, frame by frame).
             track_process = workers > 0 and isinstance(tracker, Tracker) and can_fork()
-        elif track_process and not can_fork():
-            raise ValueError("track_process needs a fork (Linux), more than one core and no "
-                             "thread but the caller's (start the session before others)")
+        elif track_process and not can_fork(alone=False):
+            raise ValueError("track_process needs a fork (Linux) and more than one core")
         # Forked before the rendering threads start (see TrackingProcess).
         self._tracking = TrackingProcess(self) if track_process else None
         self._pool = HelpingPool(max(workers - 1, 1), "aamclone-render") if workers > 0 else None

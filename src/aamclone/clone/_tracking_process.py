@@ -42,13 +42,14 @@ BUFFER_BYTES = 32 << 20
 CLOSE_TIMEOUT_S = 2.0
 
 
-def can_fork() -> bool:
+def can_fork(alone: bool = True) -> bool:
     """Whether a tracking process can be made here and now: a fork (Linux; macOS's system
-    libraries are not safe to use in a forked child), more than one core to run it on, and no
-    thread besides this one (a thread's objects are freed in a forked child, and a decoder's
-    freed there waits for ever on its own worker threads)."""
+    libraries are not safe to use in a forked child), more than one core to run it on and,
+    with ``alone``, no thread besides this one. (A fork keeps only the calling thread: the
+    objects the others hold are freed in the child, and a video decoder freed there waits
+    for ever on its own worker threads.)"""
     return (sys.platform.startswith("linux") and hasattr(os, "fork")
-            and (os.cpu_count() or 1) > 1 and threading.active_count() == 1)
+            and (os.cpu_count() or 1) > 1 and (not alone or threading.active_count() == 1))
 
 
 class TrackingProcessError(RuntimeError):
