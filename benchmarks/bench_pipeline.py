@@ -13,7 +13,9 @@ without and with H.264 encoding, for:
 - ``sequential``: the same work on one thread (no prefetch, no pool, encoders inline, x264's
   own threading, preset veryfast) -- the baseline, measured in the same run;
 - ``aamclone, AAM renderer``: the first with the paper's ``A0 + A lam`` rendering instead of the
-  default real-texture renderer (what the real texture costs).
+  default real-texture renderer (what the real texture costs);
+- ``aamclone, tracked here``: the first with the tracking in the rendering threads' process
+  (``track_process=False``: what tracking in a process of its own gains).
 
 Goals (issue 5): >= 60 fps for one target and >= 30 fps for six, on this 2-core machine; the
 project is judged with encoding included. A second table: the same (``aamclone`` with H.264)
@@ -44,11 +46,12 @@ TARGETS = ["lp_d10.mp4", "lp_d0.mp4", "lp_d3.mp4", "lp_d9.mp4", "lp_d19.mp4", "l
 
 
 def run_once(source, targets, n_frames, encode, pipelined, tmp: Path,
-             renderer: str = "texture") -> float:
+             renderer: str = "texture", track_process: bool | None = None) -> float:
     """Frames per second of one pass over the first ``n_frames`` source frames."""
     tracker = default_tracker(source, init="landmarker")
     session = CloneSession(source, targets, tracker, "map-residual",
-                           workers=None if pipelined else 0, renderer=renderer)
+                           workers=None if pipelined else 0, renderer=renderer,
+                           track_process=track_process)
     path = DATA / "videos" / SOURCE
     if pipelined:
         # What `aamclone clone` runs: the library's pipeline and H.264 sink.
@@ -94,14 +97,18 @@ def main() -> int:
         for n_targets, goal in ((1, 60), (6, 30)):
             for encode in (False, True):
                 fps = {}
-                for key in ((True, "texture"), (False, "texture"), (True, "aam")):
-                    runs = [run_once(source, targets[:n_targets], args.frames, encode, key[0],
-                                     Path(tmp), key[1]) for _ in range(args.repeat)]
-                    fps[key] = float(np.median(runs))
-                main_fps, seq = fps[True, "texture"], fps[False, "texture"]
+                keys = [(True, "texture", None), (False, "texture", None),
+                        (True, "aam", None), (True, "texture", False)]
+                for _ in range(args.repeat):  # interleaved: the machine's load drifts
+                    for key in keys:
+                        fps.setdefault(key, []).append(
+                            run_once(source, targets[:n_targets], args.frames, encode, key[0],
+                                     Path(tmp), key[1], key[2]))
+                fps = {k: float(np.median(v)) for k, v in fps.items()}
+                main_fps, seq = fps[keys[0]], fps[keys[1]]
                 rows.append([f"{n_targets} target{'s' if n_targets > 1 else ''}",
                              "yes" if encode else "no", main_fps, seq, main_fps / seq,
-                             fps[True, "aam"], f">= {goal} fps"])
+                             fps[keys[2]], fps[keys[3]], f">= {goal} fps"])
         # One-shot targets: six London Set photos (675x675), each a model of one photo.
         photos = sorted((DATA / "london" / "neutral").glob("*.jpg"))[-6:]
         one_shot = [(p.stem, build_one_shot(read_image(p), name=str(p))) for p in photos]
@@ -115,7 +122,7 @@ def main() -> int:
           f"median of {args.repeat} runs")
     print_table("end to end: decode, track, map, render, composite [, encode] -- frames/s",
                 ["targets", "H.264", "aamclone", "sequential", "x sequential",
-                 "aamclone, AAM renderer", "goal"], rows)
+                 "aamclone, AAM renderer", "aamclone, tracked here", "goal"], rows)
     print_table("one-shot targets (London Set photos, 675x675) -- frames/s",
                 ["targets", "H.264", "aamclone", "goal"], shot_rows)
     return 0
