@@ -1,9 +1,10 @@
-"""Threads: holding a process's numerical libraries to a number of them, and a pool whose
-callers work while they wait."""
+"""Threads: holding a process's numerical libraries to a number of them (or to one while a
+session's own threads run), and a pool whose callers work while they wait."""
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import threading
 from concurrent.futures import Future
 
@@ -25,6 +26,25 @@ def hold_threads(n: int) -> int:
     numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))  # loads its threading layer
     threadpool_limits(limits=n)  # last: it limits the libraries loaded so far
     return n if n > 1 else 0
+
+
+@contextlib.contextmanager
+def single_threaded_libraries():
+    """Keep BLAS and OpenCV on one thread each while the session's own threads run.
+
+    BLAS's spinning worker threads and OpenCV's pool would take the cores that the rendering
+    threads need (measured on 2 cores, 6 targets: 33 -> 27 ms a frame for BLAS alone).
+    """
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        cv2.setNumThreads(cv_threads)
 
 
 def _run_into(future: Future, fn, args: tuple) -> None:

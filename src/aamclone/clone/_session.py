@@ -5,7 +5,6 @@ Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import os
 import threading
@@ -16,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._threads import HelpingPool
+from .._threads import HelpingPool, single_threaded_libraries
 from ..errors import AamcloneError
 from ..fit import LOST, OneEuroFilter, Tracker, Tracking, TrackResult
 from ..landmarks import iris_positions
@@ -217,8 +216,6 @@ class CloneSession:
             self.targets.append(target)
         if workers is None:
             workers = max(1, min(os.cpu_count() or 1, len(self.targets)))
-        # Even one worker helps: it renders frame i while the caller tracks frame i + 1. The
-        # caller renders too while it waits, so the pool has a thread fewer (one at least).
         if track_process is None:
             # Only a tracker of its own (a replay is fed by the parent, frame by frame).
             track_process = workers > 0 and isinstance(tracker, Tracker) and can_fork()
@@ -226,6 +223,8 @@ class CloneSession:
             raise ValueError("track_process needs a fork (Linux) and more than one core")
         # Forked before the rendering threads start (see TrackingProcess).
         self._tracking = TrackingProcess(self) if track_process else None
+        # Even one worker helps: it renders frame i while the caller tracks frame i + 1. The
+        # caller renders too while it waits, so the pool has a thread fewer (one at least).
         self._pool = HelpingPool(max(workers - 1, 1), "aamclone-render") if workers > 0 else None
 
     @property
@@ -494,6 +493,7 @@ class CloneSession:
             frame.__dict__["source_irises"] = irises  # found by the child (cached_property)
         return frame
 
+
 def _queue_after(pool: HelpingPool, prev: Future | None, fn, *args) -> Future:
     """``fn(*args)`` in ``pool`` once ``prev`` is done (at once without it); its future.
 
@@ -524,22 +524,3 @@ def _done(value) -> Future:
     f: Future = Future()
     f.set_result(value)
     return f
-
-
-@contextlib.contextmanager
-def single_threaded_libraries():
-    """Keep BLAS and OpenCV on one thread each while the session's own threads run.
-
-    BLAS's spinning worker threads and OpenCV's pool would take the cores that the rendering
-    threads need (measured on 2 cores, 6 targets: 33 -> 27 ms a frame for BLAS alone).
-    """
-    import cv2
-    from threadpoolctl import threadpool_limits
-
-    cv_threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        with threadpool_limits(limits=1, user_api="blas"):
-            yield
-    finally:
-        cv2.setNumThreads(cv_threads)

@@ -32,7 +32,9 @@ import warnings
 
 import numpy as np
 
-__all__ = ["TrackingProcess", "can_fork"]
+from .._threads import single_threaded_libraries
+
+__all__ = ["TrackingProcess", "TrackingProcessError", "can_fork"]
 
 #: The shared frame buffer (bytes; anonymous memory, only what frames use is ever touched): a
 #: 4K RGB frame fits. Larger frames go through the pipe.
@@ -80,8 +82,6 @@ class TrackingProcess:
         # Forked with OpenCV and BLAS held to one thread, which the child keeps: their pools'
         # threads do not exist in a child, and reconfiguring OpenCV's there waits on them for
         # ever.
-        from ._session import single_threaded_libraries
-
         with warnings.catch_warnings(), single_threaded_libraries():
             # Python 3.12+ warns on forking a process with threads (native ones, here).
             warnings.simplefilter("ignore", DeprecationWarning)
