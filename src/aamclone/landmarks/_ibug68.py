@@ -93,8 +93,8 @@ def eye_centres(points: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     if points.shape[-2:] != (68, 2):
         raise ValueError(f"expected (..., 68, 2) points, got {points.shape}")
-    return np.stack([points[..., 36:42, :].mean(axis=-2), points[..., 42:48, :].mean(axis=-2)],
-                    axis=-2)
+    # Points 36-41 and 42-47 as two groups of six, averaged in one pass (called per frame).
+    return points[..., 36:48, :].reshape(points.shape[:-2] + (2, 6, 2)).mean(axis=-2)
 
 
 def interocular_distance(points: np.ndarray) -> np.ndarray | float:
@@ -117,6 +117,8 @@ def interocular_distance(points: np.ndarray) -> np.ndarray | float:
 
 #: Inner-lip landmark pairs (upper, lower) whose gaps are the mouth's opening.
 IBUG68_INNER_LIP_PAIRS = ((61, 67), (62, 66), (63, 65))
+_UPPER_INNER_LIPS = np.array([a for a, _ in IBUG68_INNER_LIP_PAIRS])
+_LOWER_INNER_LIPS = np.array([b for _, b in IBUG68_INNER_LIP_PAIRS])
 # Each eye: (outer corner, inner corner, (upper, lower) lid pairs).
 _EYE_LIDS = ((36, 39, ((37, 41), (38, 40))), (42, 45, ((43, 47), (44, 46))))
 
@@ -130,7 +132,9 @@ def mouth_opening(points: np.ndarray) -> float:
     iod = interocular_distance(p)
     if not iod > 0:
         return float("nan")
-    return float(np.mean([np.hypot(*(p[a] - p[b])) for a, b in IBUG68_INNER_LIP_PAIRS]) / iod)
+    # (In array operations, not a loop over the pairs: it runs per frame and per target.)
+    gaps = p[_UPPER_INNER_LIPS] - p[_LOWER_INNER_LIPS]
+    return float(np.sqrt((gaps * gaps).sum(axis=1)).mean() / iod)
 
 
 def eye_opening(points: np.ndarray) -> float:
