@@ -14,7 +14,9 @@ real face's outline (the hull of its 68 points). ``gap_closed = (clone - still) 
 on the mean SSIMs: 0 is no better than a photo, 1 is as good as real video. Also: the sharpness
 ratio (variance of the Laplacian in the face, clone over real) and the correlation over time of
 the expression features (mouth opening, eye opening, brow height) and of the gaze (the irises'
-position between the eye landmarks) between clone and real frames.
+position between the eye landmarks) between clone and real frames; and the flicker ratio: how
+much the clone's face changes from frame to frame beyond smooth motion (the mean absolute second
+difference over time, grey levels, in the real face's outline), over the real video's own.
 
 Convention: images are RGB uint8 ``(H, W, 3)``; landmarks ``(68, 2)`` float ``(x, y)`` pixels.
 """
@@ -122,6 +124,12 @@ class ReenactmentResult:
         ``(ssim_clone - ssim_still) / (ssim_next - ssim_still)``.
     sharpness_ratio : float
         Mean clone face sharpness / mean real face sharpness.
+    flicker_ratio : float
+        Mean clone flicker / mean real flicker (1: as steady as real video; above: the clone
+        shimmers or shakes), the flicker of frame ``t`` being the mean of
+        ``|g(t + 1) - 2 g(t) + g(t - 1)|`` (grey) over the real face's outline at ``t``: the
+        change from frame to frame that is not smooth motion. NaN when no evaluated frame has
+        both neighbours in the driving part.
     correlations : dict
         Feature name (those of :data:`~aamclone.clone.FEATURES`, and ``"gaze"``) ->
         correlation over time of the clone's and the real frames' feature.
@@ -137,7 +145,8 @@ class ReenactmentResult:
         Tracking + cloning speed of the run (frames a second, this machine).
     per_frame : dict
         ``ssim`` (T, 3) clone / still / next; ``sharpness`` (T, 2) clone / real; ``features``
-        (T, 2, 4) clone / real; ``gaze`` (T, 2) clone / real.
+        (T, 2, 4) clone / real; ``gaze`` (T, 2) clone / real; ``flicker`` (T, 2) clone /
+        real (NaN where a neighbour is missing).
     sheet : (H, W, 3) uint8
         Rows: real / clone / still photo (aligned), a few frames across the driving part.
     """
@@ -150,6 +159,7 @@ class ReenactmentResult:
     ssim_next: float
     gap_closed: float
     sharpness_ratio: float
+    flicker_ratio: float
     correlations: dict[str, float]
     amplitudes: dict[str, float]
     spreads: dict[str, float]
@@ -218,6 +228,8 @@ def self_reenactment(
     wanted = set(range(cut, stop - 1, max(1, every)))
     real: dict[int, np.ndarray] = {}
     clones: dict[int, np.ndarray] = {}
+    # Grey neighbours of the evaluated frames (clone, real), for the flicker.
+    around: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     t0 = time.perf_counter()
     done = 0
     with CloneSession(source, [(video.stem, target)], default_tracker(source), method,
@@ -233,6 +245,8 @@ def self_reenactment(
                 real[frame.index] = frame.image
             if frame.index in wanted:
                 clones[frame.index] = res.outputs[0].copy()
+            if frame.index - 1 in wanted or frame.index + 1 in wanted:
+                around[frame.index] = (_grey(res.outputs[0]), _grey(frame.image))
             done += 1
             if on_frame is not None:
                 on_frame(done, stop - cut)
@@ -244,7 +258,7 @@ def self_reenactment(
     still_pts = points(still)
     if still_pts is None:
         raise AamcloneError(f"{video}: no face in the first frame (the still photo)")
-    evaluated, ssim, sharp, feats, gazes, sheet_cols = [], [], [], [], [], []
+    evaluated, ssim, sharp, feats, gazes, flicker, sheet_cols = [], [], [], [], [], [], []
     no_face = 0
     for i in sorted(clones):
         if i + 1 not in real:
@@ -267,6 +281,8 @@ def self_reenactment(
         sharp.append([face_hull_sharpness(clones[i], c_pts), face_hull_sharpness(real[i], r_pts)])
         feats.append([face_features(c_pts), face_features(r_pts)])
         gazes.append(face_gaze([clones[i], real[i]], [c_pts, r_pts]))
+        flicker.append(_flicker(around.get(i - 1), (_grey(clones[i]), g_real),
+                                around.get(i + 1), mask))
         evaluated.append(i)
         sheet_cols.append((i, real[i], aligned[0], aligned[1], r_pts))
     if not evaluated:
@@ -276,6 +292,10 @@ def self_reenactment(
     feat_a = np.array(feats)
     m_clone, m_still, m_next = (float(v) for v in ssim_a.mean(axis=0))
     gap = (m_clone - m_still) / (m_next - m_still) if m_next > m_still else float("nan")
+    flicker_a = np.array(flicker, dtype=np.float64).reshape(-1, 2)
+    ok = np.isfinite(flicker_a).all(axis=1)
+    flicker_ratio = (float(flicker_a[ok, 0].mean() / max(flicker_a[ok, 1].mean(), 1e-9))
+                     if ok.any() else float("nan"))
     # How each feature of the clone follows the real frames (the real ones are the reference).
     agree = {f: _agreement(feat_a[:, 1, k], feat_a[:, 0, k]) for k, f in enumerate(FEATURES)}
     gaze_a = np.array(gazes)
@@ -294,14 +314,31 @@ def self_reenactment(
         ssim_next=m_next,
         gap_closed=float(gap),
         sharpness_ratio=float(np.nanmean(sharp_a[:, 0]) / max(np.nanmean(sharp_a[:, 1]), 1e-9)),
+        flicker_ratio=flicker_ratio,
         correlations=corr,
         amplitudes=amp,
         spreads={f: a.source_std for f, a in agree.items()},
         no_face=no_face,
         fps=fps,
-        per_frame={"ssim": ssim_a, "sharpness": sharp_a, "features": feat_a, "gaze": gaze_a},
+        per_frame={"ssim": ssim_a, "sharpness": sharp_a, "features": feat_a, "gaze": gaze_a,
+                   "flicker": flicker_a},
         sheet=sheet,
     )
+
+
+def _flicker(before, now, after, mask: np.ndarray) -> tuple[float, float]:
+    """Mean ``|g(t + 1) - 2 g(t) + g(t - 1)|`` of the clone and of the real frame inside
+    ``mask``, each of ``before``, ``now``, ``after`` a (clone, real) pair of grey frames (NaN
+    without both neighbours)."""
+    if before is None or after is None or not mask.any():
+        return math.nan, math.nan
+    m = mask.astype(bool)
+    out = []
+    for k in range(2):
+        second = (after[k][m].astype(np.float32) - 2.0 * now[k][m].astype(np.float32)
+                  + before[k][m].astype(np.float32))
+        out.append(float(np.abs(second).mean()))
+    return out[0], out[1]
 
 
 def _sheet(cols, name: str, ssim: np.ndarray, tile: int = 220) -> np.ndarray:
@@ -337,7 +374,7 @@ def format_reenactment(results: list[ReenactmentResult]) -> str:
     """A table, one row per clip and a median row; a correlation over a feature that hardly
     moves in the real frames (:data:`STILL`) is marked ``*``, with a note under the table."""
     head = (f"{'clip':<14}{'frames':>7}{'SSIM clone':>11}{'still':>7}{'next':>7}{'gap':>7}"
-            f"{'sharp':>7}{'mouth r':>9}{'mouth amp':>10}{'eyes r':>8}{'gaze r':>8}"
+            f"{'sharp':>7}{'flicker':>8}{'mouth r':>9}{'mouth amp':>10}{'eyes r':>8}{'gaze r':>8}"
             f"{'brows r':>8}{'no face':>8}{'fps':>6}")
     lines = [head]
 
@@ -345,7 +382,7 @@ def format_reenactment(results: list[ReenactmentResult]) -> str:
         mark = mark or {f: " " for f in STILL}
         return (f"{name:<14}{n:>7}{_num(r['ssim_clone']):>11}{_num(r['ssim_still']):>7}"
                 f"{_num(r['ssim_next']):>7}{_num(r['gap_closed'], 2):>7}"
-                f"{_num(r['sharpness_ratio'], 2):>7}"
+                f"{_num(r['sharpness_ratio'], 2):>7}{_num(r['flicker_ratio'], 2):>8}"
                 f"{_num(r['mouth_r'], 2) + mark['mouth_opening']:>9}"
                 f"{_num(r['mouth_amp'], 2):>10}{_num(r['eyes_r'], 2) + mark['eye_opening']:>8}"
                 f"{_num(r['gaze_r'], 2) + mark[GAZE]:>8}"
@@ -356,6 +393,7 @@ def format_reenactment(results: list[ReenactmentResult]) -> str:
     for res in results:
         d = dict(ssim_clone=res.ssim_clone, ssim_still=res.ssim_still, ssim_next=res.ssim_next,
                  gap_closed=res.gap_closed, sharpness_ratio=res.sharpness_ratio,
+                 flicker_ratio=res.flicker_ratio,
                  mouth_r=res.correlations["mouth_opening"],
                  mouth_amp=res.amplitudes["mouth_opening"],
                  eyes_r=res.correlations["eye_opening"], gaze_r=res.correlations[GAZE],
