@@ -20,6 +20,11 @@ without and with H.264 encoding, for:
 Goals (issue 5): >= 60 fps for one target and >= 30 fps for six, on this 2-core machine; the
 project is judged with encoding included. A second table: the same (``aamclone`` with H.264)
 onto one and six one-shot targets, models of single London Set photos (issue 11).
+
+A third table is the budget of one frame onto six targets: the CPU time of each stage, run one
+after another on one thread (tracking, each target's render, each target's H.264 encoding),
+their sum, and the frame rate that sum would allow on 2 cores shared perfectly, beside the
+pipeline's measured rate (how much of that the two cores give when both are busy).
 """
 
 from __future__ import annotations
@@ -82,6 +87,46 @@ def run_once(source, targets, n_frames, encode, pipelined, tmp: Path,
     return n / elapsed
 
 
+def stage_budget(source, targets, n_frames: int, tmp: Path) -> dict[str, float]:
+    """Median CPU milliseconds a frame of each stage, one after another on one thread:
+    ``track`` (the source's analysis), ``render`` and ``encode`` (all targets together)."""
+    from aamclone.clone import single_threaded_libraries
+
+    track, render, encode = [], [], []
+    with single_threaded_libraries(), open_frames(DATA / "videos" / SOURCE) as frames:
+        session = CloneSession(source, targets, default_tracker(source, init="landmarker"),
+                               "map-residual", workers=0, track_process=False)
+        # Encoded as VideoSink encodes each target (x264 ultrafast, one thread).
+        writers = [VideoWriter(tmp / f"budget{i}.mp4", frames.fps, t.scene.image.shape[1::-1],
+                               preset="ultrafast", threads=1, crf=20)
+                   for i, t in enumerate(session.targets)]
+        spent = {"render": 0.0, "encode": 0.0}
+        mark = [0.0]
+
+        def each(index: int, output: np.ndarray) -> None:  # called as each target is done
+            now = time.thread_time()
+            spent["render"] += now - mark[0]
+            writers[index].write(output)
+            mark[0] = time.thread_time()
+            spent["encode"] += mark[0] - now
+
+        for frame in itertools.islice(frames, n_frames):
+            t0 = time.thread_time()
+            result = session.analyse(frame.image, frame.time_s)
+            spent["render"] = spent["encode"] = 0.0
+            mark[0] = time.thread_time()
+            track.append(mark[0] - t0)
+            session.render(result, each=each)
+            render.append(spent["render"])
+            encode.append(spent["encode"])
+        for w in writers:
+            w.close()
+        session.close()
+    skip = min(10, n_frames // 4)  # the first frames compile and fill caches
+    return {k: float(np.median(v[skip:]) * 1e3)
+            for k, v in (("track", track), ("render", render), ("encode", encode))}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
@@ -109,6 +154,8 @@ def main() -> int:
                 rows.append([f"{n_targets} target{'s' if n_targets > 1 else ''}",
                              "yes" if encode else "no", main_fps, seq, main_fps / seq,
                              fps[keys[2]], fps[keys[3]], f">= {goal} fps"])
+                if n_targets == 6 and encode:
+                    six_fps = main_fps
         # One-shot targets: six London Set photos (675x675), each a model of one photo.
         photos = sorted((DATA / "london" / "neutral").glob("*.jpg"))[-6:]
         one_shot = [(p.stem, build_one_shot(read_image(p), name=str(p))) for p in photos]
@@ -118,6 +165,7 @@ def main() -> int:
                     for _ in range(args.repeat)]
             shot_rows.append([f"{n_targets} one-shot target{'s' if n_targets > 1 else ''}",
                               "yes", float(np.median(runs)), f">= {goal} fps"])
+        budget = stage_budget(source, targets, args.frames, Path(tmp))
     print(f"source {SOURCE} (480x480), {args.frames} frames, targets 480-512 px square, "
           f"median of {args.repeat} runs")
     print_table("end to end: decode, track, map, render, composite [, encode] -- frames/s",
@@ -125,6 +173,17 @@ def main() -> int:
                  "aamclone, AAM renderer", "aamclone, tracked here", "goal"], rows)
     print_table("one-shot targets (London Set photos, 675x675) -- frames/s",
                 ["targets", "H.264", "aamclone", "goal"], shot_rows)
+    total = sum(budget.values())
+    budget_rows = [["tracking (dlib + AAM fit)", budget["track"], ""],
+                   ["rendering, 6 targets", budget["render"], budget["render"] / 6],
+                   ["H.264 encoding, 6 targets", budget["encode"], budget["encode"] / 6],
+                   ["all", total, ""]]
+    print_table("six targets with H.264: CPU ms a frame, each stage alone on one thread "
+                "(median)", ["stage", "ms a frame", "ms a target"], budget_rows)
+    bound = 2 * 1000.0 / total
+    print(f"2 cores shared perfectly would give {bound:.1f} fps; the pipeline gave "
+          f"{six_fps:.1f} ({six_fps / bound:.0%} of it: two busy cores of this machine do "
+          "not run as two idle ones)")
     return 0
 
 
