@@ -163,6 +163,25 @@ def test_face_ssim_is_one_for_equal_images_and_lower_for_a_shift(target):
     assert face_ssim(grey, shifted, mask) < 0.9
 
 
+def test_flicker_counts_only_what_smooth_motion_does_not_explain():
+    from aamclone.clone._reenact import _flicker
+
+    rng = np.random.default_rng(0)
+    mask = np.zeros((40, 40), bool)
+    mask[10:30, 10:30] = True
+    base = rng.integers(0, 200, (40, 40)).astype(np.uint8)
+    still = (base, base)
+    assert _flicker(still, still, still, mask) == (0.0, 0.0)
+    # Brightening at a steady rate is smooth motion: no second difference.
+    ramp = [(base + k, base + k) for k in (0, 5, 10)]
+    assert _flicker(*ramp, mask) == (0.0, 0.0)
+    # A clone that jumps back and forth flickers; the real frames here stay still.
+    jitter = [(base + k, base) for k in (0, 6, 0)]
+    assert _flicker(*jitter, mask) == (12.0, 0.0)
+    # Without a neighbour (the first driving frame) there is no flicker to measure.
+    assert all(np.isnan(_flicker(None, still, still, mask)))
+
+
 def test_self_reenactment_beats_a_still_photo(videos):
     res = self_reenactment(videos / "lp_d18.mp4", max_frames=90, every=6)
     print(res.as_dict())

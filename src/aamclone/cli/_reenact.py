@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         print("gap: share of the SSIM gap between a still photo and the next real frame that the "
               "clone closes (1 = as good as real video)")
         print("flicker: the clone's change from frame to frame beyond smooth motion, over the "
-              "real video's (1 = as steady as real video)")
+              "real video's (1 = as steady as real video, 0 = a still image)")
     if sheets is not None and results:
         print(f"wrote {len(results)} sheet(s) to {sheets}")
     if args.json and results:

@@ -126,7 +126,8 @@ class ReenactmentResult:
         Mean clone face sharpness / mean real face sharpness.
     flicker_ratio : float
         Mean clone flicker / mean real flicker (1: as steady as real video; above: the clone
-        shimmers or shakes), the flicker of frame ``t`` being the mean of
+        shimmers or shakes; below: steadier than real video, 0 for a still image), the flicker
+        of frame ``t`` being the mean of
         ``|g(t + 1) - 2 g(t) + g(t - 1)|`` (grey) over the real face's outline at ``t``: the
         change from frame to frame that is not smooth motion. NaN when no evaluated frame has
         both neighbours in the driving part.
