@@ -41,7 +41,7 @@ import numpy as np
 
 from _common import DATA, print_table
 from aamclone.build import build_from_media, build_one_shot
-from aamclone.clone import CloneSession
+from aamclone.clone import CloneSession, single_threaded_libraries
 from aamclone.fit import default_tracker
 from aamclone.live import ClonePipeline, VideoSink
 from aamclone.video import VideoWriter, open_frames, read_image
@@ -90,8 +90,6 @@ def run_once(source, targets, n_frames, encode, pipelined, tmp: Path,
 def stage_budget(source, targets, n_frames: int, tmp: Path) -> dict[str, float]:
     """Median CPU milliseconds a frame of each stage, one after another on one thread:
     ``track`` (the source's analysis), ``render`` and ``encode`` (all targets together)."""
-    from aamclone.clone import single_threaded_libraries
-
     track, render, encode = [], [], []
     with single_threaded_libraries(), open_frames(DATA / "videos" / SOURCE) as frames:
         session = CloneSession(source, targets, default_tracker(source, init="landmarker"),

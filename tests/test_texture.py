@@ -193,8 +193,8 @@ def test_self_reenactment_beats_a_still_photo(videos):
     assert res.sheet.ndim == 3 and res.sheet.shape[0] > 3 * 200
     assert res.per_frame["ssim"].shape == (len(res.frames), 3)
     assert res.per_frame["gaze"].shape == (len(res.frames), 2)
-    # Every 6th frame has both neighbours in the driving part but the first; the clone
-    # flickers more than real video, but not by an order of magnitude.
+    # Every evaluated frame but the first has both neighbours in the driving part; the clone
+    # flickers about as much as real video (0.92 here), not several times as much or as little.
     assert res.per_frame["flicker"].shape == (len(res.frames), 2)
     assert np.isfinite(res.per_frame["flicker"][1:]).all()
     assert 0.5 < res.flicker_ratio < 5
