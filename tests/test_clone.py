@@ -193,13 +193,18 @@ def test_openings_reference_parts_the_lips_as_the_target_and_maps_shut_onto_shut
                                        rel=0.2), name
 
 
-def test_auto_reference_is_the_whole_face_for_one_person_and_the_openings_for_two(data):
+@pytest.fixture(scope="module")
+def again(data):
+    """A second model of the source's person, from other frames of its clip."""
+    idx = range(2, clip_length("lp_d18"), 6)
+    return build(*landmarked("lp_d18", idx, data["lm"]), frame=data["source"].frame)
+
+
+def test_auto_reference_is_the_whole_face_for_one_person_and_the_openings_for_two(data, again):
     """The default reference, "auto", measures from the rendition of the target's whole mean
     between two models of one person (their means differ in expression and pose only) and
     from its openings between two people; which is which comes from the portraits."""
     src = data["source"]
-    idx = range(2, clip_length("lp_d18"), 6)  # other frames of the source's clip
-    again = build(*landmarked("lp_d18", idx, data["lm"]), frame=src.frame)
     assert portrait_distance(src, src) == 0.0
     assert portrait_distance(src, again) < ONE_PERSON[0] and one_person(src, again) == 1.0
     auto = Mapping.between(src, again, "map-residual", k=None)
@@ -299,6 +304,37 @@ def test_appearance_residual_recovers_source_appearance_displacement(data):
     got = app.instance(lam).astype(np.float64) - tgt.appearance_model.mean
     want = lam_s @ src.appearance_model.components.astype(np.float64)
     np.testing.assert_allclose(got, want, atol=1e-2 * np.abs(want).max())
+
+
+def test_appearance_residuals_are_added_for_one_person_only(data, again):
+    """By default (None) map-residual adds the appearance residuals with the weight of one
+    person: between two models of one person the source's appearance change comes through
+    whole (what the target's vectors miss included); between two people, none of it."""
+    src = data["source"]
+    lam_s = src.project(data["best_image"], data["best_points"]).lam
+    want = lam_s @ src.appearance_model.components.astype(np.float64)
+    m = Mapping.between(src, again, "map-residual", k=None)
+    assert m.appearance_residual is None and m.appearance_weight == 1.0 == m.one_person
+    assert m.appearance_model.n_params > again.appearance_model.n_params
+    lam = m.apply(np.zeros(src.shape_model.n_params), lam_s)[1]
+    got = m.appearance_model.instance(lam).astype(np.float64) - again.appearance_model.mean
+    np.testing.assert_allclose(got, want, atol=1e-2 * np.abs(want).max())
+    # Without them the target's vectors lose part of it.
+    own = Mapping.between(src, again, "map-residual", k=None, appearance_residual=0.0)
+    assert own.appearance_weight == 0.0 and own.appearance_model is again.appearance_model
+    lost = own.appearance_model.instance(own.apply_appearance(lam_s)).astype(np.float64)
+    assert np.abs(lost - again.appearance_model.mean - want).max() > 0.05 * np.abs(want).max()
+    # Eq. 3 alone, the paper's reference, a model and itself: none to add.
+    assert Mapping.between(src, again, "map").appearance_weight == 0.0
+    assert Mapping.between(src, again, "map-residual", reference="mean").appearance_weight == 0
+    itself = Mapping.between(src, src, "map-residual")
+    assert itself.appearance_model is src.appearance_model
+    for tgt, _, _ in data["targets"].values():
+        two = Mapping.between(src, tgt, "map-residual")
+        assert two.appearance_weight == 0.0 and two.appearance_model is tgt.appearance_model
+        assert len(two.apply_appearance(lam_s)) == tgt.appearance_model.n_params
+    with pytest.raises(ValueError, match="appearance_residual"):
+        Mapping.between(src, again, appearance_residual=1.5)
 
 
 @pytest.mark.parametrize("ellipsoid", [False, True])

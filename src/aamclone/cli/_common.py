@@ -61,6 +61,10 @@ def add_mapping_options(
                    help="clamp on the Mahalanobis distance instead of per parameter")
     p.add_argument("--residual-weight", type=float, default=1.0,
                    help="weight of Eq. 4's shape residuals in map-residual (0..1, default 1)")
+    p.add_argument("--appearance-residual", type=float,
+                   help="weight of the source's appearance change that the target's model "
+                   "cannot express, added to it (0..1; default: 1 when source and target are "
+                   "one person by their portraits, 0 for two people, for map-residual)")
     if both_renderers:
         p.add_argument("--renderer", choices=("texture", "aam", "both"), default="both",
                        help="texture: the target's real pixels with its own mouths and eyes; "
@@ -87,6 +91,7 @@ def mapping_kwargs(args: argparse.Namespace) -> dict:
         k=args.clamp if args.clamp and args.clamp > 0 else None,
         ellipsoid=args.ellipsoid,
         residual_weight=args.residual_weight,
+        appearance_residual=args.appearance_residual,
         gain=args.gain,
         region_gains=regions or None,
         appearance_gain=args.appearance_gain,

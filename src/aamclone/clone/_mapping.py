@@ -144,10 +144,14 @@ class Mapping:
         The model whose parameters :meth:`apply` returns: the target's own for ``"map"`` and
         ``"map-residual"``; the target's mean with the source's vectors for ``"substitute"``; the
         target's vectors extended with the orthonormalised appearance residuals when
-        ``appearance_residual > 0``. Render with ``appearance_model.instance(lam)``.
+        :attr:`appearance_weight` is positive. Render with ``appearance_model.instance(lam)``.
     residual_weight, appearance_residual, k, ellipsoid, gain, region_gains, appearance_gain,
     reference
-        The options given to :meth:`between`.
+        The options given to :meth:`between` (``appearance_residual`` None: chosen, see
+        :attr:`appearance_weight`).
+    appearance_weight : float
+        The weight of the appearance residuals in force: ``appearance_residual``, or for None
+        :attr:`one_person` with ``"map-residual"`` (0 otherwise).
     reference_p : (r,) float64
         The source parameters that displacements are measured from (zeros for
         ``reference="mean"``; the source's rendition of the target's base for ``"target"``, or
@@ -168,7 +172,7 @@ class Mapping:
     shape_residual: np.ndarray
     appearance_model: AppearanceModel
     residual_weight: float
-    appearance_residual: float
+    appearance_residual: float | None
     k: float | None
     ellipsoid: bool
     gain: float
@@ -177,6 +181,7 @@ class Mapping:
     reference: str
     reference_p: np.ndarray
     one_person: float
+    appearance_weight: float
     # Precomputed per-frame operators (see apply), set by between() (not constructor options).
     _p_op: np.ndarray | None = field(init=False, repr=False)
     _basis: np.ndarray = field(init=False, repr=False)
@@ -197,7 +202,7 @@ class Mapping:
         method: str = "map-residual",
         *,
         residual_weight: float = 1.0,
-        appearance_residual: float = 0.0,
+        appearance_residual: float | None = None,
         k: float | None = 3.0,
         ellipsoid: bool = False,
         gain: float = 1.0,
@@ -216,9 +221,18 @@ class Mapping:
         residual_weight : float in [0, 1]
             Weight ``w`` of the shape residuals in ``"map-residual"`` (0 gives Eq. 3, 1 gives
             Eq. 4); ignored by the other methods.
-        appearance_residual : float in [0, 1]
-            Weight of the appearance residuals (the paper uses none: 0). With a positive weight
-            the returned ``appearance_model`` has extra, unclamped components.
+        appearance_residual : float in [0, 1], optional
+            Weight of the appearance residuals: the source's appearance change that the
+            target's vectors cannot express, added as extra, unclamped components of the
+            returned ``appearance_model`` (the paper uses none: 0). None (default): the weight
+            of one person (:attr:`one_person`, from the portraits) for ``"map-residual"`` with
+            ``reference="auto"``, 0 otherwise. Between two models of one person the source's
+            appearance change is that person's (the cheeks and folds of a smile the target's
+            frames never show): self-reenactment of the 11 shared clips closed a median 0.68
+            of the gap with it (0.64 without, every clip better; lp_d19 0.58 against 0.46).
+            Between two people it carries the source's skin and light: with weight 1, lp_d6
+            onto six others moved every clone further from its target (embedding distance
+            +0.05 on average) and lowered the brows' correlation (lp_d0: 0.41 against 0.93).
         k : float or None
             Hold mapped parameters within ``±k σ`` of the *target's* training data (the paper:
             3); for ``"substitute"`` (and for the residual term of ``"map-residual"``) the
@@ -281,11 +295,17 @@ class Mapping:
         region_gains = dict(region_gains) if region_gains else None
         g = np.repeat(vertex_gains(target.n_points, gain, region_gains), 2)  # (2n,) x and y
         rel = _ShapeRelation.of(source, target, reference)
+        if appearance_residual is not None:
+            app_weight = float(appearance_residual)
+        elif method == "map-residual" and np.isfinite(rel.one_person):
+            app_weight = float(rel.one_person)
+        else:
+            app_weight = 0.0
         a_s, a_t = source.appearance_model, target.appearance_model
         appearance_R = a_t.components.astype(np.float64) @ a_s.components.astype(np.float64).T
         build = _substitute_operators if method == "substitute" else _mapped_operators
         ops = build(source, target, rel, appearance_R, g, method, residual_weight,
-                    appearance_residual, k, ellipsoid)
+                    app_weight, k, ellipsoid)
         st = target.shape_model
         mapping = cls(
             source=source,
@@ -298,7 +318,8 @@ class Mapping:
             shape_residual=rel.shape_residual,
             appearance_model=ops.appearance_model,
             residual_weight=float(residual_weight),
-            appearance_residual=float(appearance_residual),
+            appearance_residual=(None if appearance_residual is None
+                                 else float(appearance_residual)),
             k=None if k is None else float(k),
             ellipsoid=bool(ellipsoid),
             gain=float(gain),
@@ -307,6 +328,7 @@ class Mapping:
             reference=reference,
             reference_p=rel.reference_p,
             one_person=rel.one_person,
+            appearance_weight=app_weight,
         )
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
@@ -362,8 +384,8 @@ class Mapping:
             opts += f", region_gains={self.region_gains}"
         if self.appearance_gain != 1.0:
             opts += f", appearance_gain={self.appearance_gain:g}"
-        if self.appearance_residual:
-            opts += f", appearance_residual={self.appearance_residual:g}"
+        if self.appearance_weight:
+            opts += f", appearance residuals {self.appearance_weight:.2g}"
         return (f"Mapping({self.method!r}, source {s.shape_model.n_params}/"
                 f"{s.appearance_model.n_params} -> target {t.shape_model.n_params}/"
                 f"{t.appearance_model.n_params} shape/appearance parameters, {opts})")
@@ -421,6 +443,10 @@ class Mapping:
         return self.apply_shape(p_s), self.apply_appearance(lam_s)
 
 
+#: Appearance residuals (of unit source vectors) at or under this length are dropped.
+RESIDUAL_FLOOR = 1e-3
+
+
 def _extend_appearance(
     a_t: AppearanceModel, a_s: AppearanceModel, appearance_R: np.ndarray
 ) -> tuple[AppearanceModel, np.ndarray]:
@@ -432,7 +458,9 @@ def _extend_appearance(
     comps_t = a_t.components.astype(np.float64)
     res = a_s.components.astype(np.float64) - appearance_R.T @ comps_t  # (l_s, N*C)
     u, sv, vt = np.linalg.svd(res, full_matrices=False)  # res = u diag(sv) vt
-    keep = sv > 1e-6 * max(1.0, sv.max(initial=0.0))
+    # The source's vectors have unit length: a residual a thousandth of one is float32 noise
+    # (between a model and itself, or one spanning the other).
+    keep = sv > RESIDUAL_FLOOR
     e = vt[keep]  # (k, N*C) orthonormal, orthogonal to the target's vectors
     coords = (u[:, keep] * sv[keep]).T  # (k, l_s)
     # Variance along the new directions, from the source's parameter variance.
@@ -448,13 +476,13 @@ def _extend_appearance(
     return model, coords
 
 
-def _check_options(method: str, residual_weight: float, appearance_residual: float,
+def _check_options(method: str, residual_weight: float, appearance_residual: float | None,
                    k: float | None, reference: str) -> None:
     if method not in METHODS:
         raise ValueError(f"unknown mapping method {method!r} (one of {', '.join(METHODS)})")
     for name, v in (("residual_weight", residual_weight),
                     ("appearance_residual", appearance_residual)):
-        if not 0.0 <= v <= 1.0:
+        if v is not None and not 0.0 <= v <= 1.0:
             raise ValueError(f"{name} must be in [0, 1], got {v}")
     if k is not None and k <= 0:
         raise ValueError(f"k must be positive (or None for no clamping), got {k}")
@@ -613,12 +641,13 @@ def _mapped_operators(source, target, rel, appearance_R, g, method, residual_wei
                                     param_std=a_s.param_std, channels=a_t.channels)
         a_op = np.eye(a_s.n_params)
         a_t = app_model
-    elif appearance_residual > 0:
-        app_model, coords = _extend_appearance(a_t, source.appearance_model, appearance_R)
-        extra = coords.shape[0]
-        a_op = np.vstack([appearance_R, appearance_residual * coords])
     else:
         app_model, a_op = a_t, appearance_R
+        if appearance_residual > 0:
+            extended, coords = _extend_appearance(a_t, source.appearance_model, appearance_R)
+            if len(coords):
+                app_model, extra = extended, coords.shape[0]
+                a_op = np.vstack([appearance_R, appearance_residual * coords])
     limits = {}
     if k is not None:
         # Between two models of one person the source's own expressions are that person's,

@@ -115,6 +115,9 @@ class CloneSession:
         Ellipsoidal (Mahalanobis) limit instead of a per-parameter box.
     residual_weight : float
         Weight of Eq. 4's residuals for ``map-residual``.
+    appearance_residual : float or None
+        Weight of the appearance the targets' vectors cannot express (None: the weight of one
+        person, for ``map-residual``; see :meth:`Mapping.between`).
     gain, region_gains, appearance_gain :
         Exaggerate (> 1) or attenuate (< 1) the expression, globally or per region.
     head_motion : float or None
@@ -161,6 +164,7 @@ class CloneSession:
         k: float | None = 3.0,
         ellipsoid: bool = False,
         residual_weight: float = 1.0,
+        appearance_residual: float | None = None,
         gain: float = 1.0,
         region_gains: dict[str, float] | None = None,
         appearance_gain: float = 1.0,
@@ -197,6 +201,7 @@ class CloneSession:
                 model,
                 method,
                 residual_weight=residual_weight,
+                appearance_residual=appearance_residual,
                 k=k,
                 ellipsoid=ellipsoid,
                 gain=gain,
@@ -250,8 +255,8 @@ class CloneSession:
     # -- settings that change while it runs ---------------------------------------------------
     #: Options :meth:`update` takes: those of :meth:`Mapping.replace`, ``head_motion`` and
     #: ``active`` (the names of the targets to render).
-    OPTIONS = ("method", "k", "ellipsoid", "residual_weight", "gain", "region_gains",
-               "appearance_gain", "head_motion", "active")
+    OPTIONS = ("method", "k", "ellipsoid", "residual_weight", "appearance_residual", "gain",
+               "region_gains", "appearance_gain", "head_motion", "active")
 
     def update(self, **options) -> None:
         """Change settings from any thread; they take effect from the next rendered frame.
@@ -335,7 +340,8 @@ class CloneSession:
                "active": [t.name for t in self.targets if t.active]}
         if m is not None:
             out.update(method=m.method, k=m.k, ellipsoid=m.ellipsoid,
-                       residual_weight=m.residual_weight, gain=m.gain,
+                       residual_weight=m.residual_weight,
+                       appearance_residual=m.appearance_residual, gain=m.gain,
                        region_gains=dict(m.region_gains or {}),
                        appearance_gain=m.appearance_gain)
         return out
