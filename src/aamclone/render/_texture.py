@@ -347,6 +347,16 @@ class RealTexture:
     base : FineImage, optional
         The scene's upsampled copy of ``image`` (made here if not given), drawn where the base
         is chosen in the regions :data:`BASE_REAL`.
+
+    Attributes
+    ----------
+    own_mouth : float in [0, 1]
+        The least weight of the driving frame's inner mouth, whatever the exemplars offer:
+        how surely the driver is the target's own person (``Mapping.one_person``; set by
+        :class:`~aamclone.clone.CloneSession`), whose teeth and tongue as they are now are
+        truer than any exemplar's. 0 (default): only where no exemplar's mouth is near.
+        Self-reenactment, gap closed (mouth-opening r): lp_d6 0.52 -> 0.56 (0.80 -> 0.83),
+        lp_d10 0.64 -> 0.66 (0.89 -> 0.94).
     """
 
     def __init__(self, frame: ReferenceFrame, exemplars: Exemplars, image: np.ndarray,
@@ -418,6 +428,7 @@ class RealTexture:
         self._affines = np.zeros((len(frame.triangles), 2, 3))
         self.last_choice: dict[str, list[tuple[int, float]]] = {}
         self._source_mouth: float | None = None  # weight of the driving frame's inner mouth
+        self.own_mouth = 0.0
         self._has_mouth = n == 68
         # The mouths the clone's is compared with to decide how much of the driving frame's
         # inner mouth to show: the base's and the exemplars' (a one-shot target has only the
@@ -601,7 +612,8 @@ class RealTexture:
     def _update_source_mouth(self, shape: np.ndarray, drawn: float) -> None:
         """The driving mouth's weight (smoothed over frames) for the clone's ``shape``: how far
         its mouth is from the nearest of the base's and the exemplars' (SOURCE_MOUTH), or how
-        much wider it opens than the mouth ``drawn`` (OPEN_DEFICIT), whichever asks more."""
+        much wider it opens than the mouth ``drawn`` (OPEN_DEFICIT), or :attr:`own_mouth`,
+        whichever asks most."""
         idx, cand = self._mouth_candidates
         d2 = self._d2(cand, idx, shape)
         lo, hi = SOURCE_MOUTH
@@ -609,7 +621,7 @@ class RealTexture:
         target = min(max((float(d2.min()) ** 0.5 - lo) / (hi - lo), 0.0), 1.0)
         lo, hi = OPEN_DEFICIT
         deficit = mouth_opening(shape) - drawn
-        target = max(target, min(max((deficit - lo) / (hi - lo), 0.0), 1.0))
+        target = max(target, min(max((deficit - lo) / (hi - lo), 0.0), 1.0), self.own_mouth)
         prev = self._source_mouth
         self._source_mouth = target if prev is None else (
             SMOOTHING * target + (1 - SMOOTHING) * prev)
@@ -637,9 +649,11 @@ class RealTexture:
         patch = np.empty((bh, bw, 3), dtype=np.uint8)
         mx = np.empty((bh, bw), dtype=np.float32)
         my = np.empty((bh, bw), dtype=np.float32)
+        # Bicubic: as sharp as the exemplars' upsampled copies (see FineImage) for a patch this
+        # small, without upsampling the driving frame every frame (0.9 ms).
         sample_mesh(prepare_image(image, 3), np.asarray(points, np.float64), face,
                     self.frame.triangles, sub, x0 + bx0, y0 + by0, patch, self._affines, mx,
-                    my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
+                    my, cv2.INTER_CUBIC, cv2.BORDER_REPLICATE)
         # Colour: the source's lips against the clone's (already drawn) lips.
         lip_mask = np.zeros((bh, bw), dtype=np.uint8)
         lip_poly = np.empty((len(lips), 2), np.int32)
