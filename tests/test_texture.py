@@ -263,44 +263,6 @@ def test_a_mouth_a_little_wider_than_the_widest_exemplar_opens_onto_the_driving_
     assert scene.texture._source_mouth < 0.02
 
 
-def test_a_driver_of_the_targets_own_person_shows_its_own_inner_mouth(clone_models, videos):
-    """With ``own_mouth`` (a session sets it to how surely the driver is the target's person)
-    the inside of an open mouth comes from the driving frame even where an exemplar's mouth
-    fits the shape exactly; a session of one person sets it to 1, of two people to 0."""
-    from aamclone.clone import CloneSession
-    from aamclone.fit import default_tracker
-
-    target = clone_models["d0"][1]
-    image, points = target.portrait
-    scene = TargetScene.from_image(target, image, points)
-    ex = target.exemplars
-    k = int(np.argmax([mouth_opening(s) for s in ex.shapes]))
-    source = open_driving_mouth(videos)
-    lam = np.zeros(target.appearance_model.n_params)
-    assert scene.texture.own_mouth == 0.0
-    for _ in range(5):
-        without = scene.render(ex.shapes[k], lam, source=source).copy()
-    assert scene.texture._source_mouth < 0.02
-    scene.texture.own_mouth = 1.0
-    scene.texture.reset()
-    for _ in range(5):
-        own = scene.render(ex.shapes[k], lam, source=source)
-    assert scene.texture._source_mouth == pytest.approx(1.0)
-    import cv2
-
-    face = apply_transform(scene.pose, ex.shapes[k])
-    inner = np.zeros(image.shape[:2], np.uint8)
-    cv2.fillPoly(inner, [np.round(face[60:68]).astype(np.int32)], 1)
-    diff = np.abs(own.astype(int) - without)
-    print(f"inner mouth changed by {diff[inner > 0].mean():.1f} grey levels")
-    assert diff[inner > 0].mean() > 5 and diff[inner == 0].mean() < 0.5
-    assert scene.texture.copy().own_mouth == 1.0
-    other = clone_models["d10"][1]
-    with CloneSession(target, [("self", target), ("other", other)], default_tracker(target),
-                      workers=0, track_process=False) as session:
-        assert [t.scene.texture.own_mouth for t in session.targets] == [1.0, 0.0]
-
-
 def test_eyes_change_exemplar_at_once_and_the_mouth_cross_fades(target):
     """Two eyes cross-faded show two irises (lp_d10's self-reenactment was mid-fade in a third
     of its frames): an eye region's weights are one exemplar's in every frame."""

@@ -213,9 +213,6 @@ class CloneSession:
                 model, image, points, appearance_model=mapping.appearance_model,
                 renderer=renderer, appearance_detail=appearance_detail, background=background,
             )
-            if scene.texture is not None and np.isfinite(mapping.one_person):
-                # One person: the driver's own inner mouth, as it is now.
-                scene.texture.own_mouth = float(mapping.one_person)
             # Always kept (damping 0: a still head), so that turning head motion on mid-session
             # measures it from the same first frame.
             motion = HeadMotion(source.frame.points.mean(axis=0), damping=self.head_motion)

@@ -347,16 +347,6 @@ class RealTexture:
     base : FineImage, optional
         The scene's upsampled copy of ``image`` (made here if not given), drawn where the base
         is chosen in the regions :data:`BASE_REAL`.
-
-    Attributes
-    ----------
-    own_mouth : float in [0, 1]
-        The least weight of the driving frame's inner mouth, whatever the exemplars offer:
-        how surely the driver is the target's own person (``Mapping.one_person``; set by
-        :class:`~aamclone.clone.CloneSession`), whose teeth and tongue as they are now are
-        truer than any exemplar's. 0 (default): only where no exemplar's mouth is near.
-        Self-reenactment, gap closed (mouth-opening r): lp_d6 0.52 -> 0.56 (0.80 -> 0.83),
-        lp_d10 0.64 -> 0.66 (0.89 -> 0.94).
     """
 
     def __init__(self, frame: ReferenceFrame, exemplars: Exemplars, image: np.ndarray,
@@ -428,7 +418,6 @@ class RealTexture:
         self._affines = np.zeros((len(frame.triangles), 2, 3))
         self.last_choice: dict[str, list[tuple[int, float]]] = {}
         self._source_mouth: float | None = None  # weight of the driving frame's inner mouth
-        self.own_mouth = 0.0
         self._has_mouth = n == 68
         # The mouths the clone's is compared with to decide how much of the driving frame's
         # inner mouth to show: the base's and the exemplars' (a one-shot target has only the
@@ -612,8 +601,7 @@ class RealTexture:
     def _update_source_mouth(self, shape: np.ndarray, drawn: float) -> None:
         """The driving mouth's weight (smoothed over frames) for the clone's ``shape``: how far
         its mouth is from the nearest of the base's and the exemplars' (SOURCE_MOUTH), or how
-        much wider it opens than the mouth ``drawn`` (OPEN_DEFICIT), or :attr:`own_mouth`,
-        whichever asks most."""
+        much wider it opens than the mouth ``drawn`` (OPEN_DEFICIT), whichever asks more."""
         idx, cand = self._mouth_candidates
         d2 = self._d2(cand, idx, shape)
         lo, hi = SOURCE_MOUTH
@@ -621,7 +609,7 @@ class RealTexture:
         target = min(max((float(d2.min()) ** 0.5 - lo) / (hi - lo), 0.0), 1.0)
         lo, hi = OPEN_DEFICIT
         deficit = mouth_opening(shape) - drawn
-        target = max(target, min(max((deficit - lo) / (hi - lo), 0.0), 1.0), self.own_mouth)
+        target = max(target, min(max((deficit - lo) / (hi - lo), 0.0), 1.0))
         prev = self._source_mouth
         self._source_mouth = target if prev is None else (
             SMOOTHING * target + (1 - SMOOTHING) * prev)
