@@ -187,6 +187,7 @@ def test_self_reenactment_beats_a_still_photo(videos):
     print(res.as_dict())
     assert len(res.frames) >= 10 and res.no_face == 0
     assert res.ssim_next > res.ssim_clone > res.ssim_still
+    assert res.as_dict()["one_person"] == 1.0  # its two halves are one person
     assert 0 < res.gap_closed < 1
     assert res.correlations["mouth_opening"] > 0.8
     assert 0.4 < res.sharpness_ratio < 1.5

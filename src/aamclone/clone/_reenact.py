@@ -144,6 +144,11 @@ class ReenactmentResult:
         Evaluated clone frames in which no face was found (left out of the means).
     fps : float
         Tracking + cloning speed of the run (frames a second, this machine).
+    one_person : float
+        How surely the two halves' models were judged one person from their portraits
+        (:attr:`~aamclone.clone.Mapping.one_person`): the weight of the whole target
+        reference, of the widened shape limits and of the appearance residuals. Below 1 the
+        clip is cloned partly as between two people.
     per_frame : dict
         ``ssim`` (T, 3) clone / still / next; ``sharpness`` (T, 2) clone / real; ``features``
         (T, 2, 4) clone / real; ``gaze`` (T, 2) clone / real; ``flicker`` (T, 2) clone /
@@ -166,6 +171,7 @@ class ReenactmentResult:
     spreads: dict[str, float]
     no_face: int
     fps: float
+    one_person: float
     per_frame: dict[str, np.ndarray] = field(repr=False)
     sheet: np.ndarray = field(repr=False)
 
@@ -236,6 +242,7 @@ def self_reenactment(
     with CloneSession(source, [(video.stem, target)], default_tracker(source), method,
                       renderer=renderer, head_motion=head_motion, workers=0,
                       **mapping_options) as session, open_frames(video) as frames:
+        one = float(session.targets[0].mapping.one_person)
         for frame in frames:
             if frame.index < cut:
                 continue
@@ -321,6 +328,7 @@ def self_reenactment(
         spreads={f: a.source_std for f, a in agree.items()},
         no_face=no_face,
         fps=fps,
+        one_person=one,
         per_frame={"ssim": ssim_a, "sharpness": sharp_a, "features": feat_a, "gaze": gaze_a,
                    "flicker": flicker_a},
         sheet=sheet,
