@@ -151,7 +151,8 @@ class Mapping:
         :attr:`appearance_weight`).
     appearance_weight : float
         The weight of the appearance residuals in force: ``appearance_residual``, or for None
-        :attr:`one_person` with ``"map-residual"`` (0 otherwise).
+        :attr:`one_person` with ``"map-residual"`` (0 otherwise). A target without appearance
+        modes (one photo) does not use it: it takes the source's whole appearance change.
     reference_p : (r,) float64
         The source parameters that displacements are measured from (zeros for
         ``reference="mean"``; the source's rendition of the target's base for ``"target"``, or
