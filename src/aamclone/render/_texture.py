@@ -20,8 +20,12 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
   mouth with a short cross-fade over frames, the eyes at once and both from one exemplar (a
   blend of two different eyes is a ghost, real gaze moves in jumps, and the two eyes move
   together); each exemplar is colour-matched to the base around the region, whose mask is
-  feathered. Where the base itself is nearest, it is used unchanged (in the eyes, its own
-  pixels without the appearance model's change); a mouth unlike any exemplar's, or opened
+  feathered. Each is placed by its own landmarks only: registering it to the base where the
+  masks meet (the translation, up to 0.035 IODs, that best matched the two there; they were
+  0.7-2.6 px apart at 79 px between the eyes) moved the eyes with the brows and rims around
+  them, and lowered self-reenactment on 8 of 11 clips (gaze r: lp_d18 0.46 -> 0.19).
+  Where the base itself is nearest, it is used unchanged (in the eyes, its own pixels
+  without the appearance model's change); a mouth unlike any exemplar's, or opened
   wider than the exemplar drawn, takes its inside (teeth, tongue) from the driving frame,
   colour-matched to the clone's lips.
 

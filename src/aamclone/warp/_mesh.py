@@ -76,7 +76,9 @@ def sample_mesh(
     interpolation, border : int
         ``cv2.remap``'s flags (bilinear is done in 1/32-pixel fixed point: twice as fast as
         OpenCV 5's floating-point bilinear; for a real image's detail, sample a
-        :class:`FineImage` bilinearly rather than the image itself bicubically).
+        :class:`FineImage` bilinearly rather than the image itself bicubically). A numba
+        kernel that samples straight from the affines, without the maps, gives the same bytes
+        but took 1.1 ms for a 265 x 248 face against 0.5 ms for this: cv2.remap's SIMD wins.
     """
     _kernels.triangle_affines_into(dst_points, src_points, triangles, affines)
     _kernels.affine_map(tri, affines, int(x0), int(y0), map_x, map_y)
