@@ -18,6 +18,7 @@ from aamclone.clone import (
     GAIN_REGIONS_68,
     ONE_PERSON,
     OPENING_REGIONS_68,
+    CloneSession,
     HeadMotion,
     Mapping,
     check_compatible,
@@ -545,3 +546,23 @@ def test_pose_smoothing_steadies_jitter_and_follows_a_turn(data):
     assert raw_jitter > 1.5
     assert smooth_jitter < 0.35 * raw_jitter
     assert abs(lag) < 4.0  # under a frame's move
+
+
+def test_one_person_targets_draw_the_face_from_their_nearest_real_frame(data, again):
+    """Between two models of one person, the face itself comes from the target's real frame
+    nearest the clone (RealTexture.base_choice); between two people, from the portrait."""
+
+    class Still:  # a tracker the session never calls here
+        def track(self, image, time_s=None):
+            raise AssertionError("not tracked")
+
+        def reset(self):
+            pass
+
+    src = data["source"]
+    tgt = data["targets"]["lp_d0"][0]
+    with CloneSession(src, [("again", again), ("d0", tgt)], Still(), workers=0,
+                      track_process=False) as session:
+        one, two = (t.scene.texture for t in session.targets)
+        assert one is not None and two is not None
+        assert one.base_choice and not two.base_choice

@@ -213,6 +213,9 @@ class CloneSession:
                 model, image, points, appearance_model=mapping.appearance_model,
                 renderer=renderer, appearance_detail=appearance_detail, background=background,
             )
+            if scene.texture is not None and mapping.one_person >= 0.5:  # (NaN: never)
+                # One person: the face is drawn from the target's frame nearest the clone.
+                scene.texture.base_choice = True
             # Always kept (damping 0: a still head), so that turning head motion on mid-session
             # measures it from the same first frame.
             motion = HeadMotion(source.frame.points.mean(axis=0), damping=self.head_motion)

@@ -104,6 +104,7 @@ class _Workspace:
     layer: np.ndarray  # (H, W, C + 1) uint8, the person layer (frame + matte) warped
     lam: np.ndarray  # (l,) float32
     points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
+    fading: np.ndarray | None = None  # (H, W, C) uint8, a second base while bases cross-fade
 
     @classmethod
     def make(cls, size, channels, n_triangles, frame_shape, n_params, mesh_points):
@@ -577,14 +578,21 @@ class TargetScene:
             sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
                         face_crop, work.affines, mx, my)
         else:
-            # The frame's own face, warped from its landmarks in one resampling (bilinear, of
-            # its upsampled copy) ...
-            sample_mesh(self._fine.image, self._fine_points, face, frame.triangles, tri, x0, y0,
-                        face_crop, work.affines, mx, my, cv2.INTER_LINEAR)
+            # The frame's own face (or, for one person, the target's real frame nearest the
+            # clone, see RealTexture.choose_base), warped from its landmarks in one
+            # resampling (bilinear, of its upsampled copy) ...
+            shape64 = np.asarray(shape, dtype=np.float64)
+            lam_base = self._lam_frame
+            bases, weights = self._texture.choose_base(shape64)
+            if len(bases) == 1 and bases[0] == 0:
+                sample_mesh(self._fine.image, self._fine_points, face, frame.triangles, tri,
+                            x0, y0, face_crop, work.affines, mx, my, cv2.INTER_LINEAR)
+            else:
+                lam_base = self._blend_bases(bases, weights, face, tri, x0, y0, face_crop)
             if self.appearance_detail > 0:
                 # ... plus the appearance model's change from the frame's own parameters ...
                 k = len(self._detail_components)
-                work.lam[:k] = ((np.asarray(lam)[:k] - self._lam_frame[:k])
+                work.lam[:k] = ((np.asarray(lam)[:k] - lam_base[:k])
                                 * (self.appearance_detail * self._detail_scale))
                 # In uint8 about DETAIL_ZERO, for bilinear resampling in fixed point (float32
                 # images are resampled in floating point: 4x slower).
@@ -597,11 +605,33 @@ class TargetScene:
                 # where no triangle covers, whose delta is the border value).
                 cv2.addWeighted(face_crop, 1.0, delta, 1.0, -DETAIL_ZERO, dst=face_crop)
             # ... with the exemplars' mouth and eyes where the clone calls for them.
-            self._texture.draw(face, np.asarray(shape, dtype=np.float64), lam, pose, tri,
-                               x0, y0, face_crop, source)
+            self._texture.draw(face, shape64, lam, pose, tri, x0, y0, face_crop, source)
         # 4. Feathered blend, so the face has no visible edge.
         alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
         return out
+
+    def _blend_bases(self, bases: np.ndarray, weights: np.ndarray, face: np.ndarray,
+                     tri: np.ndarray, x0: int, y0: int, out: np.ndarray) -> np.ndarray:
+        """Draw the face from the texture's ``bases`` with ``weights`` (a cross-fade) into
+        ``out``, the face's box at ``(x0, y0)``; returns their parameters, so weighted."""
+        work, frame = self._work, self.aam.frame
+        mx, my = work.map_x[_box_of(tri, y0, x0)], work.map_y[_box_of(tri, y0, x0)]
+        if work.fading is None and len(bases) > 1:
+            work.fading = np.zeros_like(work.face)
+        lam = np.zeros_like(self._lam_frame)
+        done = 0.0
+        for i, (b, wt) in enumerate(zip(bases, weights, strict=True)):
+            image, points, lam_b = self._texture.base_frame(int(b))
+            if b == 0 or lam_b is None:
+                lam_b = self._lam_frame
+            lam += float(wt) * lam_b
+            dst = out if i == 0 else work.fading[_box_of(tri, y0, x0)]
+            sample_mesh(image, points, face, frame.triangles, tri, x0, y0, dst, work.affines,
+                        mx, my, cv2.INTER_LINEAR)
+            if i > 0:  # out = the bases so far, and this one, by their weights
+                cv2.addWeighted(out, done / (done + wt), dst, wt / (done + wt), 0.0, dst=out)
+            done += float(wt)
+        return lam
 
     @property
     def texture(self) -> RealTexture | None:
@@ -648,6 +678,11 @@ def _still_mask(matte: np.ndarray, points: np.ndarray) -> np.ndarray:
     hair and shoulders beside and above the head farther than STILL_REACH times its outline
     (they hang from a scalp that does not move; the neck below the chin may follow the jaw)."""
     return (matte == 0) | beside_and_above_head(points, matte.shape, STILL_REACH)
+
+
+def _box_of(tri: np.ndarray, y0: int, x0: int) -> tuple[slice, slice]:
+    """The slices of a frame-sized buffer under the face's box ``tri`` at ``(x0, y0)``."""
+    return slice(y0, y0 + tri.shape[0]), slice(x0, x0 + tri.shape[1])
 
 
 def _set_private(scene: TargetScene, **state) -> None:

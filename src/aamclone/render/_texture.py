@@ -7,7 +7,9 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
 
 * the **base** is the scene's own frame (the target's portrait), warped piecewise-affinely from its
   landmarks to the cloned shape: skin, glasses and hair keep their detail, and the face meets the
-  warped background without a seam, since both are the same image;
+  warped background without a seam, since both are the same image. For one person
+  (:attr:`RealTexture.base_choice`) it is the target's sharp real frame, the portrait or an
+  exemplar, whose whole shape is nearest the clone's (see BASE_MARGIN);
 * the **mouth** and each **eye** come from the target's exemplars (its real training frames,
   :class:`~aamclone.model.Exemplars`) nearest the clone in that region, each warped straight from
   its own pixels by its own landmarks: a mouth opens onto the target's own teeth, a blink closes
@@ -112,6 +114,18 @@ BASE_REAL = ("right_eye", "left_eye")
 #: this many times (:class:`~aamclone.warp.FineImage`): more faithful than bicubic resampling
 #: of the originals, at the same sharpness, and a quarter of its cost per frame.
 SUPERSAMPLE = 3
+#: With :attr:`RealTexture.base_choice` (one person: the target is the driver), the face
+#: itself, not only its mouth and eyes, comes from the target's real frame (the portrait or an
+#: exemplar) whose whole shape is nearest the clone's: the cheeks and folds of a smile, the
+#: foreshortening of a turned head. It changes only when another frame is nearer by BASE_MARGIN
+#: (squared distance units, as SWITCH_MARGIN), cross-faded over about five frames
+#: (BASE_SMOOTHING); a change at once was a pop, the face changing 2.6 times as much as between
+#: other frames (lp_d19). Only frames at least BASE_SHARPNESS as sharp as the portrait in the
+#: face (Laplacian variance, less the mouth and eyes) take part: lp_d9's soft frames closed more
+#: of its gap but left its clone 0.62 as sharp as the real frames.
+BASE_MARGIN = 20.0
+BASE_SMOOTHING = 0.45
+BASE_SHARPNESS = 0.9
 #: iBUG 68 inner lips, the polygon of the mouth's inside.
 _INNER_LIPS = np.arange(60, 68)
 #: The regions that are eyes, and which row of :func:`iris_positions` each is.
@@ -243,16 +257,16 @@ def _candidate_d2(candidates, sel, shape, unit, norms, cross, gram, lam, n_app, 
 
 
 @njit(cache=True, nogil=True)
-def _smoothed_choice(d2, winner, previous, weights, smoothing):
+def _smoothed_choice(d2, winner, previous, weights, smoothing, margin):
     """The winner of the candidates at squared distances ``d2`` (hysteresis: the current
-    ``winner``, -1 for none, stays unless another is nearer by SWITCH_MARGIN), and into
+    ``winner``, -1 for none, stays unless another is nearer by ``margin``), and into
     ``weights`` the one-hot choice smoothed with ``previous`` (empty: none; ``smoothing`` of
     the new frame's), weights under 0.06 dropped, normalised. Returns the winner."""
     best = 0
     for k in range(1, d2.shape[0]):
         if d2[k] < d2[best]:
             best = k
-    if winner >= 0 and d2[winner] <= d2[best] + SWITCH_MARGIN:
+    if winner >= 0 and d2[winner] <= d2[best] + margin:
         best = winner
     total = 0.0
     for k in range(d2.shape[0]):
@@ -316,6 +330,23 @@ def _centred(shapes: np.ndarray, unit: float) -> np.ndarray:
 #: No appearance part for _candidate_d2 (norms, cross, gram, n, lam); no previous weights.
 _NO_APP = (np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)), 0, np.zeros(0))
 _NO_WEIGHTS = np.zeros(0)
+#: choose_base's answer without a choice: the portrait, whole.
+_PORTRAIT = (np.zeros(1, dtype=np.int64), np.ones(1))
+
+
+def _sharpness(frame: ReferenceFrame, faces: np.ndarray, regions: list) -> np.ndarray:
+    """Sharpness (K,) of faces laid on ``frame`` (K, N * 3): the variance of the Laplacian of
+    their grey values inside the frame, less a margin and the ``regions`` (outline indices,
+    horizontal and vertical growth), whose teeth and lashes vary with the expression."""
+    fp = frame.points
+    keep = cv2.erode(frame.mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    for outline, gx, gy in regions:
+        keep &= ~RealTexture._mask(fp, outline, gx, gy, frame.shape)
+    out = np.empty(len(faces))
+    for k, v in enumerate(faces):
+        grey = cv2.cvtColor(frame.to_image(v, 3).astype(np.float32), cv2.COLOR_RGB2GRAY)
+        out[k] = float(cv2.Laplacian(grey, cv2.CV_32F)[keep].var())
+    return out
 
 
 def _soften(mask: np.ndarray, sigma: float) -> None:
@@ -351,6 +382,15 @@ class RealTexture:
     base : FineImage, optional
         The scene's upsampled copy of ``image`` (made here if not given), drawn where the base
         is chosen in the regions :data:`BASE_REAL`.
+
+    Attributes
+    ----------
+    base_choice : bool
+        Draw the face itself from the real frame nearest the clone (:meth:`choose_base`), not
+        always the portrait: for a target of the driver's own person (``CloneSession`` sets it
+        where ``Mapping.one_person`` is at least 0.5). Off by default: between two people the
+        measures went both ways (lp_d6 onto six others: eye-opening r lp_d10 0.69 -> 0.59,
+        lp_d19 0.29 -> 0.53; lp_d19's sharpness ratio 0.78 -> 0.69, under the 0.7 goal).
     """
 
     def __init__(self, frame: ReferenceFrame, exemplars: Exemplars, image: np.ndarray,
@@ -384,6 +424,8 @@ class RealTexture:
         self._base_fine = base if base is not None else FineImage.of(image, SUPERSAMPLE, points)
         self._base_fine_points = self._base_fine.points(points)
         low = np.stack([base_low] + [lows[k] for k in keep])  # (K + 1, N * 3)
+        # (Whole values, from uint8 images: kept as uint8 for the bases' appearance parameters.)
+        self._low = low.astype(np.uint8)
         px = frame.pixels
         self.regions: list[_Region] = []
         for name, (choose, outline, gx, gy, feather) in regions.items():
@@ -412,6 +454,17 @@ class RealTexture:
                                 + [iris_positions(exemplars.images[k], exemplars.points[k])
                                    for k in keep]) if self.regions else np.zeros((0, 2, 2))
         self._eye_of = [_EYE_REGIONS.get(r.name) for r in self.regions]
+        # The faces the base can be drawn from (see BASE_MARGIN): the portrait's and the
+        # exemplars' whole shapes, and which are sharp enough.
+        self.base_choice = False
+        self._base_shapes = _centred(np.concatenate([base_shape[None], shapes]), self._unit)
+        self._base_sharp = np.ones(len(low), dtype=bool)
+        if self.regions:
+            sharp = _sharpness(frame, low, [(np.asarray(o), gx * 1.35, gy * 1.35) for
+                                            _, o, gx, gy, _ in regions.values()])
+            self._base_sharp = sharp >= BASE_SHARPNESS * sharp[0]
+        self._base_winner: int | None = None
+        self._base_weights: np.ndarray | None = None
         names = [r.name for r in self.regions]
         self._partner = [names.index(COUPLED[r.name]) if COUPLED.get(r.name) in names else None
                          for r in self.regions]
@@ -452,9 +505,12 @@ class RealTexture:
     def set_appearance(self, appearance: tuple[np.ndarray, np.ndarray] | None) -> None:
         """Use this appearance basis ``(mean, components)`` for the parameters of :meth:`draw`."""
         self._app_parts = []
+        self._base_lams = None
         if appearance is not None:
             mean = np.asarray(appearance[0], np.float64)
             comps = np.asarray(appearance[1], np.float64)
+            # (K + 1, l) the portrait's and the exemplars' own parameters (as project gives).
+            self._base_lams = ((self._low - mean) @ comps.T).astype(np.float32)
             for r in self.regions:
                 # |c - (m + lam A)|^2 = |c - m|^2 - 2 lam . (c - m) A^T + lam A A^T lam over
                 # the region's pixels: per frame O(K l + l^2) instead of O((K + l) pixels).
@@ -473,6 +529,7 @@ class RealTexture:
         other._affines = np.zeros_like(self._affines)
         other.last_choice = {}
         other._source_mouth = None
+        other._base_winner = other._base_weights = None
         if appearance is not None:
             other.set_appearance(appearance)
         return other
@@ -483,6 +540,7 @@ class RealTexture:
             r.weights = None
             r.winner = None
         self._source_mouth = None
+        self._base_winner = self._base_weights = None
 
     # -- choosing ----------------------------------------------------------------------------
     def shape_distances(self, k: int, shape: np.ndarray) -> np.ndarray:
@@ -524,10 +582,36 @@ class RealTexture:
         w = np.empty(len(d))
         r.winner = int(_smoothed_choice(d, -1 if r.winner is None else r.winner,
                                         _NO_WEIGHTS if r.weights is None else r.weights, w,
-                                        REGION_SMOOTHING.get(r.name, SMOOTHING)))
+                                        REGION_SMOOTHING.get(r.name, SMOOTHING),
+                                        SWITCH_MARGIN))
         r.weights = w
         nz = np.flatnonzero(w[1:])
         return nz, w[1:][nz], float(w[0])
+
+    def choose_base(self, shape: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The frames the face is drawn from, as indices (0 the portrait, ``k + 1`` exemplar
+        ``k``) and weights (summing to 1), for a clone of ``shape`` (n, 2, model frame): the
+        portrait alone unless :attr:`base_choice` (see BASE_MARGIN). Updates the smoothing."""
+        if not self.base_choice or len(self._base_shapes) < 2:
+            return _PORTRAIT
+        d2 = self._d2(self._base_shapes, np.arange(len(self.frame.points)), shape)
+        d2[~self._base_sharp] = np.inf
+        w = np.empty(len(d2))
+        self._base_winner = int(_smoothed_choice(
+            d2, -1 if self._base_winner is None else self._base_winner,
+            _NO_WEIGHTS if self._base_weights is None else self._base_weights, w,
+            BASE_SMOOTHING, BASE_MARGIN))
+        self._base_weights = w
+        nz = np.flatnonzero(w)
+        return nz, w[nz]
+
+    def base_frame(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Base ``index`` of :meth:`choose_base`: its upsampled image, its landmarks in it, and
+        its parameters in the appearance basis (None without one)."""
+        lam = None if self._base_lams is None else self._base_lams[index]
+        if index == 0:
+            return self._base_fine.image, self._base_fine_points, lam
+        return self._fine[index - 1].image, self._fine_points[index - 1], lam
 
     # -- drawing -----------------------------------------------------------------------------
     def draw(self, face: np.ndarray, shape: np.ndarray, lam: np.ndarray | None,
