@@ -355,50 +355,46 @@ def test_the_face_can_come_from_the_nearest_sharp_real_frame(target):
 
     from aamclone.model import Exemplars
     from aamclone.render import RealTexture
-    from aamclone.render._texture import _centred
 
     image, points = target.portrait
     scene = TargetScene.from_image(target, image, points)
     tex = scene.texture
     ex = target.exemplars
     lam = np.zeros(target.appearance_model.n_params)
-    # The candidates (0 the portrait) and the exemplar each is; the sharp one farthest from
-    # the portrait's shape.
-    cands = tex._base_shapes
-    cent = _centred(ex.shapes, tex._unit)
-    exemplar_of = [None] + [int(np.abs(cent - c).sum(axis=1).argmin()) for c in cands[1:]]
-    far = ((cands - cands[0]) ** 2).sum(axis=1)
-    far[~tex._base_sharp] = -1.0
-    c = int(far.argmax())
-    assert c > 0
-    shape = ex.shapes[exemplar_of[c]]
+    # Of the sharp exemplars, the one whose shape is farthest from the portrait's.
+    portrait = own_shape(target, points)
+    far = [(np.abs(ex.shapes[e] - portrait).max(), c) for c, e in enumerate(tex.base_exemplars)
+           if e >= 0 and tex.base_sharp[c]]
+    c = max(far)[1]
+    shape = ex.shapes[tex.base_exemplars[c]]
     assert not tex.base_choice
     scene.render(shape, lam)
-    assert tex.choose_base(shape)[0].tolist() == [0]
+    assert tex.choose_base(shape)[0].tolist() == [0] and tex.base_weights is None
     tex.base_choice = True
-    scene.render(own_shape(target, points), lam)  # the portrait's own shape: the portrait
-    assert tex._base_weights[0] == 1.0
+    scene.render(portrait, lam)  # the portrait's own shape: the portrait
+    assert tex.base_weights[0] == 1.0
     seen = []
-    own = tex._base_lams[c]  # that frame's own appearance: no appearance change to add
+    # That frame's own appearance, so that no appearance change is added to its pixels.
+    own = target.appearance_model.project(tex.base_faces[c])
     for _ in range(8):
         out = scene.render(shape, own)
-        seen.append(tex._base_weights.copy())
+        seen.append(tex.base_weights.copy())
     assert seen[0][0] > 0 and seen[0][c] > 0  # a cross-fade from the portrait ...
     assert seen[-1][c] == 1.0  # ... to the frame of the clone's shape
     # The face drawn is that frame's, not the portrait's (both laid on the reference frame).
     drawn = target.sample(out, apply_transform(scene.pose, shape))
-    d_chosen = np.abs(drawn - tex._low[c]).mean()
-    d_portrait = np.abs(drawn - tex._low[0]).mean()
+    d_chosen = np.abs(drawn - tex.base_faces[c]).mean()
+    d_portrait = np.abs(drawn - tex.base_faces[0]).mean()
     print(f"drawn face against its frame {d_chosen:.2f}, against the portrait {d_portrait:.2f}")
     assert d_chosen < 0.8 * d_portrait
     tex.reset()
-    assert tex._base_weights is None
+    assert tex.base_weights is None
     # A soft copy of that frame never becomes the base, however near its shape.
     soft = ex.images.copy()
-    soft[exemplar_of[c]] = cv2.GaussianBlur(soft[exemplar_of[c]], (0, 0), 2.5)
+    soft[tex.base_exemplars[c]] = cv2.GaussianBlur(soft[tex.base_exemplars[c]], (0, 0), 2.5)
     blurred = RealTexture(target.frame, Exemplars(soft, ex.points, ex.shapes), image, points)
-    np.testing.assert_array_equal(blurred._base_shapes, cands)
-    assert not blurred._base_sharp[c] and blurred._base_sharp.sum() == tex._base_sharp.sum() - 1
+    np.testing.assert_array_equal(blurred.base_exemplars, tex.base_exemplars)
+    assert not blurred.base_sharp[c] and blurred.base_sharp.sum() == tex.base_sharp.sum() - 1
     blurred.base_choice = True
     for _ in range(6):
         assert c not in blurred.choose_base(shape)[0].tolist()

@@ -457,6 +457,7 @@ class RealTexture:
         # The faces the base can be drawn from (see BASE_MARGIN): the portrait's and the
         # exemplars' whole shapes, and which are sharp enough.
         self.base_choice = False
+        self._base_exemplars = np.array([-1] + list(keep), dtype=np.int64)
         self._base_shapes = _centred(np.concatenate([base_shape[None], shapes]), self._unit)
         self._base_sharp = np.ones(len(low), dtype=bool)
         if self.regions:
@@ -604,6 +605,28 @@ class RealTexture:
         self._base_weights = w
         nz = np.flatnonzero(w)
         return nz, w[nz]
+
+    @property
+    def base_exemplars(self) -> np.ndarray:
+        """(K + 1,) int: the exemplar each of :meth:`choose_base`'s bases is (-1: the
+        portrait)."""
+        return self._base_exemplars
+
+    @property
+    def base_sharp(self) -> np.ndarray:
+        """(K + 1,) bool: the bases sharp enough to be chosen (BASE_SHARPNESS)."""
+        return self._base_sharp
+
+    @property
+    def base_weights(self) -> np.ndarray | None:
+        """(K + 1,) the bases' weights in the last frame (None before one, or when
+        :attr:`base_choice` is off)."""
+        return self._base_weights
+
+    @property
+    def base_faces(self) -> np.ndarray:
+        """(K + 1, N * 3) uint8: each base laid on the reference frame by its landmarks."""
+        return self._low
 
     def base_frame(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Base ``index`` of :meth:`choose_base`: its upsampled image, its landmarks in it, and
