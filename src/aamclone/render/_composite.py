@@ -53,7 +53,6 @@ from ..model import (
     similarity_scale,
 )
 from ..warp import (
-    FineImage,
     GridWarp,
     ReferenceFrame,
     delaunay_triangles,
@@ -64,7 +63,7 @@ from ..warp import (
 )
 from ._blend import alpha_blend, feather_mask
 from ._person import background_plate, beside_and_above_head, person_matte
-from ._texture import SUPERSAMPLE, RealTexture
+from ._texture import RealTexture
 
 #: How a scene draws the face: the target's real pixels with exemplar mouths and eyes
 #: (``"texture"``, see :class:`~aamclone.render.RealTexture`) or the paper's ``A0 + A lam``.
@@ -210,8 +209,6 @@ class TargetScene:
     _extent: tuple[np.ndarray, np.ndarray] | None = field(init=False, repr=False)  # see over
     _background: GridWarp | None = field(init=False, repr=False)  # None: exact full-resolution warp
     _image_f32: np.ndarray | None = field(init=False, repr=False)
-    _fine: FineImage | None = field(init=False, repr=False)
-    _fine_points: np.ndarray | None = field(init=False, repr=False)
     _to_model: np.ndarray = field(init=False, repr=False)  # image -> frame (the pose inverted)
     _ring: np.ndarray = field(init=False, repr=False)  # (K, 2) original ring points
     # The mesh's triangles beyond the face, and their signed areas in the frame (MIN_AREA).
@@ -324,11 +321,11 @@ class TargetScene:
         face_width_frame = float(np.ptp(aam.frame.points[:, 0]))
         work = _Workspace.make((h, w), c, len(aam.frame.triangles), aam.frame.shape,
                                app.n_params, mesh.points)
-        texture = fine = None
+        texture = None
         if renderer == "texture" and aam.exemplars is not None and c == 3:
-            fine = FineImage.of(image, SUPERSAMPLE, points)
+            # (It resamples the frame's face from its own upsampled copy, see FineImage.)
             texture = RealTexture(aam.frame, aam.exemplars, image, points,
-                                  (app.mean, app.components), base=fine)
+                                  (app.mean, app.components))
         else:
             renderer = "aam"
         layer = plate = None
@@ -371,9 +368,6 @@ class TargetScene:
                 (layer[..., -1] > 0) | (plate != image).any(axis=2)),
             _background=background_warp,
             _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
-            # The face is resampled from the frame's upsampled copy (see FineImage).
-            _fine=fine,
-            _fine_points=None if fine is None else fine.points(points),
             _to_model=invert_similarity(pose),
             _ring=ring_pts,
             **_outer_triangles(mesh, len(points)),
@@ -582,13 +576,8 @@ class TargetScene:
             # clone, see RealTexture.choose_base), warped from its landmarks in one
             # resampling (bilinear, of its upsampled copy) ...
             shape64 = np.asarray(shape, dtype=np.float64)
-            lam_base = self._lam_frame
             bases, weights = self._texture.choose_base(shape64)
-            if len(bases) == 1 and bases[0] == 0:
-                sample_mesh(self._fine.image, self._fine_points, face, frame.triangles, tri,
-                            x0, y0, face_crop, work.affines, mx, my, cv2.INTER_LINEAR)
-            else:
-                lam_base = self._blend_bases(bases, weights, face, tri, x0, y0, face_crop)
+            lam_base = self._draw_bases(bases, weights, face, tri, x0, y0, face_crop, mx, my)
             if self.appearance_detail > 0:
                 # ... plus the appearance model's change from the frame's own parameters ...
                 k = len(self._detail_components)
@@ -610,24 +599,29 @@ class TargetScene:
         alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
         return out
 
-    def _blend_bases(self, bases: np.ndarray, weights: np.ndarray, face: np.ndarray,
-                     tri: np.ndarray, x0: int, y0: int, out: np.ndarray) -> np.ndarray:
-        """Draw the face from the texture's ``bases`` with ``weights`` (a cross-fade) into
-        ``out``, the face's box at ``(x0, y0)``; returns their parameters, so weighted."""
+    def _draw_bases(self, bases: np.ndarray, weights: np.ndarray, face: np.ndarray,
+                    tri: np.ndarray, x0: int, y0: int, out: np.ndarray, map_x: np.ndarray,
+                    map_y: np.ndarray) -> np.ndarray:
+        """Draw the face from the texture's ``bases`` with ``weights`` (several: a
+        cross-fade) into ``out``, the face's box at ``(x0, y0)`` (``map_x``, ``map_y`` its
+        scratch maps); returns the bases' appearance parameters, so weighted."""
         work, frame = self._work, self.aam.frame
-        mx, my = work.map_x[_box_of(tri, y0, x0)], work.map_y[_box_of(tri, y0, x0)]
-        if work.fading is None and len(bases) > 1:
-            work.fading = np.zeros_like(work.face)
+        h, w = tri.shape
         lam = np.zeros_like(self._lam_frame)
         done = 0.0
         for i, (b, wt) in enumerate(zip(bases, weights, strict=True)):
             image, points, lam_b = self._texture.base_frame(int(b))
-            if b == 0 or lam_b is None:
+            if b == 0 or lam_b is None:  # the portrait as the scene measured it
                 lam_b = self._lam_frame
             lam += float(wt) * lam_b
-            dst = out if i == 0 else work.fading[_box_of(tri, y0, x0)]
+            if i == 0:
+                dst = out
+            else:
+                if work.fading is None:
+                    work.fading = np.zeros_like(work.face)
+                dst = work.fading[y0:y0 + h, x0:x0 + w]
             sample_mesh(image, points, face, frame.triangles, tri, x0, y0, dst, work.affines,
-                        mx, my, cv2.INTER_LINEAR)
+                        map_x, map_y, cv2.INTER_LINEAR)
             if i > 0:  # out = the bases so far, and this one, by their weights
                 cv2.addWeighted(out, done / (done + wt), dst, wt / (done + wt), 0.0, dst=out)
             done += float(wt)
@@ -678,11 +672,6 @@ def _still_mask(matte: np.ndarray, points: np.ndarray) -> np.ndarray:
     hair and shoulders beside and above the head farther than STILL_REACH times its outline
     (they hang from a scalp that does not move; the neck below the chin may follow the jaw)."""
     return (matte == 0) | beside_and_above_head(points, matte.shape, STILL_REACH)
-
-
-def _box_of(tri: np.ndarray, y0: int, x0: int) -> tuple[slice, slice]:
-    """The slices of a frame-sized buffer under the face's box ``tri`` at ``(x0, y0)``."""
-    return slice(y0, y0 + tri.shape[0]), slice(x0, x0 + tri.shape[1])
 
 
 def _set_private(scene: TargetScene, **state) -> None:
