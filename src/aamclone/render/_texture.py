@@ -459,11 +459,11 @@ class RealTexture:
         self.base_choice = False
         self._base_exemplars = np.array([-1] + list(keep), dtype=np.int64)
         self._base_shapes = _centred(np.concatenate([base_shape[None], shapes]), self._unit)
-        self._base_sharp = np.ones(len(low), dtype=bool)
-        if self.regions:
-            sharp = _sharpness(frame, low, [(np.asarray(o), gx * 1.35, gy * 1.35) for
-                                            _, o, gx, gy, _ in regions.values()])
-            self._base_sharp = sharp >= BASE_SHARPNESS * sharp[0]
+        # Which are sharp enough is found when first asked (see base_sharp): 20 ms a scene
+        # that a target of another person never uses.
+        self._base_sharp: np.ndarray | None = None
+        self._sharp_regions = [(np.asarray(o), gx * 1.35, gy * 1.35)
+                               for _, o, gx, gy, _ in regions.values()] if self.regions else []
         self._base_winner: int | None = None
         self._base_weights: np.ndarray | None = None
         names = [r.name for r in self.regions]
@@ -596,7 +596,7 @@ class RealTexture:
         if not self.base_choice or len(self._base_shapes) < 2:
             return _PORTRAIT
         d2 = self._d2(self._base_shapes, np.arange(len(self.frame.points)), shape)
-        d2[~self._base_sharp] = np.inf
+        d2[~self.base_sharp] = np.inf
         w = np.empty(len(d2))
         self._base_winner = int(_smoothed_choice(
             d2, -1 if self._base_winner is None else self._base_winner,
@@ -615,6 +615,12 @@ class RealTexture:
     @property
     def base_sharp(self) -> np.ndarray:
         """(K + 1,) bool: the bases sharp enough to be chosen (BASE_SHARPNESS)."""
+        if self._base_sharp is None:
+            sharp = np.ones(len(self._low), dtype=bool)
+            if self._sharp_regions:
+                measured = _sharpness(self.frame, self._low, self._sharp_regions)
+                sharp = measured >= BASE_SHARPNESS * measured[0]
+            self._base_sharp = sharp
         return self._base_sharp
 
     @property
