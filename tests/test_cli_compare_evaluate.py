@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import FEATURES, GAZE, METHODS, pick_expression_frames
+from aamclone.clone import FEATURES, GAZE, METHODS, mouth_shape, pick_expression_frames
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.video import read_frames, read_image
 
@@ -191,3 +191,75 @@ def test_evaluate_errors(videos, models, tmp_path, capsys):
     bad.write_bytes(b"not a video" * 50)
     fails(str(bad), "--source-model", models["d18"], "--target", models["d10"],
           needle="bad.mp4")
+
+
+def test_mouth_shape_is_measured_at_the_sources_widest_frames():
+    # Source: 30 frames, the mouth opens to 0.5 IOD on frames 10-14 at width 1 (an "oh" of
+    # 0.5); elsewhere shut. A clone that opens as far but twice as wide has half the shape.
+    src = np.tile([0.0, 1.0, 0.3, 0.4], (30, 1))
+    src[10:15, 0] = 0.5
+    wide = src.copy()
+    wide[:, 1] = 2.0
+    ratio, frames = mouth_shape(src, widest=5)
+    assert sorted(frames) == list(range(10, 15)) and ratio == pytest.approx(0.5)
+    assert mouth_shape(wide, order=frames)[0] == pytest.approx(0.25)
+    src[12] = np.nan  # no face there: the next widest frames are taken instead
+    ratio, frames = mouth_shape(src, widest=5)
+    assert 12 not in frames and len(frames) == 5
+
+
+def test_evaluate_matrix_of_sources_onto_videos_and_photos(videos, models, data_dir, tmp_path,
+                                                           capsys):
+    import shutil
+
+    kept = tmp_path / "models"
+    kept.mkdir()
+    for name in ("d18", "d10"):  # the module's models, under the names of their clips
+        shutil.copy(models[name], kept / f"lp_{name}.aam")
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    shutil.copy(data_dir / "london" / "neutral" / "173_03.jpg", photos)
+    sheets, js = tmp_path / "sheets", tmp_path / "matrix.json"
+    rc = main(["evaluate", "--matrix", str(videos / "lp_d18.mp4"), str(videos / "lp_d10.mp4"),
+               "--drivers", "lp_d18", "--one-shot", str(photos), "--models", str(kept),
+               "--max-frames", "90", "--every", "3", "--sheets", str(sheets),
+               "--json", str(js)])
+    assert rc == 0
+    out = capsys.readouterr()
+    text = out.out
+    print(text)
+    assert "building lp_" not in out.err  # both clips' models were taken from --models
+    rows = [r.split() for r in text.splitlines() if r.startswith("lp_d18 ")]
+    assert [r[:3] for r in rows] == [["lp_d18", "lp_d10", "video"],
+                                     ["lp_d18", "173_03", "photo"]]
+    assert "2 pairs; meeting each goal" in text
+    doc = json.loads(js.read_text())
+    assert [(p["target"], p["kind"]) for p in doc["pairs"]] == [("lp_d10", "video"),
+                                                                ("173_03", "photo")]
+    for p in doc["pairs"]:
+        assert p["frames"] == list(range(0, 90, 3))
+        # lp_d18 opens its mouth wide around frame 64-84: the shape is measured there, and
+        # the clones follow its opening (measured: r 0.9 and more).
+        assert 0.2 < p["mouth_shape_source"] < 1.0 and 0.3 < p["mouth_shape_ratio"] < 2.0
+        assert p["features"]["mouth_opening"]["correlation"] > 0.7
+        assert p["recognised_as_target"] > 0.8
+        assert 0.2 < p["flicker_ratio"] < 5
+    for target in ("lp_d10", "173_03"):
+        sheet = read_image(sheets / f"lp_d18_{target}.png")
+        # Two rows (source above clone) of five expressions, each tile at the frames' own
+        # scale: lp_d18's face is about 200 px across in its 480 px frames, the tile 1.7 times.
+        assert sheet.shape[0] > 2 * 300 and sheet.shape[1] > 5 * 300
+
+
+def test_evaluate_matrix_errors(videos, models, tmp_path, capsys):
+    def fails(*args, needle):
+        rc = main(["evaluate", *args])
+        err = capsys.readouterr().err
+        assert rc == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        assert needle in err, err
+
+    fails("--matrix", str(videos / "lp_d18.mp4"), "--drivers", "nobody", needle="nobody")
+    fails("--matrix", str(tmp_path / "none.mp4"), needle="none.mp4")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    fails("--matrix", str(videos / "lp_d18.mp4"), "--one-shot", str(empty), needle="no photos")

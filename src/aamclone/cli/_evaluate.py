@@ -71,8 +71,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_mapping_options(p, all_methods="evaluate this method")
     p.add_argument("--max-frames", type=int, default=150,
                    help="clone the first MAX_FRAMES frames (default 150)")
-    p.add_argument("--every", type=int, default=5,
-                   help="evaluate every EVERY-th frame, from frame 0 (default 5)")
+    p.add_argument("--every", type=int,
+                   help="evaluate every EVERY-th frame, from frame 0 (default 5; 3 with "
+                   "--matrix)")
     p.add_argument("--json", metavar="FILE", help="also write every number to this JSON file")
     g = p.add_argument_group(
         "photo ground truth (one-shot targets; instead of SOURCE and --target)")
@@ -85,6 +86,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "the package's expression basis was made from the London Set's first half)")
     g.add_argument("--pairs-sheet", metavar="PNG",
                    help="a sheet of 8 people: neutral photo, clone, real smile")
+    g = p.add_argument_group(
+        "cross-person matrix (instead of SOURCE)",
+        "every source onto every target (default: every other clip of --matrix), one table "
+        "row per pair; landmarks read on every evaluated frame with the detector")
+    g.add_argument("--matrix", nargs="+", metavar="CLIP",
+                   help="source videos (or folders of frames), each cloned onto every target")
+    g.add_argument("--drivers", nargs="+", metavar="NAME",
+                   help="only these clips of --matrix drive (by file stem); all are targets")
+    g.add_argument("--one-shot", metavar="DIR",
+                   help="also every photo in DIR as a one-photo target (the last --people)")
+    g.add_argument("--sheets", metavar="DIR",
+                   help="write a sheet per pair: the source's most expressive frames (widest "
+                   "mouth, widest eyes, brows up, looking down, turned) above the clone, full size")
+    g.add_argument("--models", metavar="DIR",
+                   help="keep the models built here (DIR/NAME.aam) and reuse them while newer "
+                   "than what they were built from")
     p.add_argument("--no-identity", action="store_true",
                    help="skip the face embeddings (identity numbers are then missing; faster)")
     add_tracking_options(p)
@@ -134,8 +151,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.photo_pairs:
         return run_photo_pairs(args)
+    if args.matrix:
+        return run_matrix(args)
     if not args.source or not args.target:
         raise AamcloneError("give SOURCE and --target (or --photo-pairs DIR)")
+    args.every = args.every or 5
     if args.every < 1:
         raise AamcloneError(f"--every must be at least 1, got {args.every}")
     if args.max_frames < 1:
@@ -284,3 +304,128 @@ def _clone_all(args: argparse.Namespace, source_model, targets, methods):
                     indices.append(frame.index)
                 bar.update(note=replay.result.status)
     return source_frames, indices, clones, counts
+
+
+def _cached_model(path: Path, models: Path | None, frame):
+    """The model of ``path`` (built, or loaded from ``models`` when a copy there is newer)."""
+    from ..build import model_from
+    from ..model import load_aam, save_aam
+
+    if path.suffix.lower() == ".aam":
+        return load_aam(path)
+    name = path.stem if path.suffix else path.name
+    kept = None if models is None else models / f"{name}.aam"
+    if kept is not None and kept.exists() and kept.stat().st_mtime >= path.stat().st_mtime:
+        model = load_aam(kept)
+        if model.frame.same_as(frame):
+            return model
+    with Progress(None, f"building {name}") as bar:
+        model = model_from(path, frame=frame, on_frame=bar.step)
+    if kept is not None:
+        models.mkdir(parents=True, exist_ok=True)
+        save_aam(model, kept)
+    return model
+
+
+def _kind(path: Path, model) -> str:
+    if path.suffix.lower() == ".aam":
+        return "model"
+    if (model.info or {}).get("one_shot"):
+        return "photo"
+    return "photos" if path.is_dir() else "video"
+
+
+#: Targets cloned at once from one tracking pass (each holds its scene and kept frames).
+_TARGETS_AT_ONCE = 8
+
+
+def run_matrix(args: argparse.Namespace) -> int:
+    """``--matrix``: every source onto every target, a table row per pair."""
+    from ..build import canonical_frame, is_photo
+    from ..clone import (
+        FaceMemo,
+        clone_frames,
+        evaluate_pair,
+        format_matrix,
+        matrix_sheet,
+        target_real_frames,
+    )
+    from ..video import write_image
+
+    args.method_one = args.method if args.method != "all" else "map-residual"
+    args.every = args.every or 3
+    if args.every < 1 or args.max_frames < 3:
+        raise AamcloneError("--every must be at least 1 and --max-frames at least 3")
+    clips = [Path(c) for c in args.matrix]
+    for c in clips:
+        if not c.exists():
+            raise MediaError(f"{c}: no such video or folder")
+    drivers = clips
+    if args.drivers:
+        stems = {c.stem for c in clips}
+        unknown = [d for d in args.drivers if d not in stems]
+        if unknown:
+            raise AamcloneError(f"--drivers {', '.join(unknown)}: not among the --matrix clips")
+        drivers = [c for c in clips if c.stem in set(args.drivers)]
+    specs = [Path(t) for t in (args.target or [])] or list(clips)
+    if args.one_shot:
+        folder = Path(args.one_shot)
+        photos = sorted(p for p in folder.iterdir() if is_photo(p)) if folder.is_dir() else []
+        if not photos:
+            raise AamcloneError(f"{folder}: no photos")
+        specs += photos[-args.people:] if args.people else photos
+    models_dir = Path(args.models) if args.models else None
+    frame = canonical_frame()
+    memo = FaceMemo()
+    models = {}
+    for path in dict.fromkeys([*drivers, *specs]):
+        models[path] = _cached_model(path, models_dir, frame)
+    sheets_dir = Path(args.sheets) if args.sheets else None
+    pairs = []
+    for src in drivers:
+        targets = [t for t in specs if t.stem != src.stem]
+        for start in range(0, len(targets), _TARGETS_AT_ONCE):
+            chunk = targets[start:start + _TARGETS_AT_ONCE]
+            named = [(t.stem, models[t]) for t in chunk]
+            refs = [target_real_frames(models[t], t.stem)[0] for t in chunk]
+            with contextlib.ExitStack() as stack:
+                frames = stack.enter_context(open_frames(src))
+                tracker = ReplayTracker(make_tracker(models[src], args, frames.fps))
+                session = make_sessions(models[src], named, tracker, [args.method_one],
+                                        args, stack)[args.method_one]
+                total = min(frames.n_frames or args.max_frames, args.max_frames)
+                with Progress(total, f"{src.stem} onto {len(chunk)} targets") as bar:
+                    cloned = clone_frames(frames, tracker, session, len(chunk),
+                                          args.max_frames, args.every,
+                                          on_frame=lambda status: bar.update(note=status))
+            if not cloned.source:
+                raise MediaError(f"{src}: no frames")
+            with Progress(len(chunk), f"measuring {src.stem}'s clones") as bar:
+                for k, t in enumerate(chunk):
+                    pairs.append(evaluate_pair(src.stem, t.stem, _kind(t, models[t]), cloned,
+                                               k, refs[k], memo,
+                                               identity=not args.no_identity))
+                    bar.update()
+            if sheets_dir is not None:
+                sheets_dir.mkdir(parents=True, exist_ok=True)
+                for name, sheet in matrix_sheet(src.stem, cloned,
+                                                [(t.stem, k) for k, t in enumerate(chunk)],
+                                                memo).items():
+                    write_image(sheets_dir / f"{src.stem}_{name}.png", sheet)
+            memo = FaceMemo(memo.landmarker)  # the kept frames go with this chunk
+    print(f"method {args.method_one}; the first {args.max_frames} frames of each source, every "
+          f"{args.every}th measured (r: correlation with the source; amp: amplitude ratio; "
+          "shape: mouth opening over width at the source's 20 widest-open frames, clone over "
+          "source; as target: % of frames recognised as the target; sharp: over the target's "
+          "real frames; flicker: over the source video's)")
+    print(format_matrix(pairs))
+    if sheets_dir is not None:
+        print(f"wrote {len(pairs)} sheets to {sheets_dir}")
+    if args.json:
+        out = Path(args.json)
+        doc = {"method": args.method_one, "max_frames": args.max_frames, "every": args.every,
+               "options": mapping_kwargs(args), "pairs": [p.as_dict() for p in pairs]}
+        with atomic_output(out) as tmp:
+            tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
+        print(f"wrote {out}")
+    return 0

@@ -7,6 +7,14 @@ Convention: model shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixe
 """
 
 from ..model import similarity_about  # re-exported: the head-motion helpers' own
+from ._cross import (
+    PairEvaluation,
+    clone_frames,
+    evaluate_pair,
+    format_matrix,
+    matrix_sheet,
+    mouth_shape,
+)
 from ._evaluate import (
     FEATURES,
     GAZE,
@@ -54,6 +62,12 @@ __all__ = [
     "REFERENCES",
     "CloneEvaluation",
     "FaceMemo",
+    "PairEvaluation",
+    "clone_frames",
+    "evaluate_pair",
+    "format_matrix",
+    "matrix_sheet",
+    "mouth_shape",
     "CloneFrame",
     "CloneSession",
     "POSE_SMOOTHING",

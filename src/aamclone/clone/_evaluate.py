@@ -293,8 +293,8 @@ class FaceMemo:
     several clones. The images are kept referenced so that their ids stay unique.
     """
 
-    def __init__(self) -> None:
-        self.landmarker = get_landmarker("dlib")
+    def __init__(self, landmarker=None) -> None:
+        self.landmarker = landmarker or get_landmarker("dlib")
         self._points: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
         self._embeddings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 

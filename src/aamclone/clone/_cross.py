@@ -1,0 +1,389 @@
+"""Cross-person evaluation: a matrix of sources cloned onto targets, measured on the rendered
+frames (``aamclone evaluate --matrix``).
+
+Each source is tracked once and cloned onto all its targets; every ``every``-th frame of the
+first ``max_frames`` is measured with the landmarker run *with its detector on every frame*
+(a box carried over from the last frame misplaces the points on a moving head), the source's
+frame and each clone's alike. Per pair:
+
+- per expression feature (:data:`~aamclone.clone.FEATURES` and gaze), the correlation with the
+  source over time and the amplitude ratio (:func:`~aamclone.clone.evaluate_clone`);
+- the *mouth shape*: mouth opening over mouth width at the source's ``shape_frames`` widest-open
+  frames, the clone's mean over the source's (1: the driver's round "oh" stays round; under 1:
+  stretched into a wide gape);
+- identity and sharpness against the target's real frames;
+- flicker: the clone's mean absolute second difference over time inside its face, over the
+  source video's inside the source's face (1: as steady as the driving video).
+
+And per target, a sheet at full size: the source's most expressive frames (widest mouth, widest
+eyes, brows up, looking down, turned) beside the clone.
+
+Convention: images are RGB uint8 ``(H, W, 3)``; landmarks are iBUG 68 ``(68, 2)`` ``(x, y)``
+pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..landmarks import iris_positions
+from ._evaluate import (
+    FEATURES,
+    GAZE,
+    CloneEvaluation,
+    FaceMemo,
+    evaluate_clone,
+    face_features,
+)
+
+__all__ = [
+    "PairEvaluation",
+    "SHEET_EXPRESSIONS",
+    "clone_frames",
+    "evaluate_pair",
+    "expressive_frames",
+    "format_matrix",
+    "matrix_sheet",
+    "mouth_shape",
+]
+
+#: Expressions a sheet shows, in its order: (label, how a frame is scored, higher first).
+SHEET_EXPRESSIONS = ("widest mouth", "widest eyes", "brows up", "looking down", "turned")
+
+
+def mouth_shape(features: np.ndarray, widest: int = 20,
+                order: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """Mean mouth opening over mouth width at the widest-open frames.
+
+    Parameters
+    ----------
+    features : (T, 4)
+        Per-frame :data:`~aamclone.clone.FEATURES` (NaN rows where no face).
+    widest : int
+        How many of the widest-open frames count.
+    order : (T,) int, optional
+        Frame indices to use in this order instead of this series' own widest-open frames
+        (the clone is measured at the *source's* widest-open frames).
+
+    Returns
+    -------
+    ratio : float
+        NaN if none of the frames has a face.
+    frames : (k,) int
+        The frames used.
+    """
+    f = np.asarray(features, dtype=np.float64)
+    if order is None:
+        opening = np.where(np.isfinite(f[:, 0]), f[:, 0], -np.inf)
+        order = np.argsort(-opening, kind="stable")[:widest]
+        order = order[np.isfinite(opening[order])]
+    order = np.asarray(order, dtype=int)
+    if len(order) == 0:
+        return float("nan"), order
+    r = f[order, 0] / f[order, 1]
+    r = r[np.isfinite(r)]
+    return (float(r.mean()) if r.size else float("nan")), order
+
+
+def head_yaw(points: np.ndarray) -> float:
+    """How far the head is turned: the nose tip's offset from the middle of the jaw's ends,
+    over the jaw's width (0 frontal, about +-0.25 at a half profile; sign: to the image's
+    right)."""
+    p = np.asarray(points, dtype=np.float64)
+    mid = 0.5 * (p[0] + p[16])
+    width = float(np.hypot(*(p[16] - p[0])))
+    return float((p[30, 0] - mid[0]) / width) if width > 0 else float("nan")
+
+
+def expressive_frames(features: np.ndarray, gaze_down: np.ndarray, yaw: np.ndarray
+                      ) -> list[tuple[str, int]]:
+    """The frame that shows each of :data:`SHEET_EXPRESSIONS` most, as ``(label, index)``
+    (an expression whose measure is missing on every frame is left out; a frame may serve
+    twice).
+
+    ``features`` (T, 4) :data:`~aamclone.clone.FEATURES`; ``gaze_down`` (T,) the irises'
+    vertical position (eye widths, down positive); ``yaw`` (T,) :func:`head_yaw`.
+    """
+    f = np.asarray(features, dtype=np.float64)
+    scores = (f[:, 0], f[:, 2], f[:, 3], np.asarray(gaze_down, dtype=np.float64),
+              np.abs(np.asarray(yaw, dtype=np.float64)))
+    out = []
+    for label, s in zip(SHEET_EXPRESSIONS, scores, strict=True):
+        if np.isfinite(s).any():
+            out.append((label, int(np.nanargmax(s))))
+    return out
+
+
+@dataclass
+class PairEvaluation:
+    """One source onto one target (see the module docstring).
+
+    Attributes
+    ----------
+    source, target : str
+        Names.
+    kind : str
+        What the target was made from: ``"video"``, ``"photos"`` (a folder), ``"photo"``
+        (one-shot) or ``"model"``.
+    evaluation : CloneEvaluation
+        Features, identity and sharpness.
+    mouth_shape_source, mouth_shape_clone : float
+        Opening over width at the source's widest-open frames.
+    flicker_source, flicker_clone : float
+        Mean absolute second difference of grey levels inside the face.
+    frames : list of int
+        The video frame of each evaluated frame.
+    """
+
+    source: str
+    target: str
+    kind: str
+    evaluation: CloneEvaluation
+    mouth_shape_source: float
+    mouth_shape_clone: float
+    flicker_source: float
+    flicker_clone: float
+    frames: list[int] = field(default_factory=list)
+
+    @property
+    def mouth_shape_ratio(self) -> float:
+        """Clone's mouth shape over the source's (1: the same shape)."""
+        s, c = self.mouth_shape_source, self.mouth_shape_clone
+        return c / s if s > 0 and math.isfinite(c) else float("nan")
+
+    @property
+    def flicker_ratio(self) -> float:
+        """Clone's flicker over the source video's (1: as steady as the driving video)."""
+        s, c = self.flicker_source, self.flicker_clone
+        return c / s if s > 0 and math.isfinite(c) else float("nan")
+
+    def as_dict(self) -> dict:
+        """JSON-friendly numbers."""
+        return {"source": self.source, "target": self.target, "kind": self.kind,
+                "mouth_shape_source": self.mouth_shape_source,
+                "mouth_shape_clone": self.mouth_shape_clone,
+                "mouth_shape_ratio": self.mouth_shape_ratio,
+                "flicker_source": self.flicker_source, "flicker_clone": self.flicker_clone,
+                "flicker_ratio": self.flicker_ratio, "frames": list(self.frames),
+                **self.evaluation.as_dict()}
+
+
+@dataclass
+class ClonedFrames:
+    """What :func:`clone_frames` kept: the evaluated source frames, each target's clones of
+    them, and grey neighbours (frame before and after) of both, for the flicker."""
+
+    indices: list[int]
+    source: list[np.ndarray]
+    clones: list[list[np.ndarray]]  # [target][k]
+    source_around: list[tuple[np.ndarray | None, np.ndarray | None]]
+    clones_around: list[list[tuple[np.ndarray | None, np.ndarray | None]]]
+    counts: dict
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+
+
+def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, every: int,
+                 on_frame: Callable[[str], None] | None = None) -> ClonedFrames:
+    """Run ``session`` (a :class:`~aamclone.clone.CloneSession` driven by ``tracker``, a
+    :class:`~aamclone.fit.ReplayTracker`) over the first ``max_frames`` of ``frames`` and keep
+    every ``every``-th frame with its neighbours."""
+    from ..fit import TrackStatus
+
+    keep: list[int] = []
+    src: list[np.ndarray] = []
+    clones: list[list[np.ndarray]] = [[] for _ in range(n_targets)]
+    greys: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
+    counts = TrackStatus.counts()
+    for n, frame in enumerate(frames):
+        if n >= max_frames:
+            break
+        tracker.result = tracker.tracker.track(frame.image, frame.time_s)
+        counts[tracker.result.status] += 1
+        outputs = session.process(frame.image, frame.time_s).outputs
+        if n % every == 0:
+            keep.append(n)
+            src.append(np.array(frame.image))
+            for k, o in enumerate(outputs):
+                clones[k].append(o.copy())  # sessions reuse their buffers
+        if n % every in (1, every - 1) or every <= 2:
+            greys[n] = (_grey(frame.image), [_grey(o) for o in outputs])
+        if on_frame is not None:
+            on_frame(tracker.result.status)
+    src_around = [((greys[i - 1][0] if i - 1 in greys else None),
+                   (greys[i + 1][0] if i + 1 in greys else None)) for i in keep]
+    cln_around = [[((greys[i - 1][1][k] if i - 1 in greys else None),
+                    (greys[i + 1][1][k] if i + 1 in greys else None)) for i in keep]
+                  for k in range(n_targets)]
+    return ClonedFrames(keep, src, clones, src_around, cln_around, counts)
+
+
+def _flicker(frames: Sequence[np.ndarray], around, points: Sequence[np.ndarray | None]
+             ) -> float:
+    """Mean ``|g(t+1) - 2 g(t) + g(t-1)|`` inside each frame's face hull, over the frames with
+    both neighbours and a face."""
+    values = []
+    for im, (before, after), p in zip(frames, around, points, strict=True):
+        if before is None or after is None or p is None:
+            continue
+        mask = np.zeros(im.shape[:2], np.uint8)
+        cv2.fillConvexPoly(mask, cv2.convexHull(p.astype(np.float32)).astype(np.int32), 1)
+        m = mask.astype(bool)
+        if not m.any():
+            continue
+        g = _grey(im)[m].astype(np.float32)
+        values.append(float(np.abs(after[m].astype(np.float32) - 2 * g
+                                   + before[m].astype(np.float32)).mean()))
+    return float(np.mean(values)) if values else float("nan")
+
+
+def evaluate_pair(source: str, target: str, kind: str, cloned: ClonedFrames, k: int,
+                  target_frames: Sequence[np.ndarray], memo: FaceMemo, *,
+                  identity: bool = True, shape_frames: int = 20) -> PairEvaluation:
+    """Measure target ``k`` of ``cloned`` (see :func:`clone_frames`)."""
+    ev = evaluate_clone(cloned.source, cloned.clones[k], target_frames, landmarker=memo.points,
+                        embedder=memo.embedding, identity=identity)
+    src_f = ev.per_frame["source_features"]
+    cln_f = ev.per_frame["clone_features"]
+    s_shape, widest = mouth_shape(src_f, shape_frames)
+    c_shape, _ = mouth_shape(cln_f, order=widest)
+    src_pts = [memo.points(f) for f in cloned.source]
+    cln_pts = [memo.points(f) for f in cloned.clones[k]]
+    return PairEvaluation(
+        source=source, target=target, kind=kind, evaluation=ev,
+        mouth_shape_source=s_shape, mouth_shape_clone=c_shape,
+        flicker_source=_flicker(cloned.source, cloned.source_around, src_pts),
+        flicker_clone=_flicker(cloned.clones[k], cloned.clones_around[k], cln_pts),
+        frames=list(cloned.indices))
+
+
+def _face_crop(image: np.ndarray, points: np.ndarray, size: int) -> np.ndarray:
+    """A square crop about the face at the image's own resolution (``size`` pixels across;
+    the face's box is about 0.6 of it), padded with grey beyond the image."""
+    c = points.mean(axis=0)
+    half = size / 2
+    m = np.float32([[1, 0, half - c[0]], [0, 1, half - c[1] * 1.0 + 0.05 * size]])
+    return cv2.warpAffine(image, m, (size, size), flags=cv2.INTER_NEAREST,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=(128, 128, 128))
+
+
+def matrix_sheet(source_name: str, cloned: ClonedFrames, targets: Sequence[tuple[str, int]],
+                 memo: FaceMemo, max_size: int = 420) -> dict[str, np.ndarray]:
+    """Per target, a sheet of the source's most expressive frames (one column each: widest
+    mouth, widest eyes, brows up, looking down, turned) above the clone's, at full size: the
+    crops are the frames' own pixels, not resized (faces over ``max_size`` pixels across are
+    shown in a ``max_size`` crop of their middle).
+
+    ``targets`` is ``(name, k)`` with ``k`` the target's index in ``cloned``. Returns
+    ``{target name: RGB sheet}``.
+    """
+    from ..render import grid, label_tile
+
+    pts = [memo.points(f) for f in cloned.source]
+    nan4 = np.full(len(FEATURES), np.nan)
+    feats = np.stack([nan4 if p is None else face_features(p) for p in pts])
+    down = np.array([np.nan if p is None else _iris_down(f, p)
+                     for f, p in zip(cloned.source, pts, strict=True)])
+    yaw = np.array([np.nan if p is None else head_yaw(p) for p in pts])
+    picks = expressive_frames(feats, down, yaw)
+    sheets = {}
+    for name, k in targets:
+        top, bottom = [], []
+        for label, i in picks:
+            size = _crop_size(pts[i], memo.points(cloned.clones[k][i]), max_size)
+            src = _face_crop(cloned.source[i], pts[i], size)
+            cp = memo.points(cloned.clones[k][i])
+            clone = cloned.clones[k][i]
+            crop = (_face_crop(clone, cp, size) if cp is not None
+                    else _face_crop(clone, np.array([[clone.shape[1] / 2, clone.shape[0] / 2]]),
+                                    size))
+            frame = cloned.indices[i]
+            top.append(label_tile(src, f"{source_name} {frame}: {label}"))
+            bottom.append(label_tile(crop, f"{name}" + ("" if cp is not None else " (no face)")))
+        if top:
+            sheets[name] = grid([top, bottom])
+    return sheets
+
+
+def _iris_down(image: np.ndarray, points: np.ndarray) -> float:
+    """The irises' mean vertical position (eye widths, down positive; NaN if none found)."""
+    y = iris_positions(image, points)[:, 1]
+    return float(np.nanmean(y)) if np.isfinite(y).any() else float("nan")
+
+
+def _crop_size(src_pts: np.ndarray, clone_pts: np.ndarray | None, max_size: int) -> int:
+    """A crop about 1.7 times the larger face's extent, at most ``max_size``."""
+    extent = float(np.ptp(src_pts, axis=0).max())
+    if clone_pts is not None:
+        extent = max(extent, float(np.ptp(clone_pts, axis=0).max()))
+    return int(min(max_size, max(96, round(1.7 * extent))))
+
+
+#: The matrix table's columns: (heading, value of a PairEvaluation as a number, digits).
+_COLUMNS = (
+    ("mouth r", lambda p: p.evaluation.features["mouth_opening"].correlation, 2),
+    ("mouth amp", lambda p: p.evaluation.features["mouth_opening"].amplitude_ratio, 2),
+    ("width r", lambda p: p.evaluation.features["mouth_width"].correlation, 2),
+    ("width amp", lambda p: p.evaluation.features["mouth_width"].amplitude_ratio, 2),
+    ("shape", lambda p: p.mouth_shape_ratio, 2),
+    ("eyes r", lambda p: p.evaluation.features["eye_opening"].correlation, 2),
+    ("eyes amp", lambda p: p.evaluation.features["eye_opening"].amplitude_ratio, 2),
+    ("brows r", lambda p: p.evaluation.features["brow_height"].correlation, 2),
+    ("brows amp", lambda p: p.evaluation.features["brow_height"].amplitude_ratio, 2),
+    ("gaze r", lambda p: p.evaluation.features[GAZE].correlation, 2),
+    ("as target", lambda p: 100 * p.evaluation.recognised_as_target, 0),
+    ("sharp", lambda p: p.evaluation.sharpness_ratio, 2),
+    ("flicker", lambda p: p.flicker_ratio, 2),
+)
+
+#: The issue's goals per column: (lowest, highest) or None.
+GOALS = {"mouth r": (0.9, None), "mouth amp": (0.8, 1.25), "shape": (0.8, 1.25),
+         "eyes r": (0.7, None), "eyes amp": (0.7, 1.4), "brows r": (0.5, None),
+         "as target": (100, None), "sharp": (0.8, None)}
+
+
+def _meets(head: str, x: float) -> bool:
+    lo, hi = GOALS.get(head, (None, None))
+    return math.isfinite(x) and (lo is None or x >= lo - 1e-9) and (hi is None or x <= hi)
+
+
+def format_matrix(pairs: Sequence[PairEvaluation]) -> str:
+    """A plain-text table, one row per pair; a ``!`` marks a value outside its goal
+    (:data:`GOALS`), and the last lines count the pairs meeting each goal and every goal."""
+    ws = max([6] + [len(p.source) for p in pairs]) + 2
+    wt = max([6] + [len(p.target) for p in pairs]) + 2
+    head = (f"{'source':<{ws}}{'target':<{wt}}{'kind':<8}"
+            + "".join(f"{h:>{max(len(h), 5) + 2}}" for h, _, _ in _COLUMNS))
+    lines = [head, "-" * len(head)]
+    met = {h: 0 for h, _, _ in _COLUMNS if h in GOALS}
+    every = 0
+    for p in pairs:
+        cells, ok_all = [], True
+        for h, f, d in _COLUMNS:
+            x = float(f(p))
+            text = "-" if not math.isfinite(x) else f"{x:.{d}f}"
+            if h in GOALS:
+                ok = _meets(h, x)
+                met[h] += ok
+                ok_all &= ok
+                text += " " if ok else "!"
+            else:
+                text += " "
+            cells.append(f"{text:>{max(len(h), 5) + 2}}")
+        every += ok_all
+        lines.append(f"{p.source:<{ws}}{p.target:<{wt}}{p.kind:<8}" + "".join(cells))
+    lines.append("-" * len(head))
+    lines.append(f"{len(pairs)} pairs; meeting each goal: "
+                 + ", ".join(f"{h} {n}" for h, n in met.items())
+                 + f"; every goal: {every}")
+    lines.append("goals: " + ", ".join(
+        f"{h} {'>= ' + format(lo, 'g') if hi is None else f'{lo:g}-{hi:g}'}"
+        for h, (lo, hi) in GOALS.items()) + "  (! outside)")
+    return "\n".join(lines)
