@@ -220,8 +220,8 @@ def test_evaluate_matrix_of_sources_onto_videos_and_photos(videos, models, data_
     photos.mkdir()
     shutil.copy(data_dir / "london" / "neutral" / "173_03.jpg", photos)
     sheets, js = tmp_path / "sheets", tmp_path / "matrix.json"
-    rc = main(["evaluate", "--matrix", str(videos / "lp_d18.mp4"), str(videos / "lp_d10.mp4"),
-               "--drivers", "lp_d18", "--one-shot", str(photos), "--models", str(kept),
+    rc = main(["evaluate", "--matrix", str(videos / "lp_d18.mp4"), "--target",
+               str(videos / "lp_d10.mp4"), "--one-shot", str(photos), "--models", str(kept),
                "--max-frames", "90", "--every", "3", "--sheets", str(sheets),
                "--json", str(js)])
     assert rc == 0

@@ -566,3 +566,57 @@ def test_one_person_targets_draw_the_face_from_their_nearest_real_frame(data, ag
         one, two = (t.scene.texture for t in session.targets)
         assert one is not None and two is not None
         assert one.base_choice and not two.base_choice
+
+
+# -- eyelids from the driver's landmarks ----------------------------------------------------------
+def test_lid_heights_round_trip_and_keep_the_corners(data):
+    from aamclone.clone import lid_heights, with_lid_heights
+
+    p = data["best_points"]
+    h = lid_heights(p)
+    assert h.shape == (2, 4) and np.all(h[:, :2] < 0) and np.all(h[:, 2:] > 0)  # y down
+    np.testing.assert_allclose(with_lid_heights(p, h), p, atol=1e-9)
+    wide = h + np.array([-0.1, -0.1, 0.05, 0.05])
+    moved = with_lid_heights(p, wide)
+    np.testing.assert_allclose(lid_heights(moved), wide, atol=1e-9)
+    others = np.setdiff1d(np.arange(68), [37, 38, 40, 41, 43, 44, 46, 47])
+    np.testing.assert_array_equal(moved[others], p[others])
+    # Each lid point moved across its eye only (along the corner line it stays put).
+    for left, right, idx in ((36, 39, [37, 38, 40, 41]), (42, 45, [43, 44, 46, 47])):
+        u = (p[right] - p[left]) / np.linalg.norm(p[right] - p[left])
+        np.testing.assert_allclose((moved[idx] - p[idx]) @ u, 0, atol=1e-9)
+
+
+def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
+    from aamclone.clone import lid_heights, with_lid_heights
+
+    src = data["source"]
+    tgt = data["targets"]["lp_d10"][0]
+    m = Mapping.between(src, tgt, "map-residual")
+    shape = m.apply_shape(src.shape_model.param_mean)
+    base = lid_heights(tgt.shape_model.mean)
+    # The driver's landmarks, anywhere in its image: its mean shape posed, lids changed.
+    pose = np.array([[1.7, -0.2, 120.0], [0.2, 1.7, 80.0]])
+    mean = src.shape_model.mean
+    s_mean = lid_heights(mean)
+
+    def driven(change):
+        return m.apply_lids(shape, apply_transform(pose, with_lid_heights(mean, s_mean + change)))
+
+    # At the driver's mean, the target's mean lids; a little wider, as much wider, in eye widths.
+    np.testing.assert_allclose(lid_heights(driven(0.0)), base, atol=1e-6)
+    step = np.array([-0.03, -0.03, 0.01, 0.01])
+    np.testing.assert_allclose(lid_heights(driven(step)), base + step, atol=1e-6)
+    # Shut harder than shut: the lids meet and never cross.
+    shut = lid_heights(driven(np.array([0.5, 0.5, -0.2, -0.2])))
+    np.testing.assert_allclose(shut[:, 2:] - shut[:, :2], 0, atol=1e-9)
+    # Opened far: no wider than the target's widest training eye (and a tenth).
+    widest = np.max([lid_heights(s)[:, 2:] - lid_heights(s)[:, :2]
+                     for s in tgt.exemplars.shapes], axis=0)
+    wide = lid_heights(driven(np.array([-0.6, -0.6, 0.3, 0.3])))
+    assert np.all(wide[:, 2:] - wide[:, :2] <= 1.1 * widest + 1e-9)
+    # One person, or the paper's own reference: the mapped lids as they are.
+    for same in (Mapping.between(src, src, "map-residual"),
+                 Mapping.between(src, tgt, "map-residual", reference="mean")):
+        out = same.apply_shape(src.shape_model.param_mean)
+        assert same.apply_lids(out, apply_transform(pose, mean)) is out

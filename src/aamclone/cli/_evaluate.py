@@ -95,7 +95,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--drivers", nargs="+", metavar="NAME",
                    help="only these clips of --matrix drive (by file stem); all are targets")
     g.add_argument("--one-shot", metavar="DIR",
-                   help="also every photo in DIR as a one-photo target (the last --people)")
+                   help="every photo in DIR as a one-photo target too (the last --people; "
+                   "without --target, the photos alone)")
     g.add_argument("--sheets", metavar="DIR",
                    help="write a sheet per pair: the source's most expressive frames (widest "
                    "mouth, widest eyes, brows up, looking down, turned) above the clone, full size")
@@ -367,7 +368,9 @@ def run_matrix(args: argparse.Namespace) -> int:
         if unknown:
             raise AamcloneError(f"--drivers {', '.join(unknown)}: not among the --matrix clips")
         drivers = [c for c in clips if c.stem in set(args.drivers)]
-    specs = [Path(t) for t in (args.target or [])] or list(clips)
+    specs = [Path(t) for t in (args.target or [])]
+    if not specs and not args.one_shot:
+        specs = list(clips)
     if args.one_shot:
         folder = Path(args.one_shot)
         photos = sorted(p for p in folder.iterdir() if is_photo(p)) if folder.is_dir() else []

@@ -31,6 +31,7 @@ from ._evaluate import (
     target_real_frames,
 )
 from ._identity import ONE_PERSON, one_person, portrait_distance
+from ._lids import LidTransfer, lid_heights, with_lid_heights
 from ._mapping import METHODS, REFERENCES, Mapping, check_compatible
 from ._motion import HeadMotion
 from ._photo import PhotoTruth, format_photo_truth, photo_ground_truth, photo_pairs
@@ -75,6 +76,9 @@ __all__ = [
     "HeadMotion",
     "ReenactmentResult",
     "Mapping",
+    "LidTransfer",
+    "lid_heights",
+    "with_lid_heights",
     "PhotoTruth",
     "Target",
     "TrackingProcess",

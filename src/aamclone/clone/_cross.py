@@ -297,13 +297,14 @@ def matrix_sheet(source_name: str, cloned: ClonedFrames, targets: Sequence[tuple
     for name, k in targets:
         top, bottom = [], []
         for label, i in picks:
-            size = _crop_size(pts[i], memo.points(cloned.clones[k][i]), max_size)
-            src = _face_crop(cloned.source[i], pts[i], size)
+            src = _face_crop(cloned.source[i], pts[i], _crop_size(pts[i], max_size))
             cp = memo.points(cloned.clones[k][i])
             clone = cloned.clones[k][i]
-            crop = (_face_crop(clone, cp, size) if cp is not None
-                    else _face_crop(clone, np.array([[clone.shape[1] / 2, clone.shape[0] / 2]]),
-                                    size))
+            if cp is None:  # no face found: the middle of the frame
+                crop = _face_crop(clone, np.array([[clone.shape[1] / 2, clone.shape[0] / 2]]),
+                                  min(max_size, *clone.shape[:2]))
+            else:
+                crop = _face_crop(clone, cp, _crop_size(cp, max_size))
             frame = cloned.indices[i]
             top.append(label_tile(src, f"{source_name} {frame}: {label}"))
             bottom.append(label_tile(crop, f"{name}" + ("" if cp is not None else " (no face)")))
@@ -318,12 +319,9 @@ def _iris_down(image: np.ndarray, points: np.ndarray) -> float:
     return float(np.nanmean(y)) if np.isfinite(y).any() else float("nan")
 
 
-def _crop_size(src_pts: np.ndarray, clone_pts: np.ndarray | None, max_size: int) -> int:
-    """A crop about 1.7 times the larger face's extent, at most ``max_size``."""
-    extent = float(np.ptp(src_pts, axis=0).max())
-    if clone_pts is not None:
-        extent = max(extent, float(np.ptp(clone_pts, axis=0).max()))
-    return int(min(max_size, max(96, round(1.7 * extent))))
+def _crop_size(points: np.ndarray, max_size: int) -> int:
+    """A crop about 1.7 times the face's extent, at most ``max_size``."""
+    return int(min(max_size, max(96, round(1.7 * float(np.ptp(points, axis=0).max())))))
 
 
 #: The matrix table's columns: (heading, value of a PairEvaluation as a number, digits).

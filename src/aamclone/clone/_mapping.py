@@ -28,6 +28,7 @@ from ..errors import IncompatibleModelsError
 from ..landmarks import IBUG68_INNER_LIP_PAIRS, interocular_distance
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
 from ._identity import one_person
+from ._lids import LidTransfer
 from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
 
 __all__ = ["METHODS", "REFERENCES", "Mapping", "check_compatible"]
@@ -193,6 +194,7 @@ class Mapping:
     _tgt_shape_limits: _Limits | None = field(init=False, repr=False)
     _src_app_limits: _Limits | None = field(init=False, repr=False)
     _tgt_app_limits: _Limits | None = field(init=False, repr=False)
+    _lids: LidTransfer | None = field(init=False, repr=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -341,6 +343,7 @@ class Mapping:
             "_tgt_shape_limits": ops.tgt_shape,
             "_src_app_limits": ops.src_app,
             "_tgt_app_limits": ops.tgt_app,
+            "_lids": _lid_transfer(source, target, rel, reference, g[::2]),
         }
         for name, value in operators.items():
             object.__setattr__(mapping, name, value)  # frozen: set once, here
@@ -409,6 +412,14 @@ class Mapping:
                 d += p @ self._res
         d += self._mean
         return d.reshape(-1, 2)
+
+    def apply_lids(self, shape: np.ndarray, source_points: np.ndarray | None) -> np.ndarray:
+        """``shape`` (a mapped target shape, ``(n, 2)``) with its eyelids taken from the
+        driver's landmarks ``source_points`` (``(n, 2)`` image pixels; see
+        :class:`~aamclone.clone.LidTransfer`): between two people (with the ``"auto"`` or
+        ``"openings"`` reference, 68-point models) the lids follow the driver's, held to what
+        the target's eyes can do. ``shape`` itself where that does not apply."""
+        return shape if self._lids is None else self._lids.apply(shape, source_points)
 
     def apply_appearance(self, lam_s: np.ndarray) -> np.ndarray:
         """Parameters of :attr:`appearance_model` for source appearance parameters ``lam_s``."""
@@ -552,6 +563,21 @@ class _ShapeRelation:
         res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
         shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
         return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset, same)
+
+
+def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
+                  gains: np.ndarray) -> LidTransfer | None:
+    """The eyelids' own transfer (two people, 68 points), or None."""
+    if source.n_points != 68 or reference not in ("auto", "openings"):
+        return None
+    weight = 1.0 if reference == "openings" or not np.isfinite(rel.one_person) \
+        else 1.0 - rel.one_person
+    if weight <= 0:
+        return None
+    base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
+    shapes = None if target.exemplars is None else target.exemplars.shapes
+    return LidTransfer.of(source.shape_model.mean, base, shapes,
+                          bool(target.info.get("one_shot")), gains, weight)
 
 
 def _with_mouth_gap(ss, p: np.ndarray, aligned: np.ndarray) -> np.ndarray:

@@ -52,6 +52,11 @@ class Target:
 #: real frames' 0.74 (6.83). SSIM in the face over the 11 clips: mean 0.8693 -> 0.8696 (lp_d19
 #: 0.842 -> 0.837, lp_d6 0.844 -> 0.847).
 POSE_SMOOTHING = 1.0
+#: One-Euro smoothing (min cut-off, Hz; beta, per pixel a second) of the landmarker's points
+#: that the mapped eyelids follow: its points are whole pixels, a few pixels of an eye's height,
+#: and a blink (the lids cross the eye in about 0.1 s) still passes.
+LID_SMOOTHING = 2.0
+LID_SMOOTHING_BETA = 0.1
 
 
 @dataclass
@@ -71,6 +76,9 @@ class CloneFrame:
     #: ``post(output)`` of each target when :meth:`CloneSession.process` was given ``post``
     #: (e.g. its JPEG, encoded by the target's rendering thread).
     extras: list | None = field(default=None, repr=False)
+    #: The landmarker's points on this frame, smoothed over time (None where it did not run):
+    #: the driver's eyelids, which the mappings take from here (:meth:`Mapping.apply_lids`).
+    source_lids: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def status(self) -> str:
@@ -89,7 +97,8 @@ class CloneFrame:
     def source_irises(self) -> np.ndarray | None:
         """Where the source's eyes look (:func:`~aamclone.landmarks.iris_positions`, (2, 2)),
         found once a frame for every target; None without a 68-point face."""
-        pts = self.track.points
+        # Between the landmarker's lids where it ran: the fit's can close onto the iris.
+        pts = self.track.points if self.source_lids is None else self.source_lids
         if self.image is None or pts.shape != (68, 2) or not np.all(np.isfinite(pts)):
             return None
         return iris_positions(self.image, pts)
@@ -185,6 +194,7 @@ class CloneSession:
         if isinstance(pose_smoothing, int | float):
             pose_smoothing = OneEuroFilter(min_cutoff=float(pose_smoothing), beta=0.05)
         self._pose_filter: OneEuroFilter | None = pose_smoothing
+        self._lid_filter = OneEuroFilter(min_cutoff=LID_SMOOTHING, beta=LID_SMOOTHING_BETA)
         self._analysed = 0
         self.targets: list[Target] = []
         self.head_motion = float(head_motion or 0.0)
@@ -351,6 +361,7 @@ class CloneSession:
 
     def _render(self, t: Target, frame: CloneFrame, out: np.ndarray) -> np.ndarray:
         shape, lam_t = t.mapping.apply(frame.p, frame.lam)
+        shape = t.mapping.apply_lids(shape, frame.source_lids)
         # The motion is followed (damping 0: the pose it gives is the portrait's) so that its
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
@@ -369,6 +380,7 @@ class CloneSession:
         if res.status == LOST:
             if self._pose_filter is not None:
                 self._pose_filter.reset()
+            self._lid_filter.reset()
             return CloneFrame(res, None, None, [])
         # The source's parameters in the source model (pose apart), and its RGB appearance.
         pose, p = self.source.shape_model.fit(res.points, iterations=2)
@@ -376,7 +388,14 @@ class CloneSession:
             moved = self._pose_filter(apply_transform(pose, self._pose_points), t)
             pose = fit_similarity(self._pose_points, moved)
         lam = self.source.appearance_model.project(self.source.sample(image, res.points))
-        return CloneFrame(res, p, lam, [], pose, image)
+        return CloneFrame(res, p, lam, [], pose, image, source_lids=self._lids_of(res, t))
+
+    def _lids_of(self, res: TrackResult, t: float) -> np.ndarray | None:
+        """The landmarker's points of a tracked frame, smoothed (see :data:`LID_SMOOTHING`)."""
+        if res.landmarks is None or res.landmarks.shape != (68, 2):
+            self._lid_filter.reset()
+            return None
+        return self._lid_filter(res.landmarks, t)
 
     def render(self, frame: CloneFrame, post=None,
                after: list[Future] | None = None, each=None) -> list[Future]:
@@ -496,8 +515,12 @@ class CloneSession:
             if self._pose_filter is not None:
                 self._pose_filter.reset()
             return self.analyse(image, time_s)
+        t = self._analysed / 30.0 if time_s is None else float(time_s)
         self._analysed += 1
-        frame = CloneFrame(track, p, lam, [], pose, image)
+        if track.status == LOST:
+            self._lid_filter.reset()
+        lids = None if track.status == LOST else self._lids_of(track, t)
+        frame = CloneFrame(track, p, lam, [], pose, image, source_lids=lids)
         if irises is not None:
             frame.__dict__["source_irises"] = irises  # found by the child (cached_property)
         return frame

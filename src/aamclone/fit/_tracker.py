@@ -78,6 +78,12 @@ class TrackResult:
         Whether the landmarker ran on this frame.
     n_iterations : int
         Gauss-Newton iterations run (all fits of the frame together).
+    landmarks : (n, 2) float64 or None
+        The landmarker's own points on this frame (its last answer), None where it did not
+        run or found nothing. The fit can stray from them where the model explains the image
+        poorly (lp_d6's wide-open eyes: the fit's lids closed onto the iris, eye-opening r
+        with the landmarker 0.17 over 150 frames); :class:`~aamclone.clone.CloneSession`
+        takes the eyelids from them.
     """
 
     status: str
@@ -86,6 +92,7 @@ class TrackResult:
     track_ms: float
     landmarker_called: bool = False
     n_iterations: int = 0
+    landmarks: np.ndarray | None = None
 
     @property
     def pose(self) -> np.ndarray | None:
@@ -333,6 +340,7 @@ class Tracker:
         result: FitResult | None = None
         status = TRACKED
         prev = self._previous
+        landmarks = None
         due = self.redetect_every is not None and self._since_detection + 1 >= self.redetect_every
         if prev is not None and not due:
             start, anchor = prev.points, None
@@ -340,7 +348,7 @@ class Tracker:
                 called = True
                 found = self._landmarks(image, self._box(prev.points))
                 if found is not None:
-                    start = anchor = found
+                    start = anchor = landmarks = found
             result = self.fitter.fit(
                 image, start, max_iters=self.max_iters, tol=self.tol, grey=grey,
                 anchor=anchor, anchor_weight=self.anchor,
@@ -352,6 +360,7 @@ class Tracker:
             found = self._landmarks(image)
             if found is None:
                 return self._lost(t0, called)
+            landmarks = found
             result = self.fitter.fit(
                 image, found, max_iters=2 * self.max_iters, tol=self.tol, grey=grey,
                 anchor=found if self.init == "landmarker" else None, anchor_weight=self.anchor,
@@ -366,7 +375,7 @@ class Tracker:
         if self.smoothing is not None:
             points = self.smoothing(points, t)
         return TrackResult(status, points, result, (time.perf_counter() - t0) * 1e3, called,
-                           iterations)
+                           iterations, landmarks)
 
 
 def default_tracker(aam: AAM, **options: Any) -> Tracker:

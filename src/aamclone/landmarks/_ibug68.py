@@ -137,15 +137,20 @@ def mouth_opening(points: np.ndarray) -> float:
     return float(np.sqrt((gaps * gaps).sum(axis=1)).mean() / iod)
 
 
-def eye_opening(points: np.ndarray) -> float:
-    """Eyelid gap over eye width, the mean of both eyes (about 0.3 open, under 0.1 closed)."""
+def eye_openings(points: np.ndarray) -> np.ndarray:
+    """Each eye's lid gap over its width, ``(2,)`` (right eye, points 36-41, first)."""
     p = np.asarray(points, dtype=np.float64)
-    eyes = []
-    for outer, inner, lids in _EYE_LIDS:
+    out = np.empty(2)
+    for e, (outer, inner, lids) in enumerate(_EYE_LIDS):
         width = float(np.hypot(*(p[outer] - p[inner])))
         gap = np.mean([np.hypot(*(p[a] - p[b])) for a, b in lids])
-        eyes.append(gap / width if width > 0 else np.nan)
-    return float(np.mean(eyes))
+        out[e] = gap / width if width > 0 else np.nan
+    return out
+
+
+def eye_opening(points: np.ndarray) -> float:
+    """Eyelid gap over eye width, the mean of both eyes (about 0.3 open, under 0.1 closed)."""
+    return float(np.mean(eye_openings(points)))
 
 
 def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from ..landmarks import interocular_distance, iris_positions, mouth_opening
+from ..landmarks import eye_openings, interocular_distance, iris_positions, mouth_opening
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
 from ..warp import FineImage, ReferenceFrame, sample_mesh, warp_to_frame
 
@@ -130,6 +130,14 @@ BASE_SHARPNESS = 0.9
 _INNER_LIPS = np.arange(60, 68)
 #: The regions that are eyes, and which row of :func:`iris_positions` each is.
 _EYE_REGIONS = {"right_eye": 0, "left_eye": 1}
+#: An eye is drawn from a candidate whose lids are open about as far as the clone's: one
+#: opened or shut by more than EYE_STRETCH (lid gap over eye width; about 0.3 open, under 0.1
+#: shut) costs ((difference - EYE_STRETCH) / EYE_STRETCH_SCALE) squared. Without it, between two
+#: people the appearance term chose vr5's blink (opening 0.20) for every frame of
+#: cap13_edit2's open eyes (0.33): warped open, its shut lids smeared into a dark blur with no
+#: iris behind her glasses.
+EYE_STRETCH = 0.05
+EYE_STRETCH_SCALE = 0.01
 
 
 @dataclass
@@ -488,6 +496,8 @@ class RealTexture:
             # (K + 1,) the base's and the exemplars' mouth openings.
             self._openings = np.array([mouth_opening(base_shape)]
                                       + [mouth_opening(q) for q in shapes])
+            # (K + 1, 2) the base's and the exemplars' eye openings (see EYE_STRETCH).
+            self._eye_openings = np.array([eye_openings(q) for q in [base_shape, *shapes]])
 
     @staticmethod
     def _mask(points, outline, gx, gy, shape) -> np.ndarray:
@@ -659,6 +669,8 @@ class RealTexture:
         d2 = [self.distances(k, shape, lam) for k in range(len(self.regions))]
         if source is not None and self.uses_gaze:
             self._add_gaze(d2, source)
+        if self._has_mouth:
+            self._add_eye_stretch(d2, shape)
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, d2)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
@@ -714,6 +726,16 @@ class RealTexture:
             off = np.where(np.isfinite(off), np.maximum(off - GAZE_TOLERANCE, 0.0),
                            GAZE_MISSING)
             d2[k] += (off / GAZE_SCALE) ** 2
+
+    def _add_eye_stretch(self, d2: list[np.ndarray], shape: np.ndarray) -> None:
+        """Add to each eye region's distances ``d2`` the cost of stretching its candidates'
+        lids to the clone's ``shape`` (see EYE_STRETCH)."""
+        clone = eye_openings(shape)
+        for k, eye in enumerate(self._eye_of):
+            if eye is None:
+                continue
+            off = np.abs(self._eye_openings[:, eye] - clone[eye]) - EYE_STRETCH
+            d2[k] += (np.maximum(off, 0.0) / EYE_STRETCH_SCALE) ** 2
 
     def _update_source_mouth(self, shape: np.ndarray, drawn: float) -> None:
         """The driving mouth's weight (smoothed over frames) for the clone's ``shape``: how far

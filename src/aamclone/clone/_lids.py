@@ -1,0 +1,132 @@
+"""Eyelids mapped from the driver's landmarks, in each eye's own proportions (68-point models).
+
+A person's AAM keeps the few shape modes that explain most of its training shapes' variance:
+head pose, jaw and mouth. An eye opens by a few pixels, and its modes are the first to go (lp_d6's
+10 modes: her lids projected onto them follow dlib's with r 0.68), and the tracker's fit, held
+only lightly to the landmarker around the eyes, closed her lids onto the iris where she opened
+them wide (r 0.17). Mapped through Eq. 3 that gave lids that sank while the driver's eyes
+widened: on a one-photo target a squint with a doubled upper lid.
+
+So the lids are transferred on their own: each lid point's height above or below its eye's
+corner line, in eye widths, is taken from the driver's landmarks as a change from the driver's
+mean, added to the target's mean, and held to what the target's eye can do (never crossed, never
+opened wider than the target's widest training eye, or for one photo a little over the photo's
+own). The corners, and where along the eye each lid point sits, stay the mapped shape's.
+
+Convention: points are iBUG 68 ``(68, 2)`` ``(x, y)``, y down; heights are positive downwards.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["LID_POINTS", "LidTransfer", "lid_heights", "with_lid_heights"]
+
+#: Per eye: (corner on the image's left, corner on its right, upper lid points, lower lid
+#: points); the upper and lower points are paired column by column.
+EYES_68 = ((36, 39, (37, 38), (41, 40)), (42, 45, (43, 44), (47, 46)))
+#: Every lid point, in the order of :func:`lid_heights`'s columns (per eye: upper, lower).
+LID_POINTS = np.array([i for _, _, up, low in EYES_68 for i in (*up, *low)])
+#: A one-photo target's eye opens at most this much wider than the photo's (its texture has no
+#: more eye to show: beyond it the iris is stretched).
+PHOTO_EYE_OPENING = 1.3
+#: A video target's eye opens at most this much wider than its widest training eye.
+VIDEO_EYE_OPENING = 1.1
+
+
+def _axes(points: np.ndarray, left: int, right: int) -> tuple[np.ndarray, np.ndarray, float]:
+    c0, c1 = points[left], points[right]
+    width = float(np.hypot(*(c1 - c0)))
+    u = (c1 - c0) / max(width, 1e-9)
+    v = np.array([-u[1], u[0]])  # down for an upright face
+    return 0.5 * (c0 + c1), v, width
+
+
+def lid_heights(points: np.ndarray) -> np.ndarray:
+    """Each lid point's signed distance from its eye's corner line, in eye widths.
+
+    Returns
+    -------
+    (2, 4) float64
+        Per eye (image left first): upper lid points, then lower (paired columns 0-2, 1-3).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    out = np.empty((2, 4))
+    for e, (left, right, up, low) in enumerate(EYES_68):
+        mid, v, width = _axes(p, left, right)
+        out[e] = (p[[*up, *low]] - mid) @ v / max(width, 1e-9)
+    return out
+
+
+def with_lid_heights(points: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """``points`` (a copy) with each lid point moved across its eye's corner line to
+    ``heights`` (as :func:`lid_heights` gives them), its place along the eye kept."""
+    p = np.array(points, dtype=np.float64)
+    for e, (left, right, up, low) in enumerate(EYES_68):
+        mid, v, width = _axes(p, left, right)
+        idx = [*up, *low]
+        now = (p[idx] - mid) @ v
+        p[idx] += np.outer(heights[e] * width - now, v)
+    return p
+
+
+def _openings(heights: np.ndarray) -> np.ndarray:
+    """(2, 2) lower minus upper height per column pair."""
+    return heights[:, 2:] - heights[:, :2]
+
+
+@dataclass(frozen=True)
+class LidTransfer:
+    """The lids of one source -> target mapping (see the module docstring).
+
+    Attributes
+    ----------
+    source_mean, target_mean : (2, 4)
+        The lid heights of the two models' mean shapes (the target's as mapped: its base).
+    max_opening : (2, 2)
+        The widest each column pair of the target's lids may open.
+    gains : (2, 4)
+        The expression gain at each lid point (the mapping's gain and its eyes' region gain).
+    weight : float
+        How much of the transferred heights replace the mapped shape's (1 between two people).
+    """
+
+    source_mean: np.ndarray
+    target_mean: np.ndarray
+    max_opening: np.ndarray
+    gains: np.ndarray
+    weight: float
+
+    @classmethod
+    def of(cls, source_mean: np.ndarray, target_mean: np.ndarray,
+           target_shapes: np.ndarray | None, one_shot: bool, gains: np.ndarray,
+           weight: float) -> LidTransfer:
+        """``source_mean``, ``target_mean`` (68, 2); ``target_shapes`` (k, 68, 2) the target's
+        real training shapes (None: its mean only); ``gains`` (68,) per-vertex gains."""
+        t_mean = lid_heights(target_mean)
+        widest = _openings(t_mean)
+        factor = PHOTO_EYE_OPENING if one_shot else VIDEO_EYE_OPENING
+        if target_shapes is not None and len(target_shapes):
+            widest = np.max([_openings(lid_heights(s)) for s in target_shapes], axis=0)
+            widest = np.maximum(widest, _openings(t_mean))
+        g = np.asarray(gains, dtype=np.float64)[LID_POINTS].reshape(2, 4)
+        return cls(lid_heights(source_mean), t_mean, widest * factor, g, float(weight))
+
+    def heights(self, source_points: np.ndarray) -> np.ndarray:
+        """The target's lid heights for the driver's landmarks ``source_points`` (68, 2)."""
+        h = self.target_mean + self.gains * (lid_heights(source_points) - self.source_mean)
+        centre = 0.5 * (h[:, :2] + h[:, 2:])
+        half = 0.5 * np.clip(_openings(h), 0.0, self.max_opening)
+        return np.concatenate([centre - half, centre + half], axis=1)
+
+    def apply(self, shape: np.ndarray, source_points: np.ndarray | None) -> np.ndarray:
+        """The mapped ``shape`` (68, 2) with its lids from ``source_points`` (unchanged
+        without them, or at weight 0)."""
+        if source_points is None or self.weight <= 0 or not np.all(np.isfinite(source_points)):
+            return shape
+        want = self.heights(source_points)
+        if self.weight < 1:
+            want = self.weight * want + (1 - self.weight) * lid_heights(shape)
+        return with_lid_heights(shape, want)
