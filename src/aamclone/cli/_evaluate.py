@@ -156,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
         return run_matrix(args)
     if not args.source or not args.target:
         raise AamcloneError("give SOURCE and --target (or --photo-pairs DIR)")
-    args.every = args.every or 5
+    args.every = 5 if args.every is None else args.every
     if args.every < 1:
         raise AamcloneError(f"--every must be at least 1, got {args.every}")
     if args.max_frames < 1:
@@ -354,7 +354,7 @@ def run_matrix(args: argparse.Namespace) -> int:
     from ..video import write_image
 
     args.method_one = args.method if args.method != "all" else "map-residual"
-    args.every = args.every or 3
+    args.every = 3 if args.every is None else args.every
     if args.every < 1 or args.max_frames < 3:
         raise AamcloneError("--every must be at least 1 and --max-frames at least 3")
     clips = [Path(c) for c in args.matrix]
