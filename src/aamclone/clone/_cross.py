@@ -40,6 +40,7 @@ from ._evaluate import (
     evaluate_clone,
     face_features,
 )
+from ._reenact import _grey, face_mask, second_difference
 
 __all__ = [
     "PairEvaluation",
@@ -52,7 +53,8 @@ __all__ = [
     "mouth_shape",
 ]
 
-#: Expressions a sheet shows, in its order: (label, how a frame is scored, higher first).
+#: Expressions a sheet shows, in its order (see :func:`expressive_frames` for how each is
+#: scored).
 SHEET_EXPRESSIONS = ("widest mouth", "widest eyes", "brows up", "looking down", "turned")
 
 
@@ -184,10 +186,9 @@ class ClonedFrames:
     source_around: list[tuple[np.ndarray | None, np.ndarray | None]]
     clones_around: list[list[tuple[np.ndarray | None, np.ndarray | None]]]
     counts: dict
-
-
-def _grey(image: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    #: The driving frames' flicker, measured by the first :func:`evaluate_pair` (the same for
+    #: every target).
+    source_flicker: float | None = None
 
 
 def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, every: int,
@@ -213,7 +214,7 @@ def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, ever
             src.append(np.array(frame.image))
             for k, o in enumerate(outputs):
                 clones[k].append(o.copy())  # sessions reuse their buffers
-        if n % every in (1, every - 1) or every <= 2:
+        if (n - 1) % every == 0 or (n + 1) % every == 0:  # beside a kept frame
             greys[n] = (_grey(frame.image), [_grey(o) for o in outputs])
         if on_frame is not None:
             on_frame(tracker.result.status)
@@ -227,20 +228,15 @@ def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, ever
 
 def _flicker(frames: Sequence[np.ndarray], around, points: Sequence[np.ndarray | None]
              ) -> float:
-    """Mean ``|g(t+1) - 2 g(t) + g(t-1)|`` inside each frame's face hull, over the frames with
-    both neighbours and a face."""
+    """Mean :func:`second_difference` inside each frame's face hull, over the frames with both
+    neighbours and a face."""
     values = []
     for im, (before, after), p in zip(frames, around, points, strict=True):
         if before is None or after is None or p is None:
             continue
-        mask = np.zeros(im.shape[:2], np.uint8)
-        cv2.fillConvexPoly(mask, cv2.convexHull(p.astype(np.float32)).astype(np.int32), 1)
-        m = mask.astype(bool)
-        if not m.any():
-            continue
-        g = _grey(im)[m].astype(np.float32)
-        values.append(float(np.abs(after[m].astype(np.float32) - 2 * g
-                                   + before[m].astype(np.float32)).mean()))
+        m = face_mask(p, im.shape[:2]).astype(bool)
+        if m.any():
+            values.append(second_difference(before, _grey(im), after, m))
     return float(np.mean(values)) if values else float("nan")
 
 
@@ -254,12 +250,14 @@ def evaluate_pair(source: str, target: str, kind: str, cloned: ClonedFrames, k: 
     cln_f = ev.per_frame["clone_features"]
     s_shape, widest = mouth_shape(src_f, shape_frames)
     c_shape, _ = mouth_shape(cln_f, order=widest)
-    src_pts = [memo.points(f) for f in cloned.source]
+    if cloned.source_flicker is None:
+        cloned.source_flicker = _flicker(cloned.source, cloned.source_around,
+                                         [memo.points(f) for f in cloned.source])
     cln_pts = [memo.points(f) for f in cloned.clones[k]]
     return PairEvaluation(
         source=source, target=target, kind=kind, evaluation=ev,
         mouth_shape_source=s_shape, mouth_shape_clone=c_shape,
-        flicker_source=_flicker(cloned.source, cloned.source_around, src_pts),
+        flicker_source=cloned.source_flicker,
         flicker_clone=_flicker(cloned.clones[k], cloned.clones_around[k], cln_pts),
         frames=list(cloned.indices))
 
@@ -269,7 +267,7 @@ def _face_crop(image: np.ndarray, points: np.ndarray, size: int) -> np.ndarray:
     the face's box is about 0.6 of it), padded with grey beyond the image."""
     c = points.mean(axis=0)
     half = size / 2
-    m = np.float32([[1, 0, half - c[0]], [0, 1, half - c[1] * 1.0 + 0.05 * size]])
+    m = np.float32([[1, 0, half - c[0]], [0, 1, half - c[1] + 0.05 * size]])
     return cv2.warpAffine(image, m, (size, size), flags=cv2.INTER_NEAREST,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=(128, 128, 128))
 

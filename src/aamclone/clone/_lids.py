@@ -22,11 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..landmarks import IBUG68_EYE_LIDS
+
 __all__ = ["LID_POINTS", "LidTransfer", "lid_heights", "with_lid_heights"]
 
 #: Per eye: (corner on the image's left, corner on its right, upper lid points, lower lid
-#: points); the upper and lower points are paired column by column.
-EYES_68 = ((36, 39, (37, 38), (41, 40)), (42, 45, (43, 44), (47, 46)))
+#: points), from the landmarks' eye table; the upper and lower points are paired column by
+#: column.
+EYES_68 = tuple((left, right, tuple(a for a, _ in lids), tuple(b for _, b in lids))
+                for left, right, lids in IBUG68_EYE_LIDS)
 #: Every lid point, in the order of :func:`lid_heights`'s columns (per eye: upper, lower).
 LID_POINTS = np.array([i for _, _, up, low in EYES_68 for i in (*up, *low)])
 #: A one-photo target's eye opens at most this much wider than the photo's (its texture has no

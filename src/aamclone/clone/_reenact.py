@@ -342,12 +342,16 @@ def _flicker(before, now, after, mask: np.ndarray) -> tuple[float, float]:
     if before is None or after is None or not mask.any():
         return math.nan, math.nan
     m = mask.astype(bool)
-    out = []
-    for k in range(2):
-        second = (after[k][m].astype(np.float32) - 2.0 * now[k][m].astype(np.float32)
-                  + before[k][m].astype(np.float32))
-        out.append(float(np.abs(second).mean()))
-    return out[0], out[1]
+    return tuple(second_difference(before[k], now[k], after[k], m) for k in range(2))
+
+
+def second_difference(before: np.ndarray, now: np.ndarray, after: np.ndarray,
+                      mask: np.ndarray) -> float:
+    """Mean ``|g(t + 1) - 2 g(t) + g(t - 1)|`` of three grey frames inside the boolean
+    ``mask``: a frame's change beyond smooth motion (the flicker measures' own unit)."""
+    second = (after[mask].astype(np.float32) - 2.0 * now[mask].astype(np.float32)
+              + before[mask].astype(np.float32))
+    return float(np.abs(second).mean())
 
 
 def _sheet(cols, name: str, ssim: np.ndarray, tile: int = 220) -> np.ndarray:

@@ -391,7 +391,8 @@ class CloneSession:
         return CloneFrame(res, p, lam, [], pose, image, source_lids=self._lids_of(res, t))
 
     def _lids_of(self, res: TrackResult, t: float) -> np.ndarray | None:
-        """The landmarker's points of a tracked frame, smoothed (see :data:`LID_SMOOTHING`)."""
+        """The landmarker's points of a frame, smoothed (see :data:`LID_SMOOTHING`); None, and
+        the smoothing reset, where it has none (lost, or the landmarker did not run)."""
         if res.landmarks is None or res.landmarks.shape != (68, 2):
             self._lid_filter.reset()
             return None
@@ -517,10 +518,7 @@ class CloneSession:
             return self.analyse(image, time_s)
         t = self._analysed / 30.0 if time_s is None else float(time_s)
         self._analysed += 1
-        if track.status == LOST:
-            self._lid_filter.reset()
-        lids = None if track.status == LOST else self._lids_of(track, t)
-        frame = CloneFrame(track, p, lam, [], pose, image, source_lids=lids)
+        frame = CloneFrame(track, p, lam, [], pose, image, source_lids=self._lids_of(track, t))
         if irises is not None:
             frame.__dict__["source_irises"] = irises  # found by the child (cached_property)
         return frame

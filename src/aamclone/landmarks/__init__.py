@@ -17,6 +17,7 @@ from ._dlib import DlibLandmarker
 from ._gaze import gaze, iris_positions
 from ._ibug68 import (
     IBUG68_CONSTRAINT_POLYGONS,
+    IBUG68_EYE_LIDS,
     IBUG68_INNER_LIP_PAIRS,
     IBUG68_INNER_REGIONS,
     IBUG68_OUTLINE,
@@ -43,6 +44,7 @@ from ._landmarker import (
 
 __all__ = [
     "IBUG68_CONSTRAINT_POLYGONS",
+    "IBUG68_EYE_LIDS",
     "IBUG68_INNER_LIP_PAIRS",
     "IBUG68_INNER_REGIONS",
     "IBUG68_OUTLINE",

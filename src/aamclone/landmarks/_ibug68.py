@@ -119,8 +119,9 @@ def interocular_distance(points: np.ndarray) -> np.ndarray | float:
 IBUG68_INNER_LIP_PAIRS = ((61, 67), (62, 66), (63, 65))
 _UPPER_INNER_LIPS = np.array([a for a, _ in IBUG68_INNER_LIP_PAIRS])
 _LOWER_INNER_LIPS = np.array([b for _, b in IBUG68_INNER_LIP_PAIRS])
-# Each eye: (outer corner, inner corner, (upper, lower) lid pairs).
-_EYE_LIDS = ((36, 39, ((37, 41), (38, 40))), (42, 45, ((43, 47), (44, 46))))
+#: Each eye (right eye, on the image's left, first): (corner on the image's left, the other
+#: corner, its (upper, lower) lid point pairs).
+IBUG68_EYE_LIDS = ((36, 39, ((37, 41), (38, 40))), (42, 45, ((43, 47), (44, 46))))
 
 
 def mouth_opening(points: np.ndarray) -> float:
@@ -141,7 +142,7 @@ def eye_openings(points: np.ndarray) -> np.ndarray:
     """Each eye's lid gap over its width, ``(2,)`` (right eye, points 36-41, first)."""
     p = np.asarray(points, dtype=np.float64)
     out = np.empty(2)
-    for e, (outer, inner, lids) in enumerate(_EYE_LIDS):
+    for e, (outer, inner, lids) in enumerate(IBUG68_EYE_LIDS):
         width = float(np.hypot(*(p[outer] - p[inner])))
         gap = np.mean([np.hypot(*(p[a] - p[b])) for a, b in lids])
         out[e] = gap / width if width > 0 else np.nan

@@ -489,6 +489,7 @@ class RealTexture:
         # inner mouth to show: the base's and the exemplars' (a one-shot target has only the
         # base, and no exemplar regions).
         self._mouth_candidates = None
+        self._eye_openings: np.ndarray | None = None
         if self._has_mouth:
             idx = np.asarray(IBUG68_REGIONS["mouth"][0])
             self._mouth_candidates = (idx, _centred(
@@ -669,7 +670,7 @@ class RealTexture:
         d2 = [self.distances(k, shape, lam) for k in range(len(self.regions))]
         if source is not None and self.uses_gaze:
             self._add_gaze(d2, source)
-        if self._has_mouth:
+        if self._eye_openings is not None:
             self._add_eye_stretch(d2, shape)
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, d2)
