@@ -14,6 +14,13 @@ scripts/setup.sh`` installs it) and Playwright for Python.
    camera (a recording pyvirtualcam backend) sends 300 frames at 30 fps. Mean interval, 95th
    percentile jitter, and whether every frame sent is a clone.
 
+3. **Soak** (``--soak MINUTES``, instead of 1 and 2): the cloning page runs for that long (20
+   minutes for issue 32), recording 30 s of every two minutes. Each minute: the server's
+   resident memory, displayed frames per second and the round trip's median. Goals: memory
+   within 5% of the first minute's, round trip not growing (last minute's median within 20% of
+   the second's), every recording finished (a ``recorded`` message) and playable with all the
+   frames it says it wrote.
+
 Goals (issue 10): >= 25 displayed fps; median round trip <= echo's + 1.5 x the clone work per
 frame; 95th percentile <= 150 ms; slope < 2 ms/s; vcam mean interval within 5% of 33.3 ms,
 jitter p95 <= 10 ms, frames equal to the clone's.
@@ -77,6 +84,68 @@ def page_run(config: LiveConfig, cam: Path, seconds: float, exe: str) -> dict:
             "work": float(np.median(work)), "errors": errors, "screenshot": shot}
 
 
+def _rss_mb() -> float:
+    """This process's resident memory (the server runs in it), MB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def soak_run(config: LiveConfig, cam: Path, minutes: float, exe: str) -> int:
+    from playwright.sync_api import sync_playwright
+
+    rows, t_end = [], time.monotonic() + minutes * 60
+    with serving(config) as (_, url), sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=exe, headless=True, args=fake_camera_args(cam))
+        page = browser.new_page(viewport={"width": 1600, "height": 700})
+        page.goto(url + "/")
+        page.wait_for_function("aamStats.displayed > 30", timeout=120000)
+        minute, n0 = 0, page.evaluate("aamStats.displayed")
+        t_minute = time.monotonic()
+        while time.monotonic() < t_end:
+            # Recording: the first 30 s of every other minute.
+            if minute % 2 == 0 and time.monotonic() - t_minute < 1:
+                page.click("#rec")
+                time.sleep(30)
+                page.click("#rec")
+            time.sleep(max(0.0, t_minute + 60 - time.monotonic()))
+            n1 = page.evaluate("aamStats.displayed")
+            rtt = page.evaluate(f"aamStats.rtt.slice({n0}, {n1})")
+            rows.append([minute + 1, _rss_mb(), (n1 - n0) / (time.monotonic() - t_minute),
+                         float(np.median(rtt)) if rtt else float("nan")])
+            print(f"minute {minute + 1}: {rows[-1][1]:.0f} MB, {rows[-1][2]:.1f} fps, "
+                  f"round trip {rows[-1][3]:.0f} ms", flush=True)
+            minute, n0, t_minute = minute + 1, n1, time.monotonic()
+        page.wait_for_function(f"aamStats.recorded.length >= {(minute + 1) // 2}",
+                               timeout=60000)
+        recorded = page.evaluate("aamStats.recorded")
+        errors = [e for e in page.evaluate("aamStats.errors") if e]
+        browser.close()
+    playable = []
+    for msg in recorded:
+        for p in msg["paths"]:
+            with open_frames(p) as f:
+                n = sum(1 for _ in f)
+            playable.append(n == msg["frames"] and n > 0)
+            if not playable[-1]:
+                print(f"recording {p}: {n} frames read, {msg['frames']} written")
+    print_table(f"soak: the cloning page for {minutes:g} minutes", ["minute", "server RSS, MB",
+                "displayed fps", "round trip median, ms"], rows)
+    mem = np.array([r[1] for r in rows])
+    rtt = np.array([r[3] for r in rows])
+    growth = float(mem[1:].max() / mem[0] - 1) if len(mem) > 1 else float("nan")
+    slope = float(rtt[-1] / rtt[min(1, len(rtt) - 1)] - 1)
+    print_table("soak goals", ["", "measured", "goal", "met"], [
+        ["memory after minute 1, most above it", f"{growth:+.1%}", "<= +5%", growth <= 0.05],
+        ["round trip, last minute vs the second", f"{slope:+.1%}", "<= +20%", slope <= 0.2],
+        ["recordings finished and playable", f"{sum(playable)}/{len(playable)}",
+         f"all {2 * ((minute + 1) // 2)}", all(playable) and len(playable) > 0],
+    ])
+    print(f"page errors: {errors or 'none'}")
+    return 0
+
+
 def vcam_run(source, targets, n_frames: int = 300) -> dict:
     from aamclone.clone import CloneSession
     from aamclone.fit import default_tracker
@@ -118,6 +187,8 @@ def vcam_run(source, targets, n_frames: int = 300) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--soak", type=float, metavar="MINUTES",
+                    help="instead: run the cloning page this long (memory, latency, recordings)")
     args = ap.parse_args()
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:
@@ -133,6 +204,9 @@ def main() -> int:
             with open_frames(DATA / "videos" / SOURCE) as f, Y4MWriter(cam, f.fps, f.size) as w:
                 for fr in itertools.islice(f, 150):
                     w.write(fr.image)
+            if args.soak:
+                return soak_run(LiveConfig(targets, source, record_dir=Path(tmp)), cam,
+                                args.soak, exe)
             echo = page_run(LiveConfig(targets, source, echo=True), cam, args.seconds, exe)
             live = page_run(LiveConfig(targets, source, record_dir=Path(tmp)), cam,
                             args.seconds, exe)

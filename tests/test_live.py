@@ -174,6 +174,7 @@ def test_video_sink_writes_every_target_atomically(models, videos, tmp_path):
     for path in sink.paths:
         with open_frames(path) as f:
             assert f.count() == 12
+    assert sink.n_written == 12  # still told once closed (the page's "recorded" message)
     # A sink dropped before its end leaves nothing behind.
     other = VideoSink.for_session(_session(models), tmp_path / "gone.mp4", 30.0)
     other.abort()
@@ -312,12 +313,26 @@ def _receive(ws) -> tuple[dict, list[np.ndarray]]:
     return _reply(msg["bytes"])
 
 
-def test_server_round_trip_controls_recording_and_bad_input(models, source_frames, tmp_path):
+LOCAL = "127.0.0.1:8000"
+
+
+def _local(app):
+    """A test client that asks for the server by its loopback name (the Host it answers to),
+    WebSockets included (Starlette's client takes their Host from the URL only)."""
     from fastapi.testclient import TestClient
 
+    class Local(TestClient):
+        def websocket_connect(self, url, *args, **kwargs):
+            return super().websocket_connect(url if "://" in url else f"ws://{LOCAL}{url}",
+                                             *args, **kwargs)
+
+    return Local(app, base_url=f"http://{LOCAL}")
+
+
+def test_server_round_trip_controls_recording_and_bad_input(models, source_frames, tmp_path):
     source, targets = models
-    config = LiveConfig(targets, source, record_dir=tmp_path)
-    with TestClient(create_app(config)) as client:
+    config = LiveConfig(targets, source, record_dir=tmp_path, max_fps=1000)  # no rate limit
+    with _local(create_app(config)) as client:
         assert client.get("/").text.startswith("<!doctype html>")
         r = client.get("/mjpeg/nobody")
         assert r.status_code == 404 and "d10" in r.json()["error"]
@@ -379,14 +394,12 @@ def test_server_round_trip_controls_recording_and_bad_input(models, source_frame
 
 
 def test_server_calibrates_a_new_face_and_caches_it(models, videos, tmp_path):
-    from fastapi.testclient import TestClient
-
     _, targets = models
     frames = [f.image for f in read_frames(videos / "lp_d6.mp4", list(range(0, 240, 2)))]
     cache = tmp_path / "cache" / "source.aam"
     prompts = (Prompt("neutral", "Relax", 1.2), Prompt("move", "Make faces", 1.8))
     config = LiveConfig(targets, None, cache_path=cache, prompts=prompts)
-    with TestClient(create_app(config)) as client, client.websocket_connect("/ws") as ws:
+    with _local(create_app(config)) as client, client.websocket_connect("/ws") as ws:
         hello = json.loads(ws.receive_text())
         assert hello["calibrated"] is False
         ws.send_bytes(_frame_message(frames[0], 0))  # before calibrating: said so
@@ -411,7 +424,7 @@ def test_server_calibrates_a_new_face_and_caches_it(models, videos, tmp_path):
         head, images = _receive_frame(ws, frames[5], 1000)
         assert head["status"] in ("tracked", "redetected") and len(images) == 2
     # The next session uses the cached model.
-    with TestClient(create_app(LiveConfig(targets, None, cache_path=cache))) as client, \
+    with _local(create_app(LiveConfig(targets, None, cache_path=cache))) as client, \
             client.websocket_connect("/ws") as ws:
         assert json.loads(ws.receive_text())["calibrated"] is True
 
@@ -486,7 +499,7 @@ def test_page_in_a_real_browser(models, videos, tmp_path):
     exe = _browser_or_skip()
     from playwright.sync_api import sync_playwright
 
-    from aamclone.live import fake_camera_args, serving
+    from aamclone.live import Guard, fake_camera_args, serving
 
     cam = tmp_path / "cam.y4m"
     with open_frames(videos / "lp_d6.mp4") as f, Y4MWriter(cam, f.fps, f.size) as w:
@@ -494,15 +507,16 @@ def test_page_in_a_real_browser(models, videos, tmp_path):
             w.write(fr.image)
     _, targets = models
     prompts = (Prompt("neutral", "Relax", 1.5), Prompt("move", "Make faces", 2.5))
+    # With a token, as ``aamclone live`` serves: the page passes on the one in its URL.
     config = LiveConfig(targets, None, cache_path=tmp_path / "source.aam", prompts=prompts,
-                        record_dir=tmp_path)
+                        record_dir=tmp_path, guard=Guard(token="page-test-token"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with serving(config) as (server, url), sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=exe, headless=True,
                                          args=fake_camera_args(cam))
             page = browser.new_page(viewport={"width": 1400, "height": 640})
-            page.goto(url + "/")
+            page.goto(url + "/?token=page-test-token")
             page.wait_for_function("aamStats.messages.includes('calibrating')", timeout=30000)
             page.wait_for_function("aamStats.messages.includes('calibrated')", timeout=90000)
             page.wait_for_function("aamStats.displayed > 15", timeout=60000)
@@ -529,11 +543,9 @@ def test_page_in_a_real_browser(models, videos, tmp_path):
 
 
 def test_server_side_source_mjpeg_and_settings(models, videos):
-    from fastapi.testclient import TestClient
-
     source, targets = models
     config = LiveConfig(targets, source, source=str(videos / "lp_d18.mp4"))
-    with TestClient(create_app(config)) as client:
+    with _local(create_app(config)) as client:
         for _ in range(400):
             state = client.get("/api/state").json()
             if (state["frames"] or 0) > 5:
@@ -561,11 +573,9 @@ def test_server_side_source_mjpeg_and_settings(models, videos):
 
 
 def test_server_side_source_that_fails_is_reported(models, tmp_path):
-    from fastapi.testclient import TestClient
-
     source, targets = models
     config = LiveConfig(targets, source, source=str(tmp_path / "gone.mp4"))
-    with warnings.catch_warnings(), TestClient(create_app(config)) as client:
+    with warnings.catch_warnings(), _local(create_app(config)) as client:
         warnings.simplefilter("ignore")
         for _ in range(200):
             err = client.get("/api/state").json()["source_error"]

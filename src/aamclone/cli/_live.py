@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import sys
 from pathlib import Path
 
 from ..errors import AamcloneError
 from ._common import add_mapping_options, load_or_build, load_targets, mapping_kwargs
+
+#: The environment variable a fixed token can come from (an OBS scene keeps its URL).
+TOKEN_ENV = "AAMCLONE_LIVE_TOKEN"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -32,6 +36,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "the model cached by the last calibration)")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port (8000)")
+    p.add_argument("--token", default=os.environ.get(TOKEN_ENV),
+                   help="the token every page, stream and API request needs (default: "
+                   f"${TOKEN_ENV}, else a new random one each start); the URL printed has it")
+    p.add_argument("--no-token", action="store_true",
+                   help="serve without a token (only with a loopback --host)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="another name the server is reached by, in the Host header (a "
+                   "wildcard --host allows this machine's own names and addresses already)")
+    p.add_argument("--max-clients", type=int, default=8, help="pages at once (8)")
+    p.add_argument("--max-fps", type=float, default=30.0,
+                   help="frames a second each page may send (30)")
     p.add_argument("--record-dir", default=".", help="where the page's recordings go (.)")
     p.add_argument("--cache", help="folder of the calibrated model (default ~/.cache/aamclone)")
     p.add_argument("--recalibrate", action="store_true",
@@ -71,12 +86,42 @@ def check_port(host: str, port: int) -> None:
                                 "another server using the port? give --port)") from None
 
 
+def make_guard(args: argparse.Namespace):
+    """The server's Host, Origin and token rules from the options; refuses a server that
+    other machines can reach without a token."""
+    from ..live import Guard, is_loopback, new_token
+
+    if args.no_token and args.token:
+        raise AamcloneError("give --token or --no-token, not both")
+    if args.no_token and not is_loopback(args.host):
+        raise AamcloneError(f"--host {args.host} reaches this server from other machines: it "
+                            "needs a token (leave out --no-token)")
+    if args.token is not None and len(args.token) < 8:
+        raise AamcloneError("--token: use at least 8 characters")
+    if args.max_clients < 1 or not args.max_fps > 0:
+        raise AamcloneError("--max-clients and --max-fps must be positive")
+    token = None if args.no_token else (args.token or new_token())
+    return Guard(args.host, args.port, token, tuple(args.allow_host))
+
+
+def urls(guard, names: list[str]) -> tuple[str, list[str]]:
+    """The page's URL to open and each stream's (for OBS), with the token."""
+    from ..live import is_wildcard
+
+    host = socket.gethostname() if is_wildcard(guard.host) else guard.host
+    base = f"http://{'[' + host + ']' if ':' in host else host}:{guard.port}"
+    query = f"?token={guard.token}" if guard.token else ""
+    return f"{base}/{query}", [f"{base}/mjpeg/{n}{query}" for n in ["source", *names]]
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from ..build import canonical_frame
     from ..live import LiveConfig, LiveServer, VirtualCamera, cached_model_path, create_app
+    from ..live._server import UVICORN_OPTIONS
 
+    guard = make_guard(args)
     check_port(args.host, args.port)
     vcam_size = parse_size(args.vcam_size)
     source = args.source
@@ -93,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
     options = mapping_kwargs(args)
     options["method"] = args.method
     config = LiveConfig(targets, source_model, source, cache, Path(args.record_dir),
-                        options, echo=args.echo)
+                        options, echo=args.echo, guard=guard, max_clients=args.max_clients,
+                        max_fps=args.max_fps)
     server = LiveServer(config)
     app = create_app(config, server)
     vcam = None
@@ -103,12 +149,14 @@ def run(args: argparse.Namespace) -> int:
                              args.vcam_y4m)
         print(f"virtual camera {vcam.device}: target {name} at {vcam_size[0]}x{vcam_size[1]}, "
               f"{args.vcam_fps:g} fps")
-    print(f"aamclone live: open http://{args.host}:{args.port}/ "
-          f"(targets: {', '.join(server.names)}; Ctrl-C stops)")
+    page, streams = urls(guard, server.names)
+    print(f"aamclone live: open {page} (targets: {', '.join(server.names)}; Ctrl-C stops)")
+    print("MJPEG streams (for OBS, a media or browser source with the URL):\n  "
+          + "\n  ".join(streams))
     sys.stdout.flush()
     try:
         uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port,
-                                      log_level="warning")).run()
+                                      log_level="warning", **UVICORN_OPTIONS)).run()
     finally:
         if vcam is not None:
             vcam.close()

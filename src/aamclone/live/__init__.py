@@ -6,7 +6,8 @@
 - Sinks: :class:`VideoSink` (H.264 files), :class:`FrameHub` (the newest frames, for a page,
   MJPEG streams and the virtual camera), :class:`VirtualCamera` (pyvirtualcam).
 - :class:`Calibration`: prompted frames of a new face become its model.
-- :func:`create_app`: the FastAPI app of ``aamclone live``.
+- :func:`create_app`: the FastAPI app of ``aamclone live``; :class:`Guard`: who may use it
+  (Host allow-list, Origin check, token).
 
 Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)`` pixels.
 """
@@ -19,6 +20,7 @@ from ._calibrate import (
     calibrate_camera,
     load_cached,
 )
+from ._guard import Guard, is_loopback, is_wildcard, new_token
 from ._pipeline import (
     ClonePipeline,
     FrameHub,
@@ -31,14 +33,23 @@ from ._pipeline import (
     encode_jpeg,
     output_paths,
 )
-from ._server import LiveConfig, LiveServer, create_app, fake_camera_args, serving
+from ._server import (
+    MAX_MESSAGE_BYTES,
+    LiveConfig,
+    LiveServer,
+    create_app,
+    fake_camera_args,
+    serving,
+)
 from ._vcam import RecordingBackend, VirtualCamera, letterbox
 
 __all__ = [
+    "MAX_MESSAGE_BYTES",
     "PROMPTS",
     "Calibration",
     "ClonePipeline",
     "FrameHub",
+    "Guard",
     "LiveConfig",
     "LiveServer",
     "PipelineStats",
@@ -56,7 +67,10 @@ __all__ = [
     "decode_jpeg",
     "encode_jpeg",
     "fake_camera_args",
+    "is_loopback",
+    "is_wildcard",
     "letterbox",
+    "new_token",
     "output_paths",
     "serving",
 ]

@@ -11,6 +11,7 @@ Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import itertools
 import math
@@ -315,6 +316,7 @@ class VideoSink:
         self.targets = targets  # the indices of the outputs written (separate layout)
         self._threaded = bool(threaded)
         self._raw: list[VideoWriter] = []
+        self._closed_written = 0
         self._writers: list[ThreadedWriter | VideoWriter] = []  # made by the first write()
         self._by_target: dict[int, VideoWriter] = {}
         try:
@@ -376,7 +378,10 @@ class VideoSink:
 
     @property
     def n_written(self) -> int:
-        return min((vw.n_written for vw in self._raw), default=0)
+        """Frames written to every file (still told once the files are closed)."""
+        if not self._raw:
+            return self._closed_written
+        return min(vw.n_written for vw in self._raw)
 
     def close(self) -> None:
         """Finish every file (each renamed to its path when complete)."""
@@ -388,6 +393,7 @@ class VideoSink:
                 w.close()
             except Exception as exc:
                 errors.append(exc)
+        self._closed_written = self.n_written  # every queued frame is in its file now
         for vw in self._raw:
             try:
                 vw.close()
@@ -418,6 +424,7 @@ class FrameHub:
         self._points: np.ndarray | None = None
         self.status = "waiting"
         self._jpeg_cache: dict[tuple[int, str], bytes] = {}
+        self._async_waiters: list[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = []
         self.closed = False
 
     def write(self, image: np.ndarray, result: CloneFrame) -> None:
@@ -429,12 +436,37 @@ class FrameHub:
             self.status = result.status
             self.seq += 1
             self._jpeg_cache.clear()
-            self._cond.notify_all()
+            self._wake()
 
     def close(self) -> None:
         with self._cond:
             self.closed = True
-            self._cond.notify_all()
+            self._wake()
+
+    def _wake(self) -> None:
+        """Wake every waiter, threads and event loops (called holding the lock)."""
+        self._cond.notify_all()
+        for loop, event in self._async_waiters:
+            with contextlib.suppress(RuntimeError):  # a loop that has closed
+                loop.call_soon_threadsafe(event.set)
+        self._async_waiters.clear()
+
+    async def wait_async(self, after: int, timeout: float = 1.0) -> int:
+        """``wait`` for an event loop: no thread is held while waiting (an MJPEG stream)."""
+        event = asyncio.Event()
+        waiter = (asyncio.get_running_loop(), event)
+        with self._cond:
+            if self.seq > after or self.closed:
+                return self.seq
+            self._async_waiters.append(waiter)
+        try:
+            await asyncio.wait_for(event.wait(), timeout)
+        except TimeoutError:
+            pass
+        finally:
+            with self._cond, contextlib.suppress(ValueError):
+                self._async_waiters.remove(waiter)
+        return self.seq
 
     def wait(self, after: int, timeout: float = 1.0) -> int:
         """Block until a frame newer than ``after`` (or ``timeout``); the newest sequence."""

@@ -15,6 +15,14 @@ Protocol of ``/ws`` (one WebSocket per browser tab):
   ``recorded``, ``error``.
 
 A tab that closes frees its session (its recording, if any, is finished and kept).
+
+Who may connect is ``_guard``'s (Host, Origin, token). Each client is held to limits that keep
+it from hurting the others: a frame message of at most ``MAX_MESSAGE_BYTES`` (a text message
+``MAX_TEXT_BYTES``), ``LiveConfig.max_fps`` frames a second (the rest are dropped unprocessed),
+``LiveConfig.max_clients`` pages and ``LiveConfig.max_streams`` MJPEG streams at once. A client
+sending frames too fast is read no faster than its rate (held back at its socket) and served
+at ``FLOOD_FPS`` while it does. Each overrun is one error message to that client (at most one
+a second), never a closed server.
 """
 
 
@@ -25,7 +33,7 @@ import struct
 import threading
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -36,9 +44,11 @@ from ..errors import AamcloneError
 from ..fit import LOST, default_tracker
 from ..model import AAM
 from ._calibrate import PROMPTS, Calibration, Prompt, load_cached
+from ._guard import Guard, GuardMiddleware
 from ._pipeline import ClonePipeline, FrameHub, VideoSink, decode_jpeg, encode_jpeg
 
-__all__ = ["LiveConfig", "LiveServer", "create_app", "fake_camera_args", "serving"]
+__all__ = ["MAX_MESSAGE_BYTES", "LiveConfig", "LiveServer", "create_app", "fake_camera_args",
+           "serving"]
 
 #: Frame rate written into recordings of a browser session (its real rate varies).
 RECORD_FPS = 25.0
@@ -62,6 +72,10 @@ class LiveConfig:
     echo: bool = False
     jpeg_quality: int = 80
     prompts: tuple[Prompt, ...] = PROMPTS  # the calibration's
+    guard: Guard = field(default_factory=Guard)  # who may connect (no token by default)
+    max_clients: int = 8  # pages at once
+    max_fps: float = 30.0  # frames a second one page may send
+    max_streams: int = 16  # MJPEG streams at once
 
 
 def _pack(header: dict, payloads: list[bytes]) -> bytes:
@@ -87,6 +101,24 @@ def _unpack(data: bytes) -> tuple[dict, bytes]:
 
 #: Largest frame a page may send (pixels).
 MAX_PIXELS = 1920 * 1080
+#: Largest binary message: the header and a raw RGBA frame of ``MAX_PIXELS``.
+MAX_MESSAGE_BYTES = 4 + 4096 + 4 * MAX_PIXELS
+#: Largest text (control) message.
+MAX_TEXT_BYTES = 64 * 1024
+#: What uvicorn itself takes in one WebSocket message: a larger one closes the connection
+#: (1009) before it is read whole; between MAX_MESSAGE_BYTES and this, the client is told.
+WS_MAX_SIZE = 2 * MAX_MESSAGE_BYTES
+#: uvicorn's settings for this app: the message size above; a stream still open at shutdown is
+#: cut after 2 s (it would otherwise keep the server up until the viewer leaves).
+UVICORN_OPTIONS = {"ws_max_size": WS_MAX_SIZE, "timeout_graceful_shutdown": 2}
+#: Frames a page may send at once above its rate (a camera's jitter).
+FRAME_BURST = 5
+#: Frames a second a client is served at while it sends faster than max_fps.
+FLOOD_FPS = 5.0
+#: Control messages a client may send a second (a slider dragged sends about 60), and at once.
+CONTROL_RATE, CONTROL_BURST = 100, 20
+#: Seconds between two error messages about the same kind of overrun.
+OVERRUN_NOTICE_S = 1.0
 
 
 def _decode_frame(header: dict, payload: bytes) -> np.ndarray:
@@ -187,6 +219,24 @@ class LiveServer:
         }
 
 
+class _Bucket:
+    """A token bucket: ``burst`` messages at once, refilled at ``rate`` a second."""
+
+    def __init__(self, rate: float, burst: int) -> None:
+        self.rate, self.burst = rate, float(burst)
+        self.tokens, self.at = float(burst), time.monotonic()
+
+    def take(self) -> float:
+        """0 if a message may go now (and takes its token), else the seconds until one may."""
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.at) * self.rate)
+        self.at = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return 0.0
+        return (1.0 - self.tokens) / self.rate
+
+
 class _Client:
     """One page's WebSocket: its own session, pipeline, calibration and recording."""
 
@@ -199,6 +249,20 @@ class _Client:
         self.wake = asyncio.Event()
         self.building = False
         self._busy = threading.Lock()  # held while a frame is processed in a worker thread
+        self.frame_rate = _Bucket(server.config.max_fps, FRAME_BURST)
+        self.flooding_until = -1e9  # served at FLOOD_FPS until then
+        self.control_rate = _Bucket(CONTROL_RATE, CONTROL_BURST)
+        self._noticed: dict[str, float] = {}  # overrun kind -> when it was last said
+
+    async def overrun(self, kind: str, message: str, frame_id=None) -> None:
+        """Refuse one message, saying so to the client at most once a second for each
+        ``kind`` (a flood is not answered message by message)."""
+        now = time.monotonic()
+        if now - self._noticed.get(kind, -1e9) < OVERRUN_NOTICE_S:
+            return
+        self._noticed[kind] = now
+        await self.send_json({"type": "error", "id": frame_id, "limit": kind,
+                              "message": message})
 
     async def send_json(self, obj: dict) -> None:
         await self.ws.send_text(json.dumps(obj))
@@ -209,7 +273,22 @@ class _Client:
         await self.send_json({"type": "settings", "settings": self.pipeline.settings})
 
     # -- control messages --------------------------------------------------------------------
-    async def on_text(self, text: str) -> None:
+    async def on_text(self, text: str) -> float:
+        """Act on a control message; the seconds to wait before reading the next (0 unless
+        the client sends them too fast)."""
+        if len(text) > MAX_TEXT_BYTES:
+            await self.overrun("text-size", f"control message of {len(text)} characters: the "
+                               f"most is {MAX_TEXT_BYTES}")
+            return 0.0
+        wait = self.control_rate.take()
+        if wait:
+            await self.overrun("control-rate", f"more than {CONTROL_RATE} control messages a "
+                               "second; the extra ones are dropped")
+            return wait
+        await self._on_control(text)
+        return 0.0
+
+    async def _on_control(self, text: str) -> None:
         try:
             msg = json.loads(text)
             kind = msg.get("type") if isinstance(msg, dict) else None
@@ -334,13 +413,20 @@ class _Client:
         await self.send_json({"type": "calibrated", "frames": len(calibration.images)})
 
     async def worker(self) -> None:
+        last = -1e9
         while True:
             await self.wake.wait()
+            # A client that sent frames too fast in the last second is served at FLOOD_FPS:
+            # its frames always wait in the slot, so it would take more than its share.
+            wait = last + 1.0 / FLOOD_FPS - time.monotonic()
+            if time.monotonic() < self.flooding_until and wait > 0:
+                await asyncio.sleep(wait)
             self.wake.clear()
             item, self.slot = self.slot, None
             if item is None:
                 continue
             header, payload = item
+            last = time.monotonic()
             reply, blobs = await asyncio.to_thread(self.process, header, payload)
             if reply["type"] == "calibration-done":
                 await self.finish_calibration(reply)
@@ -350,14 +436,29 @@ class _Client:
             else:
                 await self.send_json(reply)
 
-    async def receive(self, data: bytes) -> None:
+    async def receive(self, data: bytes) -> float:
+        """Take a frame message; the seconds to wait before reading the next (0 unless the
+        client sends frames faster than max_fps). Not reading meanwhile holds a flooding
+        client back at its socket, where it costs the server nothing."""
+        if len(data) > MAX_MESSAGE_BYTES:
+            await self.overrun("message-size", f"frame message of {len(data)} bytes: the most "
+                               f"is {MAX_MESSAGE_BYTES} (a {MAX_PIXELS}-pixel RGBA frame)")
+            return 0.0
         try:
             header, payload = _unpack(data)
         except ValueError as exc:
             await self.send_json({"type": "error", "message": f"bad frame message: {exc}"})
-            return
+            return 0.0
+        wait = self.frame_rate.take()
+        if wait:
+            self.flooding_until = time.monotonic() + 1.0
+            fps = self.server.config.max_fps
+            await self.overrun("rate", f"frame {header.get('id')}: more than {fps:g} frames a "
+                               "second; the extra frames are dropped", header.get("id"))
+            return wait
         self.slot = (header, payload)  # latest wins: an unprocessed older frame is dropped
         self.wake.set()
+        return 0.0
 
     async def close(self) -> None:
         """Finish the recording and free the session (in a thread: x264 flushes)."""
@@ -377,7 +478,7 @@ class _Client:
 
 def create_app(config: LiveConfig, server: LiveServer | None = None):
     """The FastAPI app of ``aamclone live`` (``server`` to share state with the caller)."""
-    from fastapi import FastAPI, WebSocket, WebSocketDisconnect
+    from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
     from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
 
     server = server or LiveServer(config)
@@ -392,7 +493,9 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
             await asyncio.to_thread(server.close)
 
     app = FastAPI(title="aamclone live", lifespan=lifespan)
+    app.add_middleware(GuardMiddleware, guard=config.guard)
     app.state.live = server
+    streams = [0]  # MJPEG streams open now
     page = resources.files("aamclone.live").joinpath("page.html").read_text(encoding="utf-8")
 
     @app.get("/", response_class=HTMLResponse)
@@ -419,31 +522,53 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
         return {**server.pipeline.settings, **body}
 
     @app.get("/mjpeg/{name}")
-    def mjpeg(name: str):
+    async def mjpeg(name: str, request: Request):
         if name != "source" and name not in server.names:
             return JSONResponse({"error": f"no target {name!r}; targets: "
                                  f"{', '.join(server.names)} (or 'source')"}, 404)
 
-        def frames():
+        if streams[0] >= server.config.max_streams:
+            return JSONResponse({"error": f"too many streams open ({streams[0]}, the most is "
+                                 f"{server.config.max_streams}): close one"}, 503)
+        streams[0] += 1
+
+        async def frames():
+            # Async, holding no thread while it waits; it ends when the viewer goes, even if
+            # no frame comes (a write to a closed socket would never be tried).
             seq = 0
-            while not server.hub.closed:
-                seq = server.hub.wait(seq, timeout=1.0)
-                data = server.hub.jpeg(name)
-                if data is None:
-                    continue
-                yield (b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
-                       + str(len(data)).encode() + b"\r\n\r\n" + data + b"\r\n")
+            try:
+                while not server.hub.closed and not await request.is_disconnected():
+                    newer = await server.hub.wait_async(seq, timeout=1.0)
+                    if newer == seq:
+                        continue
+                    seq = newer
+                    # Encoded once per frame whoever watches, off the event loop.
+                    data = await asyncio.to_thread(server.hub.jpeg, name)
+                    if data is None:
+                        continue
+                    yield (b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
+                           + str(len(data)).encode() + b"\r\n\r\n" + data + b"\r\n")
+            finally:
+                streams[0] -= 1
 
         return StreamingResponse(frames(), media_type="multipart/x-mixed-replace; boundary=frame")
 
     @app.websocket("/ws")
     async def ws_endpoint(ws: WebSocket) -> None:
         await ws.accept()
+        if server.clients >= server.config.max_clients:
+            await ws.send_text(json.dumps({
+                "type": "error", "limit": "clients",
+                "message": f"too many pages open ({server.clients}, the most is "
+                           f"{server.config.max_clients}): close one and reload"}))
+            await ws.close(code=1013)  # try again later
+            return
         client = _Client(server, ws)
         server.clients += 1
         worker = None
         try:
             await client.send_json({"type": "hello", **server.state(),
+                                    "max_fps": server.config.max_fps,
                                     "prompts": [p.text for p in server.config.prompts]})
             if server.config.source is None and server.source_model is not None \
                     and not server.config.echo:
@@ -453,10 +578,13 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
                 msg = await ws.receive()
                 if msg["type"] == "websocket.disconnect":
                     break
+                wait = 0.0
                 if msg.get("bytes") is not None:
-                    await client.receive(msg["bytes"])
+                    wait = await client.receive(msg["bytes"])
                 elif msg.get("text") is not None:
-                    await client.on_text(msg["text"])
+                    wait = await client.on_text(msg["text"])
+                if wait:
+                    await asyncio.sleep(wait)
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
@@ -484,13 +612,16 @@ def fake_camera_args(y4m: str | Path) -> list[str]:
 def serving(config: LiveConfig, host: str = "127.0.0.1", port: int = 0):
     """Run the app in a background thread (tests, benchmarks); yields ``(server, url)``.
 
-    ``port=0`` takes a free port. Leaving the block stops the server (closing its sessions).
+    ``port=0`` takes a free port. ``config.guard`` is set to the address served (its token
+    kept). Leaving the block stops the server (closing its sessions).
     """
     import uvicorn
 
+    config.guard = replace(config.guard, host=host, port=port or None)
     server = LiveServer(config)
     app = create_app(config, server)
-    uv = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
+    uv = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
+                                       **UVICORN_OPTIONS))
     thread = threading.Thread(target=uv.run, name="live-server", daemon=True)
     thread.start()
     t0 = time.monotonic()
@@ -499,6 +630,7 @@ def serving(config: LiveConfig, host: str = "127.0.0.1", port: int = 0):
             raise AamcloneError(f"the live server did not start on {host}:{port}")
         time.sleep(0.02)
     bound = uv.servers[0].sockets[0].getsockname()[1]
+    config.guard.port = bound
     try:
         yield server, f"http://{host}:{bound}"
     finally:
