@@ -15,6 +15,18 @@ Run: ``python benchmarks/bench_fit.py`` (from the repository root; ``--quick`` f
    tracked with each fitter and start (``init``), error against dlib's landmarks detected
    independently on every frame (a pseudo-ground truth, not human annotation), normalised by the
    inter-ocular distance; and dlib's own time.
+3. Tracking against **ground truth** (``--truth``, or with the rest): the same model of lp_d6,
+   each of the same 150 frames rendered by the model itself at the parameters that project
+   dlib's points on that frame (real motion, real surroundings; the face is the model's, so its
+   68 points are known exactly). Tracked with and without the landmarker anchor and the HOG
+   verification, from the landmarker or from the previous fit, and dlib alone (detector and
+   predictor on every frame). NME: mean point error over the distance between the outer eye
+   corners (the ground truth's). Cost: median milliseconds a frame, and over dlib's shape
+   predictor alone in the same boxes (issue 33's goal: <= 1.3).
+
+Which numbers are what: table 1 is against human annotation (IMM), table 2 against dlib's own
+points (pseudo-labels: a tracker that agrees with dlib scores well whether or not dlib is
+right), table 3 against exact points (the rendered faces').
 """
 
 from __future__ import annotations
@@ -215,14 +227,80 @@ def tracking_benchmark(count: int) -> None:
             )
 
 
+def ground_truth_benchmark(count: int) -> None:
+    from aamclone.landmarks import DlibLandmarker
+    from aamclone.model import AAMParams
+    from aamclone.video import read_frames
+
+    video = DATA / "videos" / "lp_d6.mp4"
+    start = 400
+    lm = DlibLandmarker(verify=False)
+    outside = [i for i in range(1000) if not start - 10 <= i < start + count + 10]
+    train_idx = [outside[int(k)] for k in np.linspace(0, len(outside) - 1, 15)]
+    train = read_frames(video, train_idx)
+    warnings.simplefilter("ignore")
+    aam = build_aam([f.image for f in train], [lm.require(f.image).points for f in train],
+                    info={"landmarker": "dlib"})
+    frames, truth = [], []
+    for f in read_frames(video, list(range(start, start + count))):
+        found = lm(f.image)
+        if found is None:
+            continue
+        params = aam.project(f.image, found.points)
+        image = f.image.copy()
+        aam.render(AAMParams(params.pose, params.p, params.lam), image)
+        frames.append(image)
+        truth.append(aam.shape_in_image(params))
+    truth = np.stack(truth)
+    corners = np.linalg.norm(truth[:, 36] - truth[:, 45], axis=1)
+
+    def nme(points: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(points - truth, axis=2).mean(axis=1) / corners
+
+    dlib_pts, pred_ms = [], []
+    for image in frames:
+        found = lm(image)
+        dlib_pts.append(found.points if found is not None else np.full((68, 2), np.nan))
+        if found is not None:
+            t0 = time.perf_counter()
+            lm.fit(image, found.box)
+            pred_ms.append((time.perf_counter() - t0) * 1e3)
+    pred = float(np.median(pred_ms))
+    rows = [("dlib alone (detect + predict)", nme(np.stack(dlib_pts)), None)]
+    for init, anchor, verify in (("landmarker", None, False), ("landmarker", None, True),
+                                 ("landmarker", 0.0, False), ("landmarker", 0.0, True),
+                                 ("previous", 0.0, False)):
+        tracker = Tracker(aam, DlibLandmarker(verify=verify), init=init, anchor=anchor)
+        res = [tracker.track(im) for im in frames]
+        label = f"init={init}, anchor {'default' if anchor is None else f'{anchor:g}'}"
+        rows.append((f"{label}, verify {'on' if verify else 'off'}",
+                     nme(np.stack([r.points for r in res])),
+                     np.array([r.track_ms for r in res[1:]])))
+    print(f"\n== Tracking against ground truth: lp_d6's model rendering itself on frames "
+          f"{start}-{start + count - 1} ({len(frames)} frames); NME over the outer eye corners ==")
+    print(f"dlib's shape predictor alone in a box: median {pred:.2f} ms")
+    print(f"{'tracker':44s} {'median NME':>10s} {'mean NME':>9s} {'p95 NME':>8s} "
+          f"{'median ms':>10s} {'x predictor':>11s}")
+    for label, err, ms in rows:
+        tail = (f"{np.median(ms):10.2f} {np.median(ms) / pred:11.2f}" if ms is not None
+                else f"{'':10s} {'':11s}")
+        print(f"{label:44s} {np.nanmedian(err):10.4f} {np.nanmean(err):9.4f} "
+              f"{np.nanpercentile(err, 95):8.4f} {tail}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer persons and frames")
     parser.add_argument("--no-menpo", action="store_true", help="skip menpofit")
+    parser.add_argument("--truth", action="store_true",
+                        help="only the ground-truth tracking table (3)")
     args = parser.parse_args()
-    persons = [1, 2] if args.quick else [1, 2, 3, 4]
-    fitting_benchmark(persons, 3 if args.quick else 5, not args.no_menpo, max_iters=30)
-    tracking_benchmark(60 if args.quick else 150)
+    count = 60 if args.quick else 150
+    if not args.truth:
+        persons = [1, 2] if args.quick else [1, 2, 3, 4]
+        fitting_benchmark(persons, 3 if args.quick else 5, not args.no_menpo, max_iters=30)
+        tracking_benchmark(count)
+    ground_truth_benchmark(count)
 
 
 if __name__ == "__main__":

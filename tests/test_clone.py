@@ -58,8 +58,9 @@ def build(images, points, frame=None) -> AAM:
         warnings.simplefilter("ignore")  # fewer than the recommended 15 images
         if frame is None:
             return build_aam(images, points, triangles=ibug68_reference()["triangles"],
-                             scheme="ibug68")
-        return build_aam(images, points, frame=frame, scheme="ibug68")
+                             scheme="ibug68", info={"landmarker": "dlib"})
+        return build_aam(images, points, frame=frame, scheme="ibug68",
+                         info={"landmarker": "dlib"})
 
 
 def make_data() -> dict:

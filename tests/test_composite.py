@@ -52,7 +52,7 @@ def setup():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         aam = build_aam(images, points, triangles=ibug68_reference()["triangles"],
-                        scheme="ibug68")
+                        scheme="ibug68", info={"landmarker": "dlib"})
     openings = [mouth_opening(p) for p in points]
     closed, wide = int(np.argmin(openings)), int(np.argmax(openings))
     scene = TargetScene.from_image(aam, images[closed], points[closed])

@@ -42,8 +42,9 @@ def clip(lm):
             warnings.simplefilter("ignore")
             if frame is None:
                 return build_aam(frames, pts, triangles=ibug68_reference()["triangles"],
-                                 scheme="ibug68"), pts
-            return build_aam(frames, pts, frame=frame, scheme="ibug68"), pts
+                                 scheme="ibug68", info={"landmarker": "dlib"}), pts
+            return build_aam(frames, pts, frame=frame, scheme="ibug68",
+                             info={"landmarker": "dlib"}), pts
 
     src_train = clip_frames("lp_d18", np.linspace(0, 215, 14).round())
     source, _ = model(src_train)

@@ -42,7 +42,7 @@ def setup():
     shapes = [lm.require(f.image).points for f in train]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        aam = build_aam([f.image for f in train], shapes)
+        aam = build_aam([f.image for f in train], shapes, info={"landmarker": "dlib"})
     frames = [f.image for f in read_frames(VIDEO, list(range(START, START + COUNT)))]
     truth = []
     for image in frames:
@@ -126,7 +126,9 @@ def test_mouth_held_to_the_landmarker(setup):
     Measured when written (mouth-opening r with dlib, mouth error in IODs, median
     frame-to-frame acceleration of the points in IODs): held 0.80, 0.020, 0.029; unheld 0.75,
     0.032, 0.028; dlib's own points' acceleration 0.042."""
-    from aamclone.fit import IBUG68_ANCHOR
+    import dataclasses
+
+    from aamclone.fit import IBUG68_ANCHOR, built_from_landmarker
     from aamclone.landmarks import mouth_opening
 
     aam, lm, frames, truth, iod = setup
@@ -144,9 +146,50 @@ def test_mouth_held_to_the_landmarker(setup):
     print({k: tuple(round(float(x), 4) for x in v) for k, v in stats.items()})
     np.testing.assert_array_equal(Tracker(aam, lm).anchor, IBUG68_ANCHOR)
     assert np.all(Tracker(aam, lm, init="previous").anchor == 0)
+    # A model of hand-placed points (no landmarker in its info) is not held by default.
+    labelled = dataclasses.replace(aam, info={})
+    assert not built_from_landmarker(labelled) and built_from_landmarker(aam)
+    assert np.all(Tracker(labelled, lm).anchor == 0)
     assert stats["held"][0] > stats["unheld"][0] + 0.01
     assert stats["held"][1] < stats["unheld"][1]
     assert stats["held"][2] < min(0.8 * stats["dlib"][2], 1.2 * stats["unheld"][2])
     for bad in (-1.0, np.ones(5)):
         with pytest.raises(ValueError, match="anchor"):
             Tracker(aam, lm, anchor=bad)
+
+
+def test_exactly_known_faces_a_labelled_model_is_not_held_to_the_landmarker(setup):
+    """The model's own renderings (exactly known points, real motion and surroundings). A
+    model of hand-placed points is fitted by the image alone and lands on the truth; one
+    built from the landmarker is held to it and takes on part of its error (the price of
+    holding mouths the model cannot explain), still nearer the truth than the landmarker.
+
+    Measured when written (NME over the outer eye corners, 40 frames): unheld 0.0006, held
+    0.0060, dlib 0.0128 (benchmarks/bench_fit.py --truth, 150 frames: 0.0007, 0.0070,
+    0.0139)."""
+    import dataclasses
+
+    from aamclone.model import AAMParams
+
+    aam, lm, frames, truth, iod = setup
+    rendered, exact = [], []
+    for image, t in zip(frames[:40], truth[:40], strict=True):
+        if not np.all(np.isfinite(t)):
+            continue
+        params = aam.project(image, t)
+        out = image.copy()
+        aam.render(AAMParams(params.pose, params.p, params.lam), out)
+        rendered.append(out)
+        exact.append(aam.shape_in_image(params))
+    exact = np.stack(exact)
+    corners = np.linalg.norm(exact[:, 36] - exact[:, 45], axis=1)
+
+    def nme(points):
+        return float(np.median(np.linalg.norm(points - exact, axis=2).mean(axis=1) / corners))
+
+    labelled = dataclasses.replace(aam, info={})  # as if its points were hand-placed
+    unheld = nme(np.stack([r.points for r in run(Tracker(labelled, lm), rendered)]))
+    held = nme(np.stack([r.points for r in run(Tracker(aam, lm), rendered)]))
+    dlib = nme(np.stack([lm(im).points for im in rendered]))
+    print(f"rendered faces: NME unheld {unheld:.4f}, held {held:.4f}, dlib {dlib:.4f}")
+    assert unheld < 0.002 and unheld < 0.5 * held and held < dlib

@@ -20,6 +20,7 @@ from ._tracker import (
     Tracking,
     TrackResult,
     TrackStatus,
+    built_from_landmarker,
     default_tracker,
 )
 
@@ -38,6 +39,7 @@ __all__ = [
     "SimultaneousFitter",
     "TrackResult",
     "Tracker",
+    "built_from_landmarker",
     "default_tracker",
     "to_grey",
 ]

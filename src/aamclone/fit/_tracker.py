@@ -55,6 +55,18 @@ _FITTERS = {"project-out": ProjectOutFitter, "simultaneous": SimultaneousFitter}
 IBUG68_ANCHOR = np.r_[np.full(48, 0.1), np.full(20, 1.0)]
 
 
+def built_from_landmarker(aam: AAM) -> bool:
+    """Whether ``aam``'s training points came from a landmarker (a model built from video or
+    one photo: ``info["landmarker"]`` or ``info["one_shot"]``), not from hand-placed points.
+
+    Such a model is no more accurate than its landmarker where it cannot explain the face (on
+    lp_d6's tongue-out mouths its unheld fit opened shut lips), so the tracker holds it to the
+    landmarker (:data:`IBUG68_ANCHOR`). Pass ``info={"landmarker": name}`` to
+    :func:`~aamclone.model.build_aam` when building from a landmarker's points yourself.
+    """
+    return bool(aam.info.get("landmarker") or aam.info.get("one_shot"))
+
+
 @dataclass
 class TrackResult:
     """The tracker's answer for one frame: what it did, and the fit it kept.
@@ -227,7 +239,10 @@ class Tracker:
     anchor : float or (n,) float, optional
         With ``init="landmarker"``, how strongly the fit is held to the landmarker's points
         (a weight, or one per point; 0 lets the image alone decide; see
-        :meth:`LucasKanadeFitter.fit`). Default :data:`IBUG68_ANCHOR` for 68 points, else 0.
+        :meth:`LucasKanadeFitter.fit`). Default :data:`IBUG68_ANCHOR` for a 68-point model
+        built from a landmarker's points (:func:`built_from_landmarker`), else 0: a model of
+        hand-placed points explains its person's face better than the landmarker places it,
+        and held to the landmarker its fit takes on the landmarker's error.
     """
 
     def __init__(
@@ -271,7 +286,8 @@ class Tracker:
         self.tol = float(tol)
         self.fps = float(fps)
         if anchor is None:
-            anchor = IBUG68_ANCHOR if init == "landmarker" and aam.n_points == 68 else 0.0
+            anchor = IBUG68_ANCHOR if init == "landmarker" and aam.n_points == 68 \
+                and built_from_landmarker(aam) else 0.0
         anchor = np.array(anchor, dtype=np.float64)
         if anchor.ndim > 1 or np.any(anchor < 0) or anchor.size not in (1, aam.n_points):
             raise ValueError(f"anchor must be a weight >= 0 or one per point, got {anchor}")
