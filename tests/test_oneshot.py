@@ -173,3 +173,26 @@ def test_photo_ground_truth_on_held_out_people(london):
     assert np.median(perfect) < 0.8 and np.all(perfect < 1.0)
     assert all(r.identity_distance < 0.6 for r in results)
     assert np.median([r.sharpness_ratio for r in results]) > 0.75
+
+
+def test_a_photos_shape_limits_are_wider_than_the_basis_three_sigma(london, clone_models):
+    """A photo has no data of its own: its shape limits are ONE_SHOT_SHAPE_WIDEN times those of
+    a model with the same spread that has (a far expression is cut less; a near one not at
+    all)."""
+    import dataclasses
+
+    from aamclone.clone import Mapping
+
+    source = clone_models["d18"][1]
+    _, neutral, _ = london[80]
+    photo = build_one_shot(read_image(neutral), name=str(neutral), frame=source.frame)
+    plain = dataclasses.replace(photo, info={**photo.info, "one_shot": False})
+    onto_photo, onto_plain = Mapping.between(source, photo), Mapping.between(source, plain)
+    sm = source.shape_model
+    near = sm.param_mean + 0.5 * sm.param_std
+    assert np.allclose(onto_photo.apply_shape(near), onto_plain.apply_shape(near))
+    far = sm.param_mean + 5 * sm.param_std
+    mean = photo.shape_model.mean.reshape(-1, 2)
+    moved = [np.abs(m.apply_shape(far) - mean).sum() for m in (onto_photo, onto_plain)]
+    assert moved[0] > 1.05 * moved[1]
+

@@ -16,7 +16,7 @@ from aamclone.cli import main
 from aamclone.clone import face_hull_sharpness, face_ssim, format_reenactment, self_reenactment
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
-from aamclone.render import TargetScene
+from aamclone.render import TargetScene, mouth_gain
 
 
 @pytest.fixture(scope="module")
@@ -398,3 +398,16 @@ def test_the_face_can_come_from_the_nearest_sharp_real_frame(target):
     blurred.base_choice = True
     for _ in range(6):
         assert c not in blurred.choose_base(shape)[0].tolist()
+
+
+def test_mouth_gain_keeps_the_targets_light_colour():
+    """The driving mouth takes the target's brightness and its light's colour: pale lips in white
+    light onto brown lips in orange light darken it and warm it (red kept over blue), instead
+    of the grey that holding each channel on its own gave; alike lips change nothing."""
+    light, tint = mouth_gain([96, 45, 30], [139, 81, 79])  # lp_d3's lips, lp_d6's
+    assert 0.55 < light < 0.65
+    assert tint[0] > 1.1 > tint[1] > tint[2] >= 0.75  # warmer: red up, blue down (held)
+    light, tint = mouth_gain([130, 80, 80], [130, 80, 80])
+    assert light == pytest.approx(1.0) and np.allclose(tint, 1.0)
+    light, tint = mouth_gain([250, 250, 250], [20, 20, 20])  # held to MOUTH_LIGHT
+    assert light == pytest.approx(1.6) and np.allclose(tint, 1.0)

@@ -243,7 +243,9 @@ class Mapping:
             With ``reference="auto"`` the target's *shape* limits widen with the weight of one
             person, ``k / (1 - w)``, and go at ``w = 1``: a source's own expressions are the
             target's person's, however far beyond the target's data they go (self-reenactment
-            of ``lp_d3``: mouth amplitude 0.60 held, 0.88 not).
+            of ``lp_d3``: mouth amplitude 0.60 held, 0.88 not). A one-photo target's shape
+            limits are :data:`ONE_SHOT_SHAPE_WIDEN` times wider (its spread is the expression
+            basis's, not its own).
         ellipsoid : bool
             Clamp the Mahalanobis distance to ``k`` instead of each parameter to its box.
         gain : float
@@ -455,6 +457,16 @@ class Mapping:
         return self.apply_shape(p_s), self.apply_appearance(lam_s)
 
 
+#: A one-photo target has no training data of its own: its shape parameters' spread is the
+#: expression basis's (smiles and talking of other people), and its shape limits are that
+#: many times wider. Held to 3 sigma of the basis, expressive drivers' wide-open mouths were
+#: cut: lp_d18, lp_d6 and lp_d3 onto eight London photos, mouth-opening amplitude (dlib on the
+#: clones over dlib on the driver) median 0.76, mouth shape 0.69, lp_d18's mouth-width amplitude
+#: 0.55-0.77; at 5 sigma (this widening) 0.80, 0.73 and 0.81-1.06; unheld, 0.77 and 0.69.
+#: Onto 30 photos (90 pairs, with the mouth's colour from lips to lips): pairs meeting the
+#: mouth-amplitude goal 34 -> 49, mouth shape 20 -> 27, every goal 6 -> 12.
+ONE_SHOT_SHAPE_WIDEN = 5.0 / 3.0
+
 #: Appearance residuals (of unit source vectors) at or under this length are dropped.
 RESIDUAL_FLOOR = 1e-3
 
@@ -661,7 +673,11 @@ def _mapped_operators(source, target, rel, appearance_R, g, method, residual_wei
     extra = 0
     if a_t.n_params == 0:
         # A target with no appearance modes (one photo): the driver's appearance change is
-        # added to the target's texture, the source's vectors on the target's mean.
+        # added to the target's texture, the source's vectors on the target's mean. Between
+        # two people it carries the driver's make-up and light too (lp_d6's eyeliner drew grey
+        # smudges round a London photo's eyes), but also the only closed lids a photo has:
+        # left out, lp_d18's blinks were drawn half open, eye-opening amplitude fell from
+        # 0.73 to 0.63 (median, 90 photo pairs), pairs meeting every goal 12 -> 2.
         a_s = source.appearance_model
         app_model = AppearanceModel(mean=a_t.mean, components=a_s.components,
                                     eigenvalues=a_s.eigenvalues, param_mean=a_s.param_mean,
@@ -684,6 +700,8 @@ def _mapped_operators(source, target, rel, appearance_R, g, method, residual_wei
         # opened at amplitude 0.71 (against dlib's on the real frames), tracked at 0.95.
         same = rel.one_person if np.isfinite(rel.one_person) else 0.0
         k_shape = None if same >= 1.0 else k / (1.0 - same)
+        if k_shape is not None and target.info.get("one_shot"):
+            k_shape *= ONE_SHOT_SHAPE_WIDEN
         limits = dict(tgt_app=_Limits.of(a_t.param_mean, a_t.param_std, k, ellipsoid, extra))
         if k_shape is not None:
             limits["tgt_shape"] = _Limits.of(st.param_mean, st.param_std, k_shape, ellipsoid)

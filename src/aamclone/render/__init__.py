@@ -8,13 +8,14 @@ from ._blend import alpha_blend, feather_mask, ramp_mask
 from ._composite import RENDERERS, TargetScene, render_clone
 from ._person import background_plate, beside_and_above_head, head_outline, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
-from ._texture import RealTexture
+from ._texture import RealTexture, mouth_gain
 
 __all__ = [
     "RENDERERS",
     "RealTexture",
     "TargetScene",
     "alpha_blend",
+    "mouth_gain",
     "background_plate",
     "beside_and_above_head",
     "contact_sheet",

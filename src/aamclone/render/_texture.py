@@ -202,19 +202,47 @@ def _lip_means(clone, source, lips, inner, tri):
     return n, a, b
 
 
+#: The driving mouth's colour is made the clone's from lips to lips: a brightness gain (luma
+#: ratio) held to MOUTH_LIGHT and a tint per channel (each channel's ratio over the brightness
+#: gain) held to MOUTH_TINT, both faded out on bright pixels (see ``_blend_faded``). lp_d6
+#: (pale lips in white light) onto lp_d3 (brown lips, orange light): per-channel ratios (0.69,
+#: 0.56, 0.38). Each held to 0.7 on its own and faded like the brightness, as before, they
+#: were a grey 0.7 that her pale tongue hardly took: a cold lavender tongue in a warm face.
+#: With the tint on teeth as well, lp_d18's cream teeth turned mint green on a pale-lipped
+#: photo (130_03).
+MOUTH_LIGHT = (0.5, 1.6)
+MOUTH_TINT = (0.75, 1.33)
+_LUMA = np.array([0.299, 0.587, 0.114])
+
+
+def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray) -> tuple[float, np.ndarray]:
+    """``(light, tint (3,))`` that make the driving frame's mouth colours the clone's, from
+    the mean RGB colours ``(3,)`` of the two faces' lips (see MOUTH_LIGHT, MOUTH_TINT)."""
+    clone = np.asarray(lips_clone, dtype=np.float64)
+    source = np.maximum(np.asarray(lips_source, dtype=np.float64), 1.0)
+    light = float(_LUMA @ clone) / max(float(_LUMA @ source), 1.0)
+    tint = np.clip(clone / source / max(light, 1e-6), *MOUTH_TINT)
+    return min(max(light, MOUTH_LIGHT[0]), MOUTH_LIGHT[1]), tint
+
+
 @njit(cache=True, nogil=True)
-def _blend_faded(dst, patch, alpha, tri, gain, weight):
+def _blend_faded(dst, patch, alpha, tri, light, tint, weight):
     """Blend ``patch`` into ``dst`` with ``alpha / 255 * weight`` where covered, its colour
-    multiplied by ``gain`` (3,) faded out towards white: ``1 + (gain - 1) (1 - grey / 255)``
-    (the gain carries light and skin tone, which teeth do not have)."""
+    multiplied by ``light`` faded out towards white, ``1 + (light - 1) (1 - grey)`` (grey in
+    [0, 1]), and by ``tint`` (3,) faded out on the brightest only, ``1 + (tint - 1) (1 -
+    grey^3)``: teeth keep their colour (the lips' difference in colour is the lips' own
+    pigment as much as the light's), a pale tongue takes the target's warmth."""
     for y in range(tri.shape[0]):
         for x in range(tri.shape[1]):
             a = alpha[y, x] / 255.0 * weight
             if a <= 0.0 or tri[y, x] < 0:
                 continue
-            fade = 1.0 - (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
+            grey = (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
+            g = 1.0 + (light - 1.0) * (1.0 - grey)
+            fade = 1.0 - grey * grey * grey  # the tint: on all but the brightest
             for c in range(3):
-                v = min(max(patch[y, x, c] * (1.0 + (gain[c] - 1.0) * fade) + 0.5, 0.0), 255.0)
+                v = patch[y, x, c] * g * (1.0 + (tint[c] - 1.0) * fade)
+                v = min(max(v + 0.5, 0.0), 255.0)
                 v = np.floor(v)  # the colour is a uint8 image, then blended
                 d = dst[y, x, c] * (1.0 - a) + a * v
                 dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
@@ -788,11 +816,9 @@ class RealTexture:
         _shift16(lips[:, 0], lips[:, 1], x0 + bx0, y0 + by0, lip_poly)
         cv2.fillPoly(lip_mask, [lip_poly], 255, cv2.LINE_AA, 4)
         region = out[by0:by1, bx0:bx1]
-        gain = np.ones(3)
+        light, tint = 1.0, np.ones(3)
         n, lips_clone, lips_source = _lip_means(region, patch, lip_mask, inner, sub)
         if n > 8:
-            # Per channel, from lips to lips: the driving face's light and skin tone made the
-            # target's (bluish studio light on warm skin would give a lavender tongue).
-            gain = np.clip(lips_clone / np.maximum(lips_source, 1.0), 0.7, 1.4)
+            light, tint = mouth_gain(lips_clone, lips_source)
         _soften(inner, sigma)
-        _blend_faded(region, patch, inner, sub, gain, float(weight))
+        _blend_faded(region, patch, inner, sub, light, tint, float(weight))
