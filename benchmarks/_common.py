@@ -44,3 +44,17 @@ def print_table(title: str, header: list[str], rows: list[list[object]]) -> None
         if j == 0:
             print(line)
     print(line)
+
+
+def live_models(source: str, targets: list[str]):
+    """The live benchmarks' models, built from the shared clips: ``(source model, [(name,
+    target model)])`` on the source's frame."""
+    import warnings
+
+    from aamclone.build import build_from_media
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, _, _ = build_from_media(DATA / "videos" / source)
+        return model, [(Path(t).stem, build_from_media(DATA / "videos" / t,
+                                                       frame=model.frame)[0]) for t in targets]

@@ -169,18 +169,32 @@ def fitting_benchmark(persons: list[int], starts: int, use_menpo: bool, max_iter
         print("menpofit: not run")
 
 
-def tracking_benchmark(count: int) -> None:
-    from aamclone.landmarks import DlibLandmarker, interocular_distance
+TRACK_VIDEO = DATA / "videos" / "lp_d6.mp4"
+TRACK_START = 400
+
+
+def tracking_model(count: int):
+    """lp_d6's model from 15 frames outside the tracked range (dlib's points, so held to the
+    landmarker like any model built from video), and the landmarker."""
+    from aamclone.landmarks import DlibLandmarker
     from aamclone.video import read_frames
 
-    video = DATA / "videos" / "lp_d6.mp4"
-    start = 400
     lm = DlibLandmarker(verify=False)
-    outside = [i for i in range(1000) if not start - 10 <= i < start + count + 10]
+    outside = [i for i in range(1000) if not TRACK_START - 10 <= i < TRACK_START + count + 10]
     train_idx = [outside[int(k)] for k in np.linspace(0, len(outside) - 1, 15)]
-    train = read_frames(video, train_idx)
+    train = read_frames(TRACK_VIDEO, train_idx)
     warnings.simplefilter("ignore")
-    aam = build_aam([f.image for f in train], [lm.require(f.image).points for f in train])
+    aam = build_aam([f.image for f in train], [lm.require(f.image).points for f in train],
+                    info={"landmarker": "dlib"})
+    return aam, lm
+
+
+def tracking_benchmark(count: int) -> None:
+    from aamclone.landmarks import interocular_distance
+    from aamclone.video import read_frames
+
+    video, start = TRACK_VIDEO, TRACK_START
+    aam, lm = tracking_model(count)
     frames = [f.image for f in read_frames(video, list(range(start, start + count)))]
     truth, det_ms, pred_ms = [], [], []
     for image in frames:
@@ -232,15 +246,8 @@ def ground_truth_benchmark(count: int) -> None:
     from aamclone.model import AAMParams
     from aamclone.video import read_frames
 
-    video = DATA / "videos" / "lp_d6.mp4"
-    start = 400
-    lm = DlibLandmarker(verify=False)
-    outside = [i for i in range(1000) if not start - 10 <= i < start + count + 10]
-    train_idx = [outside[int(k)] for k in np.linspace(0, len(outside) - 1, 15)]
-    train = read_frames(video, train_idx)
-    warnings.simplefilter("ignore")
-    aam = build_aam([f.image for f in train], [lm.require(f.image).points for f in train],
-                    info={"landmarker": "dlib"})
+    video, start = TRACK_VIDEO, TRACK_START
+    aam, lm = tracking_model(count)
     frames, truth = [], []
     for f in read_frames(video, list(range(start, start + count))):
         found = lm(f.image)

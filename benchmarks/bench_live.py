@@ -40,8 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import DATA, print_table
-from aamclone.build import build_from_media
+from _common import DATA, live_models, print_table
 from aamclone.live import (
     ClonePipeline,
     FrameHub,
@@ -196,9 +195,7 @@ def main() -> int:
         return 1
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        source, _, _ = build_from_media(DATA / "videos" / SOURCE)
-        targets = [(Path(t).stem, build_from_media(DATA / "videos" / t, frame=source.frame)[0])
-                   for t in TARGETS]
+        source, targets = live_models(SOURCE, TARGETS)
         with tempfile.TemporaryDirectory() as tmp:
             cam = Path(tmp) / "cam.y4m"
             with open_frames(DATA / "videos" / SOURCE) as f, Y4MWriter(cam, f.fps, f.size) as w:

@@ -28,12 +28,10 @@ import sys
 import threading
 import time
 import warnings
-from pathlib import Path
 
 import cv2
 
-from _common import DATA, print_table
-from aamclone.build import build_from_media
+from _common import DATA, live_models, print_table
 from aamclone.live import Guard, LiveConfig, serving
 from aamclone.video import open_frames
 
@@ -139,7 +137,8 @@ def worker(role: str, url: str, n: int, seconds: float, warmup: float) -> dict:
         time.sleep(warmup + seconds)
         stop.set()
         flooder.join(timeout=60)
-        return {"sent": flooder.sent, "frames": flooder.frames, "errors": flooder.errors}
+        return {"sent": flooder.sent, "rate": flooder.sent / (warmup + seconds),
+                "frames": flooder.frames, "errors": flooder.errors}
     clients = [Client(url, jpegs[k * 7:] + jpegs[: k * 7], start, stop) for k in range(n)]
     for c in clients:
         c.start()
@@ -194,11 +193,7 @@ def main() -> int:
     if args.worker:
         print(json.dumps(worker(args.worker, args.url, args.n, args.seconds, args.warmup)))
         return 0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        source, _, _ = build_from_media(DATA / "videos" / SOURCE)
-        targets = [(Path(t).stem, build_from_media(DATA / "videos" / t, frame=source.frame)[0])
-                   for t in TARGETS]
+    source, targets = live_models(SOURCE, TARGETS)
     results = {
         "echo": run_mode(LiveConfig(targets, source, echo=True, guard=Guard(token=TOKEN)),
                          args.clients, args.seconds),
@@ -219,7 +214,7 @@ def main() -> int:
         summary.append([mode, statistics.median(r["alone"]["fps"]),
                         statistics.median(r["flooded"]["fps"]), statistics.median(ratios),
                         min(ratios), ">= 0.8 each", min(ratios) >= 0.8,
-                        f"{fl['sent'] / args.seconds:.0f}/s sent, {fl['frames']} processed, "
+                        f"{fl['rate']:.0f}/s taken in, {fl['frames']} processed, "
                         f"{rate_errors} rate errors",
                         "; ".join(r["alone"]["errors"] + r["flooded"]["errors"]) or "none"])
     print_table("each well-behaved client's replies a second",

@@ -477,7 +477,10 @@ class _Client:
 
 
 def create_app(config: LiveConfig, server: LiveServer | None = None):
-    """The FastAPI app of ``aamclone live`` (``server`` to share state with the caller)."""
+    """The FastAPI app of ``aamclone live`` (``server`` to share state with the caller).
+
+    ``config.guard`` says who may use it: by default only this machine's loopback names, on any
+    port, without a token (``aamclone live`` gives its port and a token; see ``Guard``)."""
     from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
     from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
 
