@@ -204,15 +204,27 @@ def _lip_means(clone, source, lips, inner, tri):
 
 #: The driving mouth's colour is made the clone's from lips to lips: a brightness gain (luma
 #: ratio) held to MOUTH_LIGHT and a tint per channel (each channel's ratio over the brightness
-#: gain) held to MOUTH_TINT, both faded out on bright pixels (see ``_blend_faded``). lp_d6
+#: gain) held to MOUTH_TINT, the brightness faded out on bright pixels, the tint on the
+#: mouth's teeth, its brightest (see ``_blend_faded``). lp_d6
 #: (pale lips in white light) onto lp_d3 (brown lips, orange light): per-channel ratios (0.69,
 #: 0.56, 0.38). Each held to 0.7 on its own and faded like the brightness, as before, they
 #: were a grey 0.7 that her pale tongue hardly took: a cold lavender tongue in a warm face.
 #: With the tint on teeth as well, lp_d18's cream teeth turned mint green on a pale-lipped
-#: photo (130_03).
+#: photo (130_03); faded out by grey alone, lp_d3's dim teeth still did on vr4.
 MOUTH_LIGHT = (0.5, 1.6)
 MOUTH_TINT = (0.75, 1.33)
 _LUMA = np.array([0.299, 0.587, 0.114])
+
+
+def _teeth_greys(patch: np.ndarray, inner: np.ndarray) -> tuple[float, float]:
+    """``(lo, hi)`` greys (0-1) of the inner mouth ``patch`` (where ``inner`` > 128) from which
+    a pixel starts to count as its teeth and fully does: its median and 95th percentile (the
+    teeth are the brightest of a mouth, whatever the light)."""
+    grey = patch[inner > 128].mean(axis=1) / 255.0 if inner.any() else np.zeros(0)
+    if grey.size < 8:
+        return 1.0, 2.0
+    lo, hi = np.percentile(grey, [50, 95])
+    return float(lo), float(max(hi, lo + 0.05))
 
 
 def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray) -> tuple[float, np.ndarray]:
@@ -226,12 +238,14 @@ def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray) -> tuple[float, 
 
 
 @njit(cache=True, nogil=True)
-def _blend_faded(dst, patch, alpha, tri, light, tint, weight):
+def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth):
     """Blend ``patch`` into ``dst`` with ``alpha / 255 * weight`` where covered, its colour
     multiplied by ``light`` faded out towards white, ``1 + (light - 1) (1 - grey)`` (grey in
-    [0, 1]), and by ``tint`` (3,) faded out on the brightest only, ``1 + (tint - 1) (1 -
-    grey^3)``: teeth keep their colour (the lips' difference in colour is the lips' own
-    pigment as much as the light's), a pale tongue takes the target's warmth."""
+    [0, 1]), and by ``tint`` (3,) faded out over ``teeth`` = (lo, hi), the greys from which a
+    pixel of this mouth starts to be, and is, its brightest (its teeth): teeth keep their
+    colour (the lips' difference in colour is the lips' own pigment as much as the light's),
+    the tongue takes the target's warmth, however pale it is."""
+    lo, hi = teeth
     for y in range(tri.shape[0]):
         for x in range(tri.shape[1]):
             a = alpha[y, x] / 255.0 * weight
@@ -239,7 +253,7 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight):
                 continue
             grey = (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
             g = 1.0 + (light - 1.0) * (1.0 - grey)
-            fade = 1.0 - grey * grey * grey  # the tint: on all but the brightest
+            fade = 1.0 - min(max((grey - lo) / (hi - lo), 0.0), 1.0)  # the tint's share
             for c in range(3):
                 v = patch[y, x, c] * g * (1.0 + (tint[c] - 1.0) * fade)
                 v = min(max(v + 0.5, 0.0), 255.0)
@@ -821,4 +835,5 @@ class RealTexture:
         if n > 8:
             light, tint = mouth_gain(lips_clone, lips_source)
         _soften(inner, sigma)
-        _blend_faded(region, patch, inner, sub, light, tint, float(weight))
+        _blend_faded(region, patch, inner, sub, light, tint, float(weight),
+                     _teeth_greys(patch, inner))
