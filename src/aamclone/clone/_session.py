@@ -52,6 +52,10 @@ class Target:
 #: real frames' 0.74 (6.83). SSIM in the face over the 11 clips: mean 0.8693 -> 0.8696 (lp_d19
 #: 0.842 -> 0.837, lp_d6 0.844 -> 0.847).
 POSE_SMOOTHING = 1.0
+#: ... and its speed coefficient (beta, per pixel a second).
+POSE_SMOOTHING_BETA = 0.05
+#: Frames a second assumed for smoothing when a frame comes without its time.
+ASSUMED_FPS = 30.0
 #: One-Euro smoothing (min cut-off, Hz; beta, per pixel a second) of the landmarker's points
 #: that the mapped eyelids follow: its points are whole pixels, a few pixels of an eye's height,
 #: and a blink (the lids cross the eye in about 0.1 s) still passes.
@@ -192,7 +196,8 @@ class CloneSession:
         half = 0.5 * float(np.ptp(source.frame.points[:, 0]))
         self._pose_points = centre + np.array([[0.0, 0.0], [half, 0.0], [0.0, half]])
         if isinstance(pose_smoothing, int | float):
-            pose_smoothing = OneEuroFilter(min_cutoff=float(pose_smoothing), beta=0.05)
+            pose_smoothing = OneEuroFilter(min_cutoff=float(pose_smoothing),
+                                           beta=POSE_SMOOTHING_BETA)
         self._pose_filter: OneEuroFilter | None = pose_smoothing
         self._lid_filter = OneEuroFilter(min_cutoff=LID_SMOOTHING, beta=LID_SMOOTHING_BETA)
         self._analysed = 0
@@ -375,7 +380,7 @@ class CloneSession:
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
         """Track ``image`` and compute the source's parameters (nothing is rendered yet)."""
         res = self.tracker.track(image, time_s)
-        t = self._analysed / 30.0 if time_s is None else float(time_s)
+        t = self._analysed / ASSUMED_FPS if time_s is None else float(time_s)
         self._analysed += 1
         if res.status == LOST:
             if self._pose_filter is not None:
@@ -516,7 +521,7 @@ class CloneSession:
             if self._pose_filter is not None:
                 self._pose_filter.reset()
             return self.analyse(image, time_s)
-        t = self._analysed / 30.0 if time_s is None else float(time_s)
+        t = self._analysed / ASSUMED_FPS if time_s is None else float(time_s)
         self._analysed += 1
         frame = CloneFrame(track, p, lam, [], pose, image, source_lids=self._lids_of(track, t))
         if irises is not None:

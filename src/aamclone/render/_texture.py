@@ -127,6 +127,18 @@ BASE_MARGIN = 20.0
 BASE_SMOOTHING = 0.45
 BASE_SHARPNESS = 0.9
 #: iBUG 68 inner lips, the polygon of the mouth's inside.
+#: A face's width in inter-ocular distances: the unit of a model without iBUG 68 eyes.
+FACE_WIDTH_IODS = 2.5
+#: Each region's ring (where an exemplar's colour is matched to the base's, and its
+#: sharpness measured) reaches this much further out than the region.
+RING_GROWTH = 1.35
+#: Those colour gains (per channel, exemplar to base) are held to this range.
+RING_GAIN = (0.7, 1.4)
+#: A region whose base weight is above this is the base alone: not drawn.
+BASE_ALONE = 0.98
+#: A region's box reaches this many feather sigmas past its outline (the feather's tail).
+FEATHER_REACH = 2.5
+
 _INNER_LIPS = np.arange(60, 68)
 #: The regions that are eyes, and which row of :func:`iris_positions` each is.
 _EYE_REGIONS = {"right_eye": 0, "left_eye": 1}
@@ -454,7 +466,7 @@ class RealTexture:
         self.frame = frame
         fp = frame.points
         self._unit = (interocular_distance(fp) if n == 68
-                      else float(np.ptp(fp[:, 0])) / 2.5)  # frame pixels per IOD
+                      else float(np.ptp(fp[:, 0])) / FACE_WIDTH_IODS)  # frame pixels per IOD
         base_shape = apply_transform(fit_similarity(points, fp), points)
         base_low = warp_to_frame(prepare_image(image, 3), points, frame).reshape(-1)
         lows = [warp_to_frame(exemplars.images[k], exemplars.points[k], frame).reshape(-1)
@@ -482,7 +494,8 @@ class RealTexture:
             if not keep:
                 break
             inner = self._mask(fp, np.asarray(outline), gx, gy, frame.shape)
-            outer = self._mask(fp, np.asarray(outline), gx * 1.35, gy * 1.35, frame.shape)
+            outer = self._mask(fp, np.asarray(outline), gx * RING_GROWTH, gy * RING_GROWTH,
+                               frame.shape)
             inside = inner[px[:, 1], px[:, 0]]
             ring = outer[px[:, 1], px[:, 0]] & ~inside
             # Every other pixel of the region is enough to compare appearances (and twice as
@@ -492,7 +505,7 @@ class RealTexture:
             if ring.sum() > 10:
                 ring_index = (np.flatnonzero(ring)[:, None] * 3 + np.arange(3)).ravel()
                 ring_vals = low[:, ring_index].reshape(len(low), -1, 3).mean(axis=1)
-                gains = np.clip(ring_vals[0] / np.maximum(ring_vals[1:], 1.0), 0.7, 1.4)
+                gains = np.clip(ring_vals[0] / np.maximum(ring_vals[1:], 1.0), *RING_GAIN)
             idx = np.asarray(choose)
             cand = _centred(np.concatenate([base_shape[None, idx], shapes[:, idx]]), self._unit)
             self.regions.append(_Region(
@@ -512,7 +525,7 @@ class RealTexture:
         # Which are sharp enough is found when first asked (see base_sharp): 20 ms a scene
         # that a target of another person never uses.
         self._base_sharp: np.ndarray | None = None
-        self._sharp_regions = [(np.asarray(o), gx * 1.35, gy * 1.35)
+        self._sharp_regions = [(np.asarray(o), gx * RING_GROWTH, gy * RING_GROWTH)
                                for _, o, gx, gy, _ in regions.values()] if self.regions else []
         self._base_winner: int | None = None
         self._base_weights: np.ndarray | None = None
@@ -718,12 +731,13 @@ class RealTexture:
             idx, wts, base_w = self.choose(k, d2)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
             real_base = r.name in BASE_REAL and base_w > 0.0
-            if not real_base and (len(idx) == 0 or base_w > 0.98):
+            if not real_base and (len(idx) == 0 or base_w > BASE_ALONE):
                 continue
             sigma = r.feather * self._unit * scale
             shifted = np.empty((len(r.outline), 2), np.int32)
             by0, by1, bx0, bx1 = _region_outline(shape, r.outline, r.growth[0], r.growth[1],
-                                                 pose, 2.5 * sigma + 2, x0, y0, h, w, shifted)
+                                                 pose, FEATHER_REACH * sigma + 2, x0, y0, h, w,
+                                                 shifted)
             if bx1 <= bx0 or by1 <= by0:
                 continue
             bh, bw = by1 - by0, bx1 - bx0
