@@ -107,3 +107,20 @@ def hd_clips(tmp_path_factory, videos) -> dict[str, Path]:
         "hd": make_hd_clip(videos / "lp_d3.mp4", folder / "hd.mp4", frames=150),
         "hd_yaw": make_hd_clip(videos / "lp_d3.mp4", folder / "hd_yaw.mp4", frames=150, yaw=25),
     }
+
+
+#: The name and port the live server's test clients ask for (one the server answers to).
+LOCAL_HOST = "127.0.0.1:8000"
+
+
+def live_client(app, host: str = LOCAL_HOST):
+    """A test client of ``aamclone live``'s app that asks for the server as ``host`` (in
+    Host), WebSockets included: Starlette's client takes their Host from the URL only."""
+    from fastapi.testclient import TestClient
+
+    class Client(TestClient):
+        def websocket_connect(self, url, *args, **kwargs):
+            return super().websocket_connect(url if "://" in url else f"ws://{host}{url}",
+                                             *args, **kwargs)
+
+    return Client(app, base_url=f"http://{host}")

@@ -32,6 +32,7 @@ from aamclone.live import (
     letterbox,
 )
 from aamclone.video import Frame, Y4MWriter, open_frames, read_frames
+from conftest import live_client
 
 
 @pytest.fixture(scope="module")
@@ -313,26 +314,10 @@ def _receive(ws) -> tuple[dict, list[np.ndarray]]:
     return _reply(msg["bytes"])
 
 
-LOCAL = "127.0.0.1:8000"
-
-
-def _local(app):
-    """A test client that asks for the server by its loopback name (the Host it answers to),
-    WebSockets included (Starlette's client takes their Host from the URL only)."""
-    from fastapi.testclient import TestClient
-
-    class Local(TestClient):
-        def websocket_connect(self, url, *args, **kwargs):
-            return super().websocket_connect(url if "://" in url else f"ws://{LOCAL}{url}",
-                                             *args, **kwargs)
-
-    return Local(app, base_url=f"http://{LOCAL}")
-
-
 def test_server_round_trip_controls_recording_and_bad_input(models, source_frames, tmp_path):
     source, targets = models
     config = LiveConfig(targets, source, record_dir=tmp_path, max_fps=1000)  # no rate limit
-    with _local(create_app(config)) as client:
+    with live_client(create_app(config)) as client:
         assert client.get("/").text.startswith("<!doctype html>")
         r = client.get("/mjpeg/nobody")
         assert r.status_code == 404 and "d10" in r.json()["error"]
@@ -399,7 +384,7 @@ def test_server_calibrates_a_new_face_and_caches_it(models, videos, tmp_path):
     cache = tmp_path / "cache" / "source.aam"
     prompts = (Prompt("neutral", "Relax", 1.2), Prompt("move", "Make faces", 1.8))
     config = LiveConfig(targets, None, cache_path=cache, prompts=prompts)
-    with _local(create_app(config)) as client, client.websocket_connect("/ws") as ws:
+    with live_client(create_app(config)) as client, client.websocket_connect("/ws") as ws:
         hello = json.loads(ws.receive_text())
         assert hello["calibrated"] is False
         ws.send_bytes(_frame_message(frames[0], 0))  # before calibrating: said so
@@ -424,7 +409,7 @@ def test_server_calibrates_a_new_face_and_caches_it(models, videos, tmp_path):
         head, images = _receive_frame(ws, frames[5], 1000)
         assert head["status"] in ("tracked", "redetected") and len(images) == 2
     # The next session uses the cached model.
-    with _local(create_app(LiveConfig(targets, None, cache_path=cache))) as client, \
+    with live_client(create_app(LiveConfig(targets, None, cache_path=cache))) as client, \
             client.websocket_connect("/ws") as ws:
         assert json.loads(ws.receive_text())["calibrated"] is True
 
@@ -545,7 +530,7 @@ def test_page_in_a_real_browser(models, videos, tmp_path):
 def test_server_side_source_mjpeg_and_settings(models, videos):
     source, targets = models
     config = LiveConfig(targets, source, source=str(videos / "lp_d18.mp4"))
-    with _local(create_app(config)) as client:
+    with live_client(create_app(config)) as client:
         for _ in range(400):
             state = client.get("/api/state").json()
             if (state["frames"] or 0) > 5:
@@ -575,7 +560,7 @@ def test_server_side_source_mjpeg_and_settings(models, videos):
 def test_server_side_source_that_fails_is_reported(models, tmp_path):
     source, targets = models
     config = LiveConfig(targets, source, source=str(tmp_path / "gone.mp4"))
-    with warnings.catch_warnings(), _local(create_app(config)) as client:
+    with warnings.catch_warnings(), live_client(create_app(config)) as client:
         warnings.simplefilter("ignore")
         for _ in range(200):
             err = client.get("/api/state").json()["source_error"]

@@ -18,8 +18,9 @@ from starlette.websockets import WebSocketDisconnect
 
 from aamclone.live import MAX_MESSAGE_BYTES, Guard, LiveConfig, create_app, serving
 from aamclone.video import read_frames
+from conftest import LOCAL_HOST as LOCAL
+from conftest import live_client
 
-LOCAL = "127.0.0.1:8000"
 ATTACKER = "attacker.example:8000"
 TOKEN = "s3cret-token-for-tests"
 
@@ -38,17 +39,6 @@ def jpeg(videos):
 def _frame(jpeg: bytes, i: int) -> bytes:
     head = json.dumps({"t": float(i), "id": i}).encode()
     return struct.pack("<I", len(head)) + head + jpeg
-
-
-def _client(app, host: str = LOCAL):
-    """A test client asking for the server as ``host`` (its WebSockets too)."""
-    from fastapi.testclient import TestClient
-
-    class Client(TestClient):
-        def websocket_connect(self, url, *args, **kwargs):
-            return super().websocket_connect(f"ws://{host}{url}", *args, **kwargs)
-
-    return Client(app, base_url=f"http://{host}")
 
 
 def _echo(models, **kw) -> LiveConfig:
@@ -97,7 +87,7 @@ def test_guard_hosts_origins_and_tokens():
 
 # -- hostile requests, refused before any handler -----------------------------------------------
 def test_foreign_host_is_refused_everywhere(models):
-    with _client(create_app(_echo(models)), ATTACKER) as client:
+    with live_client(create_app(_echo(models)), ATTACKER) as client:
         for path in ("/", "/api/state", "/api/options", "/mjpeg/d10", "/mjpeg/source"):
             r = client.get(path)
             assert r.status_code == 400 and "attacker.example" in r.json()["error"], path
@@ -106,14 +96,14 @@ def test_foreign_host_is_refused_everywhere(models):
         # A person at a browser is told what happened in a page, not JSON.
         r = client.get("/", headers={"accept": "text/html"})
         assert r.status_code == 400 and r.text.startswith("<!doctype html>")
-    with _client(create_app(_echo(models, guard=Guard("127.0.0.1", 8001)))) as client:
+    with live_client(create_app(_echo(models, guard=Guard("127.0.0.1", 8001)))) as client:
         assert client.get("/api/state").status_code == 400  # the right name, another port
 
 
 def test_foreign_origin_is_refused_and_changes_nothing(models, videos):
     source, targets = models
     config = LiveConfig(targets, source, source=str(videos / "lp_d18.mp4"))
-    with _client(create_app(config)) as client:
+    with live_client(create_app(config)) as client:
         for _ in range(400):  # the server's own source is running
             if (client.get("/api/state").json()["frames"] or 0) > 0:
                 break
@@ -134,7 +124,7 @@ def test_foreign_origin_is_refused_and_changes_nothing(models, videos):
 
 def test_token_is_needed_by_every_route_when_set(models, jpeg):
     config = _echo(models, guard=Guard("127.0.0.1", 8000, TOKEN))
-    with _client(create_app(config)) as client:
+    with live_client(create_app(config)) as client:
         for path in ("/", "/api/state", "/mjpeg/d10"):
             r = client.get(path)
             assert r.status_code == 401 and "token" in r.json()["error"], path
@@ -152,7 +142,7 @@ def test_token_is_needed_by_every_route_when_set(models, jpeg):
 
 # -- limits ------------------------------------------------------------------------------------
 def test_oversized_messages_are_one_error_and_the_session_goes_on(models, jpeg):
-    with _client(create_app(_echo(models))) as client, client.websocket_connect("/ws") as ws:
+    with live_client(create_app(_echo(models))) as client, client.websocket_connect("/ws") as ws:
         assert json.loads(ws.receive_text())["type"] == "hello"
         ws.send_bytes(b"\0" * (MAX_MESSAGE_BYTES + 1))
         err = json.loads(ws.receive_text())
@@ -170,7 +160,7 @@ def test_a_flooding_client_is_held_to_its_rate_and_others_go_on(models, jpeg):
     frames are dropped unprocessed, and it is read no faster than its rate; another client's
     round trips go on meanwhile."""
     config = _echo(models, max_fps=20.0)
-    with _client(create_app(config)) as client, client.websocket_connect("/ws") as flood, \
+    with live_client(create_app(config)) as client, client.websocket_connect("/ws") as flood, \
             client.websocket_connect("/ws") as calm:
         for ws in (flood, calm):
             assert json.loads(ws.receive_text())["type"] == "hello"
@@ -200,7 +190,7 @@ def test_a_flooding_client_is_held_to_its_rate_and_others_go_on(models, jpeg):
 
 
 def test_too_many_clients_are_told_and_turned_away(models):
-    with _client(create_app(_echo(models, max_clients=2))) as client, \
+    with live_client(create_app(_echo(models, max_clients=2))) as client, \
             client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
         for ws in (a, b):
             assert json.loads(ws.receive_text())["type"] == "hello"

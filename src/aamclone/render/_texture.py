@@ -126,7 +126,6 @@ SUPERSAMPLE = 3
 BASE_MARGIN = 20.0
 BASE_SMOOTHING = 0.45
 BASE_SHARPNESS = 0.9
-#: iBUG 68 inner lips, the polygon of the mouth's inside.
 #: A face's width in inter-ocular distances: the unit of a model without iBUG 68 eyes.
 FACE_WIDTH_IODS = 2.5
 #: Each region's ring (where an exemplar's colour is matched to the base's, and its
@@ -139,6 +138,7 @@ BASE_ALONE = 0.98
 #: A region's box reaches this many feather sigmas past its outline (the feather's tail).
 FEATHER_REACH = 2.5
 
+#: iBUG 68 inner lips, the polygon of the mouth's inside.
 _INNER_LIPS = np.arange(60, 68)
 #: The regions that are eyes, and which row of :func:`iris_positions` each is.
 _EYE_REGIONS = {"right_eye": 0, "left_eye": 1}
@@ -232,7 +232,7 @@ def _teeth_greys(patch: np.ndarray, inner: np.ndarray) -> tuple[float, float]:
     """``(lo, hi)`` greys (0-1) of the inner mouth ``patch`` (where ``inner`` > 128) from which
     a pixel starts to count as its teeth and fully does: its median and 95th percentile (the
     teeth are the brightest of a mouth, whatever the light)."""
-    grey = patch[inner > 128].mean(axis=1) / 255.0 if inner.any() else np.zeros(0)
+    grey = patch[inner > 128].mean(axis=1) / 255.0
     if grey.size < 8:
         return 1.0, 2.0
     lo, hi = np.percentile(grey, [50, 95])
