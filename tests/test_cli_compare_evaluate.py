@@ -13,7 +13,17 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import FEATURES, GAZE, METHODS, mouth_shape, pick_expression_frames
+from aamclone.clone import (
+    FEATURES,
+    GAZE,
+    METHODS,
+    CloneEvaluation,
+    FeatureAgreement,
+    PairEvaluation,
+    format_matrix,
+    mouth_shape,
+    pick_expression_frames,
+)
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.video import read_frames, read_image
 
@@ -208,6 +218,29 @@ def test_mouth_shape_is_measured_at_the_sources_widest_frames():
     assert 12 not in frames and len(frames) == 5
 
 
+def _pair(eyes_r: float, eyes_retest: float) -> PairEvaluation:
+    """A pair meeting every goal but perhaps the eyes' correlation."""
+    good = FeatureAgreement(0.95, 1.0, 0.05, 0.05, 30)
+    features = {f: good for f in (*FEATURES, GAZE)}
+    features["eye_opening"] = FeatureAgreement(eyes_r, 1.0, 0.03, 0.03, 30)
+    ev = CloneEvaluation(features, 30, [], [], 0.3, 0.7, 1.0, 0.3, 0.9, 90.0, 100.0, 0.6, {})
+    retest = dict.fromkeys(FEATURES, 0.98) | {"eye_opening": eyes_retest}
+    return PairEvaluation("drv", "tgt", "video", ev, 0.4, 0.4, 1.0, 1.0,
+                          source_retest=retest)
+
+
+def test_matrix_marks_a_correlation_the_source_cannot_show():
+    """An eye correlation under its goal is a failure (!) where the source's eyes move beyond
+    the landmarker's noise (retest r over the goal), and not measurable (~) where they do not:
+    counted apart, and the pair meets every *measurable* goal."""
+    text = format_matrix([_pair(0.2, 0.95), _pair(0.2, 0.33), _pair(0.9, 0.33)])
+    rows = [r for r in text.splitlines() if r.startswith("drv ")]
+    assert "0.20!" in rows[0] and "0.20~" in rows[1] and "0.90 " in rows[2]
+    assert "eyes r 1 (~ 1)" in text
+    assert "every goal: 1; every measurable goal: 2" in text
+    assert re.search(r"drv\s+mouth 0.98, width 0.98, eyes 0.33, brows 0.98", text)
+
+
 def test_evaluate_matrix_of_sources_onto_videos_and_photos(videos, models, data_dir, tmp_path,
                                                            capsys):
     import shutil
@@ -236,8 +269,11 @@ def test_evaluate_matrix_of_sources_onto_videos_and_photos(videos, models, data_
     doc = json.loads(js.read_text())
     assert [(p["target"], p["kind"]) for p in doc["pairs"]] == [("lp_d10", "video"),
                                                                 ("173_03", "photo")]
+    assert "source retest r" in text
     for p in doc["pairs"]:
         assert p["frames"] == list(range(0, 90, 3))
+        # Read twice (two boxes), lp_d18's wide-opening mouth is the same (measured 0.99+).
+        assert p["source_retest"]["mouth_opening"] > 0.95
         # lp_d18 opens its mouth wide around frame 64-84: the shape is measured there, and
         # the clones follow its opening (measured: r 0.9 and more).
         assert 0.2 < p["mouth_shape_source"] < 1.0 and 0.3 < p["mouth_shape_ratio"] < 2.0

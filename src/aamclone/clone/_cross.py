@@ -13,7 +13,13 @@ frame and each clone's alike. Per pair:
   stretched into a wide gape);
 - identity and sharpness against the target's real frames;
 - flicker: the clone's mean absolute second difference over time inside its face, over the
-  source video's inside the source's face (1: as steady as the driving video).
+  source video's inside the source's face (1: as steady as the driving video);
+- the source's own *retest* correlation per feature (:func:`source_retest`): the landmarks
+  read twice on the same source frames, in the detector's box and in the box drawn from the
+  first reading's points. A feature the source hardly moves is mostly the landmarker's noise
+  (lp_d6's eyes over her first 150 frames, no blink among them: retest r 0.33), and no clone,
+  however faithful, correlates with noise above that: the table marks such a correlation ``~``
+  (not measurable in this window) instead of ``!``.
 
 And per target, a sheet at full size: the source's most expressive frames (widest mouth, widest
 eyes, brows up, looking down, turned) beside the clone.
@@ -51,6 +57,7 @@ __all__ = [
     "format_matrix",
     "matrix_sheet",
     "mouth_shape",
+    "source_retest",
 ]
 
 #: Expressions a sheet shows, in its order (see :func:`expressive_frames` for how each is
@@ -140,6 +147,8 @@ class PairEvaluation:
         Mean absolute second difference of grey levels inside the face.
     frames : list of int
         The video frame of each evaluated frame.
+    source_retest : dict
+        Per feature, :func:`source_retest` of the source's frames (empty: not measured).
     """
 
     source: str
@@ -151,6 +160,7 @@ class PairEvaluation:
     flicker_source: float
     flicker_clone: float
     frames: list[int] = field(default_factory=list)
+    source_retest: dict[str, float] = field(default_factory=dict)
 
     @property
     def mouth_shape_ratio(self) -> float:
@@ -172,7 +182,7 @@ class PairEvaluation:
                 "mouth_shape_ratio": self.mouth_shape_ratio,
                 "flicker_source": self.flicker_source, "flicker_clone": self.flicker_clone,
                 "flicker_ratio": self.flicker_ratio, "frames": list(self.frames),
-                **self.evaluation.as_dict()}
+                "source_retest": dict(self.source_retest), **self.evaluation.as_dict()}
 
 
 @dataclass
@@ -189,6 +199,8 @@ class ClonedFrames:
     #: The driving frames' flicker, measured by the first :func:`evaluate_pair` (the same for
     #: every target).
     source_flicker: float | None = None
+    #: The driving frames' :func:`source_retest`, measured by the first :func:`evaluate_pair`.
+    source_retest: dict[str, float] | None = None
 
 
 def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, every: int,
@@ -240,6 +252,33 @@ def _flicker(frames: Sequence[np.ndarray], around, points: Sequence[np.ndarray |
     return float(np.mean(values)) if values else float("nan")
 
 
+def source_retest(frames: Sequence[np.ndarray], memo: FaceMemo) -> dict[str, float]:
+    """Per feature (:data:`~aamclone.clone.FEATURES`), the correlation over ``frames`` between
+    the landmarks as ``memo`` reads them (the detector's box) and as the landmarker reads them
+    again in the box drawn from those points: how much of the feature's change over these
+    frames is the face's rather than the landmarker's (NaN with fewer than three faces).
+
+    A clone's correlation with the source is measured by the same landmarker on both, so it
+    can hardly exceed this.
+    """
+    lm = memo.landmarker
+    first, again = [], []
+    for f in frames:
+        p = memo.points(f)
+        if p is None:
+            continue
+        first.append(face_features(p))
+        again.append(face_features(lm.fit(f, lm.box_from_points(p)).points))
+    out = {}
+    a, b = np.array(first).reshape(-1, len(FEATURES)), np.array(again).reshape(-1, len(FEATURES))
+    for j, name in enumerate(FEATURES):
+        ok = np.isfinite(a[:, j]) & np.isfinite(b[:, j])
+        x, y = a[ok, j], b[ok, j]
+        out[name] = (float(np.corrcoef(x, y)[0, 1]) if ok.sum() >= 3 and x.std() > 0
+                     and y.std() > 0 else float("nan"))
+    return out
+
+
 def evaluate_pair(source: str, target: str, kind: str, cloned: ClonedFrames, k: int,
                   target_frames: Sequence[np.ndarray], memo: FaceMemo, *,
                   identity: bool = True, shape_frames: int = 20) -> PairEvaluation:
@@ -253,13 +292,15 @@ def evaluate_pair(source: str, target: str, kind: str, cloned: ClonedFrames, k: 
     if cloned.source_flicker is None:
         cloned.source_flicker = _flicker(cloned.source, cloned.source_around,
                                          [memo.points(f) for f in cloned.source])
+    if cloned.source_retest is None:
+        cloned.source_retest = source_retest(cloned.source, memo)
     cln_pts = [memo.points(f) for f in cloned.clones[k]]
     return PairEvaluation(
         source=source, target=target, kind=kind, evaluation=ev,
         mouth_shape_source=s_shape, mouth_shape_clone=c_shape,
         flicker_source=cloned.source_flicker,
         flicker_clone=_flicker(cloned.clones[k], cloned.clones_around[k], cln_pts),
-        frames=list(cloned.indices))
+        frames=list(cloned.indices), source_retest=dict(cloned.source_retest))
 
 
 def _face_crop(image: np.ndarray, points: np.ndarray, size: int) -> np.ndarray:
@@ -345,23 +386,46 @@ GOALS = {"mouth r": (0.9, None), "mouth amp": (0.8, 1.25), "shape": (0.8, 1.25),
          "as target": (100, None), "sharp": (0.8, None)}
 
 
+#: The correlation columns, by the feature whose source retest can make them unmeasurable.
+_RETESTED = {"mouth r": "mouth_opening", "eyes r": "eye_opening", "brows r": "brow_height"}
+
+
 def _meets(head: str, x: float) -> bool:
     lo, hi = GOALS.get(head, (None, None))
     return math.isfinite(x) and (lo is None or x >= lo - 1e-9) and (hi is None or x <= hi)
 
 
+def _unmeasurable(head: str, p: PairEvaluation) -> bool:
+    """Whether the source's own retest correlation of this column's feature is under the
+    column's goal (no clone could be seen to meet it in this window)."""
+    feature = _RETESTED.get(head)
+    if feature is None or feature not in p.source_retest:
+        return False
+    retest = p.source_retest[feature]
+    return not math.isfinite(retest) or retest < GOALS[head][0]
+
+
+def _short(feature: str) -> str:
+    return {"mouth_opening": "mouth", "mouth_width": "width", "eye_opening": "eyes",
+            "brow_height": "brows"}.get(feature, feature)
+
+
 def format_matrix(pairs: Sequence[PairEvaluation]) -> str:
     """A plain-text table, one row per pair; a ``!`` marks a value outside its goal
-    (:data:`GOALS`), and the last lines count the pairs meeting each goal and every goal."""
+    (:data:`GOALS`), a ``~`` a correlation outside its goal where the source's own retest
+    correlation (:func:`source_retest`, printed per source below the table) is under the
+    goal too; the last lines count the pairs meeting each goal and every goal, and every
+    goal where the unmeasurable correlations are left out."""
     ws = max([6] + [len(p.source) for p in pairs]) + 2
     wt = max([6] + [len(p.target) for p in pairs]) + 2
     head = (f"{'source':<{ws}}{'target':<{wt}}{'kind':<8}"
             + "".join(f"{h:>{max(len(h), 5) + 2}}" for h, _, _ in _COLUMNS))
     lines = [head, "-" * len(head)]
     met = {h: 0 for h, _, _ in _COLUMNS if h in GOALS}
-    every = 0
+    unmeasured = dict.fromkeys(_RETESTED, 0)
+    every = every_measurable = 0
     for p in pairs:
-        cells, ok_all = [], True
+        cells, ok_all, ok_measurable = [], True, True
         for h, f, d in _COLUMNS:
             x = float(f(p))
             text = "-" if not math.isfinite(x) else f"{x:.{d}f}"
@@ -369,17 +433,31 @@ def format_matrix(pairs: Sequence[PairEvaluation]) -> str:
                 ok = _meets(h, x)
                 met[h] += ok
                 ok_all &= ok
-                text += " " if ok else "!"
+                if not ok and _unmeasurable(h, p):
+                    unmeasured[h] += 1
+                    text += "~"
+                else:
+                    ok_measurable &= ok
+                    text += " " if ok else "!"
             else:
                 text += " "
             cells.append(f"{text:>{max(len(h), 5) + 2}}")
         every += ok_all
+        every_measurable += ok_measurable
         lines.append(f"{p.source:<{ws}}{p.target:<{wt}}{p.kind:<8}" + "".join(cells))
     lines.append("-" * len(head))
     lines.append(f"{len(pairs)} pairs; meeting each goal: "
-                 + ", ".join(f"{h} {n}" for h, n in met.items())
-                 + f"; every goal: {every}")
+                 + ", ".join(f"{h} {n}" + (f" (~ {unmeasured[h]})" if unmeasured.get(h) else "")
+                             for h, n in met.items())
+                 + f"; every goal: {every}; every measurable goal: {every_measurable}")
     lines.append("goals: " + ", ".join(
         f"{h} {'>= ' + format(lo, 'g') if hi is None else f'{lo:g}-{hi:g}'}"
-        for h, (lo, hi) in GOALS.items()) + "  (! outside)")
+        for h, (lo, hi) in GOALS.items()) + "  (! outside; ~ outside where the source's own "
+        "retest r is under the goal: not measurable in this window)")
+    retests = {p.source: p.source_retest for p in pairs if p.source_retest}
+    if retests:
+        lines.append("source retest r (the landmarks read again on the same frames, in the box "
+                     "of their own points):")
+        lines += [f"  {s:<{ws}}" + ", ".join(f"{_short(k)} {v:.2f}" for k, v in r.items())
+                  for s, r in retests.items()]
     return "\n".join(lines)
