@@ -51,7 +51,7 @@ def live_models(source: str, targets: list[str]):
     target model)])`` on the source's frame."""
     import warnings
 
-    from aamclone.build import build_from_media
+    from aamclone.training import build_from_media
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

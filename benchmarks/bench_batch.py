@@ -37,8 +37,8 @@ from pathlib import Path
 
 from _common import DATA, print_table
 from aamclone.batch import BatchOptions, read_jobs, run_batch
-from aamclone.build import build_from_media
 from aamclone.model import save_aam
+from aamclone.training import build_from_media
 
 SOURCES = ["cap12_edit", "cap13_edit2", "lp_d18", "lp_d19", "lp_d20", "lp_d3", "lp_d6",
            "lp_d9"]
@@ -112,13 +112,13 @@ def malloc_env(repeat: int = 5) -> tuple[float, float]:
     batch's (``MALLOC_TRIM_THRESHOLD_`` unset, ``relax_malloc_trim`` run)."""
     from distributed import Client, LocalCluster
 
-    from aamclone.batch._run import _client
+    from aamclone.batch import dask_client
 
     with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         default = statistics.median(client.submit(_numpy_loop, pure=False).result()
                                     for _ in range(repeat))
-    with _client(None, 1, 1) as client:  # as the batch runs: the variable unset, the plugin on
+    with dask_client(None, 1, 1) as client:  # as the batch runs: the variable unset, the plugin on
         ours = statistics.median(client.submit(_numpy_loop, pure=False).result()
                                  for _ in range(repeat))
     return default, ours

@@ -22,8 +22,8 @@ import warnings
 from pathlib import Path
 
 from _common import DATA, print_table
-from aamclone.build import build_from_media, build_one_shot
 from aamclone.landmarks import get_landmarker
+from aamclone.training import build_from_media, build_one_shot
 from aamclone.video import count_frames, open_frames, read_image
 
 

@@ -40,10 +40,10 @@ from pathlib import Path
 import numpy as np
 
 from _common import DATA, print_table
-from aamclone.build import build_from_media, build_one_shot
 from aamclone.clone import CloneSession, single_threaded_libraries
 from aamclone.fit import default_tracker
 from aamclone.live import ClonePipeline, VideoSink
+from aamclone.training import build_from_media, build_one_shot
 from aamclone.video import VideoWriter, open_frames, read_image
 
 SOURCE = "lp_d6.mp4"

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from aamclone.build import ExpressionBasis, canonical_frame, scan_frames
 from aamclone.landmarks import get_landmarker
 from aamclone.model import apply_transform, fit_similarity, similarity_basis
+from aamclone.training import ExpressionBasis, canonical_frame, scan_frames
 from aamclone.video import read_image
 
 ROOT = Path(__file__).resolve().parents[1]

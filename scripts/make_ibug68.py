@@ -43,12 +43,18 @@ from aamclone.landmarks import (  # noqa: E402
     DlibLandmarker,
     interocular_distance,
     read_landmarks,
-    triangle_areas,
     triangulation_problems,
 )
 from aamclone.video import read_image  # noqa: E402
+from aamclone.warp import triangle_areas  # noqa: E402
 
 MOUTH_OPENING = 0.25  # inner-mouth gap as a fraction of the outer mouth height
+
+
+def _areas(points, triangles) -> np.ndarray:
+    """Triangle areas, positive for the table's orientation (counter-clockwise as displayed,
+    the other way from the warp's Delaunay meshes)."""
+    return -triangle_areas(points, triangles)
 
 
 # --- landmarks --------------------------------------------------------------------------------
@@ -246,7 +252,7 @@ def _folds(tris, shapes) -> int:
     """Folded (flipped or flat) triangles outside the inner mouth, summed over ``shapes``."""
     t = np.asarray(tris)
     mouth = np.all(np.isin(t, IBUG68_REGIONS["inner_lips"]), axis=1)
-    return sum(int((triangle_areas(s, t)[~mouth] <= 0).sum()) for s in shapes)
+    return sum(int((_areas(s, t)[~mouth] <= 0).sum()) for s in shapes)
 
 
 def reduce_folds(p, tris, fixed, shapes, min_angle) -> list[tuple[int, int]]:
@@ -326,7 +332,7 @@ def check(points: np.ndarray, triangles: np.ndarray, name: str, closed_mouth_ok:
     if closed_mouth_ok:  # touching inner lips make inner-mouth triangles legitimately flat
         allowed = np.all(np.isin(triangles, IBUG68_REGIONS["inner_lips"]), axis=1)
     problems = triangulation_problems(points, triangles, allow_degenerate=allowed)
-    areas = triangle_areas(points, triangles)
+    areas = _areas(points, triangles)
     if not problems:
         small = areas[~allowed].min() if allowed is not None else areas.min()
         result = f"ok, smallest area {small / interocular_distance(points) ** 2:.2e} iod^2"

@@ -31,9 +31,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from aamclone.build import build_from_media
 from aamclone.clone import align_face, face_mask, face_ssim
 from aamclone.landmarks import get_landmarker
+from aamclone.training import build_from_media
 from aamclone.video import open_frames, read_frames
 from aamclone.warp import FineImage, rasterise, sample_mesh
 

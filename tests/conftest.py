@@ -73,8 +73,8 @@ def clone_models(tmp_path_factory, videos) -> dict[str, tuple[str, object]]:
 
     Built once for every command-line test module that needs them.
     """
-    from aamclone.build import build_from_media
     from aamclone.model import save_aam
+    from aamclone.training import build_from_media
 
     folder = tmp_path_factory.mktemp("clone_models")
     out = {}

@@ -481,7 +481,7 @@ def _pose(scale, angle, tx, ty):
     return np.array([[c, -s, tx], [s, c, ty]])
 
 
-def test_head_motion_damping():
+def test_head_motion_followed_in_part():
     centre = np.array([80.0, 90.0])
     ref = _pose(2.0, 0.1, 100.0, 50.0)
     moved = _pose(2.2, 0.3, 130.0, 40.0)

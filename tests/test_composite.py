@@ -21,7 +21,7 @@ from aamclone.landmarks import (
     mouth_opening,
 )
 from aamclone.model import apply_transform, build_aam
-from aamclone.render import TargetScene, alpha_blend, feather_mask, ramp_mask, render_clone
+from aamclone.render import TargetScene, alpha_blend, feather_mask
 from conftest import clip_frames
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
@@ -65,7 +65,7 @@ def test_composite_size_face_changed_background_still(setup):
     scene, expr, aam = setup["scene"], setup["expr"], setup["aam"]
     real = scene.image
     shape = aam.shape_model.instance(expr.p)
-    out = render_clone(scene, shape, expr.lam)
+    out = scene.render(shape, expr.lam)
     assert out.shape == real.shape and out.dtype == np.uint8
     face = hull_mask(setup["points"][setup["closed"]], real.shape)
     diff = np.abs(out.astype(np.int16) - real).max(axis=2)
@@ -140,7 +140,7 @@ def test_head_motion_moves_the_face(setup):
     scene, expr, aam, lm = setup["scene"], setup["expr"], setup["aam"], setup["lm"]
     shape = aam.shape_model.instance(expr.p)
     centre = aam.frame.points.mean(axis=0)
-    motion = HeadMotion(centre, damping=0.5)
+    motion = HeadMotion(centre, follow=0.5)
     ref = np.array([[1.0, 0, 100.0], [0, 1.0, 80.0]])
     motion.relative(ref)
     moved_src = ref.copy()
@@ -220,12 +220,11 @@ def test_composite_is_fast(setup):
 def test_feather_mask_stays_inside_coverage():
     cov = np.zeros((80, 90), np.uint8)
     cv2.circle(cov, (45, 40), 30, 255, -1)
-    for fn in (lambda c: feather_mask(c, 5), lambda c: ramp_mask(c, 8)):
-        alpha = fn(cov)
-        assert alpha.dtype == np.uint8
-        assert np.all(alpha[cov == 0] == 0)
-        assert alpha[40, 45] == 255
-        assert 0 < alpha[40, 45 - 27] < 255  # a ramp near the border
+    alpha = feather_mask(cov, 5)
+    assert alpha.dtype == np.uint8
+    assert np.all(alpha[cov == 0] == 0)
+    assert alpha[40, 45] == 255
+    assert 0 < alpha[40, 45 - 27] < 255  # a ramp near the border
     np.testing.assert_array_equal(feather_mask(cov, 0), cov)
 
 

@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import warnings
 
+import cv2
 import numpy as np
 import pytest
 
-from aamclone.build import FrameStats, build_from_media, choose_frames, head_turn
 from aamclone.cli import main
 from aamclone.errors import TrainingDataError
 from aamclone.fit import default_tracker
+from aamclone.render import beside_and_above_head
+from aamclone.training import FrameStats, build_from_media, choose_frames, head_turn
 from aamclone.video import open_frames
 
 
@@ -109,8 +111,33 @@ def strip_edge(frame: np.ndarray) -> np.ndarray:
     return np.argmax(grey[:, :200] > 40, axis=1).astype(np.float64)
 
 
+def background_change(frames: list[np.ndarray], points: np.ndarray, threshold: float = 12,
+                      grow: float = 1.6) -> np.ndarray:
+    """Per frame, the share of background pixels that differ from the first frame's.
+
+    The background is what lies beside and above the head: outside the head's outline grown
+    ``grow`` times about its centre, and above the chin (so that shoulders may move). The head's
+    outline is the hull of the first frame's 68 face ``points`` and of a forehead dome above the
+    brows (the jaw line mirrored about the brows, at 0.6 of its depth), so that hair counts as
+    head. A pixel counts as changed when its grey level differs from the first frame's by more
+    than ``threshold``.
+
+    Returns
+    -------
+    (T,) float64, 0 for the first frame.
+    """
+    first = cv2.cvtColor(np.ascontiguousarray(frames[0]), cv2.COLOR_RGB2GRAY).astype(np.int16)
+    region = beside_and_above_head(points, first.shape, grow)
+    n = max(int(region.sum()), 1)
+    out = np.zeros(len(frames))
+    for i, f in enumerate(frames):
+        g = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY).astype(np.int16)
+        out[i] = float((np.abs(g - first)[region] > threshold).sum()) / n
+    return out
+
+
 def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone_models):
-    from aamclone.clone import CloneSession, background_change
+    from aamclone.clone import CloneSession
     from aamclone.video import read_frames
 
     with warnings.catch_warnings():
@@ -144,7 +171,7 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
     # ... and what the matte calls background is the portrait's own pixels, every one
     # (measured before the pins: up to 208 of 1.77 million pixels, under hair edges that the
     # jaw moved; 16,492 when the inpainted plate showed through around the person).
-    background = scene._layer[..., -1] == 0
+    background = scene.person_matte == 0
     changed = [int(((out != scene.image).any(axis=2) & background).sum())
                for out in results[None]]
     print(f"head still: background pixels unlike the portrait, at most {max(changed)} of "

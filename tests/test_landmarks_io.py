@@ -19,11 +19,11 @@ from aamclone.landmarks import (
     interocular_distance,
     polygon_area,
     read_landmarks,
-    triangle_areas,
     triangulation_problems,
     write_landmarks,
 )
 from aamclone.video import image_size
+from aamclone.warp import triangle_areas
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 IMM = DATA / "imm_frontal"
@@ -214,7 +214,7 @@ def test_reference_shape():
 
 def _check_tiling(pts, tri):
     """Independent of triangulation_problems: areas, constraint edges, degeneracy."""
-    areas = triangle_areas(pts, tri)
+    areas = -triangle_areas(pts, tri)  # counter-clockwise as displayed: negative there
     outline_area = polygon_area(pts, IBUG68_OUTLINE)
     assert outline_area > 0
     assert areas.sum() == pytest.approx(outline_area, rel=1e-9)  # no overlaps, no holes

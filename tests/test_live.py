@@ -82,7 +82,7 @@ def test_tracking_process_gives_the_frames_of_tracking_here(models, videos):
     for forked in (True, False):
         session = _session(models, track_process=forked)
         assert session.track_process is forked
-        process = session._tracking._process if forked else None
+        process = session.tracking.process if forked else None
         got = runs[forked] = []
         with ClonePipeline(session) as p:
             for _, r in p.frames(videos / "lp_d18.mp4", max_frames=20):
@@ -107,7 +107,7 @@ def test_tracking_process_that_dies_or_fails(models, source_frames):
     def killed_after_four():
         for f in frames:
             if f.index == 4:
-                os.kill(session._tracking._process.pid, signal.SIGKILL)
+                os.kill(session.tracking.process.pid, signal.SIGKILL)
             yield f
 
     with _session(models, track_process=True) as session:

@@ -16,7 +16,7 @@ import httpx
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
-from aamclone.live import MAX_MESSAGE_BYTES, Guard, LiveConfig, create_app, serving
+from aamclone.live import MAX_MESSAGE_BYTES, Guard, LiveConfig, create_app, new_token, serving
 from aamclone.video import read_frames
 from conftest import LOCAL_HOST as LOCAL
 from conftest import live_client
@@ -266,16 +266,11 @@ def test_live_command_refuses_an_open_server_without_a_token(clone_models, capsy
 
 
 def test_printed_urls_carry_the_token():
-    import argparse
-
-    from aamclone.cli._live import make_guard, urls
-
-    args = argparse.Namespace(host="127.0.0.1", port=8123, token=None, no_token=False,
-                              allow_host=[], max_clients=8, max_fps=30.0)
-    guard = make_guard(args)
-    page, streams = urls(guard, ["d10"])
+    guard = Guard("127.0.0.1", 8123, new_token())
+    page, streams = guard.urls(["d10"])
     assert page == f"http://127.0.0.1:8123/?token={guard.token}" and len(guard.token) >= 30
-    assert streams[1] == f"http://127.0.0.1:8123/mjpeg/d10?token={guard.token}"
-    assert make_guard(argparse.Namespace(**{**vars(args), "no_token": True})).token is None
-    assert make_guard(args).token != guard.token  # a new one each start
+    assert streams == [f"http://127.0.0.1:8123/mjpeg/{n}?token={guard.token}"
+                       for n in ("source", "d10")]
+    assert Guard("::1", 8123).urls([])[0] == "http://[::1]:8123/"  # no token: none in the URL
+    assert new_token() != guard.token  # a new one each start
 

@@ -8,13 +8,13 @@ import warnings
 import numpy as np
 import pytest
 
-from aamclone.build import build_one_shot, load_expression_basis, one_shot_face
 from aamclone.cli import main
 from aamclone.clone import CloneSession, photo_ground_truth, photo_pairs
 from aamclone.errors import NoFaceError
 from aamclone.fit import default_tracker
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import load_aam, save_aam
+from aamclone.training import build_one_shot, load_expression_basis, one_shot_face
 from aamclone.video import read_image
 from conftest import clip_frames
 

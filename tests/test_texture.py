@@ -164,22 +164,17 @@ def test_face_ssim_is_one_for_equal_images_and_lower_for_a_shift(target):
 
 
 def test_flicker_counts_only_what_smooth_motion_does_not_explain():
-    from aamclone.clone._reenact import _flicker
+    from aamclone.clone import second_difference
 
     rng = np.random.default_rng(0)
     mask = np.zeros((40, 40), bool)
     mask[10:30, 10:30] = True
     base = rng.integers(0, 200, (40, 40)).astype(np.uint8)
-    still = (base, base)
-    assert _flicker(still, still, still, mask) == (0.0, 0.0)
+    assert second_difference(base, base, base, mask) == 0.0
     # Brightening at a steady rate is smooth motion: no second difference.
-    ramp = [(base + k, base + k) for k in (0, 5, 10)]
-    assert _flicker(*ramp, mask) == (0.0, 0.0)
-    # A clone that jumps back and forth flickers; the real frames here stay still.
-    jitter = [(base + k, base) for k in (0, 6, 0)]
-    assert _flicker(*jitter, mask) == (12.0, 0.0)
-    # Without a neighbour (the first driving frame) there is no flicker to measure.
-    assert all(np.isnan(_flicker(None, still, still, mask)))
+    assert second_difference(base, base + 5, base + 10, mask) == 0.0
+    # A frame that jumps back and forth flickers.
+    assert second_difference(base, base + 6, base, mask) == 12.0
 
 
 def test_self_reenactment_beats_a_still_photo(videos):
@@ -250,18 +245,18 @@ def test_a_mouth_a_little_wider_than_the_widest_exemplar_opens_onto_the_driving_
     for _ in range(5):
         scene.render(wide, lam, source=source)
     # The shape alone would not ask for it: the nearest mouth is within SOURCE_MOUTH's start.
-    from aamclone.render._texture import SOURCE_MOUTH
+    from aamclone.render import SOURCE_MOUTH
 
     mouth = scene.texture.regions[0]
     assert mouth.name == "mouth"
     assert scene.texture.shape_distances(0, wide).min() ** 0.5 < SOURCE_MOUTH[0]
-    print(f"driving mouth's weight {scene.texture._source_mouth:.2f}")
-    assert scene.texture._source_mouth > 0.9
+    print(f"driving mouth's weight {scene.texture.source_mouth_weight:.2f}")
+    assert scene.texture.source_mouth_weight > 0.9
     # ... and an exemplar's own opening keeps the target's mouth.
     scene.texture.reset()
     for _ in range(5):
         scene.render(ex.shapes[k], lam, source=source)
-    assert scene.texture._source_mouth < 0.02
+    assert scene.texture.source_mouth_weight < 0.02
 
 
 def test_eyes_change_exemplar_at_once_and_the_mouth_cross_fades(target):

@@ -63,15 +63,14 @@ def test_a_job_queued_after_another_runs_when_that_is_done_and_shares_its_failur
     import time
     from concurrent.futures import Future
 
-    from aamclone._threads import HelpingPool
-    from aamclone.clone._session import _queue_after
+    from aamclone.clone import HelpingPool
 
     order: list[str] = []
     gate = threading.Event()
     pool = HelpingPool(1)  # one thread: a job waiting inside it would deadlock
     try:
         first = pool.submit(lambda: (gate.wait(5), order.append("first")))
-        second = _queue_after(pool, first, lambda: order.append("second") or 2)
+        second = pool.submit_after(first, lambda: order.append("second") or 2)
         other = pool.submit(lambda: order.append("other"))  # queued before second can run
         time.sleep(0.05)
         assert not second.done()
@@ -79,13 +78,13 @@ def test_a_job_queued_after_another_runs_when_that_is_done_and_shares_its_failur
         assert second.result(timeout=5) == 2 and other.result(timeout=5) is None
         assert order == ["first", "other", "second"]
         # Already done: runs at once; no predecessor: runs at once.
-        assert _queue_after(pool, second, lambda: 3).result(timeout=5) == 3
-        assert _queue_after(pool, None, lambda: 4).result(timeout=5) == 4
+        assert pool.submit_after(second, lambda: 3).result(timeout=5) == 3
+        assert pool.submit_after(None, lambda: 4).result(timeout=5) == 4
         # A failed predecessor fails its successor without running it.
         failed: Future = Future()
         failed.set_exception(ValueError("frame 7"))
         ran = []
-        after = _queue_after(pool, failed, lambda: ran.append(1))
+        after = pool.submit_after(failed, lambda: ran.append(1))
         with pytest.raises(ValueError, match="frame 7"):
             after.result(timeout=5)
         assert not ran
@@ -100,7 +99,7 @@ def test_the_caller_runs_queued_jobs_while_it_waits_and_shutdown_runs_what_is_qu
     import threading
     import time
 
-    from aamclone._threads import HelpingPool
+    from aamclone.clone import HelpingPool
 
     with pytest.raises(ValueError, match="at least one thread"):
         HelpingPool(0)

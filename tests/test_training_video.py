@@ -9,7 +9,11 @@ import av
 import numpy as np
 import pytest
 
-from aamclone.build import (
+from aamclone.cli import main
+from aamclone.errors import MediaError, NoFaceError, TrainingDataError
+from aamclone.landmarks import get_landmarker, interocular_distance, mouth_opening
+from aamclone.model import load_aam
+from aamclone.training import (
     build_from_media,
     canonical_frame,
     choose_frames,
@@ -19,10 +23,6 @@ from aamclone.build import (
     scan_frames,
     usable_frames,
 )
-from aamclone.cli import main
-from aamclone.errors import MediaError, NoFaceError, TrainingDataError
-from aamclone.landmarks import get_landmarker, interocular_distance, mouth_opening
-from aamclone.model import load_aam
 from aamclone.video import VideoWriter, count_frames, read_frames, read_image
 
 
@@ -111,8 +111,8 @@ def test_portrait_is_the_persons_neutral_face(data_dir, landmarker):
 
 def test_neutrality_ranks_expressions_above_the_rest_face(data_dir, landmarker):
     """An open mouth, a lopsided mouth, raised brows: each makes a face less neutral."""
-    from aamclone.build import FrameStats
     from aamclone.landmarks import ibug68_reference
+    from aamclone.training import FrameStats
 
     rest = ibug68_reference()["points"].astype(np.float64)
     iod = interocular_distance(rest)

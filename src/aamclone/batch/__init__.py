@@ -9,7 +9,7 @@ process, without Dask.
 """
 
 from ._jobs import COLUMNS, Job, JobRow, is_done, read_jobs, record_path
-from ._run import BatchReport, format_report, run_batch
+from ._run import BatchReport, dask_client, format_report, run_batch
 from ._worker import (
     BatchOptions,
     JobResult,
@@ -30,6 +30,7 @@ __all__ = [
     "OutputResult",
     "WorkerSetup",
     "build_target",
+    "dask_client",
     "format_report",
     "is_done",
     "read_jobs",

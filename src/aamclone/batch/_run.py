@@ -66,7 +66,7 @@ def _job_task(job: Job, rows: list[JobRow], targets: dict, options: BatchOptions
 
 
 @contextlib.contextmanager
-def _client(scheduler: str | None, workers: int, threads: int) -> Iterator[object]:
+def dask_client(scheduler: str | None, workers: int, threads: int) -> Iterator[object]:
     """A client of the cluster at ``scheduler``, or of a LocalCluster of ``workers`` processes
     (one job at a time each), its workers set up by :class:`WorkerSetup`."""
     with contextlib.ExitStack() as stack:
@@ -184,7 +184,7 @@ def _submit(pending, out_dir: Path, options: BatchOptions, scheduler, workers: i
     lock = threading.Lock()
     done_jobs = [0]
 
-    with _client(scheduler, workers, options.threads) as client, \
+    with dask_client(scheduler, workers, options.threads) as client, \
             Progress(None if None in total else sum(total), "batch",
                      enabled=show_progress) as bar:
 

@@ -28,7 +28,6 @@ from distributed import WorkerPlugin
 from .. import __version__
 from .._atomic import remove_partial
 from .._threads import hold_threads
-from ..build import build_from_media, model_from
 from ..clone import (
     CloneSession,
     FaceMemo,
@@ -40,6 +39,7 @@ from ..errors import AamcloneError
 from ..fit import ReplayTracker, default_tracker
 from ..live import ClonePipeline, VideoSink
 from ..model import load_aam, save_aam
+from ..training import build_from_media, model_from
 from ..video import count_frames, open_frames
 from ._jobs import Job, JobRow, clear_partial, input_stamp, write_record
 

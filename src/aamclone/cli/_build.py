@@ -57,13 +57,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _frame_for(args: argparse.Namespace, n_points: int | None):
-    from ..build import canonical_frame
+    from ..training import canonical_frame
 
     if args.reference and args.own_frame:
         raise AamcloneError("--reference and --own-frame exclude each other")
     if args.reference:
         return load_aam(args.reference).frame
-    if args.own_frame or (n_points is not None and n_points != 68):
+    from ..landmarks import is_ibug68
+
+    if args.own_frame or (n_points is not None and not is_ibug68(n_points)):
         return None
     return canonical_frame()
 
@@ -95,16 +97,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _build_labelled(args, kwargs) -> tuple[AAM, list, list, list[str]]:
-    from ..build import load_labelled
+    from ..training import load_labelled
 
     images, shapes, paths = load_labelled(args.inputs, args.landmarks)
     n = len(shapes[0])
     frame = _frame_for(args, n)
     triangles = None
-    scheme = "ibug68" if n == 68 else f"custom{n}"
-    if frame is None and n == 68:
-        from ..landmarks import ibug68_reference
+    from ..landmarks import ibug68_reference, is_ibug68
 
+    scheme = "ibug68" if is_ibug68(n) else f"custom{n}"
+    if frame is None and is_ibug68(n):
         triangles = ibug68_reference()["triangles"]
     model = build_aam(
         images,
@@ -119,7 +121,7 @@ def _build_labelled(args, kwargs) -> tuple[AAM, list, list, list[str]]:
 
 
 def _build_auto(args, kwargs) -> tuple[AAM, list, list, list[str]]:
-    from ..build import build_from_media
+    from ..training import build_from_media
 
     if len(args.inputs) != 1:
         raise AamcloneError(
@@ -127,7 +129,7 @@ def _build_auto(args, kwargs) -> tuple[AAM, list, list, list[str]]:
         )
     source = args.inputs[0]
     frame = _frame_for(args, None)
-    from ..build import is_photo, one_shot_from_file
+    from ..training import is_photo, one_shot_from_file
 
     if is_photo(source):
         if frame is None:

@@ -8,10 +8,11 @@ import contextlib
 from pathlib import Path
 
 from .._progress import Progress
-from ..build import model_from
 from ..clone import METHODS
 from ..errors import AamcloneError, IncompatibleModelsError
 from ..model import AAM, load_aam
+from ..render import RENDERERS
+from ..training import model_from
 from ..warp import ReferenceFrame
 
 
@@ -65,14 +66,14 @@ def add_mapping_options(
                    help="weight of the source's appearance change that the target's model "
                    "cannot express, added to it (0..1; default: 1 when source and target are "
                    "one person by their portraits, 0 for two people, for map-residual)")
+    described = "; ".join(f"{name}: {what}" for name, what in RENDERERS.items())
     if both_renderers:
-        p.add_argument("--renderer", choices=("texture", "aam", "both"), default="both",
-                       help="texture: the target's real pixels with its own mouths and eyes; "
-                       "aam: the paper's rendering A0 + A lam; both (default): a column each")
+        p.add_argument("--renderer", choices=(*RENDERERS, "both"), default="both",
+                       help=f"{described}; both (default): a column each")
     else:
-        p.add_argument("--renderer", choices=("texture", "aam"), default="texture",
-                       help="texture: the target's real pixels with its own mouths and eyes "
-                       "(default); aam: the paper's rendering A0 + A lam")
+        default = next(iter(RENDERERS))
+        p.add_argument("--renderer", choices=tuple(RENDERERS), default=default,
+                       help=f"{described} (default {default})")
     p.add_argument("--appearance-detail", type=float, default=1.0,
                    help="texture renderer: weight of the appearance model's (low-passed) shading "
                    "change added to the real pixels (default 1; 0: real pixels only)")
@@ -151,9 +152,9 @@ def load_or_build(model_path: str | None, video: str, label: str = "source",
     A camera has no frames to build from: its person's calibrated model (cached by an earlier
     calibration) is used, or a calibration runs now (prompts in the terminal) and is cached.
     """
-    from ..build import build_from_media
     from ..live import cached_model_path, calibrate_camera, load_cached
     from ..model import load_aam
+    from ..training import build_from_media
 
     if model_path:
         return load_aam(model_path)

@@ -102,7 +102,9 @@ def frame_list(text: str) -> list[int]:
 
 
 def chosen_renderers(args: argparse.Namespace) -> list[str]:
-    return ["texture", "aam"] if args.renderer == "both" else [args.renderer]
+    from ..render import RENDERERS
+
+    return list(RENDERERS) if args.renderer == "both" else [args.renderer]
 
 
 

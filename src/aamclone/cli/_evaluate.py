@@ -309,8 +309,8 @@ def _clone_all(args: argparse.Namespace, source_model, targets, methods):
 
 def _cached_model(path: Path, models: Path | None, frame):
     """The model of ``path`` (built, or loaded from ``models`` when a copy there is newer)."""
-    from ..build import model_from
     from ..model import load_aam, save_aam
+    from ..training import model_from
 
     if path.suffix.lower() == ".aam":
         return load_aam(path)
@@ -342,7 +342,6 @@ _TARGETS_AT_ONCE = 8
 
 def run_matrix(args: argparse.Namespace) -> int:
     """``--matrix``: every source onto every target, a table row per pair."""
-    from ..build import canonical_frame, is_photo
     from ..clone import (
         FaceMemo,
         clone_frames,
@@ -351,6 +350,7 @@ def run_matrix(args: argparse.Namespace) -> int:
         matrix_sheet,
         target_real_frames,
     )
+    from ..training import canonical_frame, is_photo
     from ..video import write_image
 
     args.method_one = args.method if args.method != "all" else "map-residual"
@@ -415,7 +415,7 @@ def run_matrix(args: argparse.Namespace) -> int:
                                                 [(t.stem, k) for k, t in enumerate(chunk)],
                                                 memo).items():
                     write_image(sheets_dir / f"{src.stem}_{name}.png", sheet)
-            memo = FaceMemo(memo.landmarker)  # the kept frames go with this chunk
+            memo = FaceMemo(memo.landmarker, memo.embedder)  # the kept frames go with this chunk
     print(f"method {args.method_one}; the first {args.max_frames} frames of each source, every "
           f"{args.every}th measured (r: correlation with the source; amp: amplitude ratio; "
           "shape: mouth opening over width at the source's 20 widest-open frames, clone over "

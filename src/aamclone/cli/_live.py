@@ -104,22 +104,12 @@ def make_guard(args: argparse.Namespace):
     return Guard(args.host, args.port, token, tuple(args.allow_host))
 
 
-def urls(guard, names: list[str]) -> tuple[str, list[str]]:
-    """The page's URL to open and each stream's (for OBS), with the token."""
-    from ..live import is_wildcard
-
-    host = socket.gethostname() if is_wildcard(guard.host) else guard.host
-    base = f"http://{'[' + host + ']' if ':' in host else host}:{guard.port}"
-    query = f"?token={guard.token}" if guard.token else ""
-    return f"{base}/{query}", [f"{base}/mjpeg/{n}{query}" for n in ["source", *names]]
-
-
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from ..build import canonical_frame
     from ..live import LiveConfig, LiveServer, VirtualCamera, cached_model_path, create_app
     from ..live._server import UVICORN_OPTIONS
+    from ..training import canonical_frame
 
     guard = make_guard(args)
     check_port(args.host, args.port)
@@ -149,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
                              args.vcam_y4m)
         print(f"virtual camera {vcam.device}: target {name} at {vcam_size[0]}x{vcam_size[1]}, "
               f"{args.vcam_fps:g} fps")
-    page, streams = urls(guard, server.names)
+    page, streams = guard.urls(server.names)
     print(f"aamclone live: open {page} (targets: {', '.join(server.names)}; Ctrl-C stops)")
     print("MJPEG streams (for OBS, a media or browser source with the URL):\n  "
           + "\n  ".join(streams))

@@ -6,6 +6,7 @@ Convention: model shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixe
 ``(2, 3)`` similarity from reference-frame to image pixels; images are RGB uint8.
 """
 
+from .._threads import HelpingPool  # the sessions' rendering pool
 from ..model import similarity_about  # re-exported: the head-motion helpers' own
 from ._cross import (
     PairEvaluation,
@@ -14,6 +15,7 @@ from ._cross import (
     format_matrix,
     matrix_sheet,
     mouth_shape,
+    source_retest,
 )
 from ._evaluate import (
     FEATURES,
@@ -21,7 +23,6 @@ from ._evaluate import (
     CloneEvaluation,
     FaceMemo,
     FeatureAgreement,
-    background_change,
     evaluate_clone,
     face_features,
     face_gaze,
@@ -41,6 +42,7 @@ from ._reenact import (
     face_mask,
     face_ssim,
     format_reenactment,
+    second_difference,
     self_reenactment,
 )
 from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
@@ -54,6 +56,7 @@ from ._session import (
 from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
 __all__ = [
+    "HelpingPool",
     "FEATURES",
     "GAZE",
     "GAIN_REGIONS_68",
@@ -69,6 +72,7 @@ __all__ = [
     "format_matrix",
     "matrix_sheet",
     "mouth_shape",
+    "source_retest",
     "CloneFrame",
     "CloneSession",
     "POSE_SMOOTHING",
@@ -84,7 +88,6 @@ __all__ = [
     "TrackingProcess",
     "TrackingProcessError",
     "align_face",
-    "background_change",
     "can_fork",
     "check_compatible",
     "one_person",
@@ -101,6 +104,7 @@ __all__ = [
     "photo_ground_truth",
     "photo_pairs",
     "pick_expression_frames",
+    "second_difference",
     "self_reenactment",
     "similarity_about",
     "single_threaded_libraries",

@@ -37,14 +37,20 @@ import numpy as np
 
 from .._sampling import farthest_point_sample
 from ..errors import AamcloneError, MediaError
-from ..landmarks import eye_opening, gaze, get_landmarker, interocular_distance, mouth_opening
-from ..render import beside_and_above_head
+from ..landmarks import (
+    default_embedder,
+    default_landmarker,
+    eye_opening,
+    gaze,
+    interocular_distance,
+    is_ibug68,
+    mouth_opening,
+)
 from ._identity import DLIB_SAME_PERSON
 
 __all__ = [
     "FEATURES",
     "GAZE",
-    "background_change",
     "CloneEvaluation",
     "FeatureAgreement",
     "evaluate_clone",
@@ -69,7 +75,7 @@ def face_features(points: np.ndarray) -> np.ndarray:
         ratios of distances).
     """
     p = np.asarray(points, dtype=np.float64)
-    if p.shape != (68, 2):
+    if not is_ibug68(p):
         raise ValueError(f"expected (68, 2) iBUG landmarks, got {p.shape}")
     iod = interocular_distance(p)
     if not iod > 0:
@@ -136,31 +142,6 @@ def face_hull_sharpness(image: np.ndarray, points: np.ndarray, shrink: float = 0
     lap = cv2.Laplacian(grey, cv2.CV_32F, ksize=3)
     values = lap[mask > 0]
     return float(values.var()) if values.size > 1 else float("nan")
-
-
-def background_change(frames: Sequence[np.ndarray], points: np.ndarray, threshold: float = 12,
-                      grow: float = 1.6) -> np.ndarray:
-    """Per frame, the share of background pixels that differ from the first frame's.
-
-    The background is what lies beside and above the head: outside the head's outline grown
-    ``grow`` times about its centre, and above the chin (so that shoulders may move). The head's
-    outline is the hull of the first frame's 68 face ``points`` and of a forehead dome above the
-    brows (the jaw line mirrored about the brows, at 0.6 of its depth), so that hair counts as
-    head. A pixel counts as changed when its grey level differs from the first frame's by more
-    than ``threshold``.
-
-    Returns
-    -------
-    (T,) float64, 0 for the first frame.
-    """
-    first = cv2.cvtColor(np.ascontiguousarray(frames[0]), cv2.COLOR_RGB2GRAY).astype(np.int16)
-    region = beside_and_above_head(points, first.shape, grow)
-    n = max(int(region.sum()), 1)
-    out = np.zeros(len(frames))
-    for i, f in enumerate(frames):
-        g = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY).astype(np.int16)
-        out[i] = float((np.abs(g - first)[region] > threshold).sum()) / n
-    return out
 
 
 @dataclass(frozen=True)
@@ -293,8 +274,11 @@ class FaceMemo:
     several clones. The images are kept referenced so that their ids stay unique.
     """
 
-    def __init__(self, landmarker=None) -> None:
-        self.landmarker = landmarker or get_landmarker("dlib")
+    def __init__(self, landmarker=None, embedder=None) -> None:
+        self.landmarker = landmarker or default_landmarker()
+        # The landmarker's own embedding when it has one (dlib's: its models are loaded).
+        self.embedder = embedder or (self.landmarker if hasattr(self.landmarker, "embedding")
+                                     else default_embedder())
         self._points: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
         self._embeddings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -309,7 +293,7 @@ class FaceMemo:
     def embedding(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
         hit = self._embeddings.get(id(image))
         if hit is None or hit[0] is not image:
-            hit = (image, self.landmarker.embedding(image, points))
+            hit = (image, self.embedder.embedding(image, points))
             self._embeddings[id(image)] = hit
         return hit[1]
 

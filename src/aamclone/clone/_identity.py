@@ -32,7 +32,9 @@ _embeddings: dict[int, np.ndarray] = {}
 
 
 def _embedding(model: AAM) -> np.ndarray | None:
-    if model.portrait is None or model.n_points != 68:
+    from ..landmarks import default_embedder, is_ibug68
+
+    if model.portrait is None or not is_ibug68(model.n_points):
         return None
     image, points = model.portrait
     key = id(image)
@@ -40,9 +42,7 @@ def _embedding(model: AAM) -> np.ndarray | None:
         hit = _embeddings.get(key)
     if hit is not None:
         return hit
-    from ..landmarks import get_landmarker
-
-    found = np.asarray(get_landmarker("dlib").embedding(image, points), dtype=np.float64)
+    found = np.asarray(default_embedder().embedding(image, points), dtype=np.float64)
     with _lock:
         if key not in _embeddings:
             _embeddings[key] = found

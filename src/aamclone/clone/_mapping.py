@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IncompatibleModelsError
-from ..landmarks import IBUG68_INNER_LIP_PAIRS, interocular_distance
+from ..landmarks import IBUG68_INNER_LIP_PAIRS, interocular_distance, is_ibug68
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
 from ._identity import one_person
 from ._lids import LidTransfer
@@ -550,7 +550,7 @@ class _ShapeRelation:
             if reference == "auto":  # judged from the portraits only where it is used
                 same = one_person(source, target)
             w = {"target": 1.0, "openings": 0.0}.get(reference, same)
-            if w < 1 and source.n_points == 68:
+            if w < 1 and is_ibug68(source.n_points):
                 # The rendition's openings only, back in the source's parameters; its lips
                 # then parted exactly as the target's mean's (the projection onto the source's
                 # few modes misses: lp_d19's rendition of lp_d3's 0.09 IOD was 0.13, and every
@@ -580,7 +580,7 @@ class _ShapeRelation:
 def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
                   gains: np.ndarray) -> LidTransfer | None:
     """The eyelids' own transfer (two people, 68 points), or None."""
-    if source.n_points != 68 or reference not in ("auto", "openings"):
+    if not is_ibug68(source.n_points) or reference not in ("auto", "openings"):
         return None
     weight = 1.0 if reference == "openings" or not np.isfinite(rel.one_person) \
         else 1.0 - rel.one_person

@@ -1,8 +1,8 @@
 """Head motion transfer: the source's pose change, optionally damped, applied to the target.
 
 Boker et al. (the videoconference experiments cited in Section 6) damped the head motion of the
-avatar; here the damping factor interpolates between a still head (0) and the full source
-motion (1).
+avatar; here ``follow`` interpolates between a still head (0) and the full source motion (1):
+damping by a factor d is ``follow = 1 - d``.
 
 Convention: a pose is a ``(2, 3)`` similarity from reference-frame pixels to image pixels (as in
 :class:`~aamclone.model.AAMParams`). The motion is measured in the *shared reference frame*
@@ -20,15 +20,15 @@ __all__ = ["HeadMotion"]
 
 
 class HeadMotion:
-    """The source's pose relative to its first tracked frame, damped, for a target.
+    """The source's pose relative to its first tracked frame, followed in part, for a target.
 
     Parameters
     ----------
     centre : (2,) array
         The point of the reference frame that scale and rotation act about, e.g. the centroid
-        of the shared frame's mesh (``frame.points.mean(axis=0)``); with it, damping the
+        of the shared frame's mesh (``frame.points.mean(axis=0)``); with it, a partly followed
         rotation does not swing the face around the frame's corner.
-    damping : float in [0, 1]
+    follow : float in [0, 1]
         0: the target's head stays still; 1: it follows the source fully. Scale
         (``1 + f (s - 1)``), angle (``f θ``) and shift (``f τ``) are interpolated.
     reference : (2, 3) array, optional
@@ -37,17 +37,17 @@ class HeadMotion:
 
     Examples
     --------
-    >>> motion = HeadMotion(frame.points.mean(axis=0), damping=0.5)   # doctest: +SKIP
+    >>> motion = HeadMotion(frame.points.mean(axis=0), follow=0.5)   # doctest: +SKIP
     >>> pose = motion.target_pose(tracked.pose, scene.pose)     # doctest: +SKIP
     """
 
     def __init__(
-        self, centre: np.ndarray, damping: float = 1.0, reference: np.ndarray | None = None
+        self, centre: np.ndarray, follow: float = 1.0, reference: np.ndarray | None = None
     ) -> None:
-        if not 0.0 <= damping <= 1.0:
-            raise ValueError(f"damping must be in [0, 1], got {damping}")
+        if not 0.0 <= follow <= 1.0:
+            raise ValueError(f"follow must be in [0, 1], got {follow}")
         self.centre = np.asarray(centre, dtype=np.float64).reshape(2)
-        self.damping = float(damping)
+        self.follow = float(follow)
         self._inv_ref: np.ndarray | None = None
         if reference is not None:
             self.reset(reference)
@@ -57,7 +57,7 @@ class HeadMotion:
         self._inv_ref = None if reference is None else invert_similarity(np.asarray(reference))
 
     def relative(self, source_pose: np.ndarray) -> np.ndarray:
-        """The damped motion ``D`` (2, 3), frame -> frame, with ``source_pose ≈ ref ∘ D``.
+        """The followed motion ``D`` (2, 3), frame -> frame, with ``source_pose ≈ ref ∘ D``.
 
         ``D`` is the source's head motion expressed in the reference frame (face units): its
         translation is in frame pixels, i.e. relative to face size.
@@ -66,14 +66,14 @@ class HeadMotion:
         if self._inv_ref is None:
             self._inv_ref = invert_similarity(source_pose)
         d = compose(self._inv_ref, source_pose)
-        if self.damping == 1.0:
+        if self.follow == 1.0:
             return d
         lin = d[:, :2]
         scale = float(np.hypot(lin[0, 0], lin[1, 0]))
         angle = float(np.arctan2(lin[1, 0], lin[0, 0]))
         # D(x) = c + L (x - c) + shift  =>  shift = L c + t - c
         shift = lin @ self.centre + d[:, 2] - self.centre
-        f = self.damping
+        f = self.follow
         return similarity_about(self.centre, 1.0 + f * (scale - 1.0), f * angle, f * shift)
 
     def target_pose(self, source_pose: np.ndarray, target_pose: np.ndarray) -> np.ndarray:

@@ -26,10 +26,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..build import build_one_shot, load_expression_basis
-from ..landmarks import get_landmarker, interocular_distance
+from ..landmarks import default_landmarker, interocular_distance
 from ..model import apply_transform
 from ..render import TargetScene
+from ..training import build_one_shot, load_expression_basis
 from ..video import IMAGE_SUFFIXES, read_image
 from ._evaluate import face_hull_sharpness
 from ._mapping import Mapping
@@ -121,7 +121,7 @@ def photo_ground_truth(
     (default: ``pairs`` itself, so that the driver is always someone else). Returns the
     results and, for the first ``keep_images`` people, ``(neutral, clone, real smile)`` images.
     """
-    landmarker = landmarker or get_landmarker("dlib")
+    landmarker = landmarker or default_landmarker()
     basis = basis or load_expression_basis()
     drivers = list(drivers or pairs)
     faces: dict[Path, tuple[np.ndarray, np.ndarray | None]] = {}

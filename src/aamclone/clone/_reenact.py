@@ -33,10 +33,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..build import build_from_media
 from ..errors import AamcloneError, TrainingDataError
 from ..fit import default_tracker
-from ..landmarks import get_landmarker
+from ..landmarks import default_landmarker
+from ..training import build_from_media
 from ..video import open_frames, read_frames
 from ._evaluate import FEATURES, GAZE, _agreement, face_features, face_gaze, face_hull_sharpness
 from ._session import CloneSession
@@ -226,7 +226,7 @@ def self_reenactment(
     stop = min(n, cut + max_frames)
     target, _, _ = build_from_media(video, frame_range=(0, cut))
     source, _, _ = build_from_media(video, frame=target.frame, frame_range=(cut, n))
-    find = landmarker or get_landmarker("dlib")
+    find = landmarker or default_landmarker()
 
     def points(image: np.ndarray) -> np.ndarray | None:
         found = find(image)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..landmarks import IBUG68_REGIONS
+from ..landmarks import IBUG68_REGIONS, is_ibug68
 
 _R = IBUG68_REGIONS
 
@@ -46,7 +46,7 @@ def vertex_gains(n_points: int, gain: float, region_gains: dict[str, float] | No
     g = np.full(n_points, float(gain))
     if not region_gains:
         return g
-    if n_points != 68:
+    if not is_ibug68(n_points):
         raise ValueError(
             f"per-region gains need a 68-point (iBUG) model; this one has {n_points} points "
             "(use the global gain)"

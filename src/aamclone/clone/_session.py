@@ -5,7 +5,6 @@ Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)
 
 from __future__ import annotations
 
-import functools
 import os
 import threading
 import warnings
@@ -18,7 +17,7 @@ import numpy as np
 from .._threads import HelpingPool, single_threaded_libraries
 from ..errors import AamcloneError
 from ..fit import LOST, OneEuroFilter, Tracker, Tracking, TrackResult
-from ..landmarks import iris_positions
+from ..landmarks import iris_positions, is_ibug68
 from ..model import AAM, apply_transform, fit_similarity
 from ..render import TargetScene
 from ._mapping import Mapping
@@ -83,6 +82,9 @@ class CloneFrame:
     #: The landmarker's points on this frame, smoothed over time (None where it did not run):
     #: the driver's eyelids, which the mappings take from here (:meth:`Mapping.apply_lids`).
     source_lids: np.ndarray | None = field(default=None, repr=False)
+    #: Where the source's eyes look when already found (by the tracking process), else found
+    #: on first use by :attr:`source_irises`.
+    found_irises: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def status(self) -> str:
@@ -97,15 +99,17 @@ class CloneFrame:
     def track_ms(self) -> float:
         return self.track.track_ms
 
-    @functools.cached_property
+    @property
     def source_irises(self) -> np.ndarray | None:
         """Where the source's eyes look (:func:`~aamclone.landmarks.iris_positions`, (2, 2)),
         found once a frame for every target; None without a 68-point face."""
-        # Between the landmarker's lids where it ran: the fit's can close onto the iris.
-        pts = self.track.points if self.source_lids is None else self.source_lids
-        if self.image is None or pts.shape != (68, 2) or not np.all(np.isfinite(pts)):
-            return None
-        return iris_positions(self.image, pts)
+        if self.found_irises is None:
+            # Between the landmarker's lids where it ran: the fit's can close onto the iris.
+            pts = self.track.points if self.source_lids is None else self.source_lids
+            if self.image is None or not is_ibug68(pts) or not np.all(np.isfinite(pts)):
+                return None
+            self.found_irises = iris_positions(self.image, pts)
+        return self.found_irises
 
 
 class CloneSession:
@@ -231,9 +235,9 @@ class CloneSession:
             if scene.texture is not None and mapping.one_person >= 0.5:  # (NaN: never)
                 # One person: the face is drawn from the target's frame nearest the clone.
                 scene.texture.base_choice = True
-            # Always kept (damping 0: a still head), so that turning head motion on mid-session
+            # Always kept (follow 0: a still head), so that turning head motion on mid-session
             # measures it from the same first frame.
-            motion = HeadMotion(source.frame.points.mean(axis=0), damping=self.head_motion)
+            motion = HeadMotion(source.frame.points.mean(axis=0), follow=self.head_motion)
             target = Target(name, model, mapping, scene, motion, scene.image.copy())
             target._scenes[id(mapping.appearance_model)] = scene
             self.targets.append(target)
@@ -254,6 +258,11 @@ class CloneSession:
     def track_process(self) -> bool:
         """Whether :meth:`stream` tracks in a process of its own."""
         return self._tracking is not None
+
+    @property
+    def tracking(self) -> TrackingProcess | None:
+        """The process that tracks for :meth:`stream` (None: tracking in this one)."""
+        return self._tracking
 
     def close(self) -> None:
         """Stop the rendering threads and the tracking process."""
@@ -340,7 +349,7 @@ class CloneSession:
             if active is not None:
                 t.active = t.name in active
             if head_motion is not None:
-                t.motion.damping = head_motion
+                t.motion.follow = head_motion
             if pending:
                 t.mapping = t.mapping.replace(**pending)
                 app = t.mapping.appearance_model
@@ -367,10 +376,10 @@ class CloneSession:
     def _render(self, t: Target, frame: CloneFrame, out: np.ndarray) -> np.ndarray:
         shape, lam_t = t.mapping.apply(frame.p, frame.lam)
         shape = t.mapping.apply_lids(shape, frame.source_lids)
-        # The motion is followed (damping 0: the pose it gives is the portrait's) so that its
+        # The motion is followed (follow 0: the pose it gives is the portrait's) so that its
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
-        target_pose = None if t.motion.damping == 0.0 else moved
+        target_pose = None if t.motion.follow == 0.0 else moved
         texture = t.scene.texture
         source = None if frame.image is None else (
             frame.image, frame.source_points,
@@ -398,7 +407,7 @@ class CloneSession:
     def _lids_of(self, res: TrackResult, t: float) -> np.ndarray | None:
         """The landmarker's points of a frame, smoothed (see :data:`LID_SMOOTHING`); None, and
         the smoothing reset, where it has none (lost, or the landmarker did not run)."""
-        if res.landmarks is None or res.landmarks.shape != (68, 2):
+        if res.landmarks is None or not is_ibug68(res.landmarks):
             self._lid_filter.reset()
             return None
         return self._lid_filter(res.landmarks, t)
@@ -446,7 +455,7 @@ class CloneSession:
 
         if self._pool is None:
             return [_done(job(i, t)) for i, t in enumerate(self.targets)]
-        return [_queue_after(self._pool, prev, job, i, t)
+        return [self._pool.submit_after(prev, job, i, t)
                 if overlap or (t.active and frame.p is not None) else _done(job(i, t))
                 for i, (t, prev) in enumerate(zip(self.targets, previous, strict=True))]
 
@@ -523,36 +532,8 @@ class CloneSession:
             return self.analyse(image, time_s)
         t = self._analysed / ASSUMED_FPS if time_s is None else float(time_s)
         self._analysed += 1
-        frame = CloneFrame(track, p, lam, [], pose, image, source_lids=self._lids_of(track, t))
-        if irises is not None:
-            frame.__dict__["source_irises"] = irises  # found by the child (cached_property)
-        return frame
-
-
-def _queue_after(pool: HelpingPool, prev: Future | None, fn, *args) -> Future:
-    """``fn(*args)`` in ``pool`` once ``prev`` is done (at once without it); its future.
-
-    The job is queued only when it can run: a job that waited inside a rendering thread for
-    another would keep a core idle at the end of every frame (six targets on two cores: 5-12%
-    more frames a second without that wait). If ``prev`` failed, so does this job, with the
-    same error.
-    """
-    out: Future = Future()
-
-    def start(done: Future | None = None) -> None:
-        if done is not None and done.exception() is not None:
-            out.set_exception(done.exception())
-            return
-        try:
-            pool.put(out, fn, args)
-        except RuntimeError as exc:  # the pool was shut down meanwhile
-            out.set_exception(exc)
-
-    if prev is None:
-        start()
-    else:
-        prev.add_done_callback(start)  # runs now if prev is already done
-    return out
+        return CloneFrame(track, p, lam, [], pose, image, source_lids=self._lids_of(track, t),
+                          found_irises=irises)
 
 
 def _done(value) -> Future:

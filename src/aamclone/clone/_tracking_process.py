@@ -89,6 +89,11 @@ class TrackingProcess:
         child.close()
         self._closed = False
 
+    @property
+    def process(self):
+        """The child process (a :class:`multiprocessing.Process`)."""
+        return self._process
+
     def analyse(self, image: np.ndarray, time_s: float | None, gaze: bool = False):
         """The child's ``(track, p, lam, pose, irises)`` for ``image`` (its error re-raised);
         ``irises`` is None unless ``gaze`` asks for where the eyes look."""

@@ -286,7 +286,9 @@ class Tracker:
         self.tol = float(tol)
         self.fps = float(fps)
         if anchor is None:
-            anchor = IBUG68_ANCHOR if init == "landmarker" and aam.n_points == 68 \
+            from ..landmarks import is_ibug68
+
+            anchor = IBUG68_ANCHOR if init == "landmarker" and is_ibug68(aam.n_points) \
                 and built_from_landmarker(aam) else 0.0
         anchor = np.array(anchor, dtype=np.float64)
         if anchor.ndim > 1 or np.any(anchor < 0) or anchor.size not in (1, aam.n_points):
@@ -402,9 +404,9 @@ def default_tracker(aam: AAM, **options: Any) -> Tracker:
     the whole frame. ``options`` go to :class:`Tracker`.
     """
     from ..errors import IncompatibleModelsError
-    from ..landmarks import get_landmarker
+    from ..landmarks import default_landmarker
 
-    landmarker = get_landmarker("dlib", verify=False)
+    landmarker = default_landmarker(verify=False)
     if aam.scheme != landmarker.scheme:
         raise IncompatibleModelsError(
             f"the model's landmark scheme is {aam.scheme!r}; automatic tracking needs a "

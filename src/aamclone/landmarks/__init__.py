@@ -27,22 +27,30 @@ from ._ibug68 import (
     eye_openings,
     ibug68_reference,
     interocular_distance,
+    is_ibug68,
     mouth_opening,
     polygon_area,
-    triangle_areas,
     triangulation_problems,
 )
 from ._io import LANDMARK_SUFFIXES, find_landmark_file, read_landmarks, write_landmarks
 from ._landmarker import (
+    DEFAULT_LANDMARKER,
     Box,
+    Embedder,
     Landmarker,
     Landmarks,
     available_landmarkers,
+    default_embedder,
+    default_landmarker,
     get_landmarker,
     register_landmarker,
 )
 
 __all__ = [
+    "DEFAULT_LANDMARKER",
+    "Embedder",
+    "default_embedder",
+    "default_landmarker",
     "IBUG68_CONSTRAINT_POLYGONS",
     "IBUG68_EYE_LIDS",
     "IBUG68_INNER_LIP_PAIRS",
@@ -63,12 +71,12 @@ __all__ = [
     "get_landmarker",
     "ibug68_reference",
     "interocular_distance",
+    "is_ibug68",
     "iris_positions",
     "mouth_opening",
     "polygon_area",
     "read_landmarks",
     "register_landmarker",
-    "triangle_areas",
     "triangulation_problems",
     "write_landmarks",
 ]

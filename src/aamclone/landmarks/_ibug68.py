@@ -13,8 +13,9 @@ inner lips              60-67
 ======================  =========
 
 Triangle orientation: every triangle ``(i, j, k)`` is counter-clockwise *as displayed* (x right,
-y down), i.e. ``(xj - xi) * (yk - yi) - (xk - xi) * (yj - yi) < 0``. :func:`triangle_areas` returns
-areas with the sign flipped, so correctly oriented triangles have positive area.
+y down), i.e. ``(xj - xi) * (yk - yi) - (xk - xi) * (yj - yi) < 0``: negative areas by
+:func:`aamclone.warp.triangle_areas`, whose Delaunay meshes run the other way (the warp does not
+care: :class:`~aamclone.warp.ReferenceFrame` orients its triangles its own way).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from importlib import resources
 
 import numpy as np
 
+from ..warp import triangle_areas
+
 __all__ = [
     "IBUG68_CONSTRAINT_POLYGONS",
     "IBUG68_INNER_REGIONS",
@@ -34,9 +37,9 @@ __all__ = [
     "eye_opening",
     "ibug68_reference",
     "interocular_distance",
+    "is_ibug68",
     "mouth_opening",
     "polygon_area",
-    "triangle_areas",
     "triangulation_problems",
 ]
 
@@ -97,6 +100,15 @@ def eye_centres(points: np.ndarray) -> np.ndarray:
     return points[..., 36:48, :].reshape(points.shape[:-2] + (2, 6, 2)).mean(axis=-2)
 
 
+def is_ibug68(points) -> bool:
+    """Whether ``points`` are of the iBUG 68 scheme: a point count, or an array of points
+    ``(68, 2)`` (the one place that tells the scheme by its size; other schemes get no
+    region tables, lids or mouth of their own)."""
+    if isinstance(points, int | np.integer):
+        return int(points) == 68
+    return np.shape(points) == (68, 2)
+
+
 def interocular_distance(points: np.ndarray) -> np.ndarray | float:
     """Distance between the eye centres (means of each eye's 6 points), in the points' units.
 
@@ -152,29 +164,6 @@ def eye_openings(points: np.ndarray) -> np.ndarray:
 def eye_opening(points: np.ndarray) -> float:
     """Eyelid gap over eye width, the mean of both eyes (about 0.3 open, under 0.1 closed)."""
     return float(np.mean(eye_openings(points)))
-
-
-def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Signed triangle areas, positive for counter-clockwise *as displayed* (y down).
-
-    Parameters
-    ----------
-    points
-        ``(n, 2)`` ``(x, y)``.
-    triangles
-        ``(t, 3)`` vertex indices.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(t,)``; ``-0.5 * cross(b - a, c - a)`` so the package's triangulations are positive and
-        a folded (flipped) triangle is negative.
-    """
-    p = np.asarray(points, dtype=np.float64)
-    t = np.asarray(triangles)
-    a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
-    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
-    return -0.5 * cross
 
 
 def polygon_area(points: np.ndarray, polygon: np.ndarray) -> float:
@@ -244,7 +233,7 @@ def triangulation_problems(
     if min_area is None:
         scale = interocular_distance(p) ** 2 if len(p) == 68 else float(np.prod(np.ptp(p, axis=0)))
         min_area = 1e-6 * scale
-    areas = triangle_areas(p, t)
+    areas = -triangle_areas(p, t)  # the table runs counter-clockwise as displayed
     allowed = (np.zeros(len(t), bool) if allow_degenerate is None
                else np.asarray(allow_degenerate, dtype=bool))
     bad = np.flatnonzero(((areas <= min_area) & ~allowed) | (areas < 0))

@@ -5,16 +5,21 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from ..errors import NoFaceError
 
 __all__ = [
+    "DEFAULT_LANDMARKER",
     "Box",
+    "Embedder",
     "Landmarker",
     "Landmarks",
     "available_landmarkers",
+    "default_embedder",
+    "default_landmarker",
     "get_landmarker",
     "register_landmarker",
 ]
@@ -175,7 +180,29 @@ def available_landmarkers() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def get_landmarker(name: str = "dlib", **kwargs) -> Landmarker:
+#: The landmarker the package uses wherever none is given (models, tracking, evaluation).
+DEFAULT_LANDMARKER = "dlib"
+
+
+class Embedder(Protocol):
+    """A face identity embedding: faces of one person lie near each other (the dlib
+    landmarker is one: 128-d, same person under :data:`~aamclone.clone.DLIB_SAME_PERSON`)."""
+
+    def embedding(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """The face's descriptor (d,) float64, from its landmarks ``points`` (n, 2)."""
+
+
+def default_landmarker(**kwargs) -> Landmarker:
+    """``get_landmarker(DEFAULT_LANDMARKER, **kwargs)``."""
+    return get_landmarker(DEFAULT_LANDMARKER, **kwargs)
+
+
+def default_embedder() -> Embedder:
+    """The embedding the package's identity measures use (dlib's face recogniser)."""
+    return default_landmarker()
+
+
+def get_landmarker(name: str = DEFAULT_LANDMARKER, **kwargs) -> Landmarker:
     """Create a landmarker by name (``"dlib"``; others via :func:`register_landmarker`).
 
     Raises

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..build import build_from_media, canonical_frame
 from ..errors import AamcloneError
 from ..model import AAM, load_aam, save_aam
+from ..training import build_from_media, canonical_frame
 from ..video import FrameList, open_frames
 
 __all__ = [

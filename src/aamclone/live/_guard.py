@@ -120,6 +120,14 @@ class Guard:
             names.add(self.host.strip("[]").lower())
         self.names = names
 
+    def urls(self, names: list[str]) -> tuple[str, list[str]]:
+        """The page's URL to open and each stream's (``source``, then ``names``: for OBS),
+        with the token; a wildcard host is given as this machine's name."""
+        host = socket.gethostname() if is_wildcard(self.host) else self.host
+        base = f"http://{'[' + host + ']' if ':' in host else host}:{self.port}"
+        query = f"?token={self.token}" if self.token else ""
+        return f"{base}/{query}", [f"{base}/mjpeg/{n}{query}" for n in ["source", *names]]
+
     def check_host(self, value: str | None) -> str | None:
         """None if the ``Host`` header ``value`` names this server, else why not."""
         parts = _split_host(value or "")

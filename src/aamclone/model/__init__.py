@@ -1,6 +1,6 @@
 """Active Appearance Models: shape (Eq. 1), appearance (Eq. 2), the AAM, ``.aam`` files.
 
-What a model is; building one from media is :mod:`aamclone.build`.
+What a model is; building one from media is :mod:`aamclone.training`.
 
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, x right, y down, ``(0, 0)`` at the
 centre of the top-left pixel. Model shapes live in reference-frame pixels; a ``(2, 3)`` similarity

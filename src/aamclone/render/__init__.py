@@ -4,14 +4,15 @@ Convention: RGB uint8 images; points ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0
 the top-left pixel.
 """
 
-from ._blend import alpha_blend, feather_mask, ramp_mask
-from ._composite import RENDERERS, TargetScene, render_clone
+from ._blend import alpha_blend, feather_mask
+from ._composite import RENDERERS, TargetScene
 from ._person import background_plate, beside_and_above_head, head_outline, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
-from ._texture import RealTexture, mouth_gain
+from ._texture import SOURCE_MOUTH, RealTexture, mouth_gain
 
 __all__ = [
     "RENDERERS",
+    "SOURCE_MOUTH",
     "RealTexture",
     "TargetScene",
     "alpha_blend",
@@ -26,6 +27,4 @@ __all__ = [
     "label_tile",
     "model_sheet",
     "person_matte",
-    "ramp_mask",
-    "render_clone",
 ]

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-__all__ = ["alpha_blend", "feather_mask", "ramp_mask"]
+__all__ = ["alpha_blend", "feather_mask"]
 
 
 def feather_mask(
@@ -52,19 +52,6 @@ def feather_mask(
     cv2.blur(out, box, dst=out, borderType=cv2.BORDER_CONSTANT)
     if 2 * half <= radius:
         cv2.blur(out, box, dst=out, borderType=cv2.BORDER_CONSTANT)
-    return out
-
-
-def ramp_mask(coverage: np.ndarray, width: float, out: np.ndarray | None = None) -> np.ndarray:
-    """Alpha that ramps linearly from 0 at the coverage border to 255 at ``width`` px inside.
-
-    A distance-transform alternative to :func:`feather_mask` (slower, exactly linear).
-    """
-    dist = cv2.distanceTransform((coverage > 0).astype(np.uint8), cv2.DIST_L2, 3)
-    if out is None:
-        out = np.empty(coverage.shape, dtype=np.uint8)
-    np.clip(dist * (255.0 / max(float(width), 1e-6)), 0, 255, out=dist)
-    out[...] = dist.astype(np.uint8)
     return out
 
 

@@ -65,9 +65,12 @@ from ._blend import alpha_blend, feather_mask
 from ._person import background_plate, beside_and_above_head, person_matte
 from ._texture import RealTexture
 
-#: How a scene draws the face: the target's real pixels with exemplar mouths and eyes
-#: (``"texture"``, see :class:`~aamclone.render.RealTexture`) or the paper's ``A0 + A lam``.
-RENDERERS = ("texture", "aam")
+#: How a scene can draw the face, by name, with what each does (the command line's choices
+#: and help come from here): the first is the default.
+RENDERERS = {
+    "texture": "the target's real pixels with its own mouths and eyes (RealTexture)",
+    "aam": "the paper's rendering A0 + A lam",
+}
 
 #: With the head still, the person stays exactly put beyond this many times the head's outline
 #: above the chin (and the background everywhere) ...
@@ -84,7 +87,7 @@ RING_ROOM = 0.6
 #: moving 70 px towards the border of her 512 px frame).
 MIN_AREA = 0.3
 
-__all__ = ["TargetScene", "render_clone"]
+__all__ = ["TargetScene"]
 
 
 @dataclass
@@ -99,7 +102,7 @@ class _Workspace:
     appearance: np.ndarray  # (h * w * C,) float32, the appearance laid out on the model frame
     appearance_u8: np.ndarray  # (h, w, C) uint8, the same rounded
     delta: np.ndarray  # (H, W, C) uint8, the appearance change warped into the frame, + 128
-    grey: np.ndarray  # (h * w * C,) float32 128s (the detail's zero, offset into uint8)
+    detail_zero: np.ndarray  # (h * w * C,) float32 DETAIL_ZERO: the detail offset into uint8
     layer: np.ndarray  # (H, W, C + 1) uint8, the person layer (frame + matte) warped
     lam: np.ndarray  # (l,) float32
     points: np.ndarray  # (M, 2) float64, the extended mesh's new positions
@@ -120,7 +123,7 @@ class _Workspace:
             appearance=np.zeros(fh * fw * channels, dtype=np.float32),
             appearance_u8=np.zeros((fh, fw, channels), dtype=np.uint8),
             delta=np.zeros((h, w, channels), dtype=np.uint8),
-            grey=np.full(fh * fw * channels, DETAIL_ZERO, dtype=np.float32),
+            detail_zero=np.full(fh * fw * channels, DETAIL_ZERO, dtype=np.float32),
             layer=np.zeros((h, w, channels + 1), dtype=np.uint8),
             lam=np.zeros(n_params, dtype=np.float32),
             points=np.array(mesh_points, dtype=np.float64),
@@ -291,7 +294,7 @@ class TargetScene:
         if background not in ("still", "warp"):
             raise ValueError(f"background must be 'still' or 'warp', got {background!r}")
         if renderer not in RENDERERS:
-            raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
+            raise ValueError(f"renderer must be one of {tuple(RENDERERS)}, got {renderer!r}")
         image = np.ascontiguousarray(prepare_image(image, aam.channels))
         if image.dtype != np.uint8:
             raise ValueError(f"image must be uint8, got {image.dtype}")
@@ -585,7 +588,7 @@ class TargetScene:
                                 * (self.appearance_detail * self._detail_scale))
                 # In uint8 about DETAIL_ZERO, for bilinear resampling in fixed point (float32
                 # images are resampled in floating point: 4x slower).
-                _linear_combination(work.grey, self._detail_components, work.lam[:k],
+                _linear_combination(work.detail_zero, self._detail_components, work.lam[:k],
                                     work.appearance, work.appearance_u8.reshape(-1))
                 delta = work.delta[y0:y1, x0:x1]
                 sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
@@ -628,6 +631,12 @@ class TargetScene:
         return lam
 
     @property
+    def person_matte(self) -> np.ndarray | None:
+        """The person's matte over the frame, ``(H, W)`` uint8 (0: background, which stays
+        still), with the still background; None when the whole frame is warped."""
+        return None if self._layer is None else self._layer[..., -1]
+
+    @property
     def texture(self) -> RealTexture | None:
         """The real-texture renderer's state (None with the ``"aam"`` renderer)."""
         return self._texture
@@ -639,30 +648,6 @@ class TargetScene:
         return self.render(
             self.aam.shape_model.instance(self.params.p), self.params.lam, None, out
         )
-
-
-def render_clone(
-    scene: TargetScene,
-    shape: np.ndarray,
-    lam: np.ndarray,
-    pose: np.ndarray | None = None,
-    out: np.ndarray | None = None,
-) -> np.ndarray:
-    """Composite a cloned face into the target's frame; see :meth:`TargetScene.render`.
-
-    Parameters
-    ----------
-    scene : TargetScene
-    shape : (n, 2) face shape in the target's reference-frame coordinates
-    lam : (l,) appearance parameters of ``scene.appearance_model``
-    pose : (2, 3) reference frame -> image similarity (default: the scene's own)
-    out : (H, W, C) uint8, optional
-
-    Returns
-    -------
-    (H, W, C) uint8, the size of the target frame.
-    """
-    return scene.render(shape, lam, pose, out)
 
 
 # -- helpers ---------------------------------------------------------------------------------

@@ -44,18 +44,27 @@ import cv2
 import numpy as np
 from numba import njit
 
-from ..landmarks import eye_openings, interocular_distance, iris_positions, mouth_opening
+from ..landmarks import (
+    IBUG68_REGIONS,
+    eye_openings,
+    interocular_distance,
+    iris_positions,
+    is_ibug68,
+    mouth_opening,
+)
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
 from ..warp import FineImage, ReferenceFrame, sample_mesh, warp_to_frame
 
+# The mouth's exemplar is chosen by both lips, its mask drawn around the outer.
+_LIPS = (*IBUG68_REGIONS["outer_lips"].tolist(), *IBUG68_REGIONS["inner_lips"].tolist())
 #: Regions of the iBUG 68-point scheme taken from exemplars: (landmarks that choose the
 #: exemplar, landmarks the mask is drawn around, horizontal and vertical growth of that polygon
 #: about its centre, feather as a fraction of the inter-ocular distance). Eyes are chosen by the
 #: lids (and the appearance): the brows move skin above the mask, which the base follows.
-IBUG68_REGIONS = {
-    "mouth": (tuple(range(48, 68)), tuple(range(48, 60)), 1.3, 1.5, 0.06),
-    "right_eye": (tuple(range(36, 42)), tuple(range(36, 42)), 1.5, 2.7, 0.05),
-    "left_eye": (tuple(range(42, 48)), tuple(range(42, 48)), 1.5, 2.7, 0.05),
+EXEMPLAR_REGIONS = {
+    "mouth": (_LIPS, tuple(IBUG68_REGIONS["outer_lips"].tolist()), 1.3, 1.5, 0.06),
+    **{eye: (tuple(IBUG68_REGIONS[eye].tolist()), tuple(IBUG68_REGIONS[eye].tolist()), 1.5, 2.7,
+             0.05) for eye in ("right_eye", "left_eye")},
 }
 
 #: Softness of the choice. A candidate's squared distance to the clone, per region, is its
@@ -439,7 +448,7 @@ class RealTexture:
         The RGB appearance basis of the parameters given to :meth:`draw` ((N * 3,) and
         (l, N * 3) over ``frame``'s pixels); without it exemplars are chosen by shape alone.
     regions : dict, optional
-        Region definitions (default :data:`IBUG68_REGIONS` for 68-point models; other schemes
+        Region definitions (default :data:`EXEMPLAR_REGIONS` for 68-point models; other schemes
         get the base only).
     base : FineImage, optional
         The scene's upsampled copy of ``image`` (made here if not given), drawn where the base
@@ -462,10 +471,10 @@ class RealTexture:
         if exemplars.n_points != n:
             raise ValueError(f"exemplars have {exemplars.n_points} points, the frame {n}")
         if regions is None:
-            regions = IBUG68_REGIONS if n == 68 else {}
+            regions = EXEMPLAR_REGIONS if is_ibug68(n) else {}
         self.frame = frame
         fp = frame.points
-        self._unit = (interocular_distance(fp) if n == 68
+        self._unit = (interocular_distance(fp) if is_ibug68(n)
                       else float(np.ptp(fp[:, 0])) / FACE_WIDTH_IODS)  # frame pixels per IOD
         base_shape = apply_transform(fit_similarity(points, fp), points)
         base_low = warp_to_frame(prepare_image(image, 3), points, frame).reshape(-1)
@@ -539,14 +548,14 @@ class RealTexture:
         self._affines = np.zeros((len(frame.triangles), 2, 3))
         self.last_choice: dict[str, list[tuple[int, float]]] = {}
         self._source_mouth: float | None = None  # weight of the driving frame's inner mouth
-        self._has_mouth = n == 68
+        self._has_mouth = is_ibug68(n)
         # The mouths the clone's is compared with to decide how much of the driving frame's
         # inner mouth to show: the base's and the exemplars' (a one-shot target has only the
         # base, and no exemplar regions).
         self._mouth_candidates = None
         self._eye_openings: np.ndarray | None = None
         if self._has_mouth:
-            idx = np.asarray(IBUG68_REGIONS["mouth"][0])
+            idx = np.asarray(EXEMPLAR_REGIONS["mouth"][0])
             self._mouth_candidates = (idx, _centred(
                 np.concatenate([base_shape[None, idx], shapes[:, idx]]), self._unit))
             # (K + 1,) the base's and the exemplars' mouth openings.
@@ -600,6 +609,12 @@ class RealTexture:
         if appearance is not None:
             other.set_appearance(appearance)
         return other
+
+    @property
+    def source_mouth_weight(self) -> float:
+        """How much of the last drawn mouth's inside came from the driving frame (0 to 1;
+        smoothed over frames, see SOURCE_MOUTH and OPEN_DEFICIT)."""
+        return float(self._source_mouth or 0.0)
 
     def reset(self) -> None:
         """Forget the smoothing over frames (an unrelated stream of frames follows)."""

@@ -1,5 +1,7 @@
-"""Building a person's model from media: landmark every frame, choose 15-20 that cover the
-person's range of expression, build the AAM (``model.build_aam``) on a shared reference frame.
+"""Training a person's model from media: landmark every frame, choose 15-20 that cover the
+person's range of expression, build the AAM (``model.build_aam``) on a shared reference frame
+(``aamclone build`` on the command line; the package is not named ``build``, which tools take
+for build output).
 
 ``build_from_media`` does it for a video, a folder of photos or frames in memory with automatic
 landmarks; ``build_one_shot`` makes a model of a single photo (expression modes borrowed from

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ModelFileError, NoFaceError
-from ..landmarks import Landmarker, get_landmarker, mouth_opening
+from ..landmarks import Landmarker, default_landmarker, mouth_opening
 from ..model import (
     AAM,
     AppearanceModel,
@@ -110,7 +110,7 @@ def one_shot_face(image: np.ndarray, landmarker: Landmarker | None = None,
                   face: int | None = None, name: str = "the photo") -> np.ndarray:
     """The 68 landmarks of face ``face`` of ``image`` (faces numbered by size, largest 0;
     default the largest). Raises NoFaceError naming ``name`` when there is none (or too few)."""
-    landmarker = landmarker or get_landmarker("dlib")
+    landmarker = landmarker or default_landmarker()
     boxes = sorted(landmarker.detect(image), key=lambda b: -b.area)
     if not boxes:
         raise NoFaceError(f"{name}: no face found")

@@ -23,10 +23,11 @@ from .._sampling import farthest_point_sample
 from ..errors import NoFaceError, TrainingDataError
 from ..landmarks import (
     Landmarker,
+    default_landmarker,
     eye_opening,
-    get_landmarker,
     ibug68_reference,
     interocular_distance,
+    is_ibug68,
     mouth_opening,
 )
 from ..model import AAM, MIN_IMAGES, apply_transform, build_aam, fit_similarity
@@ -318,7 +319,7 @@ def choose_portrait(stats: list[FrameStats], usable: list[int]) -> int | None:
     surprised and looking aside, franck with his eyes half shut and lp_d0 grinning, in every
     clone, wherever no exemplar was drawn over it.
     """
-    if not usable or len(stats[usable[0]].points) != 68:
+    if not usable or not is_ibug68(stats[usable[0]].points):
         return None
     sharp = np.array([stats[i].sharpness for i in usable])
     score = neutrality([stats[i] for i in usable])
@@ -363,7 +364,7 @@ def build_from_media(
     if not isinstance(source, int | FrameSource):
         source = Path(source)
     label = source.path if isinstance(source, FrameSource) else source
-    landmarker = landmarker or get_landmarker("dlib")
+    landmarker = landmarker or default_landmarker()
     stats, seen, rejected = scan_frames(source, landmarker, on_frame=on_frame,
                                         frame_range=frame_range)
     if not stats:
