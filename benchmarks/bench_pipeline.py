@@ -25,12 +25,24 @@ A third table is the budget of one frame onto six targets: the CPU time of each 
 after another on one thread (tracking, each target's render, each target's H.264 encoding),
 their sum, and the frame rate that sum would allow on 2 cores shared perfectly, beside the
 pipeline's measured rate (how much of that the two cores give when both are busy).
+
+The render cost is also given in units of F (issue 34), measured in the same run: for each
+target frame, one bilinear ``cv2.remap`` of the whole frame (fixed-point maps, one thread) plus
+one alpha blend of it at the same size, what any renderer that warps the target's own pixels
+must at least do (goal: render <= 3 F a target).
+
+Start-up (issue 34): ``aamclone clone --max-frames 1`` with one and with six ``.aam`` targets
+(as ``aamclone build`` writes them), the time from the process's start to the first frame out,
+as the command prints it (median of the runs; goals 1.5 s and 3 s).
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import re
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -43,6 +55,8 @@ from _common import DATA, print_table
 from aamclone.clone import CloneSession, single_threaded_libraries
 from aamclone.fit import default_tracker
 from aamclone.live import ClonePipeline, VideoSink
+from aamclone.model import save_aam
+from aamclone.render import alpha_blend, feather_mask
 from aamclone.training import build_from_media, build_one_shot
 from aamclone.video import VideoWriter, open_frames, read_image
 
@@ -125,6 +139,55 @@ def stage_budget(source, targets, n_frames: int, tmp: Path) -> dict[str, float]:
             for k, v in (("track", track), ("render", render), ("encode", encode))}
 
 
+def floor_ms(targets, repeat: int = 40) -> list[float]:
+    """F of each target, in ms: one bilinear remap of its frame through fixed-point maps (a
+    small head motion: 2 degrees, 2% scale, a fractional shift) and one alpha blend of the
+    result at the frame's size, on one thread (median of ``repeat``)."""
+    import cv2
+
+    out = []
+    with single_threaded_libraries():
+        for _, model in targets:
+            image = np.ascontiguousarray(model.portrait[0])
+            h, w = image.shape[:2]
+            m = cv2.getRotationMatrix2D((w / 2, h / 2), 2.0, 1.02)
+            m[:, 2] += (0.37, -0.61)
+            ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+            mx = (m[0, 0] * xs + m[0, 1] * ys + m[0, 2]).astype(np.float32)
+            my = (m[1, 0] * xs + m[1, 1] * ys + m[1, 2]).astype(np.float32)
+            maps = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+            cover = np.zeros((h, w), np.uint8)
+            cv2.ellipse(cover, (w // 2, h // 2), (w // 3, h // 2 - 4), 0, 0, 360, 255, -1)
+            alpha = feather_mask(cover, 8)
+            moved, dst = np.empty_like(image), image.copy()
+            times = []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                cv2.remap(image, *maps, cv2.INTER_LINEAR, dst=moved,
+                          borderMode=cv2.BORDER_REPLICATE)
+                alpha_blend(dst, moved, alpha)
+                times.append(time.perf_counter() - t0)
+            out.append(float(np.median(times[5:]) * 1e3))
+    return out
+
+
+#: "the first frame 1.23 s after the start", as ``aamclone clone`` prints it.
+_FIRST_FRAME = re.compile(r"the first frame (\d+\.\d+) s after the start")
+
+
+def start_up_s(source_model: Path, target_models: list[Path], tmp: Path, repeat: int) -> float:
+    """Median seconds from ``aamclone clone``'s start to its first frame out."""
+    runs = []
+    for _ in range(repeat):
+        cmd = [sys.executable, "-c", "import sys; from aamclone.cli import main; "
+               "sys.exit(main())", "clone", str(DATA / "videos" / SOURCE), "--source-model",
+               str(source_model), *[a for t in target_models for a in ("--target", str(t))],
+               "--max-frames", "1", "-o", str(tmp / "startup.mp4")]
+        done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        runs.append(float(_FIRST_FRAME.search(done.stdout).group(1)))
+    return statistics.median(runs)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
@@ -164,6 +227,13 @@ def main() -> int:
             shot_rows.append([f"{n_targets} one-shot target{'s' if n_targets > 1 else ''}",
                               "yes", float(np.median(runs)), f">= {goal} fps"])
         budget = stage_budget(source, targets, args.frames, Path(tmp))
+        floors = floor_ms(targets)
+        # Start-up, from model files as aamclone build writes them.
+        src_path = save_aam(source, Path(tmp) / "source.aam")
+        paths = [save_aam(m, Path(tmp) / f"{name}.aam") for name, m in targets]
+        start_rows = [[f"{len(p)} .aam target{'s' if len(p) > 1 else ''}",
+                       start_up_s(src_path, p, Path(tmp), args.repeat), goal]
+                      for p, goal in ((paths[:1], "<= 1.5 s"), (paths, "<= 3 s"))]
     print(f"source {SOURCE} (480x480), {args.frames} frames, targets 480-512 px square, "
           f"median of {args.repeat} runs")
     print_table("end to end: decode, track, map, render, composite [, encode] -- frames/s",
@@ -180,8 +250,15 @@ def main() -> int:
                 "(median)", ["stage", "ms a frame", "ms a target"], budget_rows)
     bound = 2 * 1000.0 / total
     print(f"2 cores shared perfectly would give {bound:.1f} fps; the pipeline gave "
-          f"{six_fps:.1f} ({six_fps / bound:.0%} of it: two busy cores of this machine do "
-          "not run as two idle ones)")
+          f"{six_fps:.1f} ({six_fps / bound:.0%} of it, goal >= 85%: two busy cores of this "
+          "machine do not run as two idle ones)")
+    f_mean = float(np.mean(floors))
+    print_table("the floor F (one bilinear remap + one alpha blend of a target frame, one "
+                "thread) and the render in units of it",
+                ["F ms (mean of the 6 targets)", "render ms a target", "render in F", "goal"],
+                [[f_mean, budget["render"] / 6, budget["render"] / 6 / f_mean, "<= 3 F"]])
+    print_table("start-up: from the process's start to the first frame out (median)",
+                ["aamclone clone", "seconds", "goal"], start_rows)
     return 0
 
 

@@ -7,6 +7,8 @@ rendered open mouths dlib reads reliably. Landmarks are dlib's (pseudo-labels, n
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -44,7 +46,11 @@ def test_one_target_is_exactly_the_output(videos, models, tmp_path, capsys):
         assert f.size == portrait_size(models["d10"][1]) == (512, 512)
         assert f.has_audio  # lp_d18's AAC track is kept
     assert count_frames(out) == 12
-    assert f"wrote {out}" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert f"wrote {out}" in printed
+    # How long after the command started the first frame came out (this test's process
+    # started long before: only its form is checked).
+    assert re.search(r"12 frames in .*; the first frame \d+\.\d\d s after the start", printed)
 
 
 def test_two_targets_one_file_each(videos, models, tmp_path):

@@ -116,3 +116,50 @@ def test_inconsistent_shapes_are_refused(saved):
     _rewrite(saved, shape_components=comps, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8))
     with pytest.raises(ModelFileError, match="shape_components"):
         load_aam(saved)
+
+
+def test_portrait_cache_is_saved_checked_and_renders_the_same(tmp_path, data_dir):
+    """What every session computed again from a model's portrait (the person's matte, the
+    background plate, the portrait's embedding) is made with the model, kept in its file,
+    checked on loading, and renders exactly what computing it afresh renders."""
+    import dataclasses
+
+    from aamclone.clone import CloneSession, portrait_distance
+    from aamclone.fit import default_tracker
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_frames, read_image
+
+    model = build_one_shot(read_image(data_dir / "london" / "neutral" / "173_03.jpg"))
+    cache = model.portrait_cache
+    assert sorted(cache) == ["embedding", "matte", "plate"] and model.info["embedder"] == "dlib"
+    image, points = model.portrait
+    centre = points.mean(axis=0).round().astype(int)
+    assert cache["matte"][centre[1], centre[0]] == 255 and cache["matte"][0, 0] == 0
+    assert cache["plate"].shape == image.shape and cache["embedding"].shape == (128,)
+    path = save_aam(model, tmp_path / "photo.aam")
+    loaded = load_aam(path)
+    for name in cache:
+        assert np.array_equal(loaded.portrait_cache[name], cache[name]), name
+    bare = dataclasses.replace(loaded, portrait_cache=None)
+    save_aam(bare, tmp_path / "bare.aam")
+    assert load_aam(tmp_path / "bare.aam").portrait_cache is None  # files without it load
+    # The cached embedding is the one computed afresh.
+    assert portrait_distance(loaded, bare) == pytest.approx(0.0, abs=1e-6)
+    # A matte of the wrong size (checksum made good) is refused, naming it.
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["portrait_matte"] = arrays["portrait_matte"][:-1]
+    meta = json.loads(arrays["meta"].tobytes())
+    meta["sha256"] = arrays_digest({k: v for k, v in arrays.items() if k != "meta"})
+    _rewrite(path, portrait_matte=arrays["portrait_matte"],
+             meta=np.frombuffer(json.dumps(meta).encode(), np.uint8))
+    with pytest.raises(ModelFileError, match="matte"):
+        load_aam(path)
+    # Cloned with the cache and without it: the same frames.
+    frames = read_frames(data_dir / "videos" / "lp_d18.mp4", list(range(0, 40, 8)))
+    outs = []
+    for target in (loaded, bare):
+        with CloneSession(target, [("t", target)], default_tracker(target), workers=0) as s:
+            outs.append([s.process(f.image, f.time_s).outputs[0].copy() for f in frames])
+    for a, b in zip(*outs, strict=True):
+        np.testing.assert_array_equal(a, b)

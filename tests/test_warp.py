@@ -9,6 +9,7 @@ from skimage.transform import PiecewiseAffineTransform, warp
 
 from aamclone.warp import (
     FineImage,
+    LazyFineImage,
     ReferenceFrame,
     _kernels,
     delaunay_triangles,
@@ -247,6 +248,12 @@ def test_fine_image_keeps_the_pixels_and_resamples_closer_to_the_truth(data_dir)
     assert whole.image.shape == lo.shape and (whole.x0, whole.y0) == (0, 0)
     with pytest.raises(ValueError, match="factor"):
         FineImage.of(lo, 0)
+    # Made on first use: the same box and points at once, the same pixels when drawn.
+    lazy = LazyFineImage(lo, 3, pts, margin=4)
+    assert (lazy.x0, lazy.y0, lazy.factor) == (26, 31, 3)
+    np.testing.assert_allclose(lazy.points(pts), fine.points(pts))
+    np.testing.assert_array_equal(lazy.image, fine.image)
+    assert lazy.image is lazy.image  # made once
 
     # A small similarity (about 5 degrees, 5% scale, a fractional shift): the truth samples the
     # 3x original and averages each 3x3 block (what the camera's pixels would have been).

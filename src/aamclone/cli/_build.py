@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _build_labelled(args, kwargs) -> tuple[AAM, list, list, list[str]]:
-    from ..training import load_labelled
+    from ..training import load_labelled, with_portrait_cache
 
     images, shapes, paths = load_labelled(args.inputs, args.landmarks)
     n = len(shapes[0])
@@ -117,7 +117,7 @@ def _build_labelled(args, kwargs) -> tuple[AAM, list, list, list[str]]:
         info={"source": [str(p) for p in paths], "landmarks": str(args.landmarks)},
         **kwargs,
     )
-    return model, images, shapes, [p.name for p in paths]
+    return with_portrait_cache(model), images, shapes, [p.name for p in paths]
 
 
 def _build_auto(args, kwargs) -> tuple[AAM, list, list, list[str]]:

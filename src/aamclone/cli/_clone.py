@@ -7,6 +7,7 @@ import contextlib
 
 from .._progress import Progress
 from .._threads import hold_threads
+from .._timing import process_started
 from ..errors import AamcloneError
 from ..video import open_frames
 from ._common import (
@@ -89,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
             sink.abort()
             raise
         pipeline.close()
-    print(pipeline.stats.summary())
+    print(pipeline.stats.summary(started=process_started()))
     for path in sink.paths:
         print(f"wrote {path}")
     return 0

@@ -32,10 +32,13 @@ _embeddings: dict[int, np.ndarray] = {}
 
 
 def _embedding(model: AAM) -> np.ndarray | None:
-    from ..landmarks import default_embedder, is_ibug68
+    from ..landmarks import DEFAULT_LANDMARKER, default_embedder, is_ibug68
 
     if model.portrait is None or not is_ibug68(model.n_points):
         return None
+    cached = (model.portrait_cache or {}).get("embedding")
+    if cached is not None and model.info.get("embedder") == DEFAULT_LANDMARKER:
+        return cached  # made with the model (see training.with_portrait_cache)
     image, points = model.portrait
     key = id(image)
     with _lock:

@@ -209,47 +209,55 @@ class CloneSession:
         self.head_motion = float(head_motion or 0.0)
         self._pending: dict = {}
         self._lock = threading.Lock()
-        for name, model in targets:
-            if model.portrait is None:
-                raise AamcloneError(
-                    f"target {name}: the model has no portrait frame to composite into; "
-                    "rebuild it with this version of aamclone"
-                )
-            mapping = Mapping.between(
-                source,
-                model,
-                method,
-                residual_weight=residual_weight,
-                appearance_residual=appearance_residual,
-                k=k,
-                ellipsoid=ellipsoid,
-                gain=gain,
-                region_gains=region_gains,
-                appearance_gain=appearance_gain,
-            )
-            image, points = model.portrait
-            scene = TargetScene.from_image(
-                model, image, points, appearance_model=mapping.appearance_model,
-                renderer=renderer, appearance_detail=appearance_detail, background=background,
-            )
-            if scene.texture is not None and mapping.one_person >= 0.5:  # (NaN: never)
-                # One person: the face is drawn from the target's frame nearest the clone.
-                scene.texture.base_choice = True
-            # Always kept (follow 0: a still head), so that turning head motion on mid-session
-            # measures it from the same first frame.
-            motion = HeadMotion(source.frame.points.mean(axis=0), follow=self.head_motion)
-            target = Target(name, model, mapping, scene, motion, scene.image.copy())
-            target._scenes[id(mapping.appearance_model)] = scene
-            self.targets.append(target)
         if workers is None:
-            workers = max(1, min(os.cpu_count() or 1, len(self.targets)))
+            workers = max(1, min(os.cpu_count() or 1, len(targets)))
         if track_process is None:
             # Only a tracker of its own (a replay is fed by the parent, frame by frame).
             track_process = workers > 0 and isinstance(tracker, Tracker) and can_fork()
         elif track_process and not can_fork(alone=False):
             raise ValueError("track_process needs a fork (Linux) and more than one core")
-        # Forked before the rendering threads start (see TrackingProcess).
+        # Forked before the rendering threads start (see TrackingProcess), and before the
+        # targets are prepared: the child loads the landmarker's files meanwhile.
         self._tracking = TrackingProcess(self) if track_process else None
+        try:
+            for name, model in targets:
+                if model.portrait is None:
+                    raise AamcloneError(
+                        f"target {name}: the model has no portrait frame to composite into; "
+                        "rebuild it with this version of aamclone"
+                    )
+                mapping = Mapping.between(
+                    source,
+                    model,
+                    method,
+                    residual_weight=residual_weight,
+                    appearance_residual=appearance_residual,
+                    k=k,
+                    ellipsoid=ellipsoid,
+                    gain=gain,
+                    region_gains=region_gains,
+                    appearance_gain=appearance_gain,
+                )
+                image, points = model.portrait
+                cache = model.portrait_cache or {}
+                person = (cache["matte"], cache["plate"]) if "plate" in cache else None
+                scene = TargetScene.from_image(
+                    model, image, points, appearance_model=mapping.appearance_model,
+                    renderer=renderer, appearance_detail=appearance_detail,
+                    background=background, person=person,
+                )
+                if scene.texture is not None and mapping.one_person >= 0.5:  # (NaN: never)
+                    # One person: the face is drawn from the target's frame nearest the clone.
+                    scene.texture.base_choice = True
+                # Always kept (follow 0: a still head), so that turning head motion on
+                # mid-session measures it from the same first frame.
+                motion = HeadMotion(source.frame.points.mean(axis=0), follow=self.head_motion)
+                target = Target(name, model, mapping, scene, motion, scene.image.copy())
+                target._scenes[id(mapping.appearance_model)] = scene
+                self.targets.append(target)
+        except BaseException:
+            self.close()
+            raise
         # Even one worker helps: it renders frame i while the caller tracks frame i + 1. The
         # caller renders too while it waits, so the pool has a thread fewer (one at least).
         self._pool = HelpingPool(max(workers - 1, 1), "aamclone-render") if workers > 0 else None
@@ -266,7 +274,7 @@ class CloneSession:
 
     def close(self) -> None:
         """Stop the rendering threads and the tracking process."""
-        if self._pool is not None:
+        if getattr(self, "_pool", None) is not None:
             self._pool.shutdown()
             self._pool = None
         if self._tracking is not None:

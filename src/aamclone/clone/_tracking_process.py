@@ -70,10 +70,6 @@ class TrackingProcess:
     """
 
     def __init__(self, session) -> None:
-        # The landmarker's files loaded once, here, rather than by every child (1.7 s).
-        load = getattr(session.tracker, "load", None)
-        if load is not None:
-            load()
         self._buf = mmap.mmap(-1, BUFFER_BYTES)  # anonymous and shared: the child has it too
         ctx = multiprocessing.get_context("fork")
         self._conn, child = ctx.Pipe()
@@ -144,6 +140,14 @@ def _serve(session, conn, buf: mmap.mmap) -> None:
     # for ever on its worker threads (which the child does not have), and collecting would
     # copy pages the child only reads.
     gc.freeze()
+    # The landmarker's files (0.5 s), loaded at once: the parent prepares its targets meanwhile
+    # (or they were loaded before the fork, and this costs nothing).
+    load = getattr(session.tracker, "load", None)
+    if load is not None:
+        try:
+            load()
+        except Exception:  # noqa: S110 -- the first frame's analysis raises it, to the parent
+            pass
     while True:
         try:
             message = conn.recv()

@@ -75,15 +75,22 @@ class PipelineStats:
     counts: dict[str, int] = field(
         default_factory=TrackStatus.counts)
     elapsed_s: float = 0.0
+    #: When the first frame went to the sinks (``time.time()``; None before it).
+    first_frame_at: float | None = None
 
     @property
     def fps(self) -> float:
         return self.frames / self.elapsed_s if self.elapsed_s > 0 else 0.0
 
-    def summary(self) -> str:
+    def summary(self, started: float | None = None) -> str:
+        """One line; with ``started`` (``time.time()`` when the command began), how long
+        after it the first frame came out."""
         c = self.counts
+        first = ""
+        if started is not None and self.first_frame_at is not None:
+            first = f"; the first frame {self.first_frame_at - started:.2f} s after the start"
         return (f"{self.frames} frames in {self.elapsed_s:.1f} s ({self.fps:.1f} fps): "
-                f"{c['tracked']} tracked, {c['redetected']} redetected, {c['lost']} lost")
+                f"{c['tracked']} tracked, {c['redetected']} redetected, {c['lost']} lost{first}")
 
 
 class ClonePipeline:
@@ -150,6 +157,8 @@ class ClonePipeline:
             sink.close()
 
     def _emit(self, image: np.ndarray, result: CloneFrame) -> None:
+        if self.stats.first_frame_at is None:
+            self.stats.first_frame_at = time.time()
         self.stats.frames += 1
         self.stats.counts[result.status] = self.stats.counts.get(result.status, 0) + 1
         with self._lock:

@@ -7,7 +7,15 @@ centre of the top-left pixel. Model shapes live in reference-frame pixels; a ``(
 takes them into an image.
 """
 
-from ._aam import AAM, MIN_IMAGES, RECOMMENDED_MIN_IMAGES, AAMParams, build_aam, prepare_image
+from ._aam import (
+    AAM,
+    MIN_IMAGES,
+    PORTRAIT_CACHE,
+    RECOMMENDED_MIN_IMAGES,
+    AAMParams,
+    build_aam,
+    prepare_image,
+)
 from ._appearance import AppearanceModel, build_appearance_model
 from ._exemplars import Exemplars, build_exemplars
 from ._io import arrays_digest, load_aam, save_aam
@@ -26,6 +34,7 @@ from ._shape import ShapeModel, build_shape_model, clamp_params
 __all__ = [
     "AAM",
     "MIN_IMAGES",
+    "PORTRAIT_CACHE",
     "RECOMMENDED_MIN_IMAGES",
     "AAMParams",
     "AppearanceModel",

@@ -38,6 +38,33 @@ class AAMParams:
     lam: np.ndarray
 
 
+#: The portrait cache's entries: name -> what it is. ``matte``: the person's matte over the
+#: portrait, (H, W) uint8 (:func:`~aamclone.render.person_matte`: GrabCut, 0.2 s); ``plate``:
+#: the portrait with the person inpainted away, (H, W, 3) uint8 (0.1 s); ``embedding``: the
+#: portrait's face descriptor by ``info["embedder"]``, (d,) float64 (0.1 s).
+PORTRAIT_CACHE = ("matte", "plate", "embedding")
+
+
+def portrait_cache_problem(cache: dict, portrait) -> str | None:
+    """What is wrong with a portrait cache for this portrait (None: nothing)."""
+    unknown = set(cache) - set(PORTRAIT_CACHE)
+    if unknown:
+        return f"unknown portrait cache entries {sorted(unknown)}"
+    if portrait is None:
+        return "a portrait cache without a portrait"
+    h, w = portrait[0].shape[:2]
+    matte, plate, emb = (cache.get(k) for k in PORTRAIT_CACHE)
+    if matte is not None and (matte.dtype != np.uint8 or matte.shape != (h, w)):
+        return f"the portrait's matte is {matte.dtype} {matte.shape}, not uint8 {(h, w)}"
+    if plate is not None and (plate.dtype != np.uint8 or plate.shape != portrait[0].shape):
+        return (f"the portrait's background plate is {plate.dtype} {plate.shape}, not uint8 "
+                f"{portrait[0].shape}")
+    if emb is not None and (emb.ndim != 1 or emb.dtype.kind != "f"
+                            or not np.all(np.isfinite(emb))):
+        return "the portrait's embedding is not a finite vector"
+    return None
+
+
 @dataclass(frozen=True, eq=False)
 class AAM:
     """A person-specific Active Appearance Model (Section 2 of the paper).
@@ -60,6 +87,10 @@ class AAM:
     exemplars : Exemplars or None
         The training frames' real textures at native resolution (the renderer takes the mouth
         and eyes of a clone from them).
+    portrait_cache : dict or None
+        What every session would compute again from the portrait, computed once when the
+        model was made (see :data:`PORTRAIT_CACHE`); any of it may be missing (older files),
+        and then it is computed when needed.
     """
 
     frame: ReferenceFrame
@@ -69,6 +100,7 @@ class AAM:
     info: dict = field(default_factory=dict)
     portrait: tuple[np.ndarray, np.ndarray] | None = None
     exemplars: Exemplars | None = None
+    portrait_cache: dict[str, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         n = self.shape_model.n_points
@@ -82,6 +114,10 @@ class AAM:
             )
         if self.exemplars is not None and self.exemplars.n_points != n:
             raise ValueError(f"exemplars have {self.exemplars.n_points} points, the model {n}")
+        if self.portrait_cache:
+            problem = portrait_cache_problem(self.portrait_cache, self.portrait)
+            if problem:
+                raise ValueError(problem)
 
     @property
     def n_points(self) -> int:

@@ -5,9 +5,11 @@ Layout (format version 1): arrays ``frame_points``, ``frame_triangles``, ``frame
 ``shape_param_std``, ``app_mean``, ``app_components``, ``app_eigenvalues``, ``app_param_mean``,
 ``app_param_std``, optionally ``portrait_image`` (uint8 (H, W, 3)) and ``portrait_points``,
 optionally ``exemplar_images`` (uint8 (k, H, W, 3)), ``exemplar_points`` and ``exemplar_shapes``
-((k, n, 2)), and ``meta``: UTF-8 JSON bytes with ``format``, ``version``, ``scheme``,
-``channels``, ``info`` and ``sha256``, a digest of every array, so that a tampered file is
-refused.
+((k, n, 2)), optionally the portrait cache ``portrait_matte``, ``portrait_plate`` and
+``portrait_embedding`` (see :data:`~aamclone.model.PORTRAIT_CACHE`; files without them load,
+and readers that do not know them ignore them), and ``meta``: UTF-8 JSON bytes with
+``format``, ``version``, ``scheme``, ``channels``, ``info`` and ``sha256``, a digest of every
+array, so that a tampered file is refused.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 from .._atomic import atomic_output
 from ..errors import ModelFileError
 from ..warp import ReferenceFrame
-from ._aam import AAM
+from ._aam import AAM, PORTRAIT_CACHE, portrait_cache_problem
 from ._appearance import AppearanceModel
 from ._exemplars import Exemplars
 from ._shape import ShapeModel
@@ -46,7 +48,8 @@ _FLOAT_ARRAYS = {
 }
 _INT_ARRAYS = {"frame_triangles": 2, "frame_shape": 1}
 _EXEMPLARS = ("exemplar_images", "exemplar_points", "exemplar_shapes")
-_OPTIONAL = ("portrait_image", "portrait_points", *_EXEMPLARS)
+_CACHE = {f"portrait_{k}": k for k in PORTRAIT_CACHE}
+_OPTIONAL = ("portrait_image", "portrait_points", *_EXEMPLARS, *_CACHE)
 
 
 def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
@@ -90,7 +93,7 @@ def _to_arrays(model: AAM) -> dict[str, np.ndarray]:
             "exemplar_points": model.exemplars.points,
             "exemplar_shapes": model.exemplars.shapes,
         }
-    )
+    ) | {f"portrait_{k}": v for k, v in (model.portrait_cache or {}).items()}
 
 
 def save_aam(model: AAM, path: str | os.PathLike) -> Path:
@@ -130,7 +133,12 @@ def load_aam(path: str | os.PathLike) -> AAM:
     arrays, meta = _read_checked(path, bad)
     _check_types(arrays, bad)
     portrait, exemplars = _extras(arrays, bad)
-    return _assemble(arrays, meta, portrait, exemplars, bad)
+    cache = {k: arrays[name] for name, k in _CACHE.items() if name in arrays} or None
+    if cache:
+        problem = portrait_cache_problem(cache, portrait)
+        if problem:
+            raise bad(problem)
+    return _assemble(arrays, meta, portrait, exemplars, bad, cache)
 
 
 def _read_checked(path: Path, bad) -> tuple[dict[str, np.ndarray], dict]:
@@ -214,7 +222,8 @@ def _extras(arrays: dict[str, np.ndarray], bad):
     return portrait, exemplars
 
 
-def _assemble(arrays: dict[str, np.ndarray], meta: dict, portrait, exemplars, bad) -> AAM:
+def _assemble(arrays: dict[str, np.ndarray], meta: dict, portrait, exemplars, bad,
+              cache: dict | None = None) -> AAM:
     """The AAM from validated arrays, after checking that their shapes agree."""
     channels = meta.get("channels")
     if channels not in (1, 3):
@@ -263,6 +272,7 @@ def _assemble(arrays: dict[str, np.ndarray], meta: dict, portrait, exemplars, ba
             info if isinstance(info, dict) else {},
             portrait,
             exemplars,
+            cache,
         )
     except ModelFileError:
         raise

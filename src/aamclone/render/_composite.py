@@ -245,6 +245,7 @@ class TargetScene:
         renderer: str = "texture",
         appearance_detail: float = 1.0,
         background: str = "still",
+        person: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> TargetScene:
         """Prepare a target frame.
 
@@ -290,6 +291,10 @@ class TargetScene:
             background that stays still, pixel for pixel, uncovered parts filled from a
             background plate. ``"warp"``: the whole frame is warped with the extended mesh
             (the background near the head bends and is resampled with it).
+        person : (matte, plate), optional
+            With the still background, the person's matte ((H, W) uint8) and the background
+            plate ((H, W, 3) uint8) of this very image, computed before (a model's
+            :attr:`~aamclone.model.AAM.portrait_cache`): not segmented again (0.3 s).
         """
         if background not in ("still", "warp"):
             raise ValueError(f"background must be 'still' or 'warp', got {background!r}")
@@ -333,7 +338,7 @@ class TargetScene:
             renderer = "aam"
         layer = plate = None
         if background == "still" and warp_step > 1:
-            layer, plate = _person_layer(image, points)
+            layer, plate = _person_layer(image, points, person)
         background_warp = None if warp_step <= 1 else GridWarp(
             mesh.points, mesh.triangles, (h, w), int(warp_step),
             # A person layer over a plate may stay put where it moves less than a quarter
@@ -842,20 +847,30 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     return mesh, ring_pts, weights
 
 
-def _person_layer(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _person_layer(image: np.ndarray, points: np.ndarray,
+                  person: tuple[np.ndarray, np.ndarray] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """The frame with its person matte as a last channel, and the background plate (the frame
     with the person inpainted away), for a person that moves over a still background.
 
     The segmentation (GrabCut and inpainting, 0.3 s a target) is a function of the frame and
-    its points only, so it is kept for the last few frames: the sessions of ``compare`` (one a
-    method) and the jobs of a batch worker reuse it. The caller gets its own copies.
+    its points only: ``person`` (matte, RGB plate) when it was computed before, else it is
+    kept for the last few frames (the sessions of ``compare``, one a method, and the jobs of
+    a batch worker reuse it). The caller gets its own copies.
     """
+    c = image.shape[2]
+    if person is not None and c == 3:  # (a grey frame's plate is its own grey, not red)
+        matte, plate = person
+        if matte.shape != image.shape[:2] or plate.shape[:2] != image.shape[:2]:
+            raise ValueError(f"the person's matte {matte.shape} and plate {plate.shape} are "
+                             f"not of this image {image.shape}")
+        return (np.ascontiguousarray(np.dstack([image, matte])),
+                np.ascontiguousarray(plate[:, :, :c]))
     key = (image.shape, image.dtype.str, hashlib.sha1(np.ascontiguousarray(image)).digest(),
            np.asarray(points, dtype=np.float64).tobytes())
     with _PERSON_LOCK:
         hit = _PERSON_CACHE.get(key)
     if hit is None:
-        c = image.shape[2]
         rgb = image if c == 3 else np.repeat(image, 3, axis=2)
         matte = person_matte(rgb, points)
         plate = np.ascontiguousarray(background_plate(rgb, matte)[:, :, :c])

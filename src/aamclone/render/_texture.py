@@ -53,7 +53,7 @@ from ..landmarks import (
     mouth_opening,
 )
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
-from ..warp import FineImage, ReferenceFrame, sample_mesh, warp_to_frame
+from ..warp import FineImage, LazyFineImage, ReferenceFrame, sample_mesh, warp_to_frame
 
 # The mouth's exemplar is chosen by both lips, its mask drawn around the outer.
 _LIPS = (*IBUG68_REGIONS["outer_lips"].tolist(), *IBUG68_REGIONS["inner_lips"].tolist())
@@ -486,8 +486,8 @@ class RealTexture:
                 if np.abs(exemplars.shapes[k] - base_shape).max() > 0.02 * self._unit
                 or np.abs(lows[k] - base_low).mean() > 1.0]
         # The exemplars kept are resampled bilinearly from upsampled copies (see FineImage),
-        # each cropped to its face; the originals are not kept.
-        self._fine = [FineImage.of(exemplars.images[k], SUPERSAMPLE, exemplars.points[k])
+        # each cropped to its face, made when first drawn.
+        self._fine = [LazyFineImage(exemplars.images[k], SUPERSAMPLE, exemplars.points[k])
                       for k in keep]
         self._fine_points = [f.points(exemplars.points[k]) for f, k in zip(self._fine, keep,
                                                                             strict=True)]

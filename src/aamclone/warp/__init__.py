@@ -13,10 +13,11 @@ from ._frame import (
 )
 from ._impl import render_from_frame, warp_to_frame
 from ._kernels import affine_map, scan_triangles, triangle_affines_into
-from ._mesh import FineImage, GridWarp, rasterise, row_extents, sample_mesh
+from ._mesh import FineImage, GridWarp, LazyFineImage, rasterise, row_extents, sample_mesh
 
 __all__ = [
     "FineImage",
+    "LazyFineImage",
     "GridWarp",
     "ReferenceFrame",
     "affine_map",

@@ -117,19 +117,7 @@ class FineImage:
            margin: int = 4) -> FineImage:
         """``image`` upsampled, only the box around ``points`` (n, 2) grown by ``margin``
         pixels when given (a mesh over the image samples only inside its points' hull)."""
-        if factor < 1:
-            raise ValueError(f"factor must be at least 1, got {factor}")
-        h, w = image.shape[:2]
-        x0 = y0 = 0
-        x1, y1 = w, h
-        if points is not None:
-            pts = np.asarray(points, dtype=np.float64)
-            x0 = max(int(np.floor(pts[:, 0].min())) - margin, 0)
-            y0 = max(int(np.floor(pts[:, 1].min())) - margin, 0)
-            x1 = min(int(np.ceil(pts[:, 0].max())) + margin + 1, w)
-            y1 = min(int(np.ceil(pts[:, 1].max())) + margin + 1, h)
-            if x1 <= x0 or y1 <= y0:
-                raise ValueError("the points lie outside the image")
+        x0, y0, x1, y1 = _fine_box(image.shape, factor, points, margin)
         box = np.ascontiguousarray(image[y0:y1, x0:x1])
         fine = box if factor == 1 else cv2.resize(
             box, ((x1 - x0) * factor, (y1 - y0) * factor), interpolation=cv2.INTER_LANCZOS4)
@@ -141,6 +129,56 @@ class FineImage:
         ``x' = f (x - x0) + (f - 1) / 2``)."""
         f = self.factor
         return (np.asarray(points, dtype=np.float64) - (self.x0, self.y0)) * f + (f - 1) / 2.0
+
+
+def _fine_box(shape: tuple, factor: int, points: np.ndarray | None,
+              margin: int) -> tuple[int, int, int, int]:
+    """The box ``(x0, y0, x1, y1)`` of an image of ``shape`` that :meth:`FineImage.of`
+    upsamples."""
+    if factor < 1:
+        raise ValueError(f"factor must be at least 1, got {factor}")
+    h, w = shape[:2]
+    if points is None:
+        return 0, 0, w, h
+    pts = np.asarray(points, dtype=np.float64)
+    x0 = max(int(np.floor(pts[:, 0].min())) - margin, 0)
+    y0 = max(int(np.floor(pts[:, 1].min())) - margin, 0)
+    x1 = min(int(np.ceil(pts[:, 0].max())) + margin + 1, w)
+    y1 = min(int(np.ceil(pts[:, 1].max())) + margin + 1, h)
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError("the points lie outside the image")
+    return x0, y0, x1, y1
+
+
+class LazyFineImage:
+    """A :class:`FineImage` upsampled only when its :attr:`image` is first used.
+
+    Its box (and so :meth:`points`) is known at once. A texture's exemplars are many and each
+    takes about 4 ms to upsample (six targets' at start-up: 0.47 s), while a clip draws a few
+    of them in its first frames. Two threads that first use it together both upsample it
+    (the same pixels); the image is kept once made.
+    """
+
+    def __init__(self, image: np.ndarray, factor: int = 3, points: np.ndarray | None = None,
+                 margin: int = 4) -> None:
+        self.x0, self.y0, _, _ = _fine_box(image.shape, factor, points, margin)
+        self.factor = int(factor)
+        self._args: tuple | None = (image, factor, points, margin)
+        self._fine: FineImage | None = None
+
+    @property
+    def image(self) -> np.ndarray:
+        fine = self._fine
+        if fine is None:
+            args = self._args
+            if args is None:  # made meanwhile by another thread (_fine is set first)
+                return self._fine.image
+            fine = FineImage.of(*args)
+            self._fine = fine
+            self._args = None  # the original is not needed any more
+        return fine.image
+
+    points = FineImage.points
 
 
 @njit(cache=True, nogil=True)
