@@ -196,3 +196,45 @@ def test_a_photos_shape_limits_are_wider_than_the_basis_three_sigma(london, clon
     moved = [np.abs(m.apply_shape(far) - mean).sum() for m in (onto_photo, onto_plain)]
     assert moved[0] > 1.05 * moved[1]
 
+
+
+def test_a_drivers_wide_eyes_leave_a_photos_lids_its_own(data_dir):
+    """Between two people the appearance change carries the driver's eyes: lp_d6's wide,
+    made-up eyes drew dark and pale ghost lids over a London photo's own (the band under the
+    brows up to 16 grey levels off the photo's, measured before this was fixed). Where the
+    clone's eye is about as open as the photo's, the photo's lids stay its own (measured:
+    within 8)."""
+    from aamclone.training import build_from_media
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        source, _, _ = build_from_media(data_dir / "videos" / "lp_d6.mp4", n_frames=15,
+                                        frame_range=(0, 300))
+    photo = read_image(data_dir / "london" / "neutral" / "136_03.jpg")
+    target = build_one_shot(photo)
+    lm = get_landmarker("dlib")
+
+    def lid_bands(image):
+        """Per eye, the mean grey level between the upper lid and the brow (its lower part)."""
+        p = lm(image).points
+        grey = np.asarray(image, dtype=np.float64).mean(axis=2)
+        out = []
+        for lid, brow in (((37, 38), (18, 19, 20)), ((43, 44), (23, 24, 25))):
+            y_lid, y_brow = p[list(lid), 1].mean(), p[list(brow), 1].mean()
+            span = p[lid[1], 0] - p[lid[0], 0]
+            x0, x1 = int(p[lid[0], 0] - 0.3 * span), int(p[lid[1], 0] + 0.3 * span)
+            y0, y1 = int(y_brow + 0.35 * (y_lid - y_brow)), int(y_lid - 0.1 * (y_lid - y_brow))
+            out.append(grey[y0:y1 + 1, x0:x1 + 1].mean())
+        return np.array(out)
+
+    own = lid_bands(photo)
+    frames = clip_frames("lp_d6", range(0, 127))
+    changes = []
+    with CloneSession(source, [("photo", target)], default_tracker(source),
+                      workers=0) as session:
+        for i, image in enumerate(frames):
+            out = session.process(image, i / 30).outputs[0]
+            if i >= 111 and i % 3 == 0:  # her eyes opened wide (frames 111-126)
+                changes.append(lid_bands(np.ascontiguousarray(out)) - own)
+    print("lid bands against the photo's own:", np.round(changes, 1).tolist())
+    assert np.abs(changes).max() < 12

@@ -245,6 +245,8 @@ class CloneSession:
                     model, image, points, appearance_model=mapping.appearance_model,
                     renderer=renderer, appearance_detail=appearance_detail,
                     background=background, person=person,
+                    # The driver's own appearance is right about the eyes too (NaN: two).
+                    eye_detail_fade=not mapping.one_person >= 0.5,
                 )
                 if scene.texture is not None and mapping.one_person >= 0.5:  # (NaN: never)
                     # One person: the face is drawn from the target's frame nearest the clone.

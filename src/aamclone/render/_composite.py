@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial import ConvexHull
 
+from ..landmarks import IBUG68_REGIONS, eye_openings, interocular_distance, is_ibug68
 from ..model import (
     AAM,
     AAMParams,
@@ -204,6 +205,10 @@ class TargetScene:
     # per-frame combination streams half the memory of float32 (at the precision of 1 in 32767).
     _detail_components: np.ndarray | None = field(init=False, repr=False)
     _detail_scale: np.ndarray | None = field(init=False, repr=False)
+    # Around each eye: (flat indices into the detail image's pixels, weights) and the
+    # portrait's eye openings (see EYE_DETAIL_FADE); None without them.
+    _eye_detail: tuple[tuple[np.ndarray, np.ndarray], ...] | None = field(init=False, repr=False)
+    _eye_open: np.ndarray | None = field(init=False, repr=False)
     _texture: RealTexture | None = field(init=False, repr=False)
     _layer: np.ndarray | None = field(init=False, repr=False)  # (H, W, C + 1) frame + person matte
     _plate: np.ndarray | None = field(init=False, repr=False)  # (H, W, C) without the person
@@ -246,6 +251,7 @@ class TargetScene:
         appearance_detail: float = 1.0,
         background: str = "still",
         person: tuple[np.ndarray, np.ndarray] | None = None,
+        eye_detail_fade: bool = True,
     ) -> TargetScene:
         """Prepare a target frame.
 
@@ -295,6 +301,10 @@ class TargetScene:
             With the still background, the person's matte ((H, W) uint8) and the background
             plate ((H, W, 3) uint8) of this very image, computed before (a model's
             :attr:`~aamclone.model.AAM.portrait_cache`): not segmented again (0.3 s).
+        eye_detail_fade : bool
+            Fade the appearance detail out around eyes as open as the portrait's (see
+            EYE_DETAIL_FADE): for another person's appearance (the default); off when the
+            appearance is the target's own person's, whose detail is right there.
         """
         if background not in ("still", "warp"):
             raise ValueError(f"background must be 'still' or 'warp', got {background!r}")
@@ -365,6 +375,8 @@ class TargetScene:
                         else _project(app, aam, image, points)),
             **_detail(None if texture is None or appearance_detail <= 0
                       else _low_pass(aam.frame, app_comps[:DETAIL_MODES], c)),
+            **_eye_detail(aam, params.p,
+                          eye_detail_fade and texture is not None and appearance_detail > 0),
             _texture=texture,
             _layer=layer,
             _plate=plate,
@@ -595,6 +607,8 @@ class TargetScene:
                 # images are resampled in floating point: 4x slower).
                 _linear_combination(work.detail_zero, self._detail_components, work.lam[:k],
                                     work.appearance, work.appearance_u8.reshape(-1))
+                if self._eye_detail is not None:
+                    self._fade_eye_detail(shape64, work.appearance_u8)
                 delta = work.delta[y0:y1, x0:x1]
                 sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
                             delta, work.affines, mx, my, border_value=DETAIL_ZERO)
@@ -634,6 +648,17 @@ class TargetScene:
                 cv2.addWeighted(out, done / (done + wt), dst, wt / (done + wt), 0.0, dst=out)
             done += float(wt)
         return lam
+
+    def _fade_eye_detail(self, shape: np.ndarray, detail: np.ndarray) -> None:
+        """Fade the appearance change ``detail`` ((h, w, C) uint8 about DETAIL_ZERO, on the
+        model frame) out around each eye as far as the clone's eye (``shape``) is open."""
+        opens = eye_openings(shape) / np.maximum(self._eye_open, 1e-6)
+        lo, hi = EYE_DETAIL_FADE
+        flat = detail.reshape(-1, detail.shape[-1])
+        for (idx, weight), ratio in zip(self._eye_detail, opens, strict=True):
+            fade = min(max((float(ratio) - lo) / (hi - lo), 0.0), 1.0)
+            if fade > 0.0:
+                _fade_towards_zero(flat, idx, weight, fade)
 
     @property
     def person_matte(self) -> np.ndarray | None:
@@ -950,6 +975,56 @@ DETAIL_SIGMA = 1.0
 DETAIL_MODES = 64
 #: The appearance detail is resampled as uint8 about this value (changes of +-127 grey levels).
 DETAIL_ZERO = 128
+
+
+#: Around each eye (its six points' polygon grown this many times across and up and down about
+#: its centre, on the model frame, feathered) the appearance change fades out as the clone's eye
+#: opens: all of it at or under EYE_DETAIL_FADE[0] of the portrait's eye opening, none from
+#: EYE_DETAIL_FADE[1] on. The change between two people's appearance bases carries the driver's
+#: eyes (lp_d6's white, made-up eyes opened wide drew pale ghost lids and darker irises over the
+#: London photos' own eyes); where the clone's eye is about as open as the target's own, the
+#: target's eye is right as it is, moved by the warp. A closing eye still takes the change: it
+#: draws the closed lid a photo does not have. Not for one person's own appearance
+#: (self-reenactment, median gap closed 0.69 -> 0.66 with it). lp_d18, lp_d6 and lp_d3 onto 8
+#: London photos, pairs meeting each goal before -> after: mouth amplitude 11 -> 12, mouth
+#: shape 7 -> 8, eye opening amplitude 15 -> 13 (median 0.75 -> 0.72), the rest unchanged;
+#: lp_d6 and cap13_edit2 onto 8 clips: mouth and eye amplitude 13 -> 12 each, the rest
+#: unchanged.
+EYE_DETAIL_GROWTH = (1.8, 4.0)
+EYE_DETAIL_FADE = (0.6, 0.9)
+
+
+@njit(cache=True, nogil=True)
+def _fade_towards_zero(flat, idx, weight, fade):
+    """``flat[idx]`` (uint8 about DETAIL_ZERO) moved towards DETAIL_ZERO by ``fade * weight``
+    (rounded; a convex mix of uint8 values stays within 0..255)."""
+    for i in range(idx.shape[0]):
+        kept = 1.0 - fade * weight[i]
+        row = flat[idx[i]]
+        for c in range(row.shape[0]):
+            row[c] = np.uint8(DETAIL_ZERO + (np.float64(row[c]) - DETAIL_ZERO) * kept + 0.5)
+
+
+def _eye_detail(aam: AAM, p: np.ndarray, enabled: bool) -> dict:
+    """The scene's ``_eye_detail`` (per eye: flat pixel indices of the model frame and their
+    weights) and ``_eye_open`` (the portrait's eye openings, its shape parameters ``p``)."""
+    if not enabled or not is_ibug68(aam.n_points):
+        return {"_eye_detail": None, "_eye_open": None}
+    frame = aam.frame
+    fp = frame.points
+    iod = float(interocular_distance(fp))
+    masks = []
+    for eye in ("right_eye", "left_eye"):  # eye_openings' order
+        q = fp[IBUG68_REGIONS[eye]]
+        centre = q.mean(axis=0)
+        mask = np.zeros(frame.shape, np.float32)
+        grown = centre + (q - centre) * EYE_DETAIL_GROWTH
+        cv2.fillConvexPoly(mask, cv2.convexHull(grown.astype(np.float32)).astype(np.int32), 1.0)
+        mask = cv2.GaussianBlur(mask, (0, 0), 0.05 * iod).ravel()
+        keep = np.flatnonzero(mask > 0.01)
+        masks.append((keep, mask[keep].astype(np.float32)))
+    shape = aam.shape_model.instance(p)
+    return {"_eye_detail": tuple(masks), "_eye_open": np.asarray(eye_openings(shape))}
 
 
 def _detail(components: np.ndarray | None) -> dict:
