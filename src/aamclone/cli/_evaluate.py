@@ -416,8 +416,8 @@ def run_matrix(args: argparse.Namespace) -> int:
                                                 memo).items():
                     write_image(sheets_dir / f"{src.stem}_{name}.png", sheet)
             memo = FaceMemo(memo.landmarker, memo.embedder)  # the kept frames go with this chunk
-    print(f"method {args.method_one}; the first {args.max_frames} frames of each source, every "
-          f"{args.every}th measured (r: correlation with the source; amp: amplitude ratio; "
+    print(f"method {args.method_one}; the first {args.max_frames} frames of each source, one in "
+          f"every {args.every} measured (r: correlation with the source; amp: amplitude ratio; "
           "shape: mouth opening over width at the source's 20 widest-open frames, clone over "
           "source; as target: % of frames recognised as the target; sharp: over the target's "
           "real frames; flicker: over the source video's)")
