@@ -118,7 +118,7 @@ def test_wide_open_mouth_on_a_photo_shows_the_drivers_inner_mouth(london, clone_
 
     from aamclone.clone import Mapping
     from aamclone.model import apply_transform
-    from aamclone.render import TargetScene
+    from aamclone.render import DrivingFrame, TargetScene
 
     source = clone_models["d18"][1]
     _, neutral, _ = london[80]
@@ -131,7 +131,7 @@ def test_wide_open_mouth_on_a_photo_shows_the_drivers_inner_mouth(london, clone_
     lam_s = source.appearance_model.project(source.sample(driver, d_pts))
     shape, lam = mapping.apply(p_s, lam_s)
     renders = []
-    for given in ((driver, d_pts), None):
+    for given in (DrivingFrame(driver, d_pts), None):
         scene = TargetScene.from_image(target, photo, target.portrait[1],
                                        appearance_model=mapping.appearance_model)
         renders.append(scene.render(shape, lam, source=given).astype(np.float64))

@@ -16,7 +16,7 @@ from aamclone.cli import main
 from aamclone.clone import face_hull_sharpness, face_ssim, format_reenactment, self_reenactment
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
-from aamclone.render import TargetScene, mouth_gain
+from aamclone.render import DrivingFrame, TargetScene, mouth_gain
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,7 @@ def open_driving_mouth(videos):
     frames = read_frames(videos / "lp_d18.mp4", list(range(60, 160, 8)))
     found = [(f.image, lm(f.image)) for f in frames]
     image, landmarks = max(found, key=lambda x: mouth_opening(x[1].points))
-    return image, landmarks.points
+    return DrivingFrame(image, landmarks.points)
 
 
 def test_exemplars_are_the_training_frames_at_native_resolution(target, tmp_path):
@@ -333,7 +333,7 @@ def test_the_clones_eyes_look_where_the_driving_eyes_look(target, videos):
     for frame in read_frames(videos / "lp_d10.mp4", [264, 300]):
         driving = lm(frame.image).points
         scene.texture.reset()
-        clone = scene.render(shape, lam, source=(frame.image, driving))
+        clone = scene.render(shape, lam, source=DrivingFrame(frame.image, driving))
         looks[frame.index] = (gaze(frame.image, driving)[0], gaze(clone, lm(clone).points)[0])
     # Measured: 0.23 and -0.17 (with her neutral portrait, one training frame of the 12
     # differs; the old portrait's set gave both within 0.06). The base looks ahead (0.00).

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..landmarks import default_landmarker, interocular_distance
 from ..model import apply_transform
-from ..render import TargetScene
+from ..render import DrivingFrame, TargetScene
 from ..training import build_one_shot, load_expression_basis
 from ..video import IMAGE_SUFFIXES, read_image
 from ._evaluate import face_hull_sharpness
@@ -154,7 +154,7 @@ def photo_ground_truth(
         pose_s, p_s = source.shape_model.fit(d_pts_s, iterations=2)
         lam_s = source.appearance_model.project(source.sample(d_img_s, d_pts_s))
         shape, lam_t = mapping.apply(p_s, lam_s)
-        clone = scene.render(shape, lam_t, None, source=(d_img_s, d_pts_s))
+        clone = scene.render(shape, lam_t, None, source=DrivingFrame(d_img_s, d_pts_s))
         found = landmarker(clone)
         c_pts = found.points if found is not None else apply_transform(scene.pose, shape)
         e = (landmarker.embedding(clone, c_pts), landmarker.embedding(neutral, n_pts))

@@ -19,7 +19,7 @@ from ..errors import AamcloneError
 from ..fit import LOST, OneEuroFilter, Tracker, Tracking, TrackResult
 from ..landmarks import iris_positions, is_ibug68
 from ..model import AAM, apply_transform, fit_similarity
-from ..render import TargetScene
+from ..render import DrivingFrame, TargetScene
 from ._mapping import Mapping
 from ._motion import HeadMotion
 from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
@@ -245,12 +245,12 @@ class CloneSession:
                     model, image, points, appearance_model=mapping.appearance_model,
                     renderer=renderer, appearance_detail=appearance_detail,
                     background=background, person=person,
-                    # The driver's own appearance is right about the eyes too (NaN: two).
+                    # One person (NaN: two): the face is drawn from the target's frame
+                    # nearest the clone, and the driver's own appearance is right about the
+                    # eyes too.
+                    base_choice=mapping.one_person >= 0.5,
                     eye_detail_fade=not mapping.one_person >= 0.5,
                 )
-                if scene.texture is not None and mapping.one_person >= 0.5:  # (NaN: never)
-                    # One person: the face is drawn from the target's frame nearest the clone.
-                    scene.texture.base_choice = True
                 # Always kept (follow 0: a still head), so that turning head motion on
                 # mid-session measures it from the same first frame.
                 motion = HeadMotion(source.frame.points.mean(axis=0), follow=self.head_motion)
@@ -390,10 +390,9 @@ class CloneSession:
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
         target_pose = None if t.motion.follow == 0.0 else moved
-        texture = t.scene.texture
-        source = None if frame.image is None else (
+        source = None if frame.image is None else DrivingFrame(
             frame.image, frame.source_points,
-            frame.source_irises if texture is not None and texture.uses_gaze else None)
+            frame.source_irises if t.scene.uses_gaze else None)
         return t.scene.render(shape, lam_t, target_pose, out=out, source=source)
 
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
@@ -527,8 +526,7 @@ class CloneSession:
         has died)."""
         if self._tracking is None:
             return self.analyse(image, time_s)
-        gaze = any(t.scene.texture is not None and t.scene.texture.uses_gaze
-                   for t in self.targets if t.active)
+        gaze = any(t.scene.uses_gaze for t in self.targets if t.active)
         try:
             track, p, lam, pose, irises = self._tracking.analyse(image, time_s, gaze)
         except TrackingProcessError as exc:

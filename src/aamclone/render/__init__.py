@@ -8,11 +8,12 @@ from ._blend import alpha_blend, feather_mask
 from ._composite import RENDERERS, TargetScene
 from ._person import background_plate, beside_and_above_head, head_outline, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
-from ._texture import SOURCE_MOUTH, RealTexture, mouth_gain
+from ._texture import SOURCE_MOUTH, DrivingFrame, RealTexture, mouth_gain
 
 __all__ = [
     "RENDERERS",
     "SOURCE_MOUTH",
+    "DrivingFrame",
     "RealTexture",
     "TargetScene",
     "alpha_blend",

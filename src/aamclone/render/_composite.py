@@ -64,7 +64,7 @@ from ..warp import (
 )
 from ._blend import alpha_blend, feather_mask
 from ._person import background_plate, beside_and_above_head, person_matte
-from ._texture import RealTexture
+from ._texture import DrivingFrame, RealTexture
 
 #: How a scene can draw the face, by name, with what each does (the command line's choices
 #: and help come from here): the first is the default.
@@ -252,6 +252,7 @@ class TargetScene:
         background: str = "still",
         person: tuple[np.ndarray, np.ndarray] | None = None,
         eye_detail_fade: bool = True,
+        base_choice: bool = False,
     ) -> TargetScene:
         """Prepare a target frame.
 
@@ -305,6 +306,10 @@ class TargetScene:
             Fade the appearance detail out around eyes as open as the portrait's (see
             EYE_DETAIL_FADE): for another person's appearance (the default); off when the
             appearance is the target's own person's, whose detail is right there.
+        base_choice : bool
+            With the texture renderer, draw the face itself from the target's real frame
+            nearest the clone, not always this one (:attr:`RealTexture.base_choice`): for a
+            target of the driver's own person.
         """
         if background not in ("still", "warp"):
             raise ValueError(f"background must be 'still' or 'warp', got {background!r}")
@@ -344,6 +349,7 @@ class TargetScene:
             # (It resamples the frame's face from its own upsampled copy, see FineImage.)
             texture = RealTexture(aam.frame, aam.exemplars, image, points,
                                   (app.mean, app.components))
+            texture.base_choice = bool(base_choice)
         else:
             renderer = "aam"
         layer = plate = None
@@ -504,7 +510,7 @@ class TargetScene:
         lam: np.ndarray,
         pose: np.ndarray | None = None,
         out: np.ndarray | None = None,
-        source: tuple | None = None,
+        source: DrivingFrame | None = None,
     ) -> np.ndarray:
         """Composite a face of shape ``shape`` and appearance ``lam`` into the frame.
 
@@ -519,13 +525,12 @@ class TargetScene:
             :class:`~aamclone.clone.HeadMotion` to move the head).
         out : (H, W, C) uint8, optional
             Written in place (a new array otherwise).
-        source : (image, points) or (image, points, irises), optional
-            The driving frame (RGB), its landmarks, and where its eyes look
-            (:func:`~aamclone.landmarks.iris_positions`; found here if not given). With the
-            texture renderer, a mouth unlike any of the target's exemplars, or opened wider
-            than the one drawn, takes its inside (teeth, tongue) from here, colour-matched,
-            rather than from stretched lips, and the eyes are chosen looking where the
-            driving eyes look.
+        source : DrivingFrame, optional
+            The driving frame, its landmarks, and where its eyes look (found here if not
+            given; see :attr:`uses_gaze`). With the texture renderer, a mouth unlike any of
+            the target's exemplars, or opened wider than the one drawn, takes its inside
+            (teeth, tongue) from here, colour-matched, rather than from stretched lips, and
+            the eyes are chosen looking where the driving eyes look.
 
         Returns
         -------
@@ -659,6 +664,12 @@ class TargetScene:
             fade = min(max((float(ratio) - lo) / (hi - lo), 0.0), 1.0)
             if fade > 0.0:
                 _fade_towards_zero(flat, idx, weight, fade)
+
+    @property
+    def uses_gaze(self) -> bool:
+        """Whether where the driving eyes look chooses anything in this scene's renders (its
+        texture has eye regions): worth finding for :class:`DrivingFrame`."""
+        return self._texture is not None and self._texture.uses_gaze
 
     @property
     def person_matte(self) -> np.ndarray | None:

@@ -55,6 +55,23 @@ from ..landmarks import (
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
 from ..warp import FineImage, LazyFineImage, ReferenceFrame, sample_mesh, warp_to_frame
 
+
+@dataclass(frozen=True, eq=False)
+class DrivingFrame:
+    """The driving frame a clone is drawn from: its image (RGB uint8), its landmarks ``(n, 2)``
+    and, when already found, where its eyes look (``irises``, as
+    :func:`~aamclone.landmarks.iris_positions` gives them; found from the image otherwise)."""
+
+    image: np.ndarray
+    points: np.ndarray
+    irises: np.ndarray | None = None
+
+    def gaze(self) -> np.ndarray:
+        """Where the driving eyes look, ``(2, 2)`` (NaN for an eye not found)."""
+        return self.irises if self.irises is not None else iris_positions(self.image,
+                                                                             self.points)
+
+
 # The mouth's exemplar is chosen by both lips, its mask drawn around the outer.
 _LIPS = (*IBUG68_REGIONS["outer_lips"].tolist(), *IBUG68_REGIONS["inner_lips"].tolist())
 #: Regions of the iBUG 68-point scheme taken from exemplars: (landmarks that choose the
@@ -726,14 +743,13 @@ class RealTexture:
     # -- drawing -----------------------------------------------------------------------------
     def draw(self, face: np.ndarray, shape: np.ndarray, lam: np.ndarray | None,
              pose: np.ndarray, tri: np.ndarray, x0: int, y0: int, out: np.ndarray,
-             source: tuple | None = None) -> None:
+             source: DrivingFrame | None = None) -> None:
         """Blend the exemplar regions into ``out``, the face's box at ``(x0, y0)`` of the frame.
 
         ``face`` (n, 2) is the clone's shape in frame pixels, ``shape`` the same in the model
         frame, ``pose`` the similarity between them, ``tri`` the face's triangle index over the
-        box (from ``scan_triangles``); ``source`` (image, points[, iris positions]) is the
-        driving frame: its inner mouth is used when no exemplar's mouth is near the clone's,
-        and its gaze chooses the eyes.
+        box (from ``scan_triangles``); ``source`` is the driving frame: its inner mouth is
+        used when no exemplar's mouth is near the clone's, and its gaze chooses the eyes.
         """
         h, w = tri.shape
         scale = similarity_scale(pose)
@@ -785,12 +801,10 @@ class RealTexture:
         if source is not None and self._has_mouth and (self._source_mouth or 0.0) > 0.02:
             self._draw_source_mouth(face, pose, tri, x0, y0, out, source, self._source_mouth)
 
-    def _add_gaze(self, d2: list[np.ndarray], source: tuple) -> None:
+    def _add_gaze(self, d2: list[np.ndarray], source: DrivingFrame) -> None:
         """Add to each eye region's distances ``d2`` how far its candidates' irises are from
-        the driving face's (GAZE_SCALE); ``source`` is (image, points[, iris positions])."""
-        irises = source[2] if len(source) > 2 else iris_positions(source[0], source[1])
-        if irises is None:
-            return
+        the driving face's (GAZE_SCALE)."""
+        irises = source.gaze()
         for k, eye in enumerate(self._eye_of):
             if eye is None or not np.isfinite(irises[eye, 0]):
                 continue  # a closed eye: its lids say enough
@@ -828,7 +842,7 @@ class RealTexture:
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
         """The driving frame's inner mouth (inside the clone's inner lips), colour-matched to
         the clone's lips, blended in with ``weight``."""
-        image, points = source[:2]
+        image, points = source.image, source.points
         h, w = tri.shape
         poly = face[_INNER_LIPS]
         scale = similarity_scale(pose)
