@@ -351,19 +351,19 @@ class Mapping:
             object.__setattr__(mapping, name, value)  # frozen: set once, here
         return mapping
 
+    #: The options of :meth:`between` that :meth:`replace` changes, by name (the attributes
+    #: of the same names hold them).
+    OPTIONS = ("method", "residual_weight", "appearance_residual", "k", "ellipsoid", "gain",
+               "region_gains", "appearance_gain", "reference")
+
+    @property
+    def options(self) -> dict:
+        """This mapping's :data:`OPTIONS` and their values."""
+        return {name: getattr(self, name) for name in self.OPTIONS}
+
     def _options(self, **changes) -> dict:
         """This mapping's options with ``changes`` (TypeError for an unknown one)."""
-        current = {
-            "method": self.method,
-            "residual_weight": self.residual_weight,
-            "appearance_residual": self.appearance_residual,
-            "k": self.k,
-            "ellipsoid": self.ellipsoid,
-            "gain": self.gain,
-            "region_gains": self.region_gains,
-            "appearance_gain": self.appearance_gain,
-            "reference": self.reference,
-        }
+        current = self.options
         unknown = set(changes) - set(current)
         if unknown:
             raise TypeError(f"unknown mapping options: {', '.join(sorted(unknown))}")

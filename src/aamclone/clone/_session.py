@@ -290,10 +290,10 @@ class CloneSession:
         self.close()
 
     # -- settings that change while it runs ---------------------------------------------------
-    #: Options :meth:`update` takes: those of :meth:`Mapping.replace`, ``head_motion`` and
-    #: ``active`` (the names of the targets to render).
-    OPTIONS = ("method", "k", "ellipsoid", "residual_weight", "appearance_residual", "gain",
-               "region_gains", "appearance_gain", "head_motion", "active")
+    #: Options :meth:`update` takes: those of :meth:`Mapping.replace` (but the reference,
+    #: which the models decide), ``head_motion`` and ``active`` (the names of the targets to
+    #: render).
+    OPTIONS = (*(o for o in Mapping.OPTIONS if o != "reference"), "head_motion", "active")
 
     def update(self, **options) -> None:
         """Change settings from any thread; they take effect from the next rendered frame.
@@ -376,11 +376,8 @@ class CloneSession:
         out = {"head_motion": self.head_motion,
                "active": [t.name for t in self.targets if t.active]}
         if m is not None:
-            out.update(method=m.method, k=m.k, ellipsoid=m.ellipsoid,
-                       residual_weight=m.residual_weight,
-                       appearance_residual=m.appearance_residual, gain=m.gain,
-                       region_gains=dict(m.region_gains or {}),
-                       appearance_gain=m.appearance_gain)
+            out.update({k: v for k, v in m.options.items() if k in self.OPTIONS})
+            out["region_gains"] = dict(m.region_gains or {})
         return out
 
     def _render(self, t: Target, frame: CloneFrame, out: np.ndarray) -> np.ndarray:
