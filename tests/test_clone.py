@@ -604,13 +604,33 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
     def driven(change):
         return m.apply_lids(shape, apply_transform(pose, with_lid_heights(mean, s_mean + change)))
 
-    # At the driver's mean, the target's mean lids; a little wider, as much wider, in eye widths.
+    def opening(h):
+        return h[:, 2:] - h[:, :2]
+
+    def middle(h):
+        return 0.5 * (h[:, 2:] + h[:, :2])
+
+    # At the driver's mean, the target's mean lids.
     np.testing.assert_allclose(lid_heights(driven(0.0)), base, atol=1e-6)
+    # A little wider: where the lids meet moves as the driver's does; the opening grows in
+    # proportion, counted from the driver's shut eye (its narrowest training eye, at most half
+    # its mean opening).
+    shut = np.minimum(0.5 * opening(s_mean), np.min(
+        [opening(lid_heights(q)) for q in src.exemplars.shapes], axis=0))
     step = np.array([-0.03, -0.03, 0.01, 0.01])
-    np.testing.assert_allclose(lid_heights(driven(step)), base + step, atol=1e-6)
+    wider = lid_heights(driven(step))
+    np.testing.assert_allclose(middle(wider), middle(base) - 0.01, atol=1e-6)
+    ratio = (opening(s_mean) + 0.04 - shut) / (opening(s_mean) - shut)
+    np.testing.assert_allclose(opening(wider), opening(base) * ratio, atol=1e-6)
+    # The driver's eye as shut as it gets (its blink): the target's shuts, however much wider
+    # it is.
+    at_shut = s_mean.copy()
+    at_shut[:, :2] += 0.5 * (opening(s_mean) - shut)
+    at_shut[:, 2:] -= 0.5 * (opening(s_mean) - shut)
+    np.testing.assert_allclose(opening(lid_heights(driven(at_shut - s_mean))), 0, atol=1e-6)
     # Shut harder than shut: the lids meet and never cross.
-    shut = lid_heights(driven(np.array([0.5, 0.5, -0.2, -0.2])))
-    np.testing.assert_allclose(shut[:, 2:] - shut[:, :2], 0, atol=1e-9)
+    harder = lid_heights(driven(np.array([0.5, 0.5, -0.2, -0.2])))
+    np.testing.assert_allclose(harder[:, 2:] - harder[:, :2], 0, atol=1e-9)
     # Opened far: no wider than the target's widest training eye (and a tenth).
     widest = np.max([lid_heights(s)[:, 2:] - lid_heights(s)[:, :2]
                      for s in tgt.exemplars.shapes], axis=0)

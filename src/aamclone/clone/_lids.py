@@ -7,11 +7,16 @@ only lightly to the landmarker around the eyes, closed her lids onto the iris wh
 them wide (r 0.17). Mapped through Eq. 3 that gave lids that sank while the driver's eyes
 widened: on a one-photo target a squint with a doubled upper lid.
 
-So the lids are transferred on their own: each lid point's height above or below its eye's
-corner line, in eye widths, is taken from the driver's landmarks as a change from the driver's
-mean, added to the target's mean, and held to what the target's eye can do (never crossed, never
-opened wider than the target's widest training eye, or for one photo a little over the photo's
-own). The corners, and where along the eye each lid point sits, stay the mapped shape's.
+So the lids are transferred on their own: where each pair of lid points meets (the middle of
+their heights across the eye's corner line, in eye widths) moves as the driver's does, from the
+target's mean; how far apart they are is the target's mean opening in the proportion of the
+driver's, counted from the driver's shut eye (:attr:`LidTransfer.source_shut`: dlib reads a
+shut eye as 0.08-0.16 eye widths open), so that the driver's blink shuts a wider eye too (the
+driver's change added to the target's mean left lp_d3's and lp_d18's blinks a slit on London
+photos whose eyes are wider: eye-opening amplitude 0.59-0.90, 0.83-1.07 in proportion). It is
+held to what the target's eye can do (never crossed, never opened wider than the target's
+widest training eye, or for one photo a little over the photo's own). The corners, and where
+along the eye each lid point sits, stay the mapped shape's.
 
 Convention: points are iBUG 68 ``(68, 2)`` ``(x, y)``, y down; heights are positive downwards.
 """
@@ -38,6 +43,9 @@ LID_POINTS = np.array([i for _, _, up, low in EYES_68 for i in (*up, *low)])
 PHOTO_EYE_OPENING = 1.3
 #: A video target's eye opens at most this much wider than its widest training eye.
 VIDEO_EYE_OPENING = 1.1
+#: The driver's eye counts as shut at its narrowest training eye, but at no more than this
+#: share of its mean opening (a clip without a blink: its narrowest eye is a squint).
+SHUT_AT_MOST = 0.5
 
 
 def _axes(points: np.ndarray, left: int, right: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -91,6 +99,9 @@ class LidTransfer:
         The lid heights of the two models' mean shapes (the target's as mapped: its base).
     max_opening : (2, 2)
         The widest each column pair of the target's lids may open.
+    source_shut : (2, 2)
+        Each column pair's opening at which the driver's eye counts as shut (see
+        SHUT_AT_MOST).
     gains : (2, 4)
         The expression gain at each lid point (the mapping's gain and its eyes' region gain).
     weight : float
@@ -102,13 +113,20 @@ class LidTransfer:
     max_opening: np.ndarray
     gains: np.ndarray
     weight: float
+    source_shut: np.ndarray
 
     @classmethod
     def of(cls, source_mean: np.ndarray, target_mean: np.ndarray,
            target_shapes: np.ndarray | None, one_shot: bool, gains: np.ndarray,
-           weight: float) -> LidTransfer:
-        """``source_mean``, ``target_mean`` (68, 2); ``target_shapes`` (k, 68, 2) the target's
-        real training shapes (None: its mean only); ``gains`` (68,) per-vertex gains."""
+           weight: float, source_shapes: np.ndarray | None = None) -> LidTransfer:
+        """``source_mean``, ``target_mean`` (68, 2); ``target_shapes`` and ``source_shapes``
+        (k, 68, 2) the two models' real training shapes (None: their means only); ``gains``
+        (68,) per-vertex gains."""
+        s_mean = lid_heights(source_mean)
+        shut = SHUT_AT_MOST * _openings(s_mean)
+        if source_shapes is not None and len(source_shapes):
+            narrowest = np.min([_openings(lid_heights(s)) for s in source_shapes], axis=0)
+            shut = np.minimum(shut, np.maximum(narrowest, 0.0))
         t_mean = lid_heights(target_mean)
         widest = _openings(t_mean)
         factor = PHOTO_EYE_OPENING if one_shot else VIDEO_EYE_OPENING
@@ -116,13 +134,20 @@ class LidTransfer:
             widest = np.max([_openings(lid_heights(s)) for s in target_shapes], axis=0)
             widest = np.maximum(widest, _openings(t_mean))
         g = np.asarray(gains, dtype=np.float64)[LID_POINTS].reshape(2, 4)
-        return cls(lid_heights(source_mean), t_mean, widest * factor, g, float(weight))
+        return cls(s_mean, t_mean, widest * factor, g, float(weight), shut)
 
     def heights(self, source_points: np.ndarray) -> np.ndarray:
         """The target's lid heights for the driver's landmarks ``source_points`` (68, 2)."""
-        h = self.target_mean + self.gains * (lid_heights(source_points) - self.source_mean)
+        src = lid_heights(source_points)
+        h = self.target_mean + self.gains * (src - self.source_mean)
         centre = 0.5 * (h[:, :2] + h[:, 2:])
-        half = 0.5 * np.clip(_openings(h), 0.0, self.max_opening)
+        # The opening in proportion, from the driver's shut eye to its mean, the gains acting
+        # on the change from the target's mean.
+        shut, t_open = self.source_shut, _openings(self.target_mean)
+        ratio = (np.maximum(_openings(src) - shut, 0.0)
+                 / np.maximum(_openings(self.source_mean) - shut, 1e-6))
+        g = 0.5 * (self.gains[:, :2] + self.gains[:, 2:])
+        half = 0.5 * np.clip(t_open + g * (ratio - 1.0) * t_open, 0.0, self.max_opening)
         return np.concatenate([centre - half, centre + half], axis=1)
 
     def apply(self, shape: np.ndarray, source_points: np.ndarray | None) -> np.ndarray:

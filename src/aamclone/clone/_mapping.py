@@ -588,8 +588,9 @@ def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
         return None
     base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
     shapes = None if target.exemplars is None else target.exemplars.shapes
+    source_shapes = None if source.exemplars is None else source.exemplars.shapes
     return LidTransfer.of(source.shape_model.mean, base, shapes,
-                          bool(target.info.get("one_shot")), gains, weight)
+                          bool(target.info.get("one_shot")), gains, weight, source_shapes)
 
 
 def _with_mouth_gap(ss, p: np.ndarray, aligned: np.ndarray) -> np.ndarray:
