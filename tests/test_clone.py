@@ -612,22 +612,26 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
 
     # At the driver's mean, the target's mean lids.
     np.testing.assert_allclose(lid_heights(driven(0.0)), base, atol=1e-6)
-    # A little wider: where the lids meet moves as the driver's does; the opening grows in
-    # proportion, counted from the driver's shut eye (its narrowest training eye, at most half
-    # its mean opening).
-    shut = np.minimum(0.5 * opening(s_mean), np.min(
-        [opening(lid_heights(q)) for q in src.exemplars.shapes], axis=0))
+    # A little wider: where the lids meet moves as the driver's does, and the opening grows as
+    # the driver's, in eye widths.
     step = np.array([-0.03, -0.03, 0.01, 0.01])
     wider = lid_heights(driven(step))
     np.testing.assert_allclose(middle(wider), middle(base) - 0.01, atol=1e-6)
-    ratio = (opening(s_mean) + 0.04 - shut) / (opening(s_mean) - shut)
-    np.testing.assert_allclose(opening(wider), opening(base) * ratio, atol=1e-6)
-    # The driver's eye as shut as it gets (its blink): the target's shuts, however much wider
-    # it is.
-    at_shut = s_mean.copy()
-    at_shut[:, :2] += 0.5 * (opening(s_mean) - shut)
-    at_shut[:, 2:] -= 0.5 * (opening(s_mean) - shut)
-    np.testing.assert_allclose(opening(lid_heights(driven(at_shut - s_mean))), 0, atol=1e-6)
+    np.testing.assert_allclose(opening(wider), opening(base) + 0.04, atol=1e-6)
+    # Closing, the opening goes over to the driver's in proportion, counted from its shut eye
+    # (its narrowest training eye, at most half its mean opening), as far as the eye closes:
+    # the driver's blink shuts the target's eye, however much wider it is.
+    shut = np.minimum(0.5 * opening(s_mean), np.min(
+        [opening(lid_heights(q)) for q in src.exemplars.shapes], axis=0))
+    span = opening(s_mean) - shut
+
+    def closed_by(share):
+        change = np.concatenate([0.5 * share * span, -0.5 * share * span], axis=1)
+        return opening(lid_heights(driven(change)))
+
+    np.testing.assert_allclose(closed_by(1.0), 0, atol=1e-6)
+    half_way = opening(base) + 0.5 * (-0.5 * span) + 0.5 * (0.5 - 1.0) * opening(base)
+    np.testing.assert_allclose(closed_by(0.5), half_way, atol=1e-6)
     # Shut harder than shut: the lids meet and never cross.
     harder = lid_heights(driven(np.array([0.5, 0.5, -0.2, -0.2])))
     np.testing.assert_allclose(harder[:, 2:] - harder[:, :2], 0, atol=1e-9)

@@ -11,7 +11,8 @@ So the lids are transferred on their own: where each pair of lid points meets (t
 their heights across the eye's corner line, in eye widths) moves as the driver's does, from the
 target's mean; how far apart they are is the target's mean opening in the proportion of the
 driver's, counted from the driver's shut eye (:attr:`LidTransfer.source_shut`: dlib reads a
-shut eye as 0.08-0.16 eye widths open), so that the driver's blink shuts a wider eye too (the
+shut eye as 0.08-0.16 eye widths open), as far as the eye closes (opening wider, and a still
+eye's jitter, go as the driver's change), so that the driver's blink shuts a wider eye too (the
 driver's change added to the target's mean left lp_d3's and lp_d18's blinks a slit on London
 photos whose eyes are wider: eye-opening amplitude 0.59-0.90, 0.83-1.07 in proportion). It is
 held to what the target's eye can do (never crossed, never opened wider than the target's
@@ -141,13 +142,17 @@ class LidTransfer:
         src = lid_heights(source_points)
         h = self.target_mean + self.gains * (src - self.source_mean)
         centre = 0.5 * (h[:, :2] + h[:, 2:])
-        # The opening in proportion, from the driver's shut eye to its mean, the gains acting
-        # on the change from the target's mean.
+        # Closing, the opening goes in proportion, from the driver's shut eye to its mean, as
+        # far as the eye closes (a still eye's jitter is not scaled up); opening wider, as the
+        # driver's change. The gains act on the change from the target's mean.
         shut, t_open = self.source_shut, _openings(self.target_mean)
-        ratio = (np.maximum(_openings(src) - shut, 0.0)
-                 / np.maximum(_openings(self.source_mean) - shut, 1e-6))
+        s_open, s_mean = _openings(src), _openings(self.source_mean)
+        span = np.maximum(s_mean - shut, 1e-6)
+        ratio = np.maximum(s_open - shut, 0.0) / span
+        closing = np.clip((s_mean - s_open) / span, 0.0, 1.0)
         g = 0.5 * (self.gains[:, :2] + self.gains[:, 2:])
-        half = 0.5 * np.clip(t_open + g * (ratio - 1.0) * t_open, 0.0, self.max_opening)
+        change = (1.0 - closing) * (s_open - s_mean) + closing * (ratio - 1.0) * t_open
+        half = 0.5 * np.clip(t_open + g * change, 0.0, self.max_opening)
         return np.concatenate([centre - half, centre + half], axis=1)
 
     def apply(self, shape: np.ndarray, source_points: np.ndarray | None) -> np.ndarray:
