@@ -55,9 +55,8 @@ from _common import DATA, print_table
 from aamclone.clone import CloneSession, single_threaded_libraries
 from aamclone.fit import default_tracker
 from aamclone.live import ClonePipeline, VideoSink
-from aamclone.model import save_aam
 from aamclone.render import alpha_blend, feather_mask
-from aamclone.training import build_from_media, build_one_shot
+from aamclone.training import build_from_media, build_one_shot, save_model
 from aamclone.video import VideoWriter, open_frames, read_image
 
 SOURCE = "lp_d6.mp4"
@@ -229,8 +228,11 @@ def main() -> int:
         budget = stage_budget(source, targets, args.frames, Path(tmp))
         floors = floor_ms(targets)
         # Start-up, from model files as aamclone build writes them.
-        src_path = save_aam(source, Path(tmp) / "source.aam")
-        paths = [save_aam(m, Path(tmp) / f"{name}.aam") for name, m in targets]
+        src_path = Path(tmp) / "source.aam"
+        save_model(source, src_path)
+        paths = [Path(tmp) / f"{name}.aam" for name, _ in targets]
+        for path, (_, m) in zip(paths, targets, strict=True):
+            save_model(m, path)
         start_rows = [[f"{len(p)} .aam target{'s' if len(p) > 1 else ''}",
                        start_up_s(src_path, p, Path(tmp), args.repeat), goal]
                       for p, goal in ((paths[:1], "<= 1.5 s"), (paths, "<= 3 s"))]

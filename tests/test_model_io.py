@@ -120,23 +120,25 @@ def test_inconsistent_shapes_are_refused(saved):
 
 def test_portrait_cache_is_saved_checked_and_renders_the_same(tmp_path, data_dir):
     """What every session computed again from a model's portrait (the person's matte, the
-    background plate, the portrait's embedding) is made with the model, kept in its file,
-    checked on loading, and renders exactly what computing it afresh renders."""
+    background plate, the portrait's embedding) is made when the model is saved, kept in its
+    file, checked on loading, and renders exactly what computing it afresh renders."""
     import dataclasses
 
     from aamclone.clone import CloneSession, portrait_distance
     from aamclone.fit import default_tracker
-    from aamclone.training import build_one_shot
+    from aamclone.training import build_one_shot, save_model
     from aamclone.video import read_frames, read_image
 
-    model = build_one_shot(read_image(data_dir / "london" / "neutral" / "173_03.jpg"))
+    built = build_one_shot(read_image(data_dir / "london" / "neutral" / "173_03.jpg"))
+    assert built.portrait_cache is None  # a model for one run pays nothing for it
+    path = tmp_path / "photo.aam"
+    model = save_model(built, path)
     cache = model.portrait_cache
     assert sorted(cache) == ["embedding", "matte", "plate"] and model.info["embedder"] == "dlib"
     image, points = model.portrait
     centre = points.mean(axis=0).round().astype(int)
     assert cache["matte"][centre[1], centre[0]] == 255 and cache["matte"][0, 0] == 0
     assert cache["plate"].shape == image.shape and cache["embedding"].shape == (128,)
-    path = save_aam(model, tmp_path / "photo.aam")
     loaded = load_aam(path)
     for name in cache:
         assert np.array_equal(loaded.portrait_cache[name], cache[name]), name

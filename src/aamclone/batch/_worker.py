@@ -38,8 +38,8 @@ from ..clone import (
 from ..errors import AamcloneError
 from ..fit import ReplayTracker, default_tracker
 from ..live import ClonePipeline, VideoSink
-from ..model import load_aam, save_aam
-from ..training import build_from_media, model_from
+from ..model import load_aam
+from ..training import build_from_media, model_from, save_model
 from ..video import count_frames, open_frames
 from ._jobs import Job, JobRow, clear_partial, input_stamp, write_record
 
@@ -170,7 +170,7 @@ def build_target(target: Path, cache: Path, threads: int = 1) -> tuple[str, str]
     hold_threads(threads)
     remove_partial(cache)
     try:
-        save_aam(model_from(target), cache)
+        save_model(model_from(target), cache)
     except AamcloneError as exc:
         return "failed", f"target: {exc}"
     except Exception as exc:  # noqa: BLE001 - one target's bug must not stop the batch

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .._progress import Progress
 from ..errors import AamcloneError
-from ..model import AAM, build_aam, load_aam, save_aam
+from ..model import AAM, build_aam, load_aam
 from ..render import contact_sheet
 from ..video import write_image
 
@@ -71,6 +71,8 @@ def _frame_for(args: argparse.Namespace, n_points: int | None):
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..training import save_model
+
     out = Path(args.output)
     kwargs = dict(
         grey=args.grey,
@@ -82,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         model, images, shapes, labels = _build_labelled(args, kwargs)
     else:
         model, images, shapes, labels = _build_auto(args, kwargs)
-    save_aam(model, out)
+    model = save_model(model, out)
     sm, am = model.shape_model, model.appearance_model
     print(
         f"wrote {out}: {model.info.get('n_images')} images, {sm.n_points} points, "
@@ -97,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _build_labelled(args, kwargs) -> tuple[AAM, list, list, list[str]]:
-    from ..training import load_labelled, with_portrait_cache
+    from ..training import load_labelled
 
     images, shapes, paths = load_labelled(args.inputs, args.landmarks)
     n = len(shapes[0])
@@ -117,7 +119,7 @@ def _build_labelled(args, kwargs) -> tuple[AAM, list, list, list[str]]:
         info={"source": [str(p) for p in paths], "landmarks": str(args.landmarks)},
         **kwargs,
     )
-    return with_portrait_cache(model), images, shapes, [p.name for p in paths]
+    return model, images, shapes, [p.name for p in paths]
 
 
 def _build_auto(args, kwargs) -> tuple[AAM, list, list, list[str]]:

@@ -309,8 +309,8 @@ def _clone_all(args: argparse.Namespace, source_model, targets, methods):
 
 def _cached_model(path: Path, models: Path | None, frame):
     """The model of ``path`` (built, or loaded from ``models`` when a copy there is newer)."""
-    from ..model import load_aam, save_aam
-    from ..training import model_from
+    from ..model import load_aam
+    from ..training import model_from, save_model
 
     if path.suffix.lower() == ".aam":
         return load_aam(path)
@@ -324,7 +324,7 @@ def _cached_model(path: Path, models: Path | None, frame):
         model = model_from(path, frame=frame, on_frame=bar.step)
     if kept is not None:
         models.mkdir(parents=True, exist_ok=True)
-        save_aam(model, kept)
+        model = save_model(model, kept)
     return model
 
 

@@ -38,7 +38,7 @@ def _embedding(model: AAM) -> np.ndarray | None:
         return None
     cached = (model.portrait_cache or {}).get("embedding")
     if cached is not None and model.info.get("embedder") == DEFAULT_LANDMARKER:
-        return cached  # made with the model (see training.with_portrait_cache)
+        return cached  # made when the model was saved (training.save_model)
     image, points = model.portrait
     key = id(image)
     with _lock:

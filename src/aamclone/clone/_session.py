@@ -219,6 +219,7 @@ class CloneSession:
         # Forked before the rendering threads start (see TrackingProcess), and before the
         # targets are prepared: the child loads the landmarker's files meanwhile.
         self._tracking = TrackingProcess(self) if track_process else None
+        self._pool: HelpingPool | None = None  # (made once the targets are prepared)
         try:
             for name, model in targets:
                 if model.portrait is None:
@@ -240,7 +241,8 @@ class CloneSession:
                 )
                 image, points = model.portrait
                 cache = model.portrait_cache or {}
-                person = (cache["matte"], cache["plate"]) if "plate" in cache else None
+                person = ((cache["matte"], cache["plate"])
+                          if "matte" in cache and "plate" in cache else None)
                 scene = TargetScene.from_image(
                     model, image, points, appearance_model=mapping.appearance_model,
                     renderer=renderer, appearance_detail=appearance_detail,
@@ -276,7 +278,7 @@ class CloneSession:
 
     def close(self) -> None:
         """Stop the rendering threads and the tracking process."""
-        if getattr(self, "_pool", None) is not None:
+        if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
         if self._tracking is not None:

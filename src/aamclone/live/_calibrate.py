@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import AamcloneError
-from ..model import AAM, load_aam, save_aam
-from ..training import build_from_media, canonical_frame
+from ..model import AAM, load_aam
+from ..training import build_from_media, canonical_frame, save_model
 from ..video import FrameList, open_frames
 
 __all__ = [
@@ -120,7 +120,7 @@ class Calibration:
         model.info["calibration"] = {"frames": len(self.images),
                                      "prompts": [p.key for p in self.prompts]}
         if save_to is not None:
-            save_aam(model, save_to)
+            model = save_model(model, save_to)
         return model
 
 

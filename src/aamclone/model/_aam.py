@@ -89,8 +89,8 @@ class AAM:
         and eyes of a clone from them).
     portrait_cache : dict or None
         What every session would compute again from the portrait, computed once when the
-        model was made (see :data:`PORTRAIT_CACHE`); any of it may be missing (older files),
-        and then it is computed when needed.
+        model is saved (``training.save_model``; see :data:`PORTRAIT_CACHE`); any of it may be
+        missing (older files, models built for one run), and then it is computed when needed.
     """
 
     frame: ReferenceFrame

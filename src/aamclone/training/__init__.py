@@ -21,7 +21,7 @@ from ._oneshot import (
     one_shot_face,
     one_shot_from_file,
 )
-from ._portrait import with_portrait_cache
+from ._portrait import save_model, with_portrait_cache
 from ._select import (
     CANONICAL_PIXELS,
     TURN_HARD_LIMIT,
@@ -43,6 +43,7 @@ from ._target import model_from
 from ._training import list_images, load_labelled
 
 __all__ = [
+    "save_model",
     "with_portrait_cache",
     "CANONICAL_PIXELS",
     "ExpressionBasis",

@@ -38,7 +38,6 @@ from ..model import (
 from ..model import prepare_image as _prepare
 from ..video import IMAGE_SUFFIXES, read_image
 from ..warp import ReferenceFrame, warp_to_frame
-from ._portrait import with_portrait_cache
 from ._select import canonical_frame, head_turn
 
 __all__ = [
@@ -163,8 +162,8 @@ def build_one_shot(
             "expression_basis": basis.provenance.get("name", "custom"),
             "basis_provenance": basis.provenance, "portrait": 0, "base": 0}
     exemplars = build_exemplars([image], points[None], base[None])
-    return with_portrait_cache(AAM(frame, shape_model, appearance_model, "ibug68", info,
-                                   (image, points.copy()), exemplars))
+    return AAM(frame, shape_model, appearance_model, "ibug68", info, (image, points.copy()),
+               exemplars)
 
 
 def is_photo(path: str | os.PathLike) -> bool:

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 
 from ..landmarks import DEFAULT_LANDMARKER, default_embedder, is_ibug68
-from ..model import AAM
+from ..model import AAM, save_aam
 from ..render import background_plate, person_matte
 
-__all__ = ["with_portrait_cache"]
+__all__ = ["save_model", "with_portrait_cache"]
 
 
 def with_portrait_cache(model: AAM) -> AAM:
@@ -30,3 +31,14 @@ def with_portrait_cache(model: AAM) -> AAM:
                                         dtype=np.float64)
         info["embedder"] = DEFAULT_LANDMARKER
     return dataclasses.replace(model, portrait_cache=cache, info=info)
+
+
+def save_model(model: AAM, path: str | os.PathLike) -> AAM:
+    """:func:`~aamclone.model.save_aam` of ``model`` with its portrait cache filled (see
+    :func:`with_portrait_cache`); returns the model as saved. A model kept in a file is loaded
+    by every session that uses it, one built for a single run is not: the cache is made here,
+    not when models are built."""
+    if model.portrait_cache is None:
+        model = with_portrait_cache(model)
+    save_aam(model, path)
+    return model

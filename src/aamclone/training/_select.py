@@ -33,7 +33,6 @@ from ..landmarks import (
 from ..model import AAM, MIN_IMAGES, apply_transform, build_aam, fit_similarity
 from ..video import FrameSource, open_frames, read_frames
 from ..warp import ReferenceFrame, warp_to_frame
-from ._portrait import with_portrait_cache
 
 #: Pixels of the canonical 68-point reference frame every auto-built model shares by default.
 CANONICAL_PIXELS = 25_000
@@ -423,5 +422,4 @@ def build_from_media(
         portrait=None if portrait is None else picks.index(portrait),
         **build_kwargs,
     )
-    model = with_portrait_cache(model)
     return model, Selection(indices, [stats[i] for i in picks], seen, rejected), images
