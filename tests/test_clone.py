@@ -16,6 +16,7 @@ import pytest
 
 from aamclone.clone import (
     GAIN_REGIONS_68,
+    MOUTH_SIZE_GAIN,
     ONE_PERSON,
     OPENING_REGIONS_68,
     CloneSession,
@@ -24,6 +25,7 @@ from aamclone.clone import (
     check_compatible,
     one_person,
     portrait_distance,
+    shut_mouth_width,
 )
 from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
@@ -243,6 +245,33 @@ def test_auto_reference_is_the_whole_face_for_one_person_and_the_openings_for_tw
     assert held > 0
 
 
+def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again):
+    """Between two people the mouth's displacements are scaled by the target's shut mouth's
+    width over the source's, so that a round mouth keeps its roundness on a wider one; not
+    for one person, and nothing else moves."""
+    src = data["source"]
+    assert Mapping.between(src, again).mouth_size_gain == 1.0
+    params = src.project(data["best_image"], data["best_points"])
+    mouth = GAIN_REGIONS_68["mouth"]
+    rest = np.setdiff1d(np.arange(68), mouth)
+    for name, (tgt, _, _) in data["targets"].items():
+        m = Mapping.between(src, tgt, "map-residual", k=None)
+        ratio = shut_mouth_width(tgt) / shut_mouth_width(src)
+        assert m.mouth_size_gain == pytest.approx(np.clip(ratio, *MOUTH_SIZE_GAIN))
+        print(f"{name}: shut mouth {shut_mouth_width(tgt):.3f} IOD wide against the source's "
+              f"{shut_mouth_width(src):.3f}, gain {m.mouth_size_gain:.3f}")
+        unscaled = m.replace(region_gains={"mouth": 1.0 / m.mouth_size_gain})
+        d = m.apply(params.p, params.lam)[0] - tgt.shape_model.mean
+        d0 = unscaled.apply(params.p, params.lam)[0] - tgt.shape_model.mean
+        np.testing.assert_allclose(d[mouth], m.mouth_size_gain * d0[mouth], atol=1e-9)
+        np.testing.assert_allclose(d[rest], d0[rest], atol=1e-9)
+    # The width of a shut mouth, from the exemplars whose lips meet.
+    shapes = src.exemplars.shapes
+    shut = [s for s in shapes if mouth_opening(s) <= 0.05]
+    assert shut and shut_mouth_width(src) == pytest.approx(np.median(
+        [np.linalg.norm(s[54] - s[48]) / interocular_distance(s) for s in shut]))
+
+
 def test_residual_weight_one_reproduces_normalised_displacement(data):
     src = data["source"]
     p = src.project(data["best_image"], data["best_points"]).p
@@ -348,7 +377,10 @@ def test_clamping_holds(data, ellipsoid):
     lam = params.lam * 4.0
     k = 2.0
     m = Mapping.between(src, tgt, "map", k=k, ellipsoid=ellipsoid)
+    # Gains apply after the clamp: undo the mouth's (two people's mouth widths) to compare.
+    m = m.replace(region_gains={"mouth": 1.0 / m.mouth_size_gain})
     free = Mapping.between(src, tgt, "map", k=None)
+    free = free.replace(region_gains={"mouth": 1.0 / free.mouth_size_gain})
     shape, lam_t = m.apply(p, lam)
     q = tgt.shape_model.project(shape)
     q_free = tgt.shape_model.project(free.apply(p, lam)[0])

@@ -16,7 +16,13 @@ from aamclone.cli import main
 from aamclone.clone import face_hull_sharpness, face_ssim, format_reenactment, self_reenactment
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
-from aamclone.render import DrivingFrame, TargetScene, mouth_gain
+from aamclone.render import (
+    LIP_REACH,
+    DrivingFrame,
+    TargetScene,
+    driving_mouth_polygon,
+    mouth_gain,
+)
 
 
 @pytest.fixture(scope="module")
@@ -140,15 +146,39 @@ def test_a_mouth_wider_than_any_exemplar_opens_onto_the_driving_mouth(clone_mode
     for _ in range(4):
         with_source = scene.render(wide, lam, source=source)
     face = apply_transform(scene.pose, wide)
-    inner = np.zeros(image.shape[:2], np.uint8)
     import cv2
 
-    cv2.fillPoly(inner, [np.round(face[60:68]).astype(np.int32)], 1)
-    inside = inner > 0
-    changed = np.abs(with_source.astype(int) - without)[inside].mean()
-    outside = np.abs(with_source.astype(int) - without)[~inside].mean()
-    print(f"inner mouth changed by {changed:.1f} grey levels, elsewhere {outside:.2f}")
-    assert changed > 10 and outside < 0.5
+    def filled(polygon, grow=0):
+        mask = np.zeros(image.shape[:2], np.uint8)
+        cv2.fillPoly(mask, [np.round(polygon).astype(np.int32)], 1)
+        return cv2.dilate(mask, np.ones((2 * grow + 1,) * 2, np.uint8)) > 0 if grow else mask > 0
+
+    diff = np.abs(with_source.astype(int) - without).mean(axis=2)
+    inner = filled(face[60:68])
+    # The inner half of the lips is drawn from the driving frame too (its teeth's edges) ...
+    drawn = filled(driving_mouth_polygon(face))
+    lip_half = drawn & ~filled(face[60:68], grow=2)
+    # ... and the outer half, and the rest of the face, are the target's (less the feather).
+    outside = ~filled(driving_mouth_polygon(face), grow=4)
+    print(f"changed: inner mouth {diff[inner].mean():.1f} grey levels, inner half of the lips "
+          f"{diff[lip_half].mean():.1f}, outside {diff[outside].mean():.2f}")
+    assert diff[inner].mean() > 10 and diff[lip_half].mean() > 3 and diff[outside].mean() < 0.5
+
+
+def test_the_driving_mouth_is_drawn_into_the_inner_half_of_the_lips():
+    rng = np.random.default_rng(3)
+    face = rng.normal(size=(68, 2)) * 3 + 100
+    face[48:60] = [(0, 0), (10, -8), (20, -12), (30, -10), (40, -12), (50, -8), (60, 0),
+                   (50, 14), (40, 18), (30, 20), (20, 18), (10, 14)]
+    face[60:68] = [(4, 0), (20, -4), (30, -4), (40, -4), (56, 0), (40, 6), (30, 6), (20, 6)]
+    inner = driving_mouth_polygon(face, 0.0)
+    outer = driving_mouth_polygon(face, 1.0)
+    np.testing.assert_allclose(outer, face[48:60])
+    # At 0 the polygon is the inner lips' (corners and middles at their points) ...
+    np.testing.assert_allclose(inner[[0, 3, 6, 9]], face[[60, 62, 64, 66]])
+    # ... and half way, half way between them, point for point.
+    np.testing.assert_allclose(driving_mouth_polygon(face, 0.5), (inner + outer) / 2)
+    assert 0 < LIP_REACH < 1
 
 
 def test_face_ssim_is_one_for_equal_images_and_lower_for_a_shift(target):

@@ -33,7 +33,14 @@ from ._evaluate import (
 )
 from ._identity import ONE_PERSON, one_person, portrait_distance
 from ._lids import LidTransfer, lid_heights, with_lid_heights
-from ._mapping import METHODS, REFERENCES, Mapping, check_compatible
+from ._mapping import (
+    METHODS,
+    MOUTH_SIZE_GAIN,
+    REFERENCES,
+    Mapping,
+    check_compatible,
+    shut_mouth_width,
+)
 from ._motion import HeadMotion
 from ._photo import PhotoTruth, format_photo_truth, photo_ground_truth, photo_pairs
 from ._reenact import (
@@ -63,6 +70,7 @@ __all__ = [
     "ONE_PERSON",
     "OPENING_REGIONS_68",
     "METHODS",
+    "MOUTH_SIZE_GAIN",
     "REFERENCES",
     "CloneEvaluation",
     "FaceMemo",
@@ -90,6 +98,7 @@ __all__ = [
     "align_face",
     "can_fork",
     "check_compatible",
+    "shut_mouth_width",
     "one_person",
     "portrait_distance",
     "evaluate_clone",

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IncompatibleModelsError
-from ..landmarks import IBUG68_INNER_LIP_PAIRS, interocular_distance, is_ibug68
+from ..landmarks import IBUG68_INNER_LIP_PAIRS, interocular_distance, is_ibug68, mouth_opening
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
 from ._identity import one_person
 from ._lids import LidTransfer
@@ -162,6 +162,12 @@ class Mapping:
         With ``reference="auto"``: how surely source and target are one person (0..1, from
         their portraits), the weight of the ``"target"`` reference in the blend (NaN for the
         other references, and for a one-shot source, which measures from its own mean).
+    mouth_size_gain : float
+        The gain in force on the mouth's displacements beside ``gain`` and ``region_gains``:
+        between two people the target's shut mouth's width over the source's
+        (:func:`shut_mouth_width`, held to MOUTH_SIZE_GAIN), so that a round mouth stays
+        round on a wider one; 1 for one person and for the ``"target"`` and ``"mean"``
+        references.
     """
 
     source: AAM
@@ -184,6 +190,7 @@ class Mapping:
     reference_p: np.ndarray
     one_person: float
     appearance_weight: float
+    mouth_size_gain: float
     # Precomputed per-frame operators (see apply), set by between() (not constructor options).
     _p_op: np.ndarray | None = field(init=False, repr=False)
     _basis: np.ndarray = field(init=False, repr=False)
@@ -300,6 +307,10 @@ class Mapping:
         region_gains = dict(region_gains) if region_gains else None
         g = np.repeat(vertex_gains(target.n_points, gain, region_gains), 2)  # (2n,) x and y
         rel = _ShapeRelation.of(source, target, reference)
+        mouth_gain = _mouth_size_gain(source, target, rel, reference)
+        if mouth_gain != 1.0:
+            mouth = GAIN_REGIONS_68["mouth"]
+            g[np.concatenate([2 * mouth, 2 * mouth + 1])] *= mouth_gain
         if appearance_residual is not None:
             app_weight = float(appearance_residual)
         elif method == "map-residual" and np.isfinite(rel.one_person):
@@ -334,6 +345,7 @@ class Mapping:
             reference_p=rel.reference_p,
             one_person=rel.one_person,
             appearance_weight=app_weight,
+            mouth_size_gain=mouth_gain,
         )
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
@@ -591,6 +603,47 @@ def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
     source_shapes = None if source.exemplars is None else source.exemplars.shapes
     return LidTransfer.of(source.shape_model.mean, base, shapes,
                           bool(target.info.get("one_shot")), gains, weight, source_shapes)
+
+
+#: Between two people the mouth's displacements are scaled by the target's mouth width over
+#: the source's (each its shut mouth's, in inter-ocular distances), held to this range: a
+#: round "oh" stays as round on a wider mouth. Unscaled, a clone's mouth opened as far as the
+#: driver's in inter-ocular distances on a mouth up to 1.3 times as wide, and read as a wide
+#: gape: lp_d6 (shut mouth 0.72 IOD wide) onto six London photos (0.77-0.83), the mapped
+#: shape's opening over width at her 20 widest-open frames, over hers, 0.79-0.91; scaled,
+#: 0.85-0.98 (on the rendered clones, by dlib, median 0.66 -> 0.70).
+MOUTH_SIZE_GAIN = (0.8, 1.25)
+#: A model's shut mouth: its exemplars (or mean) open at most this much (IODs).
+_SHUT_MOUTH = 0.05
+
+
+def shut_mouth_width(model: AAM) -> float:
+    """The width of ``model``'s shut mouth (outer corners, points 48 and 54) over its
+    inter-ocular distance: the median over its exemplars whose lips part at most
+    _SHUT_MOUTH, else its mean shape's."""
+    shapes = [model.shape_model.mean]
+    if model.exemplars is not None:
+        shapes = [*model.exemplars.shapes, *shapes]
+    widths = [float(np.linalg.norm(q[54] - q[48]) / interocular_distance(q)) for q in shapes
+              if mouth_opening(q) <= _SHUT_MOUTH]
+    if not widths:
+        q = model.shape_model.mean
+        return float(np.linalg.norm(q[54] - q[48]) / interocular_distance(q))
+    return float(np.median(widths))
+
+
+def _mouth_size_gain(source: AAM, target: AAM, rel: _ShapeRelation, reference: str) -> float:
+    """The gain on the mouth's displacements: MOUTH_SIZE_GAIN's for two people (in proportion
+    to :attr:`Mapping.one_person`'s complement with ``"auto"``), 1 for one person."""
+    if not is_ibug68(target.n_points) or reference not in ("auto", "openings"):
+        return 1.0
+    weight = 1.0 if reference == "openings" or not np.isfinite(rel.one_person) \
+        else 1.0 - rel.one_person
+    if weight <= 0:
+        return 1.0
+    ratio = shut_mouth_width(target) / shut_mouth_width(source)
+    ratio = min(max(ratio, MOUTH_SIZE_GAIN[0]), MOUTH_SIZE_GAIN[1])
+    return float(1.0 + weight * (ratio - 1.0))
 
 
 def _with_mouth_gap(ss, p: np.ndarray, aligned: np.ndarray) -> np.ndarray:

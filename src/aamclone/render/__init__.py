@@ -8,9 +8,17 @@ from ._blend import alpha_blend, feather_mask
 from ._composite import RENDERERS, TargetScene
 from ._person import background_plate, beside_and_above_head, head_outline, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
-from ._texture import SOURCE_MOUTH, DrivingFrame, RealTexture, mouth_gain
+from ._texture import (
+    LIP_REACH,
+    SOURCE_MOUTH,
+    DrivingFrame,
+    RealTexture,
+    driving_mouth_polygon,
+    mouth_gain,
+)
 
 __all__ = [
+    "LIP_REACH",
     "RENDERERS",
     "SOURCE_MOUTH",
     "DrivingFrame",
@@ -22,6 +30,7 @@ __all__ = [
     "beside_and_above_head",
     "contact_sheet",
     "draw_mesh",
+    "driving_mouth_polygon",
     "feather_mask",
     "grid",
     "head_outline",

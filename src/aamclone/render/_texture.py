@@ -28,8 +28,8 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
   them, and lowered self-reenactment on 8 of 11 clips (gaze r: lp_d18 0.46 -> 0.19).
   Where the base itself is nearest, it is used unchanged (in the eyes, its own pixels
   without the appearance model's change); a mouth unlike any exemplar's, or opened
-  wider than the exemplar drawn, takes its inside (teeth, tongue) from the driving frame,
-  colour-matched to the clone's lips.
+  wider than the exemplar drawn, takes its inside (teeth, tongue) and the inner half of its
+  lips from the driving frame, colour-matched to the clone's lips.
 
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left
 pixel; model shapes are in the model's reference-frame pixels; images RGB uint8.
@@ -166,6 +166,40 @@ FEATHER_REACH = 2.5
 
 #: iBUG 68 inner lips, the polygon of the mouth's inside.
 _INNER_LIPS = np.arange(60, 68)
+#: How far into the lips the driving mouth is drawn (0: inside the inner lips only; 1: out to
+#: the outer lips). dlib reads a lip over shown teeth at the teeth's outer edge: the inner
+#: half of a driver's lips holds the edges of its teeth and the wet inside of its lips, which
+#: the target's shut lips, stretched open, do not have (lp_d6's teeth and tongue showed as
+#: tongue between two swollen lips). With half the lips the driver's, colour-matched, the
+#: target keeps its lips' outline and colour. 30 London photos x lp_d18, lp_d6, lp_d3 (with
+#: MOUTH_SIZE_GAIN): pairs meeting the mouth-amplitude goal 48 -> 63, mouth shape 27 -> 36,
+#: every goal 18 -> 28, sharpness 83 -> 77 (median 0.86 both: the driving video's lips are
+#: softer than a photo's). 56 video pairs: mouth amplitude 48 -> 54, shape 41 -> 49.
+LIP_REACH = 0.5
+
+
+def _lip_pairs() -> np.ndarray:
+    """``(12, 68)``: each of the outer lips' 12 points (48-59) paired with the point of the
+    inner lips (60-67) as far along the upper or the lower lip (corners with corners)."""
+    w = np.zeros((12, 68))
+    for ks, inner in ((range(0, 7), (60, 61, 62, 63, 64)), (range(6, 13), (64, 65, 66, 67, 60))):
+        for j, k in enumerate(ks):
+            t = j * (len(inner) - 1) / (len(ks) - 1)
+            i = min(int(t), len(inner) - 2)
+            row = w[k % 12]
+            row[:] = 0.0
+            row[inner[i]] += 1.0 - (t - i)
+            row[inner[i + 1]] += t - i
+    return w
+
+
+_LIP_PAIRS = _lip_pairs()
+
+
+def driving_mouth_polygon(face: np.ndarray, reach: float = LIP_REACH) -> np.ndarray:
+    """The polygon ``(12, 2)`` that the driving mouth is drawn in, for iBUG 68 points ``face``
+    ``(68+, 2)``: ``reach`` of the way from the inner lips (0) to the outer lips (1)."""
+    return (1.0 - reach) * (_LIP_PAIRS @ face[:68]) + reach * face[48:60]
 #: The regions that are eyes, and which row of :func:`iris_positions` each is.
 _EYE_REGIONS = {"right_eye": 0, "left_eye": 1}
 #: An eye is drawn from a candidate whose lids are open about as far as the clone's: one
@@ -840,11 +874,13 @@ class RealTexture:
             SMOOTHING * target + (1 - SMOOTHING) * prev)
 
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
-        """The driving frame's inner mouth (inside the clone's inner lips), colour-matched to
-        the clone's lips, blended in with ``weight``."""
+        """The driving frame's mouth (inside the clone's inner lips and over the inner part of
+        its lips, see LIP_REACH), colour-matched to the clone's lips, blended in with
+        ``weight``."""
         image, points = source.image, source.points
         h, w = tri.shape
         poly = face[_INNER_LIPS]
+        drawn = driving_mouth_polygon(face)
         scale = similarity_scale(pose)
         sigma = 0.02 * self._unit * scale
         lips = face[48:60]
@@ -859,6 +895,12 @@ class RealTexture:
         cv2.fillPoly(inner, [shifted], 255, cv2.LINE_AA, 4)
         if inner.max() == 0:
             return
+        # Drawn into the inner half of the lips too (LIP_REACH); the colour is matched, and
+        # the teeth found, from the lips and inside of the mouth as they are.
+        paste = np.zeros((bh, bw), dtype=np.uint8)
+        drawn_px = np.empty((len(drawn), 2), np.int32)
+        _shift16(drawn[:, 0], drawn[:, 1], x0 + bx0, y0 + by0, drawn_px)
+        cv2.fillPoly(paste, [drawn_px], 255, cv2.LINE_AA, 4)
         patch = np.empty((bh, bw, 3), dtype=np.uint8)
         mx = np.empty((bh, bw), dtype=np.float32)
         my = np.empty((bh, bw), dtype=np.float32)
@@ -877,6 +919,6 @@ class RealTexture:
         n, lips_clone, lips_source = _lip_means(region, patch, lip_mask, inner, sub)
         if n > 8:
             light, tint = mouth_gain(lips_clone, lips_source)
-        _soften(inner, sigma)
-        _blend_faded(region, patch, inner, sub, light, tint, float(weight),
+        _soften(paste, sigma)
+        _blend_faded(region, patch, paste, sub, light, tint, float(weight),
                      _teeth_greys(patch, inner))
