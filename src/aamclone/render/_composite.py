@@ -181,7 +181,11 @@ class TargetScene:
     feather : float
         Feather radius as a fraction of the face width.
     renderer : {"texture", "aam"}
-        How the face is drawn (see :meth:`from_image`).
+        How the face is drawn. ``"texture"`` (default): the face is this frame's own pixels
+        warped to the cloned shape, with mouth and eyes from the model's exemplars
+        (:class:`RealTexture`), at native resolution; the appearance parameters choose the
+        exemplars (and add ``appearance_detail`` of their change). ``"aam"``: the paper's
+        ``A0 + A lam`` rendering. Models without exemplars (or grey ones) render ``"aam"``.
     appearance_detail : float
         With the texture renderer: the weight of the appearance model's change from this
         frame's own parameters, ``A (lam - lam_frame)``, added to the real pixels (shading and
@@ -234,25 +238,12 @@ class TargetScene:
     # -- construction ------------------------------------------------------------------------
     @classmethod
     def from_image(
-        cls,
-        aam: AAM,
-        image: np.ndarray,
-        points: np.ndarray,
-        *,
-        ring: float = 0.4,
-        outer: float = 1.0,
-        n_ring: int = 16,
-        ring_follow: float = 0.6,
-        feather: float = 0.02,
-        colour_match: bool = True,
-        appearance_model: AppearanceModel | None = None,
-        warp_step: int = 4,
-        renderer: str = "texture",
-        appearance_detail: float = 1.0,
-        background: str = "still",
-        person: tuple[np.ndarray, np.ndarray] | None = None,
-        eye_detail_fade: bool = True,
-        base_choice: bool = False,
+        cls, aam: AAM, image: np.ndarray, points: np.ndarray, *, ring: float = 0.4,
+        outer: float = 1.0, n_ring: int = 16, ring_follow: float = 0.6, feather: float = 0.02,
+        colour_match: bool = True, appearance_model: AppearanceModel | None = None,
+        warp_step: int = 4, renderer: str = "texture", appearance_detail: float = 1.0,
+        background: str = "still", person: tuple[np.ndarray, np.ndarray] | None = None,
+        eye_detail_fade: bool = True, base_choice: bool = False,
     ) -> TargetScene:
         """Prepare a target frame.
 
@@ -285,11 +276,7 @@ class TargetScene:
             The background warp is computed every ``warp_step`` pixels and interpolated (see
             ``GridWarp``); 1 warps every pixel exactly with ``render_from_frame`` (slower).
         renderer : {"texture", "aam"}
-            ``"texture"`` (default): the face is this frame's own pixels warped to the cloned
-            shape, with mouth and eyes from the model's exemplars (:class:`RealTexture`), at
-            native resolution; the appearance parameters choose the exemplars (and add
-            ``appearance_detail`` of their change). ``"aam"``: the paper's ``A0 + A lam``
-            rendering. Models without exemplars (or grey ones) render ``"aam"``.
+            See the attribute.
         appearance_detail : float
             See the attribute.
         background : {"still", "warp"}
@@ -311,111 +298,24 @@ class TargetScene:
             nearest the clone, not always this one (:attr:`RealTexture.base_choice`): for a
             target of the driver's own person.
         """
-        if background not in ("still", "warp"):
-            raise ValueError(f"background must be 'still' or 'warp', got {background!r}")
-        if renderer not in RENDERERS:
-            raise ValueError(f"renderer must be one of {tuple(RENDERERS)}, got {renderer!r}")
-        image = np.ascontiguousarray(prepare_image(image, aam.channels))
-        if image.dtype != np.uint8:
-            raise ValueError(f"image must be uint8, got {image.dtype}")
-        points = np.asarray(points, dtype=np.float64)
-        if points.shape != (aam.n_points, 2):
-            raise ValueError(f"points must be ({aam.n_points}, 2), got {points.shape}")
-        if not 0.0 <= ring_follow <= 1.0:
-            raise ValueError(f"ring_follow must be in [0, 1], got {ring_follow}")
-        if not 0 < ring < outer:
-            raise ValueError(f"need 0 < ring < outer, got ring={ring}, outer={outer}")
-        h, w = image.shape[:2]
+        image, points = _checked_frame(aam, image, points, ring, outer, ring_follow, renderer,
+                                       background)
         params = aam.project(image, points)
-        pose = params.pose
-
         # -- the extended mesh: the face, a moving ring around it, a fixed outer ring --------
-        mesh, ring_pts, weights = _extended_mesh(points, apply_transform(pose, aam.frame.points),
-                                                 (h, w), ring, outer, n_ring)
-
+        mesh, ring_pts, weights = _extended_mesh(
+            points, apply_transform(params.pose, aam.frame.points), image.shape[:2], ring, outer,
+            n_ring)
         # -- colour match at the seam ---------------------------------------------------------
-        c = aam.channels
-        gain = np.ones(c)
-        if colour_match:
-            gain = _colour_gain(aam, image, points, params)
-
-        app = aam.appearance_model if appearance_model is None else appearance_model
-        app_mean, app_comps = _appearance_images(aam, app, gain)
-        face_width_frame = float(np.ptp(aam.frame.points[:, 0]))
-        work = _Workspace.make((h, w), c, len(aam.frame.triangles), aam.frame.shape,
-                               app.n_params, mesh.points)
-        texture = None
-        if renderer == "texture" and aam.exemplars is not None and c == 3:
-            # (It resamples the frame's face from its own upsampled copy, see FineImage.)
-            texture = RealTexture(aam.frame, aam.exemplars, image, points,
-                                  (app.mean, app.components))
-            texture.base_choice = bool(base_choice)
-        else:
-            renderer = "aam"
-        layer = plate = None
-        if background == "still" and warp_step > 1:
-            layer, plate = _person_layer(image, points, person)
-        background_warp = None if warp_step <= 1 else GridWarp(
-            mesh.points, mesh.triangles, (h, w), int(warp_step),
-            # A person layer over a plate may stay put where it moves less than a quarter
-            # pixel (the resampled box shrinks to the part that visibly moves).
-            eps=0.25 if layer is not None else None,
-        )
+        gain = _colour_gain(aam, image, points, params) if colour_match else np.ones(aam.channels)
         image.setflags(write=False)
-        scene = cls(
-            aam=aam,
-            image=image,
-            points=points,
-            params=params,
-            mesh=mesh,
-            appearance_model=app,
-            colour_gain=gain,
-            ring_follow=float(ring_follow),
-            feather=float(feather),
-            renderer=renderer,
-            appearance_detail=float(appearance_detail),
-        )
-        _set_private(
-            scene,
-            _lam_frame=(params.lam.astype(np.float32) if app is aam.appearance_model
-                        else _project(app, aam, image, points)),
-            **_detail(None if texture is None or appearance_detail <= 0
-                      else _low_pass(aam.frame, app_comps[:DETAIL_MODES], c)),
-            **_eye_detail(aam, params.p,
-                          eye_detail_fade and texture is not None and appearance_detail > 0),
-            _texture=texture,
-            _layer=layer,
-            _plate=plate,
-            _plate_still=None if layer is None else np.ascontiguousarray(
-                np.where(layer[..., -1:] == 0, image, plate)),
-            # Rows' columns where the person is or the plate differs from the frame: the
-            # layer's pass touches only those (and what the motion brings within reach).
-            _extent=None if layer is None else row_extents(
-                (layer[..., -1] > 0) | (plate != image).any(axis=2)),
-            _background=background_warp,
-            _image_f32=image.astype(np.float32) if warp_step <= 1 else None,
-            _to_model=invert_similarity(pose),
-            _ring=ring_pts,
-            **_outer_triangles(mesh, len(points)),
-            # Ring point i follows ring_follow x the outline's (non-rigid) displacement. (Not
-            # following it above the nose kept hair above the face still when the brows rise,
-            # but lowered lp_d19's self-reenactment gap from 0.41 to 0.34: measured, undone.)
-            _ring_weights=weights * float(ring_follow),
-            # With the head still, hair beside and above the face hangs from the scalp, which
-            # does not move: a jaw that opens would otherwise drag it (and the background
-            # it hangs over would change).
-            _ring_weights_still=weights * float(ring_follow)
-            * (ring_pts[:, 1] > points[:, 1].max())[:, None],
-            # ... and the person's outline does not move either: the warp is pinned at every
-            # background pixel, which then stays the frame's exactly (the jaw's motion fades
-            # out over STILL_FADE face widths before the hair's or shoulders' edge).
-            _pinned_still=None if layer is None else background_warp.pinned(
-                _still_mask(layer[..., -1], points), STILL_FADE * float(np.ptp(points[:, 0]))),
-            _face_width=face_width_frame,
-            _app_mean=app_mean,
-            _app_components=app_comps,
-            _work=work,
-        )
+        app = aam.appearance_model if appearance_model is None else appearance_model
+        scene = cls(aam=aam, image=image, points=points, params=params, mesh=mesh,
+                    appearance_model=app, colour_gain=gain, ring_follow=float(ring_follow),
+                    feather=float(feather), renderer=_renderer_for(aam, renderer),
+                    appearance_detail=float(appearance_detail))
+        _set_private(scene, **_appearance_state(scene, eye_detail_fade, base_choice),
+                     **_person_state(scene, background, warp_step, person),
+                     **_ring_state(scene, ring_pts, weights))
         return scene
 
     def with_appearance(self, appearance_model: AppearanceModel) -> TargetScene:
@@ -536,8 +436,6 @@ class TargetScene:
         -------
         (H, W, C) uint8 frame.
         """
-        work = self._work
-        h, w = self.size
         still = pose is None
         pose = self.pose if still else self.tear_free_pose(shape, np.asarray(pose, np.float64))
         if out is None:
@@ -545,27 +443,54 @@ class TargetScene:
         elif out.shape != self.image.shape or out.dtype != np.uint8:
             raise ValueError(f"out must be uint8 {self.image.shape}, got {out.dtype} {out.shape}")
         face = apply_transform(pose, np.asarray(shape, dtype=np.float64))
-        frame = self.aam.frame
 
         # 1. Where the face goes: its triangles over its bounding box and its feathered alpha,
         # so that the frame's pass below can skip what the face covers fully.
+        box, tri, alpha = self._face_coverage(face, pose)
+        x0, y0, x1, y1 = box
+
+        # 2. The whole frame follows the face: only the moving triangles are redrawn.
+        self._draw_frame(face, pose, still, out, None if alpha is None else (alpha, y0, x0))
+        if tri is None:
+            return out  # the face is off-screen
+
+        # 3. The face at the new shape, into the face's bounding box of the work buffers.
+        face_crop = self._draw_face(shape, lam, pose, face, tri, box, source)
+        # 4. Feathered blend, so the face has no visible edge.
+        alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
+        return out
+
+    def _face_coverage(self, face: np.ndarray, pose: np.ndarray
+                       ) -> tuple[tuple[int, int, int, int], np.ndarray | None, np.ndarray | None]:
+        """The face's bounding box ``(x0, y0, x1, y1)`` in the frame (``face``: its points in
+        image pixels, at ``pose``), the face triangle of each of its pixels and its feathered
+        alpha (both None when the box is empty: the face is off-screen)."""
+        work = self._work
+        h, w = self.size
         x0, y0 = np.maximum(np.floor(face.min(axis=0)).astype(int) - 1, 0)
         x1 = max(min(int(np.ceil(face[:, 0].max())) + 2, w), x0)
         y1 = max(min(int(np.ceil(face[:, 1].max())) + 2, h), y0)
-        visible = x1 > x0 and y1 > y0
         tri = alpha = None
-        if visible:
-            tri = rasterise(face, frame.triangles, x0, y0, work.tri_index[y0:y1, x0:x1])
+        if x1 > x0 and y1 > y0:
+            tri = rasterise(face, self.aam.frame.triangles, x0, y0, work.tri_index[y0:y1, x0:x1])
             cov = work.coverage[y0:y1, x0:x1]
             cv2.compare(tri, -1, cv2.CMP_GT, dst=cov)  # 255 where a triangle covers the pixel
             scale = similarity_scale(pose)
             radius = int(round(self.feather * self._face_width * scale))  # 0: hard edge
             alpha = feather_mask(cov, radius, out=work.alpha[y0:y1, x0:x1])
+        return (x0, y0, x1, y1), tri, alpha
 
-        # 2. The whole frame follows the face: only the moving triangles are redrawn. With a
-        # still background, only the person layer moves, over the background plate (which is
-        # the frame itself wherever the person is not): only the bands of rows the person can
-        # reach are resampled, less the pixels the face will cover.
+    def _draw_frame(self, face: np.ndarray, pose: np.ndarray, still: bool, out: np.ndarray,
+                    covered: tuple[np.ndarray, int, int] | None) -> None:
+        """Draw the frame into ``out`` with the extended mesh following the face (image pixels,
+        at ``pose``; ``still``: the frame's own pose); ``covered`` is the face's alpha and its
+        box's corner ``(alpha, y0, x0)``, which the person layer's pass may skip.
+
+        With a still background, only the person layer moves, over the background plate
+        (which is the frame itself wherever the person is not): only the bands of rows the
+        person can reach are resampled, less the pixels the face will cover.
+        """
+        work = self._work
         moved = self.extended_points(face, pose, still)
         if self._layer is not None:
             np.copyto(out, self.image)
@@ -575,18 +500,22 @@ class TargetScene:
             # pixel, where the jaw or cheeks move the hair beside them.
             plate = self._plate_still if still else self._plate
             self._background.over(self._layer, plate, moved, out, self._extent,
-                                  work.layer, None if alpha is None else (alpha, y0, x0),
+                                  work.layer, covered,
                                   self._pinned_still if still else None)
         elif self._background is not None:
             self._background(self.image, moved, out)
         else:
             np.copyto(out, self.image)
             render_from_frame(self._image_f32, self.mesh, moved, out)
-        if not visible:
-            return out  # the face is off-screen
 
-        # 3. The face at the new shape, into the face's bounding box of the work buffers, by
-        # render_from_frame's method (its rasteriser and per-pixel affine map) in uint8.
+    def _draw_face(self, shape: np.ndarray, lam: np.ndarray, pose: np.ndarray,
+                   face: np.ndarray, tri: np.ndarray, box: tuple[int, int, int, int],
+                   source: DrivingFrame | None) -> np.ndarray:
+        """Draw the face of ``shape`` (model frame; ``face`` in the image, at ``pose``) and
+        appearance ``lam`` into its ``box`` of the work buffers, by render_from_frame's method
+        (its rasteriser and per-pixel affine map) in uint8; returns that part of the buffer."""
+        work, frame = self._work, self.aam.frame
+        x0, y0, x1, y1 = box
         mx, my = work.map_x[y0:y1, x0:x1], work.map_y[y0:y1, x0:x1]
         face_crop = work.face[y0:y1, x0:x1]
         if self._texture is None:
@@ -596,35 +525,43 @@ class TargetScene:
                                 work.appearance, work.appearance_u8.reshape(-1))
             sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
                         face_crop, work.affines, mx, my)
-        else:
-            # The frame's own face (or, for one person, the target's real frame nearest the
-            # clone, see RealTexture.choose_base), warped from its landmarks in one
-            # resampling (bilinear, of its upsampled copy) ...
-            shape64 = np.asarray(shape, dtype=np.float64)
-            bases, weights = self._texture.choose_base(shape64)
-            lam_base = self._draw_bases(bases, weights, face, tri, x0, y0, face_crop, mx, my)
-            if self.appearance_detail > 0:
-                # ... plus the appearance model's change from the frame's own parameters ...
-                k = len(self._detail_components)
-                work.lam[:k] = ((np.asarray(lam)[:k] - lam_base[:k])
-                                * (self.appearance_detail * self._detail_scale))
-                # In uint8 about DETAIL_ZERO, for bilinear resampling in fixed point (float32
-                # images are resampled in floating point: 4x slower).
-                _linear_combination(work.detail_zero, self._detail_components, work.lam[:k],
-                                    work.appearance, work.appearance_u8.reshape(-1))
-                if self._eye_detail is not None:
-                    self._fade_eye_detail(shape64, work.appearance_u8)
-                delta = work.delta[y0:y1, x0:x1]
-                sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
-                            delta, work.affines, mx, my, border_value=DETAIL_ZERO)
-                # face + delta - DETAIL_ZERO, saturated (exact in addWeighted's arithmetic; 0
-                # where no triangle covers, whose delta is the border value).
-                cv2.addWeighted(face_crop, 1.0, delta, 1.0, -DETAIL_ZERO, dst=face_crop)
-            # ... with the exemplars' mouth and eyes where the clone calls for them.
-            self._texture.draw(face, shape64, lam, pose, tri, x0, y0, face_crop, source)
-        # 4. Feathered blend, so the face has no visible edge.
-        alpha_blend(out[y0:y1, x0:x1], face_crop, alpha)
-        return out
+            return face_crop
+        # The frame's own face (or, for one person, the target's real frame nearest the
+        # clone, see RealTexture.choose_base), warped from its landmarks in one
+        # resampling (bilinear, of its upsampled copy) ...
+        shape64 = np.asarray(shape, dtype=np.float64)
+        bases, weights = self._texture.choose_base(shape64)
+        lam_base = self._draw_bases(bases, weights, face, tri, x0, y0, face_crop, mx, my)
+        if self.appearance_detail > 0:
+            # ... plus the appearance model's change from the frame's own parameters ...
+            self._add_detail(lam, lam_base, shape64, face, tri, box, face_crop)
+        # ... with the exemplars' mouth and eyes where the clone calls for them.
+        self._texture.draw(face, shape64, lam, pose, tri, x0, y0, face_crop, source)
+        return face_crop
+
+    def _add_detail(self, lam: np.ndarray, lam_base: np.ndarray, shape: np.ndarray,
+                    face: np.ndarray, tri: np.ndarray, box: tuple[int, int, int, int],
+                    face_crop: np.ndarray) -> None:
+        """Add :attr:`appearance_detail` of the appearance model's change from the drawn
+        bases' parameters ``lam_base`` to ``lam`` into ``face_crop`` (the face's ``box``)."""
+        work, frame = self._work, self.aam.frame
+        x0, y0, x1, y1 = box
+        mx, my = work.map_x[y0:y1, x0:x1], work.map_y[y0:y1, x0:x1]
+        k = len(self._detail_components)
+        work.lam[:k] = ((np.asarray(lam)[:k] - lam_base[:k])
+                        * (self.appearance_detail * self._detail_scale))
+        # In uint8 about DETAIL_ZERO, for bilinear resampling in fixed point (float32
+        # images are resampled in floating point: 4x slower).
+        _linear_combination(work.detail_zero, self._detail_components, work.lam[:k],
+                            work.appearance, work.appearance_u8.reshape(-1))
+        if self._eye_detail is not None:
+            self._fade_eye_detail(shape, work.appearance_u8)
+        delta = work.delta[y0:y1, x0:x1]
+        sample_mesh(work.appearance_u8, frame.points, face, frame.triangles, tri, x0, y0,
+                    delta, work.affines, mx, my, border_value=DETAIL_ZERO)
+        # face + delta - DETAIL_ZERO, saturated (exact in addWeighted's arithmetic; 0
+        # where no triangle covers, whose delta is the border value).
+        cv2.addWeighted(face_crop, 1.0, delta, 1.0, -DETAIL_ZERO, dst=face_crop)
 
     def _draw_bases(self, bases: np.ndarray, weights: np.ndarray, face: np.ndarray,
                     tri: np.ndarray, x0: int, y0: int, out: np.ndarray, map_x: np.ndarray,
@@ -704,6 +641,120 @@ def _set_private(scene: TargetScene, **state) -> None:
     """Set a (frozen) scene's precomputed state, once, as it is made."""
     for name, value in state.items():
         object.__setattr__(scene, name, value)
+
+
+def _checked_frame(aam: AAM, image: np.ndarray, points: np.ndarray, ring: float, outer: float,
+                   ring_follow: float, renderer: str, background: str
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The frame in the model's channels (uint8) and its points (float64), after checking
+    them and :meth:`TargetScene.from_image`'s options (ValueError)."""
+    if background not in ("still", "warp"):
+        raise ValueError(f"background must be 'still' or 'warp', got {background!r}")
+    if renderer not in RENDERERS:
+        raise ValueError(f"renderer must be one of {tuple(RENDERERS)}, got {renderer!r}")
+    image = np.ascontiguousarray(prepare_image(image, aam.channels))
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8, got {image.dtype}")
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape != (aam.n_points, 2):
+        raise ValueError(f"points must be ({aam.n_points}, 2), got {points.shape}")
+    if not 0.0 <= ring_follow <= 1.0:
+        raise ValueError(f"ring_follow must be in [0, 1], got {ring_follow}")
+    if not 0 < ring < outer:
+        raise ValueError(f"need 0 < ring < outer, got ring={ring}, outer={outer}")
+    return image, points
+
+
+def _renderer_for(aam: AAM, renderer: str) -> str:
+    """The renderer a scene of ``aam`` uses when ``renderer`` is asked for: models without
+    exemplars (or grey ones) render ``"aam"``."""
+    return "texture" if renderer == "texture" and aam.exemplars is not None \
+        and aam.channels == 3 else "aam"
+
+
+def _appearance_state(scene: TargetScene, eye_detail_fade: bool, base_choice: bool) -> dict:
+    """The scene's precomputed state for drawing the face: the appearance laid out on the
+    model's frame, the work buffers, the real texture (with the texture renderer), the
+    frame's own appearance parameters and the appearance detail (see
+    :meth:`TargetScene.from_image` for the options)."""
+    aam, app, image, points = scene.aam, scene.appearance_model, scene.image, scene.points
+    c = aam.channels
+    app_mean, app_comps = _appearance_images(aam, app, scene.colour_gain)
+    texture = None
+    if scene.renderer == "texture":
+        # (It resamples the frame's face from its own upsampled copy, see FineImage.)
+        texture = RealTexture(aam.frame, aam.exemplars, image, points,
+                              (app.mean, app.components))
+        texture.base_choice = bool(base_choice)
+    detail = texture is not None and scene.appearance_detail > 0
+    return {
+        "_lam_frame": (scene.params.lam.astype(np.float32) if app is aam.appearance_model
+                       else _project(app, aam, image, points)),
+        **_detail(_low_pass(aam.frame, app_comps[:DETAIL_MODES], c) if detail else None),
+        **_eye_detail(aam, scene.params.p, eye_detail_fade and detail),
+        "_texture": texture,
+        "_face_width": float(np.ptp(aam.frame.points[:, 0])),
+        "_app_mean": app_mean,
+        "_app_components": app_comps,
+        "_work": _Workspace.make(scene.size, c, len(aam.frame.triangles), aam.frame.shape,
+                                 app.n_params, scene.mesh.points),
+    }
+
+
+def _person_state(scene: TargetScene, background: str, warp_step: int,
+                  person: tuple[np.ndarray, np.ndarray] | None) -> dict:
+    """The scene's precomputed state for drawing the frame around the face: the background
+    warp (None: the exact full-resolution warp), and with the still background the person
+    layer over its plate (see :meth:`TargetScene.from_image` for the options)."""
+    image, points, mesh = scene.image, scene.points, scene.mesh
+    layer = plate = None
+    if background == "still" and warp_step > 1:
+        layer, plate = _person_layer(image, points, person)
+    background_warp = None if warp_step <= 1 else GridWarp(
+        mesh.points, mesh.triangles, scene.size, int(warp_step),
+        # A person layer over a plate may stay put where it moves less than a quarter
+        # pixel (the resampled box shrinks to the part that visibly moves).
+        eps=0.25 if layer is not None else None,
+    )
+    return {
+        "_layer": layer,
+        "_plate": plate,
+        "_plate_still": None if layer is None else np.ascontiguousarray(
+            np.where(layer[..., -1:] == 0, image, plate)),
+        # Rows' columns where the person is or the plate differs from the frame: the
+        # layer's pass touches only those (and what the motion brings within reach).
+        "_extent": None if layer is None else row_extents(
+            (layer[..., -1] > 0) | (plate != image).any(axis=2)),
+        "_background": background_warp,
+        "_image_f32": image.astype(np.float32) if warp_step <= 1 else None,
+        # With the head still, the person's outline does not move either (nor, see
+        # _ring_state, the hair beside and above the face): the warp is pinned at every
+        # background pixel, which then stays the frame's exactly (the jaw's motion fades
+        # out over STILL_FADE face widths before the hair's or shoulders' edge).
+        "_pinned_still": None if layer is None else background_warp.pinned(
+            _still_mask(layer[..., -1], points), STILL_FADE * float(np.ptp(points[:, 0]))),
+    }
+
+
+def _ring_state(scene: TargetScene, ring_pts: np.ndarray, weights: np.ndarray) -> dict:
+    """The scene's precomputed state for moving the extended mesh: the ring's points
+    ``ring_pts`` and how they follow the face outline (``weights``, see
+    :func:`_extended_mesh`), the triangles beyond the face and the inverted pose."""
+    points = scene.points
+    return {
+        "_to_model": invert_similarity(scene.pose),
+        "_ring": ring_pts,
+        **_outer_triangles(scene.mesh, len(points)),
+        # Ring point i follows ring_follow x the outline's (non-rigid) displacement. (Not
+        # following it above the nose kept hair above the face still when the brows rise,
+        # but lowered lp_d19's self-reenactment gap from 0.41 to 0.34: measured, undone.)
+        "_ring_weights": weights * scene.ring_follow,
+        # With the head still, hair beside and above the face hangs from the scalp, which
+        # does not move: a jaw that opens would otherwise drag it (and the background
+        # it hangs over would change).
+        "_ring_weights_still": weights * scene.ring_follow
+        * (ring_pts[:, 1] > points[:, 1].max())[:, None],
+    }
 
 
 def _outer_triangles(mesh: ReferenceFrame, n_face: int) -> dict:

@@ -482,6 +482,49 @@ def _soften(mask: np.ndarray, sigma: float) -> None:
     cv2.blur(mask, box, dst=mask)
 
 
+def _distinct_exemplars(frame: ReferenceFrame, exemplars: Exemplars, image: np.ndarray,
+                        points: np.ndarray, base_shape: np.ndarray, unit: float
+                        ) -> tuple[list[int], np.ndarray]:
+    """The exemplars that are not the base frame (``image``, ``points``; ``base_shape`` on
+    ``frame``, ``unit`` frame pixels per IOD) itself, and the faces (K + 1, N * 3) of the base
+    and of those exemplars laid on ``frame``."""
+    base_low = warp_to_frame(prepare_image(image, 3), points, frame).reshape(-1)
+    lows = [warp_to_frame(exemplars.images[k], exemplars.points[k], frame).reshape(-1)
+            for k in range(len(exemplars))]
+    # An exemplar that is the base frame itself (the portrait is a training frame) adds
+    # nothing; drop it.
+    keep = [k for k in range(len(exemplars))
+            if np.abs(exemplars.shapes[k] - base_shape).max() > 0.02 * unit
+            or np.abs(lows[k] - base_low).mean() > 1.0]
+    return keep, np.stack([base_low] + [lows[k] for k in keep])
+
+
+def _exemplar_region(frame: ReferenceFrame, name: str, spec: tuple, low: np.ndarray,
+                     base_shape: np.ndarray, shapes: np.ndarray, unit: float) -> _Region:
+    """The region ``name`` of ``spec`` (as :data:`EXEMPLAR_REGIONS`'s) on ``frame``, its
+    candidates the base (``base_shape``) and the kept exemplars (``shapes``), with their
+    faces ``low`` (K + 1, N * 3) on the frame; ``unit`` frame pixels per IOD."""
+    choose, outline, gx, gy, feather = spec
+    fp, px = frame.points, frame.pixels
+    inner = RealTexture._mask(fp, np.asarray(outline), gx, gy, frame.shape)
+    outer = RealTexture._mask(fp, np.asarray(outline), gx * RING_GROWTH, gy * RING_GROWTH,
+                              frame.shape)
+    inside = inner[px[:, 1], px[:, 0]]
+    ring = outer[px[:, 1], px[:, 0]] & ~inside
+    # Every other pixel of the region is enough to compare appearances (and twice as
+    # fast per frame).
+    app_index = (np.flatnonzero(inside)[::2, None] * 3 + np.arange(3)).ravel()
+    gains = np.ones((len(shapes), 3))
+    if ring.sum() > 10:
+        ring_index = (np.flatnonzero(ring)[:, None] * 3 + np.arange(3)).ravel()
+        ring_vals = low[:, ring_index].reshape(len(low), -1, 3).mean(axis=1)
+        gains = np.clip(ring_vals[0] / np.maximum(ring_vals[1:], 1.0), *RING_GAIN)
+    idx = np.asarray(choose)
+    cand = _centred(np.concatenate([base_shape[None, idx], shapes[:, idx]]), unit)
+    return _Region(name, np.asarray(outline), (gx, gy), feather, idx, cand, app_index,
+                   np.ascontiguousarray(low[:, app_index]), gains)
+
+
 class RealTexture:
     """Exemplar mouths and eyes for one scene; see the module docstring.
 
@@ -528,14 +571,8 @@ class RealTexture:
         self._unit = (interocular_distance(fp) if is_ibug68(n)
                       else float(np.ptp(fp[:, 0])) / FACE_WIDTH_IODS)  # frame pixels per IOD
         base_shape = apply_transform(fit_similarity(points, fp), points)
-        base_low = warp_to_frame(prepare_image(image, 3), points, frame).reshape(-1)
-        lows = [warp_to_frame(exemplars.images[k], exemplars.points[k], frame).reshape(-1)
-                for k in range(len(exemplars))]
-        # An exemplar that is the base frame itself (the portrait is a training frame) adds
-        # nothing; drop it.
-        keep = [k for k in range(len(exemplars))
-                if np.abs(exemplars.shapes[k] - base_shape).max() > 0.02 * self._unit
-                or np.abs(lows[k] - base_low).mean() > 1.0]
+        keep, low = _distinct_exemplars(frame, exemplars, image, points, base_shape,
+                                        self._unit)
         # The exemplars kept are resampled bilinearly from upsampled copies (see FineImage),
         # each cropped to its face, made when first drawn.
         self._fine = [LazyFineImage(exemplars.images[k], SUPERSAMPLE, exemplars.points[k])
@@ -545,32 +582,11 @@ class RealTexture:
         shapes = exemplars.shapes[keep]
         self._base_fine = base if base is not None else FineImage.of(image, SUPERSAMPLE, points)
         self._base_fine_points = self._base_fine.points(points)
-        low = np.stack([base_low] + [lows[k] for k in keep])  # (K + 1, N * 3)
         # (Whole values, from uint8 images: kept as uint8 for the bases' appearance parameters.)
         self._low = low.astype(np.uint8)
-        px = frame.pixels
-        self.regions: list[_Region] = []
-        for name, (choose, outline, gx, gy, feather) in regions.items():
-            if not keep:
-                break
-            inner = self._mask(fp, np.asarray(outline), gx, gy, frame.shape)
-            outer = self._mask(fp, np.asarray(outline), gx * RING_GROWTH, gy * RING_GROWTH,
-                               frame.shape)
-            inside = inner[px[:, 1], px[:, 0]]
-            ring = outer[px[:, 1], px[:, 0]] & ~inside
-            # Every other pixel of the region is enough to compare appearances (and twice as
-            # fast per frame).
-            app_index = (np.flatnonzero(inside)[::2, None] * 3 + np.arange(3)).ravel()
-            gains = np.ones((len(keep), 3))
-            if ring.sum() > 10:
-                ring_index = (np.flatnonzero(ring)[:, None] * 3 + np.arange(3)).ravel()
-                ring_vals = low[:, ring_index].reshape(len(low), -1, 3).mean(axis=1)
-                gains = np.clip(ring_vals[0] / np.maximum(ring_vals[1:], 1.0), *RING_GAIN)
-            idx = np.asarray(choose)
-            cand = _centred(np.concatenate([base_shape[None, idx], shapes[:, idx]]), self._unit)
-            self.regions.append(_Region(
-                name, np.asarray(outline), (gx, gy), feather, idx, cand, app_index,
-                np.ascontiguousarray(low[:, app_index]), gains))
+        self.regions: list[_Region] = [
+            _exemplar_region(frame, name, spec, low, base_shape, shapes, self._unit)
+            for name, spec in regions.items()] if keep else []
         # (K + 1, 2, 2) where the base's and the exemplars' eyes look (NaN: not found), and
         # which eye (0 right, 1 left) each region is, if any.
         self._irises = np.stack([iris_positions(image, points)]
