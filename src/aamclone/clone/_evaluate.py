@@ -360,33 +360,12 @@ def evaluate_clone(
         landmarker = landmarker or default_lm
         embedder = embedder or default_emb
 
-    def find(image: np.ndarray) -> np.ndarray | None:
-        found = landmarker(image)
-        # Accept a Landmarker too (it returns Landmarks objects).
-        return getattr(found, "points", found)
-
     n = len(clone_frames)
-    nan4 = np.full(len(FEATURES), np.nan)
-    src_pts = [find(f) for f in source_frames]
-    cln_pts = [find(f) for f in clone_frames]
-    tgt_pts = [find(f) for f in target_frames]
-    src_feat = np.stack([nan4 if p is None else face_features(p) for p in src_pts])
-    cln_feat = np.stack([nan4 if p is None else face_features(p) for p in cln_pts])
-    features = {
-        name: _agreement(src_feat[:, i], cln_feat[:, i]) for i, name in enumerate(FEATURES)
-    }
-    src_gaze = face_gaze(source_frames, src_pts)
-    cln_gaze = face_gaze(clone_frames, cln_pts)
-    features[GAZE] = _agreement(src_gaze, cln_gaze)
-
-    sharp = np.array([
-        np.nan if p is None else face_hull_sharpness(f, p)
-        for f, p in zip(clone_frames, cln_pts, strict=True)
-    ])
-    tgt_sharp = _nanmean([
-        face_hull_sharpness(f, p)
-        for f, p in zip(target_frames, tgt_pts, strict=True) if p is not None
-    ])
+    src_pts = [_found_points(landmarker, f) for f in source_frames]
+    cln_pts = [_found_points(landmarker, f) for f in clone_frames]
+    tgt_pts = [_found_points(landmarker, f) for f in target_frames]
+    features, per_frame = _expression_agreement(source_frames, src_pts, clone_frames, cln_pts)
+    sharp, tgt_sharp = _sharpness(clone_frames, cln_pts, target_frames, tgt_pts)
 
     d_t, d_s, self_dist = np.full(n, np.nan), np.full(n, np.nan), float("nan")
     if identity:
@@ -412,15 +391,54 @@ def evaluate_clone(
         target_sharpness=tgt_sharp,
         threshold=float(threshold),
         per_frame={
-            "source_features": src_feat,
-            "clone_features": cln_feat,
-            "source_gaze": src_gaze,
-            "clone_gaze": cln_gaze,
+            **per_frame,
             "distance_to_target": d_t,
             "distance_to_source": d_s,
             "sharpness": sharp,
         },
     )
+
+
+def _found_points(landmarker: Landmark, image: np.ndarray) -> np.ndarray | None:
+    """The landmarks ``landmarker`` finds on ``image`` (None: no face)."""
+    found = landmarker(image)
+    # Accept a Landmarker too (it returns Landmarks objects).
+    return getattr(found, "points", found)
+
+
+def _expression_agreement(source_frames: Sequence[np.ndarray],
+                          src_pts: list[np.ndarray | None],
+                          clone_frames: Sequence[np.ndarray], cln_pts: list[np.ndarray | None]
+                          ) -> tuple[dict[str, FeatureAgreement], dict[str, np.ndarray]]:
+    """How each expression feature (and the gaze) of the clone frames follows the source's,
+    by name, and the features per frame (NaN where no face was found)."""
+    nan4 = np.full(len(FEATURES), np.nan)
+    src_feat = np.stack([nan4 if p is None else face_features(p) for p in src_pts])
+    cln_feat = np.stack([nan4 if p is None else face_features(p) for p in cln_pts])
+    features = {
+        name: _agreement(src_feat[:, i], cln_feat[:, i]) for i, name in enumerate(FEATURES)
+    }
+    src_gaze = face_gaze(source_frames, src_pts)
+    cln_gaze = face_gaze(clone_frames, cln_pts)
+    features[GAZE] = _agreement(src_gaze, cln_gaze)
+    return features, {"source_features": src_feat, "clone_features": cln_feat,
+                      "source_gaze": src_gaze, "clone_gaze": cln_gaze}
+
+
+def _sharpness(clone_frames: Sequence[np.ndarray], cln_pts: list[np.ndarray | None],
+               target_frames: Sequence[np.ndarray], tgt_pts: list[np.ndarray | None]
+               ) -> tuple[np.ndarray, float]:
+    """The face sharpness of each clone frame (NaN where no face was found) and the mean of
+    the target's real frames'."""
+    sharp = np.array([
+        np.nan if p is None else face_hull_sharpness(f, p)
+        for f, p in zip(clone_frames, cln_pts, strict=True)
+    ])
+    tgt_sharp = _nanmean([
+        face_hull_sharpness(f, p)
+        for f, p in zip(target_frames, tgt_pts, strict=True) if p is not None
+    ])
+    return sharp, tgt_sharp
 
 
 def _identity_distances(embedder, source_frames, src_pts, clone_frames, cln_pts,

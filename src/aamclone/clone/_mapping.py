@@ -12,6 +12,42 @@ Three methods, as in the paper's Figure 4:
     (C) Eq. 4: Eq. 3 plus ``w * Res p_s``, the part of each source vector that the target space
     cannot express, added back with weight ``w`` in [0, 1].
 
+The expression the source's displacements are measured from (:meth:`Mapping.between`'s
+``reference``, one of :data:`REFERENCES`):
+
+``"mean"``
+    The paper's: the source's mean shape, which assumes that the two models' mean expressions
+    are alike (Section 5 names this limitation): a mouth that the target's data mostly shows
+    closed is then over-closed, or under-opened.
+``"target"``
+    The source's own rendition of the *target's* mean shape (projected onto the source model,
+    within ``±2 σ``), so that a source frame showing the target's mean expression maps onto
+    the target's mean; but that rendition carries the target's face shape and head pose too (a
+    target that mostly looks down, a wider jaw), and measuring from it moves them into the
+    clone: the target's face is distorted (``lp_d6`` onto the head-turned ``franck``: 93% of
+    frames recognised as him).
+``"openings"``
+    The same rendition of the target's mean, but of its openings only -- the vertical shape of
+    the lips and of each eye about their own centres (68-point models; other schemes use
+    ``"target"``), with its inner lips then parted exactly as the target mean's (in
+    inter-ocular distances), the face outside the mouth kept: a shut source mouth maps onto a
+    shut one, not onto crossed lips. Face shape, where the features sit, their widths and the
+    pose in the shape are measured from the source's mean. Over 15 pairs of different people
+    from the shared clips, this met the evaluation's mouth and identity goals on 11 pairs
+    (``"target"``: 9), with the mean identity distance 0.412 (0.441). Between two models of
+    *one* person, though, the means differ in expression and pose only, and ``"target"`` is
+    right (self-reenactment of the 11 shared clips: median gap closed 0.53 with it, 0.45 with
+    ``"openings"``).
+``"auto"`` (default)
+    ``"target"`` for one person, ``"openings"`` for two, judged by dlib's embeddings of the two
+    portraits (see :func:`one_person`; blended when unsure). For one person it also takes off
+    the target's base what the rendition cannot express of the target's mean (a mouth that the
+    target's data shows open and the source's never does), so that with ``"map-residual"`` and
+    no clamping a source frame maps onto its own shape, only moved into the target's frame
+    (self-reenactment of the 11 shared clips: median gap closed 0.58 against 0.53 without it).
+
+A one-shot source (a single neutral photo) always measures from its own mean.
+
 Convention: shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixels (the models' own
 coordinates; a similarity pose takes them into an image); shape vectors interleave
 ``(x1, y1, ..., xn, yn)``. Appearance vectors are ``(N * C,)`` over the shared reference frame's
@@ -36,7 +72,7 @@ __all__ = ["METHODS", "REFERENCES", "Mapping", "check_compatible"]
 #: The mapping methods, in the order of the paper's Figure 4 (A, B, C).
 METHODS = ("substitute", "map", "map-residual")
 
-#: What source displacements can be measured from (see :meth:`Mapping.between`).
+#: What source displacements can be measured from (see the module docstring).
 REFERENCES = ("auto", "openings", "target", "mean")
 
 
@@ -206,18 +242,10 @@ class Mapping:
     # -- construction ------------------------------------------------------------------------
     @classmethod
     def between(
-        cls,
-        source: AAM,
-        target: AAM,
-        method: str = "map-residual",
-        *,
-        residual_weight: float = 1.0,
-        appearance_residual: float | None = None,
-        k: float | None = 3.0,
-        ellipsoid: bool = False,
-        gain: float = 1.0,
-        region_gains: dict[str, float] | None = None,
-        appearance_gain: float = 1.0,
+        cls, source: AAM, target: AAM, method: str = "map-residual", *,
+        residual_weight: float = 1.0, appearance_residual: float | None = None,
+        k: float | None = 3.0, ellipsoid: bool = False, gain: float = 1.0,
+        region_gains: dict[str, float] | None = None, appearance_gain: float = 1.0,
         reference: str = "auto",
     ) -> Mapping:
         """Precompute the mapping from ``source`` parameters to ``target`` shapes/parameters.
@@ -264,36 +292,8 @@ class Mapping:
         appearance_gain : float
             Gain on the mapped appearance parameters (after clamping).
         reference : {"auto", "openings", "target", "mean"}
-            The expression the source's displacements are measured from. ``"mean"`` is the
-            paper's: the source's mean shape, which assumes that the two models' mean
-            expressions are alike (Section 5 names this limitation): a mouth that the target's
-            data mostly shows closed is then over-closed, or under-opened. ``"target"``: the
-            source's own rendition of the *target's* mean shape (projected onto the source
-            model, within ``±2 σ``), so that a source frame showing the target's mean
-            expression maps onto the target's mean; but that rendition carries the target's
-            face shape and head pose too (a target that mostly looks down, a wider jaw), and
-            measuring from it moves them into the clone: the target's face is distorted
-            (``lp_d6`` onto the head-turned ``franck``: 93% of frames recognised as him).
-            ``"openings"``: the same rendition of the target's mean, but of its openings only
-            -- the vertical shape of the lips and of each eye about their own centres (68-point
-            models; other schemes use ``"target"``), with its inner lips then parted exactly
-            as the target mean's (in inter-ocular distances), the face outside the mouth kept:
-            a shut source mouth maps onto a shut one, not onto crossed lips. Face shape, where
-            the features sit, their widths and the pose in the shape are measured from the
-            source's mean. Over 15 pairs of different people from the shared clips, this met
-            the evaluation's mouth and identity goals on 11 pairs (``"target"``: 9), with the
-            mean identity distance 0.412 (0.441). Between two models of *one* person, though,
-            the means differ in expression and pose only, and ``"target"`` is right
-            (self-reenactment of the 11 shared clips: median gap closed 0.53 with it, 0.45
-            with ``"openings"``).
-            ``"auto"`` (default): ``"target"`` for one person, ``"openings"`` for two, judged
-            by dlib's embeddings of the two portraits (see :func:`one_person`; blended when
-            unsure). For one person it also takes off the target's base what the rendition
-            cannot express of the target's mean (a mouth that the target's data shows open and
-            the source's never does), so that with ``"map-residual"`` and no clamping a source
-            frame maps onto its own shape, only moved into the target's frame (self-reenactment
-            of the 11 shared clips: median gap closed 0.58 against 0.53 without it). A one-shot
-            source (a single neutral photo) always measures from its own mean.
+            The expression the source's displacements are measured from (default ``"auto"``):
+            see the module docstring.
 
         Raises
         ------
@@ -309,44 +309,27 @@ class Mapping:
         rel = _ShapeRelation.of(source, target, reference)
         mouth_gain = _mouth_size_gain(source, target, rel, reference)
         if mouth_gain != 1.0:
-            mouth = GAIN_REGIONS_68["mouth"]
-            g[np.concatenate([2 * mouth, 2 * mouth + 1])] *= mouth_gain
-        if appearance_residual is not None:
-            app_weight = float(appearance_residual)
-        elif method == "map-residual" and np.isfinite(rel.one_person):
-            app_weight = float(rel.one_person)
-        else:
-            app_weight = 0.0
-        a_s, a_t = source.appearance_model, target.appearance_model
-        appearance_R = a_t.components.astype(np.float64) @ a_s.components.astype(np.float64).T
-        build = _substitute_operators if method == "substitute" else _mapped_operators
-        ops = build(source, target, rel, appearance_R, g, method, residual_weight,
-                    app_weight, k, ellipsoid)
-        st = target.shape_model
+            g[_MOUTH_XY] *= mouth_gain
+        ops, appearance_R, app_weight = _operators(
+            source, target, rel, g, method, residual_weight, appearance_residual, k, ellipsoid)
         mapping = cls(
-            source=source,
-            target=target,
-            method=method,
-            shape_R=rel.shape_R,
-            appearance_R=appearance_R,
-            scale=rel.scale,
-            rotation=rel.rotation,
-            shape_residual=rel.shape_residual,
-            appearance_model=ops.appearance_model,
-            residual_weight=float(residual_weight),
-            appearance_residual=(None if appearance_residual is None
-                                 else float(appearance_residual)),
-            k=None if k is None else float(k),
-            ellipsoid=bool(ellipsoid),
-            gain=float(gain),
-            region_gains=region_gains,
-            appearance_gain=float(appearance_gain),
-            reference=reference,
-            reference_p=rel.reference_p,
-            one_person=rel.one_person,
-            appearance_weight=app_weight,
+            source=source, target=target, method=method, appearance_model=ops.appearance_model,
+            appearance_R=appearance_R, appearance_weight=app_weight, one_person=rel.one_person,
+            shape_R=rel.shape_R, scale=rel.scale, rotation=rel.rotation, reference=reference,
+            shape_residual=rel.shape_residual, reference_p=rel.reference_p, gain=float(gain),
+            residual_weight=float(residual_weight), appearance_gain=float(appearance_gain),
+            appearance_residual=None if appearance_residual is None else float(appearance_residual),
+            k=None if k is None else float(k), ellipsoid=bool(ellipsoid), region_gains=region_gains,
             mouth_size_gain=mouth_gain,
         )
+        mapping._set_operators(ops, rel, _lid_transfer(source, target, rel, reference, g[::2]))
+        return mapping
+
+    def _set_operators(self, ops: _Operators, rel: _ShapeRelation,
+                       lids: LidTransfer | None) -> None:
+        """Set the per-frame operators (see :meth:`apply`) of a mapping :meth:`between` is
+        making: ``ops``, the target's base moved by ``rel``, the eyelids' transfer ``lids``."""
+        st = self.target.shape_model
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
             "_basis": np.ascontiguousarray(ops.basis),
@@ -357,11 +340,10 @@ class Mapping:
             "_tgt_shape_limits": ops.tgt_shape,
             "_src_app_limits": ops.src_app,
             "_tgt_app_limits": ops.tgt_app,
-            "_lids": _lid_transfer(source, target, rel, reference, g[::2]),
+            "_lids": lids,
         }
         for name, value in operators.items():
-            object.__setattr__(mapping, name, value)  # frozen: set once, here
-        return mapping
+            object.__setattr__(self, name, value)  # frozen: set once, here
 
     #: The options of :meth:`between` that :meth:`replace` changes, by name (the attributes
     #: of the same names hold them).
@@ -613,6 +595,8 @@ def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
 #: shape's opening over width at her 20 widest-open frames, over hers, 0.79-0.91; scaled,
 #: 0.85-0.98 (on the rendered clones, by dlib, median 0.66 -> 0.70).
 MOUTH_SIZE_GAIN = (0.8, 1.25)
+#: The mouth's x and y entries in a 68-point shape vector.
+_MOUTH_XY = np.stack([2 * GAIN_REGIONS_68["mouth"], 2 * GAIN_REGIONS_68["mouth"] + 1], 1).ravel()
 #: A model's shut mouth: its exemplars (or mean) open at most this much (IODs).
 _SHUT_MOUTH = 0.05
 
@@ -696,6 +680,31 @@ class _Operators:
     tgt_shape: _Limits | None = None
     src_app: _Limits | None = None
     tgt_app: _Limits | None = None
+
+
+def _appearance_weight(method: str, appearance_residual: float | None,
+                       rel: _ShapeRelation) -> float:
+    """The weight of the appearance residuals in force (:attr:`Mapping.appearance_weight`)."""
+    if appearance_residual is not None:
+        return float(appearance_residual)
+    if method == "map-residual" and np.isfinite(rel.one_person):
+        return float(rel.one_person)
+    return 0.0
+
+
+def _operators(source: AAM, target: AAM, rel: _ShapeRelation, g: np.ndarray, method: str,
+               residual_weight: float, appearance_residual: float | None, k: float | None,
+               ellipsoid: bool) -> tuple[_Operators, np.ndarray, float]:
+    """The operators of ``method`` (see :meth:`Mapping.between` for the options; ``g`` the
+    (2n,) gains on the displacement), with the appearance inner products ``A_t A_s^T`` and
+    the weight of the appearance residuals they use."""
+    app_weight = _appearance_weight(method, appearance_residual, rel)
+    a_s, a_t = source.appearance_model, target.appearance_model
+    appearance_R = a_t.components.astype(np.float64) @ a_s.components.astype(np.float64).T
+    build = _substitute_operators if method == "substitute" else _mapped_operators
+    ops = build(source, target, rel, appearance_R, g, method, residual_weight,
+                app_weight, k, ellipsoid)
+    return ops, appearance_R, app_weight
 
 
 def _substitute_operators(source, target, rel, appearance_R, g, method, residual_weight,

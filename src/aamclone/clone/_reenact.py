@@ -36,6 +36,7 @@ import numpy as np
 from ..errors import AamcloneError, TrainingDataError
 from ..fit import default_tracker
 from ..landmarks import default_landmarker
+from ..model import AAM
 from ..training import build_from_media
 from ..video import open_frames, read_frames
 from ._evaluate import FEATURES, GAZE, _agreement, face_features, face_gaze, face_hull_sharpness
@@ -218,6 +219,35 @@ def self_reenactment(
     if not 0.1 <= split <= 0.9:
         raise ValueError(f"split must be in [0.1, 0.9], got {split}")
     video = Path(video)
+    cut, stop, target, source = _split_models(video, split, max_frames)
+    find = landmarker or default_landmarker()
+
+    def points(image: np.ndarray) -> np.ndarray | None:
+        found = find(image)
+        return None if found is None else getattr(found, "points", found)
+
+    wanted = set(range(cut, stop - 1, max(1, every)))
+    real, clones, around, fps, one = _drive(
+        video, source, target, cut, stop, wanted, on_frame, method=method, renderer=renderer,
+        head_motion=head_motion, **mapping_options)
+    if not clones:
+        raise AamcloneError(f"{video}: nothing was cloned")
+
+    still = read_frames(video, [0])[0].image
+    still_pts = points(still)
+    if still_pts is None:
+        raise AamcloneError(f"{video}: no face in the first frame (the still photo)")
+    measured = _measure(real, clones, around, still, still_pts, points)
+    if not measured.frames:
+        raise AamcloneError(f"{video}: no evaluable frame (no face found in the clones)")
+    return _result(video.stem, cut, measured, fps, one, sheet_frames)
+
+
+def _split_models(video: Path, split: float, max_frames: int
+                  ) -> tuple[int, int, AAM, AAM]:
+    """Where ``video`` is cut (its first ``split`` builds the target) and where the driving
+    part stops (at most ``max_frames`` after the cut), and the target's and the source's
+    models, built from the two parts."""
     with open_frames(video) as frames:
         n = frames.count()
     cut = int(round(n * split))
@@ -226,22 +256,26 @@ def self_reenactment(
     stop = min(n, cut + max_frames)
     target, _, _ = build_from_media(video, frame_range=(0, cut))
     source, _, _ = build_from_media(video, frame=target.frame, frame_range=(cut, n))
-    find = landmarker or default_landmarker()
+    return cut, stop, target, source
 
-    def points(image: np.ndarray) -> np.ndarray | None:
-        found = find(image)
-        return None if found is None else getattr(found, "points", found)
 
-    wanted = set(range(cut, stop - 1, max(1, every)))
+def _drive(video: Path, source: AAM, target: AAM, cut: int, stop: int, wanted: set[int],
+           on_frame: Callable[[int, int | None], None] | None, **session_options
+           ) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray],
+                      dict[int, tuple[np.ndarray, np.ndarray]], float, float]:
+    """Clone ``video``'s frames ``cut`` to ``stop`` onto ``target`` (a session with
+    ``session_options``); returns the real frames of the ``wanted`` ones and of their next
+    frames, the clones of the ``wanted`` ones, the grey neighbours (clone, real) of the
+    ``wanted`` ones, for the flicker, the frames a second, and the mapping's one-person
+    weight."""
     real: dict[int, np.ndarray] = {}
     clones: dict[int, np.ndarray] = {}
     # Grey neighbours of the evaluated frames (clone, real), for the flicker.
     around: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     t0 = time.perf_counter()
     done = 0
-    with CloneSession(source, [(video.stem, target)], default_tracker(source), method,
-                      renderer=renderer, head_motion=head_motion, workers=0,
-                      **mapping_options) as session, open_frames(video) as frames:
+    with CloneSession(source, [(video.stem, target)], default_tracker(source),
+                      workers=0, **session_options) as session, open_frames(video) as frames:
         one = float(session.targets[0].mapping.one_person)
         for frame in frames:
             if frame.index < cut:
@@ -259,15 +293,31 @@ def self_reenactment(
             if on_frame is not None:
                 on_frame(done, stop - cut)
     fps = done / max(time.perf_counter() - t0, 1e-9)
-    if not clones:
-        raise AamcloneError(f"{video}: nothing was cloned")
+    return real, clones, around, fps, one
 
-    still = read_frames(video, [0])[0].image
-    still_pts = points(still)
-    if still_pts is None:
-        raise AamcloneError(f"{video}: no face in the first frame (the still photo)")
-    evaluated, ssim, sharp, feats, gazes, flicker, sheet_cols = [], [], [], [], [], [], []
-    no_face = 0
+
+@dataclass
+class _Measures:
+    """Per evaluated frame (clip index in ``frames``), what :func:`_measure` found."""
+
+    frames: list[int] = field(default_factory=list)
+    ssim: list = field(default_factory=list)  # clone / still / next
+    sharp: list = field(default_factory=list)  # clone / real
+    feats: list = field(default_factory=list)  # clone / real
+    gazes: list = field(default_factory=list)  # clone / real
+    flicker: list = field(default_factory=list)  # clone / real
+    sheet_cols: list = field(default_factory=list)  # (index, real, clone, still, real points)
+    no_face: int = 0  # clones in which no face was found
+
+
+def _measure(real: dict[int, np.ndarray], clones: dict[int, np.ndarray],
+             around: dict[int, tuple[np.ndarray, np.ndarray]], still: np.ndarray,
+             still_pts: np.ndarray, points: Callable[[np.ndarray], np.ndarray | None]
+             ) -> _Measures:
+    """Compare each clone with its real frame, side by side with the ``still`` photo (its
+    landmarks ``still_pts``) and the next real frame, each aligned onto the real frame on its
+    own landmarks (found by ``points``)."""
+    out = _Measures()
     for i in sorted(clones):
         if i + 1 not in real:
             continue
@@ -277,61 +327,65 @@ def self_reenactment(
         if r_pts is None or n_pts is None:
             continue  # the reference itself has no face: not the clone's fault
         if c_pts is None:
-            no_face += 1
+            out.no_face += 1
             continue
         size = real[i].shape[:2]
         mask = face_mask(r_pts, size)
         g_real = _grey(real[i])
         aligned = [align_face(im, p, r_pts, size)
                    for im, p in ((clones[i], c_pts), (still, still_pts), (real[i + 1], n_pts))]
-        ssim.append([face_ssim(_grey(a), g_real, mask) for a in aligned])
+        out.ssim.append([face_ssim(_grey(a), g_real, mask) for a in aligned])
         # Sharpness on each image as it is (aligning resamples, which blurs).
-        sharp.append([face_hull_sharpness(clones[i], c_pts), face_hull_sharpness(real[i], r_pts)])
-        feats.append([face_features(c_pts), face_features(r_pts)])
-        gazes.append(face_gaze([clones[i], real[i]], [c_pts, r_pts]))
-        flicker.append(_flicker(around.get(i - 1), (_grey(clones[i]), g_real),
-                                around.get(i + 1), mask))
-        evaluated.append(i)
-        sheet_cols.append((i, real[i], aligned[0], aligned[1], r_pts))
-    if not evaluated:
-        raise AamcloneError(f"{video}: no evaluable frame (no face found in the clones)")
-    ssim_a = np.array(ssim)
-    sharp_a = np.array(sharp)
-    feat_a = np.array(feats)
+        out.sharp.append([face_hull_sharpness(clones[i], c_pts),
+                          face_hull_sharpness(real[i], r_pts)])
+        out.feats.append([face_features(c_pts), face_features(r_pts)])
+        out.gazes.append(face_gaze([clones[i], real[i]], [c_pts, r_pts]))
+        out.flicker.append(_flicker(around.get(i - 1), (_grey(clones[i]), g_real),
+                                    around.get(i + 1), mask))
+        out.frames.append(i)
+        out.sheet_cols.append((i, real[i], aligned[0], aligned[1], r_pts))
+    return out
+
+
+def _result(name: str, cut: int, m: _Measures, fps: float, one: float,
+            sheet_frames: int) -> ReenactmentResult:
+    """The means, ratios and correlations of the measures ``m`` of clip ``name``, and its
+    sheet of ``sheet_frames`` columns."""
+    ssim_a = np.array(m.ssim)
+    sharp_a = np.array(m.sharp)
+    feat_a = np.array(m.feats)
     m_clone, m_still, m_next = (float(v) for v in ssim_a.mean(axis=0))
     gap = (m_clone - m_still) / (m_next - m_still) if m_next > m_still else float("nan")
-    flicker_a = np.array(flicker, dtype=np.float64).reshape(-1, 2)
+    flicker_a = np.array(m.flicker, dtype=np.float64).reshape(-1, 2)
     ok = np.isfinite(flicker_a).all(axis=1)
     flicker_ratio = (float(flicker_a[ok, 0].mean() / max(flicker_a[ok, 1].mean(), 1e-9))
                      if ok.any() else float("nan"))
     # How each feature of the clone follows the real frames (the real ones are the reference).
     agree = {f: _agreement(feat_a[:, 1, k], feat_a[:, 0, k]) for k, f in enumerate(FEATURES)}
-    gaze_a = np.array(gazes)
+    gaze_a = np.array(m.gazes)
     agree[GAZE] = _agreement(gaze_a[:, 1], gaze_a[:, 0])
-    corr = {f: a.correlation for f, a in agree.items()}
-    amp = {f: a.amplitude_ratio for f, a in agree.items()}
-    picks = np.unique(np.linspace(0, len(sheet_cols) - 1, min(sheet_frames, len(sheet_cols)))
+    cols = m.sheet_cols
+    picks = np.unique(np.linspace(0, len(cols) - 1, min(sheet_frames, len(cols)))
                       .round().astype(int))
-    sheet = _sheet([sheet_cols[k] for k in picks], video.stem, ssim_a[picks])
     return ReenactmentResult(
-        name=video.stem,
+        name=name,
         split=cut,
-        frames=evaluated,
+        frames=m.frames,
         ssim_clone=m_clone,
         ssim_still=m_still,
         ssim_next=m_next,
         gap_closed=float(gap),
         sharpness_ratio=float(np.nanmean(sharp_a[:, 0]) / max(np.nanmean(sharp_a[:, 1]), 1e-9)),
         flicker_ratio=flicker_ratio,
-        correlations=corr,
-        amplitudes=amp,
+        correlations={f: a.correlation for f, a in agree.items()},
+        amplitudes={f: a.amplitude_ratio for f, a in agree.items()},
         spreads={f: a.source_std for f, a in agree.items()},
-        no_face=no_face,
+        no_face=m.no_face,
         fps=fps,
         one_person=one,
         per_frame={"ssim": ssim_a, "sharpness": sharp_a, "features": feat_a, "gaze": gaze_a,
                    "flicker": flicker_a},
-        sheet=sheet,
+        sheet=_sheet([cols[k] for k in picks], name, ssim_a[picks]),
     )
 
 

@@ -220,51 +220,52 @@ class CloneSession:
         # targets are prepared: the child loads the landmarker's files meanwhile.
         self._tracking = TrackingProcess(self) if track_process else None
         self._pool: HelpingPool | None = None  # (made once the targets are prepared)
+        mapping_options = dict(residual_weight=residual_weight,
+                               appearance_residual=appearance_residual, k=k,
+                               ellipsoid=ellipsoid, gain=gain, region_gains=region_gains,
+                               appearance_gain=appearance_gain)
         try:
             for name, model in targets:
-                if model.portrait is None:
-                    raise AamcloneError(
-                        f"target {name}: the model has no portrait frame to composite into; "
-                        "rebuild it with this version of aamclone"
-                    )
-                mapping = Mapping.between(
-                    source,
-                    model,
-                    method,
-                    residual_weight=residual_weight,
-                    appearance_residual=appearance_residual,
-                    k=k,
-                    ellipsoid=ellipsoid,
-                    gain=gain,
-                    region_gains=region_gains,
-                    appearance_gain=appearance_gain,
-                )
-                image, points = model.portrait
-                cache = model.portrait_cache or {}
-                person = ((cache["matte"], cache["plate"])
-                          if "matte" in cache and "plate" in cache else None)
-                scene = TargetScene.from_image(
-                    model, image, points, appearance_model=mapping.appearance_model,
-                    renderer=renderer, appearance_detail=appearance_detail,
-                    background=background, person=person,
-                    # One person (NaN: two): the face is drawn from the target's frame
-                    # nearest the clone, and the driver's own appearance is right about the
-                    # eyes too.
-                    base_choice=mapping.one_person >= 0.5,
-                    eye_detail_fade=not mapping.one_person >= 0.5,
-                )
-                # Always kept (follow 0: a still head), so that turning head motion on
-                # mid-session measures it from the same first frame.
-                motion = HeadMotion(source.frame.points.mean(axis=0), follow=self.head_motion)
-                target = Target(name, model, mapping, scene, motion, scene.image.copy())
-                target._scenes[id(mapping.appearance_model)] = scene
-                self.targets.append(target)
+                self.targets.append(self._prepare_target(
+                    name, model, method, mapping_options, renderer, appearance_detail,
+                    background))
         except BaseException:
             self.close()
             raise
         # Even one worker helps: it renders frame i while the caller tracks frame i + 1. The
         # caller renders too while it waits, so the pool has a thread fewer (one at least).
         self._pool = HelpingPool(max(workers - 1, 1), "aamclone-render") if workers > 0 else None
+
+    def _prepare_target(self, name: str, model: AAM, method: str, mapping_options: dict,
+                        renderer: str, appearance_detail: float, background: str) -> Target:
+        """The target ``name``: ``model``'s mapping from the source (``method``,
+        ``mapping_options``) and the scene of its portrait (see the class's parameters)."""
+        if model.portrait is None:
+            raise AamcloneError(
+                f"target {name}: the model has no portrait frame to composite into; "
+                "rebuild it with this version of aamclone"
+            )
+        mapping = Mapping.between(self.source, model, method, **mapping_options)
+        image, points = model.portrait
+        cache = model.portrait_cache or {}
+        person = ((cache["matte"], cache["plate"])
+                  if "matte" in cache and "plate" in cache else None)
+        scene = TargetScene.from_image(
+            model, image, points, appearance_model=mapping.appearance_model,
+            renderer=renderer, appearance_detail=appearance_detail,
+            background=background, person=person,
+            # One person (NaN: two): the face is drawn from the target's frame
+            # nearest the clone, and the driver's own appearance is right about the
+            # eyes too.
+            base_choice=mapping.one_person >= 0.5,
+            eye_detail_fade=not mapping.one_person >= 0.5,
+        )
+        # Always kept (follow 0: a still head), so that turning head motion on
+        # mid-session measures it from the same first frame.
+        motion = HeadMotion(self.source.frame.points.mean(axis=0), follow=self.head_motion)
+        target = Target(name, model, mapping, scene, motion, scene.image.copy())
+        target._scenes[id(mapping.appearance_model)] = scene
+        return target
 
     @property
     def track_process(self) -> bool:
