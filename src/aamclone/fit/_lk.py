@@ -122,6 +122,30 @@ def _frame_gradient(frame: ReferenceFrame, vectors: np.ndarray) -> tuple[np.ndar
     return gx, gy
 
 
+def _grey_appearance(aam: AAM, n_pixels: int | None
+                     ) -> tuple[ReferenceFrame, np.ndarray, np.ndarray]:
+    """The working frame (about ``n_pixels``, resampled from the model's; default the model's
+    own) and the model's appearance mean (N,) and components (l, N) in grey levels on it."""
+    am = aam.appearance_model
+    c = am.channels
+    n_model = aam.frame.n_pixels
+    mean = am.mean.astype(np.float64).reshape(n_model, c)
+    comps = am.components.astype(np.float64).reshape(am.n_params, n_model, c)
+    if c == 3:
+        mean, comps = mean @ _LUMA, comps @ _LUMA
+    elif c == 1:
+        mean, comps = mean[:, 0], comps[:, :, 0]
+    else:  # pragma: no cover - the model only has 1 or 3 channels
+        raise ValueError(f"unsupported channel count {c}")
+    frame = aam.frame
+    if n_pixels is not None and n_pixels < 0.95 * n_model:
+        frame = ReferenceFrame.from_shape(aam.frame.points, aam.frame.triangles, int(n_pixels))
+        sigma = 0.5 * np.sqrt(n_model / frame.n_pixels)
+        stacked = _resample(aam.frame, frame, np.vstack([mean[None], comps]), sigma)
+        mean, comps = stacked[0], stacked[1:]
+    return frame, mean, comps
+
+
 def _resample(
     src: ReferenceFrame, dst: ReferenceFrame, vectors: np.ndarray, sigma: float
 ) -> np.ndarray:
@@ -182,22 +206,7 @@ class LucasKanadeFitter:
         self._param_std = np.asarray(sm.param_std[:m], dtype=np.float64)
 
         # -- grey appearance model on the working frame -----------------------------------
-        c = am.channels
-        n_model = aam.frame.n_pixels
-        mean = am.mean.astype(np.float64).reshape(n_model, c)
-        comps = am.components.astype(np.float64).reshape(am.n_params, n_model, c)
-        if c == 3:
-            mean, comps = mean @ _LUMA, comps @ _LUMA
-        elif c == 1:
-            mean, comps = mean[:, 0], comps[:, :, 0]
-        else:  # pragma: no cover - the model only has 1 or 3 channels
-            raise ValueError(f"unsupported channel count {c}")
-        frame = aam.frame
-        if n_pixels is not None and n_pixels < 0.95 * n_model:
-            frame = ReferenceFrame.from_shape(aam.frame.points, aam.frame.triangles, int(n_pixels))
-            sigma = 0.5 * np.sqrt(n_model / frame.n_pixels)
-            stacked = _resample(aam.frame, frame, np.vstack([mean[None], comps]), sigma)
-            mean, comps = stacked[0], stacked[1:]
+        frame, mean, comps = _grey_appearance(aam, n_pixels)
         self.frame = frame
         basis, eig = _weighted_basis(comps, am.eigenvalues, n_appearance)
         self.appearance_eigenvalues = eig
@@ -427,37 +436,56 @@ class LucasKanadeFitter:
             raise ValueError(
                 f"initial_points must be {self._mean.shape}, got {initial_points.shape}"
             )
-        n_coarse = 0
-        if self.coarse is not None:
-            # Blur so that the image is sampled at the coarse frame's density without aliasing:
-            # one coarse frame pixel covers ``scale * step`` image pixels.
-            t, _, _ = self._project(initial_points, None, 4)
-            scale = similarity_scale(t) * self._coarse_step
-            sigma = 0.5 * np.sqrt(max(scale**2 - 1.0, 0.0))
-            blurred = cv2.GaussianBlur(grey, (0, 0), sigma) if sigma > 0.3 else grey
-            first = self.coarse.fit(image, initial_points, max_iters, 4 * tol, grey=blurred)
-            initial_points, n_coarse = first.points, first.n_iterations
+        initial_points, n_coarse = self._coarse_start(image, grey, initial_points, max_iters, tol)
         transform, p, points = self._project(initial_points, None, 4)
         if max_iters <= 0:
             # No refinement: the start's projection, with its residual and appearance.
             _, residual = self._iterate(grey, points)
-            return FitResult(
-                points=points, pose=transform, p=p, lam=self._final_appearance(),
-                n_iterations=n_coarse, residual=float(residual),
-                quality=self.quality(residual, p) * self.contrast_quality(), converged=True,
-                fit_ms=(time.perf_counter() - t0) * 1e3,
-            )
-        if anchor is not None and np.any(np.asarray(anchor_weight) > 0):
-            anchor = np.asarray(anchor, dtype=np.float64)
-            if anchor.shape != self._mean.shape:
-                raise ValueError(f"anchor must be {self._mean.shape}, got {anchor.shape}")
-            weights, prior = self._anchor_prior(anchor_weight)
-        else:
-            anchor = None
-        # Gauss-Newton with backtracking: the residual at the current points comes with the next
-        # step, so a step that made the fit worse is undone and retried at half length from the
-        # best points so far (no extra warps). This stops the oscillation and divergence that
-        # plain IC shows when the start is far or the face differs much from the training set.
+            return self._result(points, transform, p, n_coarse, residual, True, t0)
+        anchor, weights, prior = self._anchor_terms(anchor, anchor_weight)
+        points, transform, p, residual, it, converged = self._gauss_newton(
+            grey, points, transform, p, max_iters, tol, anchor, weights, prior)
+        return self._result(points, transform, p, it + n_coarse, residual, converged, t0)
+
+    def _coarse_start(self, image: np.ndarray, grey: np.ndarray, initial_points: np.ndarray,
+                      max_iters: int, tol: float) -> tuple[np.ndarray, int]:
+        """The start for this level: ``initial_points`` fitted at the coarse level first, if
+        there is one; and the coarse level's iterations (0 without one)."""
+        if self.coarse is None:
+            return initial_points, 0
+        # Blur so that the image is sampled at the coarse frame's density without aliasing:
+        # one coarse frame pixel covers ``scale * step`` image pixels.
+        t, _, _ = self._project(initial_points, None, 4)
+        scale = similarity_scale(t) * self._coarse_step
+        sigma = 0.5 * np.sqrt(max(scale**2 - 1.0, 0.0))
+        blurred = cv2.GaussianBlur(grey, (0, 0), sigma) if sigma > 0.3 else grey
+        first = self.coarse.fit(image, initial_points, max_iters, 4 * tol, grey=blurred)
+        return first.points, first.n_iterations
+
+    def _anchor_terms(self, anchor: np.ndarray | None, anchor_weight: float | np.ndarray
+                      ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """The anchor as points (None where it does not pull), its per-point weights and
+        ``B^T W B`` (see :meth:`_anchor_prior`)."""
+        if anchor is None or not np.any(np.asarray(anchor_weight) > 0):
+            return None, None, None
+        anchor = np.asarray(anchor, dtype=np.float64)
+        if anchor.shape != self._mean.shape:
+            raise ValueError(f"anchor must be {self._mean.shape}, got {anchor.shape}")
+        weights, prior = self._anchor_prior(anchor_weight)
+        return anchor, weights, prior
+
+    def _gauss_newton(self, grey: np.ndarray, points: np.ndarray, transform: np.ndarray,
+                      p: np.ndarray, max_iters: int, tol: float, anchor: np.ndarray | None,
+                      weights: np.ndarray | None, prior: np.ndarray | None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, int, bool]:
+        """Iterate from ``points`` (``transform``, ``p`` their projection); returns the best
+        points, their transform, ``p`` and residual, the iterations and whether it converged.
+
+        Gauss-Newton with backtracking: the residual at the current points comes with the next
+        step, so a step that made the fit worse is undone and retried at half length from the
+        best points so far (no extra warps). This stops the oscillation and divergence that
+        plain IC shows when the start is far or the face differs much from the training set.
+        """
         best_res = np.inf
         best = (points, transform, p, None, None)
         step = 1.0
@@ -491,17 +519,20 @@ class LucasKanadeFitter:
                 break
         if not np.isfinite(residual):
             points, transform, p, _, self._lam = best
-        residual = best_res
-        lam = self._final_appearance()
-        q = self.quality(residual, p) * self.contrast_quality()
+        return points, transform, p, best_res, it, converged
+
+    def _result(self, points: np.ndarray, transform: np.ndarray, p: np.ndarray,
+                n_iterations: int, residual: float, converged: bool, t0: float) -> FitResult:
+        """The fit ending at ``points`` (``transform``, ``p``) with ``residual``, with the last
+        iteration's appearance and its quality; ``t0`` is when the fit started."""
         return FitResult(
             points=points,
             pose=transform,
             p=p,
-            lam=lam,
-            n_iterations=it + n_coarse,
+            lam=self._final_appearance(),
+            n_iterations=n_iterations,
             residual=float(residual),
-            quality=q,
+            quality=self.quality(residual, p) * self.contrast_quality(),
             converged=converged,
             fit_ms=(time.perf_counter() - t0) * 1e3,
         )
