@@ -257,50 +257,67 @@ def build_aam(
     """
     k = len(images)
     shapes_arr = _check_training_set(images, shapes, base)
-    aligned, mean = generalized_procrustes(shapes_arr)
-    base_shape = mean if base is None else aligned[base]
-    if frame is None:
-        frame = ReferenceFrame.from_shape(base_shape, triangles, n_pixels=n_pixels)
-    elif len(frame.points) != shapes_arr.shape[1]:
-        raise TrainingDataError(
-            f"the reference frame has {len(frame.points)} points, the landmarks have "
-            f"{shapes_arr.shape[1]}"
-        )
-    # Express the aligned shapes in reference-frame pixels.
-    to_frame = fit_similarity(base_shape, frame.points)
-    aligned = apply_transform(to_frame, aligned)
+    frame, aligned = _aligned_shapes(shapes_arr, frame, triangles, base, n_pixels)
     shape_model = build_shape_model(
         aligned, None if base is None else aligned[base], shape_variance, n_shape
     )
 
     channels = 1 if grey else 3
-    vectors = np.stack(
-        [
-            warp_to_frame(prepare_image(im, channels), s, frame).ravel()
-            for im, s in zip(images, shapes_arr, strict=True)
-        ]
-    )
+    vectors = _appearance_vectors(images, shapes_arr, frame, channels)
     appearance_model = build_appearance_model(
-        vectors,
-        channels,
-        None if base is None else vectors[base],
-        appearance_variance,
+        vectors, channels, None if base is None else vectors[base], appearance_variance,
         n_appearance,
     )
     if portrait is not None and not 0 <= portrait < k:
         raise TrainingDataError(f"portrait {portrait} out of range for {k} images")
     nearest = (int(portrait) if portrait is not None
                else _portrait_index(shape_model, aligned, base, portrait_scores))
-    image = np.asarray(images[nearest])
-    if image.ndim == 2:
-        image = np.repeat(image[:, :, None], 3, axis=2)
-    portrait = (np.ascontiguousarray(image[:, :, :3], dtype=np.uint8), shapes_arr[nearest].copy())
+    portrait = _portrait(images[nearest], shapes_arr[nearest])
     meta = {"n_images": k, "base": "mean" if base is None else int(base), "portrait": nearest}
     meta.update(info or {})
     ex = None
     if exemplars and channels == 3:
         ex = build_exemplars(images, shapes_arr, aligned)
     return AAM(frame, shape_model, appearance_model, scheme, meta, portrait, ex)
+
+
+def _aligned_shapes(shapes: np.ndarray, frame: ReferenceFrame | None,
+                    triangles: np.ndarray | None, base: int | None, n_pixels: int
+                    ) -> tuple[ReferenceFrame, np.ndarray]:
+    """The reference frame (``frame``, or one made from the base shape) and the training
+    ``shapes`` (k, n, 2) aligned by Procrustes in its pixels (see :func:`build_aam`)."""
+    aligned, mean = generalized_procrustes(shapes)
+    base_shape = mean if base is None else aligned[base]
+    if frame is None:
+        frame = ReferenceFrame.from_shape(base_shape, triangles, n_pixels=n_pixels)
+    elif len(frame.points) != shapes.shape[1]:
+        raise TrainingDataError(
+            f"the reference frame has {len(frame.points)} points, the landmarks have "
+            f"{shapes.shape[1]}"
+        )
+    # Express the aligned shapes in reference-frame pixels.
+    to_frame = fit_similarity(base_shape, frame.points)
+    return frame, apply_transform(to_frame, aligned)
+
+
+def _appearance_vectors(images: Sequence[np.ndarray], shapes: np.ndarray,
+                        frame: ReferenceFrame, channels: int) -> np.ndarray:
+    """The training images' faces (at ``shapes``) warped onto ``frame``, (k, N * channels)."""
+    return np.stack(
+        [
+            warp_to_frame(prepare_image(im, channels), s, frame).ravel()
+            for im, s in zip(images, shapes, strict=True)
+        ]
+    )
+
+
+def _portrait(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The model's portrait: the training ``image`` as RGB uint8, and a copy of its
+    ``points``."""
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    return np.ascontiguousarray(image[:, :, :3], dtype=np.uint8), points.copy()
 
 
 def _check_training_set(images, shapes, base: int | None) -> np.ndarray:
