@@ -230,6 +230,21 @@ def triangulation_problems(
     problems: list[str] = []
     if len({tuple(sorted(tri)) for tri in t.tolist()}) != len(t):
         problems.append("repeated triangles")
+    areas = _oriented_areas(p, t, allow_degenerate, min_area, problems)
+    outline = np.asarray(outline)
+    undirected = _edge_counts(t, outline, problems)
+    total, target = float(areas.sum()), polygon_area(p, outline)
+    if not np.isclose(total, target, rtol=1e-9, atol=0.0):
+        problems.append(f"triangle areas sum to {total:.9g}, the outline encloses {target:.9g}")
+    _check_constraints(p, t, areas, undirected, polygons, inner, target, problems)
+    return problems
+
+
+def _oriented_areas(p: np.ndarray, t: np.ndarray, allow_degenerate: np.ndarray | None,
+                    min_area: float | None, problems: list[str]) -> np.ndarray:
+    """The areas (t,) of triangles ``t`` of points ``p``, positive counter-clockwise as
+    displayed; the flipped or degenerate ones (see :func:`triangulation_problems`) are
+    reported in ``problems``."""
     if min_area is None:
         scale = interocular_distance(p) ** 2 if len(p) == 68 else float(np.prod(np.ptp(p, axis=0)))
         min_area = 1e-6 * scale
@@ -240,6 +255,14 @@ def triangulation_problems(
     if len(bad):
         problems.append(f"{len(bad)} flipped or degenerate triangles, e.g. {t[bad[0]].tolist()} "
                         f"(area {areas[bad[0]]:.3g})")
+    return areas
+
+
+def _edge_counts(t: np.ndarray, outline: np.ndarray, problems: list[str]
+                 ) -> dict[tuple[int, int], int]:
+    """How many of triangles ``t`` use each (undirected) edge; an edge used twice in one
+    direction or by more than two triangles, and a boundary other than ``outline``'s, are
+    reported in ``problems``."""
     directed = [tuple(e) for e in _edges(t).tolist()]
     if len(set(directed)) != len(directed):
         problems.append("an edge is used twice in the same direction (overlap or inconsistent "
@@ -250,16 +273,20 @@ def triangulation_problems(
         undirected[key] = undirected.get(key, 0) + 1
     if any(n > 2 for n in undirected.values()):
         problems.append("an edge is shared by more than two triangles")
-    outline = np.asarray(outline)
     boundary = {e for e, n in undirected.items() if n == 1}
     outline_edges = _polygon_edges(outline)
     if boundary != outline_edges:
         problems.append(f"mesh boundary differs from the outline (extra "
                         f"{sorted(boundary - outline_edges)[:3]}, missing "
                         f"{sorted(outline_edges - boundary)[:3]})")
-    total, target = float(areas.sum()), polygon_area(p, outline)
-    if not np.isclose(total, target, rtol=1e-9, atol=0.0):
-        problems.append(f"triangle areas sum to {total:.9g}, the outline encloses {target:.9g}")
+    return undirected
+
+
+def _check_constraints(p: np.ndarray, t: np.ndarray, areas: np.ndarray,
+                       undirected: dict[tuple[int, int], int], polygons: dict[str, np.ndarray],
+                       inner: tuple[str, ...], outline_area: float, problems: list[str]) -> None:
+    """Report in ``problems`` each constraint polygon whose edges are not all triangle edges
+    (``undirected``), and each ``inner`` one not tiled by triangles of its own vertices."""
     for name, poly in polygons.items():
         poly = np.asarray(poly)
         missing = sorted(_polygon_edges(poly) - set(undirected))
@@ -269,10 +296,9 @@ def triangulation_problems(
             own = np.all(np.isin(t, poly), axis=1)
             # iBUG contours run either way round; compare unsigned areas.
             got, want = float(areas[own].sum()), abs(polygon_area(p, poly))
-            if not np.isclose(got, want, rtol=1e-9, atol=1e-12 * abs(target)):
+            if not np.isclose(got, want, rtol=1e-9, atol=1e-12 * abs(outline_area)):
                 problems.append(f"{name}: its own triangles cover {got:.6g}, the contour "
                                 f"encloses {want:.6g}")
-    return problems
 
 
 def _polygon_edges(poly: np.ndarray) -> set[tuple[int, int]]:
