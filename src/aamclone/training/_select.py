@@ -328,6 +328,38 @@ def choose_portrait(stats: list[FrameStats], usable: list[int]) -> int | None:
     return usable[best] if np.isfinite(score[best]) else None
 
 
+def _swap_in_portrait(stats: list[FrameStats], picks: list[int]) -> int | None:
+    """The portrait (:func:`choose_portrait`; an index into ``stats``, or None), put into
+    ``picks`` in place of the training frame most like it if it is not one of them."""
+    # The portrait: the most neutral frame, in place of the training frame most like it.
+    portrait = choose_portrait(stats, usable_frames(stats)[0]) if picks else None
+    if portrait is not None and portrait not in picks:
+        target = normalised_shape(stats[portrait].points)
+        nearest = min(range(len(picks)), key=lambda k: float(np.linalg.norm(
+            normalised_shape(stats[picks[k]].points) - target)))
+        picks[nearest] = portrait
+    return portrait
+
+
+def _check_selection(label: str | os.PathLike | int, stats: list[FrameStats],
+                     picks: list[int], seen: int, rejected: dict[str, int]) -> None:
+    """Raise :class:`TrainingDataError` when ``picks`` are too few for a model (with why the
+    others of the ``seen`` frames were ``rejected``); warn, for the caller of
+    :func:`build_from_media`, when most frames were left out as turned."""
+    if len(picks) < MIN_IMAGES:
+        why = ", ".join(f"{v} {k}" for k, v in rejected.items() if v) or "too few frames"
+        main = max(rejected, key=rejected.get) if any(rejected.values()) else None
+        hint = f"; {_HINTS[main]}" if main in _HINTS else ""
+        raise TrainingDataError(
+            f"{label}: only {len(picks)} usable frames of {seen} ({why}); "
+            f"a model needs at least {MIN_IMAGES}{hint}"
+        )
+    if rejected.get("head turned", 0) > 0.5 * len(stats):
+        warnings.warn(
+            f"{label}: the head turns a lot: {rejected['head turned']} of {len(stats)} frames "
+            "were left out as turned; the model covers the more frontal ones", stacklevel=3)
+
+
 def build_from_media(
     source: str | os.PathLike,
     n_frames: int = 18,
@@ -373,25 +405,8 @@ def build_from_media(
     min_gap = 1 if isinstance(source, Path) and source.is_dir() else 3
     picks, more = choose_frames(stats, n_frames, min_gap=min_gap)
     rejected.update(more)
-    # The portrait: the most neutral frame, in place of the training frame most like it.
-    portrait = choose_portrait(stats, usable_frames(stats)[0]) if picks else None
-    if portrait is not None and portrait not in picks:
-        target = normalised_shape(stats[portrait].points)
-        nearest = min(range(len(picks)), key=lambda k: float(np.linalg.norm(
-            normalised_shape(stats[picks[k]].points) - target)))
-        picks[nearest] = portrait
-    if len(picks) < MIN_IMAGES:
-        why = ", ".join(f"{v} {k}" for k, v in rejected.items() if v) or "too few frames"
-        main = max(rejected, key=rejected.get) if any(rejected.values()) else None
-        hint = f"; {_HINTS[main]}" if main in _HINTS else ""
-        raise TrainingDataError(
-            f"{label}: only {len(picks)} usable frames of {seen} ({why}); "
-            f"a model needs at least {MIN_IMAGES}{hint}"
-        )
-    if rejected.get("head turned", 0) > 0.5 * len(stats):
-        warnings.warn(
-            f"{label}: the head turns a lot: {rejected['head turned']} of {len(stats)} frames "
-            "were left out as turned; the model covers the more frontal ones", stacklevel=2)
+    portrait = _swap_in_portrait(stats, picks)
+    _check_selection(label, stats, picks, seen, rejected)
     picks = sorted(picks, key=lambda i: stats[i].index)
     indices = [stats[i].index for i in picks]
     images = [f.image for f in read_frames(source, indices)]
