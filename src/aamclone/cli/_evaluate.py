@@ -15,6 +15,7 @@ import contextlib
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,6 +35,9 @@ from ._common import (
     make_tracker,
     mapping_kwargs,
 )
+
+if TYPE_CHECKING:  # the clone package is imported when a command runs
+    from ..clone import FaceMemo, PairEvaluation
 
 #: Summary table columns: (heading, value of a CloneEvaluation as text).
 _SUMMARY = (
@@ -193,15 +197,7 @@ def run(args: argparse.Namespace) -> int:
     for k, name in enumerate(names):
         print(f"\ntarget {name}: reference = {refs[k][1]}")
         d, same = people[k]
-        if np.isnan(same):
-            made = "a one-shot source: displacements measured from its own photo"
-        elif same == 1:
-            made = "one person, displacements measured from the target's whole mean"
-        elif same == 0:
-            made = "two people, displacements measured from the target's mouth and eye openings"
-        else:
-            made = f"unsure: the two references blended, the whole mean at weight {same:.2f}"
-        print(f"portraits {d:.2f} apart in dlib's embedding: {made}")
+        print(f"portraits {d:.2f} apart in dlib's embedding: {_reference_made(same)}")
         for m in methods:
             print()
             print(format_evaluation(results[name][m], title=f"{src_name} -> {name}, {m}"))
@@ -220,19 +216,40 @@ def run(args: argparse.Namespace) -> int:
             "every": args.every,
             "evaluated_frames": indices,
             "options": mapping_kwargs(args),
-            "results": {
-                n: {m: {**ev.as_dict(),
-                        "no_face_video_frames": [indices[i] for i in ev.no_face_frames],
-                        "per_frame": {k: v.tolist() for k, v in ev.per_frame.items()}}
-                    for m, ev in per.items()}
-                for n, per in results.items()
-            },
+            "results": _results_doc(results, indices),
         }
-        out = Path(args.json)
-        with atomic_output(out) as tmp:
-            tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
-        print(f"wrote {out}")
+        _write_json(Path(args.json), doc)
     return 0
+
+
+def _reference_made(same: float) -> str:
+    """What the mapping's reference made of a pair judged one person with weight ``same``."""
+    if np.isnan(same):
+        return "a one-shot source: displacements measured from its own photo"
+    if same == 1:
+        return "one person, displacements measured from the target's whole mean"
+    if same == 0:
+        return "two people, displacements measured from the target's mouth and eye openings"
+    return f"unsure: the two references blended, the whole mean at weight {same:.2f}"
+
+
+def _results_doc(results: dict[str, dict], indices: list[int]) -> dict:
+    """The evaluations ``results[target][method]`` as JSON (the clones' frames without a
+    face as video frames, of the evaluated ``indices``)."""
+    return {
+        n: {m: {**ev.as_dict(),
+                "no_face_video_frames": [indices[i] for i in ev.no_face_frames],
+                "per_frame": {k: v.tolist() for k, v in ev.per_frame.items()}}
+            for m, ev in per.items()}
+        for n, per in results.items()
+    }
+
+
+def _write_json(out: Path, doc: dict) -> None:
+    """Write ``doc`` to ``out`` as strict JSON (NaN as null), atomically, and say so."""
+    with atomic_output(out) as tmp:
+        tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
+    print(f"wrote {out}")
 
 
 def run_photo_pairs(args: argparse.Namespace) -> int:
@@ -267,11 +284,8 @@ def run_photo_pairs(args: argparse.Namespace) -> int:
         write_image(out, grid(rows))
         print(f"wrote {out}")
     if args.json:
-        out = Path(args.json)
         doc = {"pairs": str(folder), "method": method, "people": [r.to_dict() for r in results]}
-        with atomic_output(out) as tmp:
-            tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
-        print(f"wrote {out}")
+        _write_json(Path(args.json), doc)
     return 0
 
 
@@ -342,21 +356,48 @@ _TARGETS_AT_ONCE = 8
 
 def run_matrix(args: argparse.Namespace) -> int:
     """``--matrix``: every source onto every target, a table row per pair."""
-    from ..clone import (
-        FaceMemo,
-        clone_frames,
-        evaluate_pair,
-        format_matrix,
-        matrix_sheet,
-        target_real_frames,
-    )
-    from ..training import canonical_frame, is_photo
-    from ..video import write_image
+    from ..clone import FaceMemo, format_matrix
+    from ..training import canonical_frame
 
     args.method_one = args.method if args.method != "all" else "map-residual"
     args.every = 3 if args.every is None else args.every
     if args.every < 1 or args.max_frames < 3:
         raise AamcloneError("--every must be at least 1 and --max-frames at least 3")
+    drivers, specs = _matrix_clips(args)
+    models_dir = Path(args.models) if args.models else None
+    frame = canonical_frame()
+    memo = FaceMemo()
+    models = {}
+    for path in dict.fromkeys([*drivers, *specs]):
+        models[path] = _cached_model(path, models_dir, frame)
+    sheets_dir = Path(args.sheets) if args.sheets else None
+    pairs = []
+    for src in drivers:
+        targets = [t for t in specs if t.stem != src.stem]
+        for start in range(0, len(targets), _TARGETS_AT_ONCE):
+            chunk = targets[start:start + _TARGETS_AT_ONCE]
+            pairs += _matrix_chunk(args, src, chunk, models, memo, sheets_dir)
+            memo = FaceMemo(memo.landmarker, memo.embedder)  # the kept frames go with this chunk
+    print(f"method {args.method_one}; the first {args.max_frames} frames of each source, one in "
+          f"every {args.every} measured (r: correlation with the source; amp: amplitude ratio; "
+          "shape: mouth opening over width at the source's 20 widest-open frames, clone over "
+          "source; as target: % of frames recognised as the target; sharp: over the target's "
+          "real frames; flicker: over the source video's)")
+    print(format_matrix(pairs))
+    if sheets_dir is not None:
+        print(f"wrote {len(pairs)} sheets to {sheets_dir}")
+    if args.json:
+        doc = {"method": args.method_one, "max_frames": args.max_frames, "every": args.every,
+               "options": mapping_kwargs(args), "pairs": [p.as_dict() for p in pairs]}
+        _write_json(Path(args.json), doc)
+    return 0
+
+
+def _matrix_clips(args: argparse.Namespace) -> tuple[list[Path], list[Path]]:
+    """The ``--matrix`` clips that drive (``--drivers``, default all) and the targets (the
+    ``--target`` specs, else the clips; and the ``--one-shot`` photos)."""
+    from ..training import is_photo
+
     clips = [Path(c) for c in args.matrix]
     for c in clips:
         if not c.exists():
@@ -377,58 +418,41 @@ def run_matrix(args: argparse.Namespace) -> int:
         if not photos:
             raise AamcloneError(f"{folder}: no photos")
         specs += photos[-args.people:] if args.people else photos
-    models_dir = Path(args.models) if args.models else None
-    frame = canonical_frame()
-    memo = FaceMemo()
-    models = {}
-    for path in dict.fromkeys([*drivers, *specs]):
-        models[path] = _cached_model(path, models_dir, frame)
-    sheets_dir = Path(args.sheets) if args.sheets else None
+    return drivers, specs
+
+
+def _matrix_chunk(args: argparse.Namespace, src: Path, chunk: list[Path], models: dict,
+                  memo: FaceMemo, sheets_dir: Path | None) -> list[PairEvaluation]:
+    """Clone ``src`` onto the targets ``chunk`` in one tracking pass and measure each pair
+    (with ``memo``'s landmarks and embeddings); their sheets go to ``sheets_dir``."""
+    from ..clone import clone_frames, evaluate_pair, matrix_sheet, target_real_frames
+    from ..video import write_image
+
+    named = [(t.stem, models[t]) for t in chunk]
+    refs = [target_real_frames(models[t], t.stem)[0] for t in chunk]
+    with contextlib.ExitStack() as stack:
+        frames = stack.enter_context(open_frames(src))
+        tracker = ReplayTracker(make_tracker(models[src], args, frames.fps))
+        session = make_sessions(models[src], named, tracker, [args.method_one],
+                                args, stack)[args.method_one]
+        total = min(frames.n_frames or args.max_frames, args.max_frames)
+        with Progress(total, f"{src.stem} onto {len(chunk)} targets") as bar:
+            cloned = clone_frames(frames, tracker, session, len(chunk),
+                                  args.max_frames, args.every,
+                                  on_frame=lambda status: bar.update(note=status))
+    if not cloned.source:
+        raise MediaError(f"{src}: no frames")
     pairs = []
-    for src in drivers:
-        targets = [t for t in specs if t.stem != src.stem]
-        for start in range(0, len(targets), _TARGETS_AT_ONCE):
-            chunk = targets[start:start + _TARGETS_AT_ONCE]
-            named = [(t.stem, models[t]) for t in chunk]
-            refs = [target_real_frames(models[t], t.stem)[0] for t in chunk]
-            with contextlib.ExitStack() as stack:
-                frames = stack.enter_context(open_frames(src))
-                tracker = ReplayTracker(make_tracker(models[src], args, frames.fps))
-                session = make_sessions(models[src], named, tracker, [args.method_one],
-                                        args, stack)[args.method_one]
-                total = min(frames.n_frames or args.max_frames, args.max_frames)
-                with Progress(total, f"{src.stem} onto {len(chunk)} targets") as bar:
-                    cloned = clone_frames(frames, tracker, session, len(chunk),
-                                          args.max_frames, args.every,
-                                          on_frame=lambda status: bar.update(note=status))
-            if not cloned.source:
-                raise MediaError(f"{src}: no frames")
-            with Progress(len(chunk), f"measuring {src.stem}'s clones") as bar:
-                for k, t in enumerate(chunk):
-                    pairs.append(evaluate_pair(src.stem, t.stem, _kind(t, models[t]), cloned,
-                                               k, refs[k], memo,
-                                               identity=not args.no_identity))
-                    bar.update()
-            if sheets_dir is not None:
-                sheets_dir.mkdir(parents=True, exist_ok=True)
-                for name, sheet in matrix_sheet(src.stem, cloned,
-                                                [(t.stem, k) for k, t in enumerate(chunk)],
-                                                memo).items():
-                    write_image(sheets_dir / f"{src.stem}_{name}.png", sheet)
-            memo = FaceMemo(memo.landmarker, memo.embedder)  # the kept frames go with this chunk
-    print(f"method {args.method_one}; the first {args.max_frames} frames of each source, one in "
-          f"every {args.every} measured (r: correlation with the source; amp: amplitude ratio; "
-          "shape: mouth opening over width at the source's 20 widest-open frames, clone over "
-          "source; as target: % of frames recognised as the target; sharp: over the target's "
-          "real frames; flicker: over the source video's)")
-    print(format_matrix(pairs))
+    with Progress(len(chunk), f"measuring {src.stem}'s clones") as bar:
+        for k, t in enumerate(chunk):
+            pairs.append(evaluate_pair(src.stem, t.stem, _kind(t, models[t]), cloned,
+                                       k, refs[k], memo,
+                                       identity=not args.no_identity))
+            bar.update()
     if sheets_dir is not None:
-        print(f"wrote {len(pairs)} sheets to {sheets_dir}")
-    if args.json:
-        out = Path(args.json)
-        doc = {"method": args.method_one, "max_frames": args.max_frames, "every": args.every,
-               "options": mapping_kwargs(args), "pairs": [p.as_dict() for p in pairs]}
-        with atomic_output(out) as tmp:
-            tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
-        print(f"wrote {out}")
-    return 0
+        sheets_dir.mkdir(parents=True, exist_ok=True)
+        for name, sheet in matrix_sheet(src.stem, cloned,
+                                        [(t.stem, k) for k, t in enumerate(chunk)],
+                                        memo).items():
+            write_image(sheets_dir / f"{src.stem}_{name}.png", sheet)
+    return pairs
