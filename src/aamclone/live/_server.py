@@ -36,6 +36,7 @@ import warnings
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -46,6 +47,9 @@ from ..model import AAM
 from ._calibrate import PROMPTS, Calibration, Prompt, load_cached
 from ._guard import Guard, GuardMiddleware
 from ._pipeline import ClonePipeline, FrameHub, VideoSink, decode_jpeg, encode_jpeg
+
+if TYPE_CHECKING:  # FastAPI is imported when an app is made
+    from fastapi import FastAPI
 
 __all__ = ["MAX_MESSAGE_BYTES", "LiveConfig", "LiveServer", "create_app", "fake_camera_args",
            "serving"]
@@ -481,8 +485,7 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
 
     ``config.guard`` says who may use it: by default only this machine's loopback names, on any
     port, without a token (``aamclone live`` gives its port and a token; see ``Guard``)."""
-    from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
-    from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
+    from fastapi import FastAPI
 
     server = server or LiveServer(config)
 
@@ -498,7 +501,16 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
     app = FastAPI(title="aamclone live", lifespan=lifespan)
     app.add_middleware(GuardMiddleware, guard=config.guard)
     app.state.live = server
-    streams = [0]  # MJPEG streams open now
+    _add_page_and_api(app, server)
+    _add_mjpeg(app, server)
+    _add_websocket(app, server)
+    return app
+
+
+def _add_page_and_api(app: "FastAPI", server: LiveServer) -> None:
+    """The page (``/``) and the JSON API (``/api/...``) of :func:`create_app`'s app."""
+    from fastapi.responses import HTMLResponse, JSONResponse
+
     page = resources.files("aamclone.live").joinpath("page.html").read_text(encoding="utf-8")
 
     @app.get("/", response_class=HTMLResponse)
@@ -523,6 +535,15 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
         except (ValueError, TypeError) as exc:
             return JSONResponse({"error": str(exc)}, 400)
         return {**server.pipeline.settings, **body}
+
+
+def _add_mjpeg(app: "FastAPI", server: LiveServer) -> None:
+    """The MJPEG streams (``/mjpeg/{name}``, a target's or ``source``) of :func:`create_app`'s
+    app, at most ``config.max_streams`` open at once."""
+    from fastapi import Request
+    from fastapi.responses import JSONResponse, StreamingResponse
+
+    streams = [0]  # MJPEG streams open now
 
     @app.get("/mjpeg/{name}")
     async def mjpeg(name: str, request: Request):
@@ -555,6 +576,12 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
                 streams[0] -= 1
 
         return StreamingResponse(frames(), media_type="multipart/x-mixed-replace; boundary=frame")
+
+
+def _add_websocket(app: "FastAPI", server: LiveServer) -> None:
+    """The WebSocket of each page (``/ws``, see the module docstring) of :func:`create_app`'s
+    app, at most ``config.max_clients`` at once."""
+    from fastapi import WebSocket, WebSocketDisconnect
 
     @app.websocket("/ws")
     async def ws_endpoint(ws: WebSocket) -> None:
@@ -600,8 +627,6 @@ def create_app(config: LiveConfig, server: LiveServer | None = None):
                 raise
             finally:
                 server.clients -= 1
-
-    return app
 
 
 def fake_camera_args(y4m: str | Path) -> list[str]:
