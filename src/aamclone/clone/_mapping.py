@@ -307,9 +307,7 @@ class Mapping:
         region_gains = dict(region_gains) if region_gains else None
         g = np.repeat(vertex_gains(target.n_points, gain, region_gains), 2)  # (2n,) x and y
         rel = _ShapeRelation.of(source, target, reference)
-        mouth_gain = _mouth_size_gain(source, target, rel, reference)
-        if mouth_gain != 1.0:
-            g[_MOUTH_XY] *= mouth_gain
+        g, mouth_gain = _with_mouth_size_gain(g, source, target, rel, reference)
         ops, appearance_R, app_weight = _operators(
             source, target, rel, g, method, residual_weight, appearance_residual, k, ellipsoid)
         mapping = cls(
@@ -320,8 +318,7 @@ class Mapping:
             residual_weight=float(residual_weight), appearance_gain=float(appearance_gain),
             appearance_residual=None if appearance_residual is None else float(appearance_residual),
             k=None if k is None else float(k), ellipsoid=bool(ellipsoid), region_gains=region_gains,
-            mouth_size_gain=mouth_gain,
-        )
+            mouth_size_gain=mouth_gain)
         mapping._set_operators(ops, rel, _lid_transfer(source, target, rel, reference, g[::2]))
         return mapping
 
@@ -614,6 +611,17 @@ def shut_mouth_width(model: AAM) -> float:
         q = model.shape_model.mean
         return float(np.linalg.norm(q[54] - q[48]) / interocular_distance(q))
     return float(np.median(widths))
+
+
+def _with_mouth_size_gain(g: np.ndarray, source: AAM, target: AAM, rel: _ShapeRelation,
+                          reference: str) -> tuple[np.ndarray, float]:
+    """The per-coordinate gains ``g`` (2n,) with :func:`_mouth_size_gain`'s on the mouth, and
+    that gain."""
+    gain = _mouth_size_gain(source, target, rel, reference)
+    if gain != 1.0:
+        g = g.copy()
+        g[_MOUTH_XY] *= gain
+    return g, gain
 
 
 def _mouth_size_gain(source: AAM, target: AAM, rel: _ShapeRelation, reference: str) -> float:
