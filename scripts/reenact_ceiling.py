@@ -31,7 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from aamclone.clone import align_face, face_mask, face_ssim
+from aamclone.evaluate import align_face, face_mask, face_ssim
 from aamclone.landmarks import get_landmarker
 from aamclone.training import build_from_media
 from aamclone.video import open_frames, read_frames

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import (
+from aamclone.clone import METHODS
+from aamclone.evaluate import (
     FEATURES,
     GAZE,
-    METHODS,
     CloneEvaluation,
     FeatureAgreement,
     PairEvaluation,

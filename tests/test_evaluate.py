@@ -1,4 +1,4 @@
-"""Evaluation of rendered clones (clone/_evaluate.py) on real video frames.
+"""Evaluation of rendered clones (evaluate/_evaluate.py) on real video frames.
 
 Landmarks and embeddings come from dlib (pseudo-labels, not ground truth).
 """
@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aamclone.clone import (
+from aamclone.clone import Mapping
+from aamclone.evaluate import (
     FEATURES,
     GAZE,
-    Mapping,
     evaluate_clone,
     face_features,
     face_hull_sharpness,

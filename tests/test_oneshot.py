@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import CloneSession, photo_ground_truth, photo_pairs
+from aamclone.clone import CloneSession
 from aamclone.errors import NoFaceError
+from aamclone.evaluate import photo_ground_truth, photo_pairs
 from aamclone.fit import default_tracker
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import load_aam, save_aam

@@ -1,4 +1,5 @@
-"""Real-texture rendering (render/_texture), exemplars in models, self-reenactment (clone/_reenact).
+"""Real-texture rendering (render/_texture), exemplars in models, self-reenactment
+(evaluate/_reenact).
 
 Real data: models of lp_d10 and lp_d0 built from their videos with dlib landmarks (pseudo-labels,
 not ground truth), and lp_d18 / lp_d0 clips for self-reenactment.
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import face_hull_sharpness, face_ssim, format_reenactment, self_reenactment
+from aamclone.evaluate import face_hull_sharpness, face_ssim, format_reenactment, self_reenactment
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
 from aamclone.render import (
@@ -194,7 +195,7 @@ def test_face_ssim_is_one_for_equal_images_and_lower_for_a_shift(target):
 
 
 def test_flicker_counts_only_what_smooth_motion_does_not_explain():
-    from aamclone.clone import second_difference
+    from aamclone.evaluate import second_difference
 
     rng = np.random.default_rng(0)
     mask = np.zeros((40, 40), bool)

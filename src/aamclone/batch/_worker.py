@@ -28,14 +28,9 @@ from distributed import WorkerPlugin
 from .. import __version__
 from .._atomic import remove_partial
 from .._threads import hold_threads
-from ..clone import (
-    CloneSession,
-    FaceMemo,
-    check_compatible,
-    evaluate_clone,
-    target_real_frames,
-)
+from ..clone import CloneSession, check_compatible
 from ..errors import AamcloneError
+from ..evaluate import FaceMemo, evaluate_clone, target_real_frames
 from ..fit import ReplayTracker, default_tracker
 from ..live import ClonePipeline, VideoSink
 from ..model import load_aam
@@ -51,7 +46,7 @@ class BatchOptions:
     ``mapping`` holds :class:`~aamclone.clone.CloneSession`'s keyword options (``gain`` and
     ``head_motion`` among them), ``tracking`` :func:`~aamclone.fit.default_tracker`'s.
     ``threads`` is what each job may use; ``evaluate`` measures every output with
-    :func:`~aamclone.clone.evaluate_clone` on about ``evaluate_frames`` of its frames.
+    :func:`~aamclone.evaluate.evaluate_clone` on about ``evaluate_frames`` of its frames.
     """
 
     method: str = "map-residual"

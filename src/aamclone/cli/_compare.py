@@ -22,8 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..clone import pick_expression_frames
 from ..errors import AamcloneError, MediaError, NoFaceError
+from ..evaluate import pick_expression_frames
 from ..fit import LOST, ReplayTracker
 from ..video import open_frames, read_frames, write_image
 from ._common import (
@@ -312,7 +312,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
 def _source_frames(args: argparse.Namespace, src: Path, tracker):
     """Track the source; the frames the sheet shows (``--frames``, or the most different
     expressions): ``(results by frame, frames seen, fps, picks)``."""
-    from ..clone import face_features
+    from ..evaluate import face_features
 
     if args.frames:
         wanted = sorted(set(args.frames))

@@ -3,7 +3,7 @@
 The source is tracked once; each frame's tracking result drives one
 :class:`~aamclone.clone.CloneSession` per method (the frames are exactly those ``aamclone clone``
 writes). Every ``--every``-th source frame and its clones go to
-:func:`~aamclone.clone.evaluate_clone`, which runs the dlib landmarker and face embedding on the
+:func:`~aamclone.evaluate.evaluate_clone`, which runs the dlib landmarker and face embedding on the
 images themselves; the target's real frames (its model's training frames when the model records
 them, else its portrait) are the identity and sharpness reference.
 """
@@ -36,8 +36,8 @@ from ._common import (
     mapping_kwargs,
 )
 
-if TYPE_CHECKING:  # the clone package is imported when a command runs
-    from ..clone import FaceMemo, PairEvaluation
+if TYPE_CHECKING:  # the evaluate package is imported when a command runs
+    from ..evaluate import FaceMemo, PairEvaluation
 
 #: Summary table columns: (heading, value of a CloneEvaluation as text).
 _SUMMARY = (
@@ -145,14 +145,8 @@ def _finite(obj):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..clone import (
-        FaceMemo,
-        Mapping,
-        evaluate_clone,
-        format_evaluation,
-        portrait_distance,
-        target_real_frames,
-    )
+    from ..clone import Mapping, portrait_distance
+    from ..evaluate import FaceMemo, evaluate_clone, format_evaluation, target_real_frames
 
     if args.photo_pairs:
         return run_photo_pairs(args)
@@ -254,7 +248,7 @@ def _write_json(out: Path, doc: dict) -> None:
 
 def run_photo_pairs(args: argparse.Namespace) -> int:
     """``--photo-pairs``: one-shot clones against real expression photos."""
-    from ..clone import format_photo_truth, photo_ground_truth, photo_pairs
+    from ..evaluate import format_photo_truth, photo_ground_truth, photo_pairs
     from ..render import grid, label_tile
     from ..video import write_image
 
@@ -356,7 +350,7 @@ _TARGETS_AT_ONCE = 8
 
 def run_matrix(args: argparse.Namespace) -> int:
     """``--matrix``: every source onto every target, a table row per pair."""
-    from ..clone import FaceMemo, format_matrix
+    from ..evaluate import FaceMemo, format_matrix
     from ..training import canonical_frame
 
     args.method_one = args.method if args.method != "all" else "map-residual"
@@ -425,7 +419,7 @@ def _matrix_chunk(args: argparse.Namespace, src: Path, chunk: list[Path], models
                   memo: FaceMemo, sheets_dir: Path | None) -> list[PairEvaluation]:
     """Clone ``src`` onto the targets ``chunk`` in one tracking pass and measure each pair
     (with ``memo``'s landmarks and embeddings); their sheets go to ``sheets_dir``."""
-    from ..clone import clone_frames, evaluate_pair, matrix_sheet, target_real_frames
+    from ..evaluate import clone_frames, evaluate_pair, matrix_sheet, target_real_frames
     from ..video import write_image
 
     named = [(t.stem, models[t]) for t in chunk]

@@ -1,9 +1,10 @@
 """``aamclone reenact``: self-reenactment, a clone of a person compared with their real video.
 
 For each clip: a model built from its first part is driven by the rest
-(:func:`~aamclone.clone.self_reenactment`), and each clone frame is compared with the real frame it
-should reproduce, beside a still photo of the person and the next real frame. Prints a table (one
-row per clip and a median row), and writes a sheet per clip (rows real / clone / still).
+(:func:`~aamclone.evaluate.self_reenactment`), and each clone frame is compared with the real
+frame it should reproduce, beside a still photo of the person and the next real frame. Prints a
+table (one row per clip and a median row), and writes a sheet per clip (rows real / clone /
+still).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..clone import format_reenactment, self_reenactment
+    from ..evaluate import format_reenactment, self_reenactment
     from ..video import write_image
 
     kwargs = mapping_kwargs(args)

@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from .._sampling import farthest_point_sample
+from ..clone import DLIB_SAME_PERSON
 from ..errors import AamcloneError, MediaError
 from ..landmarks import (
     default_embedder,
@@ -46,7 +47,6 @@ from ..landmarks import (
     is_ibug68,
     mouth_opening,
 )
-from ._identity import DLIB_SAME_PERSON
 
 __all__ = [
     "FEATURES",
@@ -108,7 +108,7 @@ _PICK_WEIGHTS = np.array([1.0, 1.0, 0.5, 0.5])
 def pick_expression_frames(features: dict[int, np.ndarray], n: int, min_gap: int = 15) -> list[int]:
     """Up to ``n`` frame indices whose expressions differ most, in frame order.
 
-    ``features`` maps a frame index to its :data:`~aamclone.clone.FEATURES` vector (mouth
+    ``features`` maps a frame index to its :data:`~aamclone.evaluate.FEATURES` vector (mouth
     opening, mouth width, eye opening, brow height). Features are scaled by their spread over
     the frames and weighted (mouth 1, eyes and brows 0.5); farthest-point sampling starts from
     the frame nearest the median (the most ordinary expression) and never takes a frame within

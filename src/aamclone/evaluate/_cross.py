@@ -6,8 +6,8 @@ first ``max_frames`` is measured with the landmarker run *with its detector on e
 (a box carried over from the last frame misplaces the points on a moving head), the source's
 frame and each clone's alike. Per pair:
 
-- per expression feature (:data:`~aamclone.clone.FEATURES` and gaze), the correlation with the
-  source over time and the amplitude ratio (:func:`~aamclone.clone.evaluate_clone`);
+- per expression feature (:data:`~aamclone.evaluate.FEATURES` and gaze), the correlation with the
+  source over time and the amplitude ratio (:func:`~aamclone.evaluate.evaluate_clone`);
 - the *mouth shape*: mouth opening over mouth width at the source's ``shape_frames`` widest-open
   frames, the clone's mean over the source's (1: the driver's round "oh" stays round; under 1:
   stretched into a wide gape);
@@ -72,7 +72,7 @@ def mouth_shape(features: np.ndarray, widest: int = 20,
     Parameters
     ----------
     features : (T, 4)
-        Per-frame :data:`~aamclone.clone.FEATURES` (NaN rows where no face).
+        Per-frame :data:`~aamclone.evaluate.FEATURES` (NaN rows where no face).
     widest : int
         How many of the widest-open frames count.
     order : (T,) int, optional
@@ -115,7 +115,7 @@ def expressive_frames(features: np.ndarray, gaze_down: np.ndarray, yaw: np.ndarr
     (an expression whose measure is missing on every frame is left out; a frame may serve
     twice).
 
-    ``features`` (T, 4) :data:`~aamclone.clone.FEATURES`; ``gaze_down`` (T,) the irises'
+    ``features`` (T, 4) :data:`~aamclone.evaluate.FEATURES`; ``gaze_down`` (T,) the irises'
     vertical position (eye widths, down positive); ``yaw`` (T,) :func:`head_yaw`.
     """
     f = np.asarray(features, dtype=np.float64)
@@ -253,7 +253,7 @@ def _flicker(frames: Sequence[np.ndarray], around, points: Sequence[np.ndarray |
 
 
 def source_retest(frames: Sequence[np.ndarray], memo: FaceMemo) -> dict[str, float]:
-    """Per feature (:data:`~aamclone.clone.FEATURES`), the correlation over ``frames`` between
+    """Per feature (:data:`~aamclone.evaluate.FEATURES`), the correlation over ``frames`` between
     the landmarks as ``memo`` reads them (the detector's box) and as the landmarker reads them
     again in the box drawn from those points: how much of the feature's change over these
     frames is the face's rather than the landmarker's (NaN with fewer than three faces).

@@ -33,6 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..clone import CloneSession
 from ..errors import AamcloneError, TrainingDataError
 from ..fit import default_tracker
 from ..landmarks import default_landmarker
@@ -40,7 +41,6 @@ from ..model import AAM
 from ..training import build_from_media
 from ..video import open_frames, read_frames
 from ._evaluate import FEATURES, GAZE, _agreement, face_features, face_gaze, face_hull_sharpness
-from ._session import CloneSession
 
 __all__ = ["ReenactmentResult", "align_face", "face_ssim", "format_reenactment",
            "self_reenactment"]
@@ -133,7 +133,7 @@ class ReenactmentResult:
         change from frame to frame that is not smooth motion. NaN when no evaluated frame has
         both neighbours in the driving part.
     correlations : dict
-        Feature name (those of :data:`~aamclone.clone.FEATURES`, and ``"gaze"``) ->
+        Feature name (those of :data:`~aamclone.evaluate.FEATURES`, and ``"gaze"``) ->
         correlation over time of the clone's and the real frames' feature.
     amplitudes : dict
         Feature name -> ``std(clone) / std(real)``.

@@ -26,13 +26,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..clone import Mapping
 from ..landmarks import default_landmarker, interocular_distance
 from ..model import apply_transform
 from ..render import DrivingFrame, TargetScene
 from ..training import build_one_shot, load_expression_basis
 from ..video import IMAGE_SUFFIXES, read_image
 from ._evaluate import face_hull_sharpness
-from ._mapping import Mapping
 from ._reenact import align_similarity
 
 __all__ = ["PhotoTruth", "format_photo_truth", "photo_ground_truth", "photo_pairs"]
