@@ -42,8 +42,6 @@ import numpy as np
 
 from _common import DATA, live_models, print_table
 from aamclone.live import (
-    ClonePipeline,
-    FrameHub,
     LiveConfig,
     RecordingBackend,
     VirtualCamera,
@@ -51,6 +49,7 @@ from aamclone.live import (
     letterbox,
     serving,
 )
+from aamclone.session import ClonePipeline, FrameHub
 from aamclone.video import Y4MWriter, open_frames
 
 SOURCE = "lp_d6.mp4"
@@ -146,8 +145,8 @@ def soak_run(config: LiveConfig, cam: Path, minutes: float, exe: str) -> int:
 
 
 def vcam_run(source, targets, n_frames: int = 300) -> dict:
-    from aamclone.clone import CloneSession
     from aamclone.fit import default_tracker
+    from aamclone.session import CloneSession
 
     hub = FrameHub([n for n, _ in targets])
     session = CloneSession(source, targets, default_tracker(source, init="landmarker"))

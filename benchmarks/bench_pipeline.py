@@ -5,7 +5,7 @@ Run: ``python benchmarks/bench_pipeline.py [--frames N]``. The source is lp_d6.m
 timed). For 1 and 6 targets, throughput in frames per second over N frames (median of 3 runs),
 without and with H.264 encoding, for:
 
-- ``aamclone``: what ``aamclone clone`` does (``live.ClonePipeline`` with a ``VideoSink``):
+- ``aamclone``: what ``aamclone clone`` does (``session.ClonePipeline`` with a ``VideoSink``):
   decoding in a thread ahead, targets rendered by a thread pool (and by the caller while
   it waits) while the next frame is tracked (in a process of its own on Linux:
   ``CloneSession(track_process=...)``), BLAS held to one thread, each target's frame
@@ -52,10 +52,9 @@ from pathlib import Path
 import numpy as np
 
 from _common import DATA, print_table
-from aamclone.clone import CloneSession, single_threaded_libraries
 from aamclone.fit import default_tracker
-from aamclone.live import ClonePipeline, VideoSink
 from aamclone.render import alpha_blend, feather_mask
+from aamclone.session import ClonePipeline, CloneSession, VideoSink, single_threaded_libraries
 from aamclone.training import build_from_media, build_one_shot, save_model
 from aamclone.video import VideoWriter, open_frames, read_image
 

@@ -19,7 +19,6 @@ from aamclone.clone import (
     MOUTH_SIZE_GAIN,
     ONE_PERSON,
     OPENING_REGIONS_68,
-    CloneSession,
     HeadMotion,
     Mapping,
     check_compatible,
@@ -37,6 +36,7 @@ from aamclone.landmarks import (
 )
 from aamclone.model import AAM, apply_transform, build_aam, fit_similarity
 from aamclone.render import TargetScene
+from aamclone.session import CloneSession
 from conftest import clip_frames, clip_length
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
@@ -546,8 +546,8 @@ def test_pose_smoothing_steadies_jitter_and_follows_a_turn(data):
     """The head pose the targets follow is smoothed (One-Euro, ``pose_smoothing`` Hz at rest):
     a pose jittering by a pixel either way from frame to frame moves the targets much less,
     and a steady move is followed with little lag."""
-    from aamclone.clone import CloneSession
     from aamclone.fit import TrackResult
+    from aamclone.session import CloneSession
 
     src = data["source"]
     image, points = data["best_image"], data["best_points"]

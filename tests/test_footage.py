@@ -137,7 +137,7 @@ def background_change(frames: list[np.ndarray], points: np.ndarray, threshold: f
 
 
 def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone_models):
-    from aamclone.clone import CloneSession
+    from aamclone.session import CloneSession
     from aamclone.video import read_frames
 
     with warnings.catch_warnings():

@@ -17,20 +17,9 @@ import cv2
 import numpy as np
 import pytest
 
-from aamclone.clone import CloneSession, can_fork
 from aamclone.fit import default_tracker
-from aamclone.live import (
-    ClonePipeline,
-    FrameHub,
-    LiveConfig,
-    Prompt,
-    RecordingBackend,
-    VideoSink,
-    VirtualCamera,
-    create_app,
-    encode_jpeg,
-    letterbox,
-)
+from aamclone.live import LiveConfig, Prompt, RecordingBackend, VirtualCamera, create_app, letterbox
+from aamclone.session import ClonePipeline, CloneSession, FrameHub, VideoSink, can_fork, encode_jpeg
 from aamclone.video import Frame, Y4MWriter, open_frames, read_frames
 from conftest import live_client
 

@@ -124,8 +124,9 @@ def test_portrait_cache_is_saved_checked_and_renders_the_same(tmp_path, data_dir
     file, checked on loading, and renders exactly what computing it afresh renders."""
     import dataclasses
 
-    from aamclone.clone import CloneSession, portrait_distance
+    from aamclone.clone import portrait_distance
     from aamclone.fit import default_tracker
+    from aamclone.session import CloneSession
     from aamclone.training import build_one_shot, save_model
     from aamclone.video import read_frames, read_image
 

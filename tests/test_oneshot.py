@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from aamclone.cli import main
-from aamclone.clone import CloneSession
 from aamclone.errors import NoFaceError
 from aamclone.evaluate import photo_ground_truth, photo_pairs
 from aamclone.fit import default_tracker
 from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import load_aam, save_aam
+from aamclone.session import CloneSession
 from aamclone.training import build_one_shot, load_expression_basis, one_shot_face
 from aamclone.video import read_image
 from conftest import clip_frames

@@ -63,7 +63,7 @@ def test_a_job_queued_after_another_runs_when_that_is_done_and_shares_its_failur
     import time
     from concurrent.futures import Future
 
-    from aamclone.clone import HelpingPool
+    from aamclone.session import HelpingPool
 
     order: list[str] = []
     gate = threading.Event()
@@ -99,7 +99,7 @@ def test_the_caller_runs_queued_jobs_while_it_waits_and_shutdown_runs_what_is_qu
     import threading
     import time
 
-    from aamclone.clone import HelpingPool
+    from aamclone.session import HelpingPool
 
     with pytest.raises(ValueError, match="at least one thread"):
         HelpingPool(0)

@@ -7,6 +7,7 @@ The pipeline, one sub-package a stage:
 ``warp``       the piecewise affine warp, image -> reference frame and back
 ``fit``        AAM fitting (inverse compositional) and video tracking
 ``clone``      parameter mapping between models (Eq. 3), residual recovery (Eq. 4), substitution
+``session``    the cloning session and the pipeline that runs sources through it into sinks
 ``evaluate``   evaluation of clones on the rendered frames, self-reenactment
 ``render``     rendering faces into frames, compositing, figures
 ``video``      reading frames (file, folder, camera) and writing H.264

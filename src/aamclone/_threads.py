@@ -12,7 +12,7 @@ from concurrent.futures import Future
 def hold_threads(n: int) -> int:
     """Hold BLAS and OpenMP (threadpoolctl), OpenCV and numba to ``n`` threads, process-wide.
 
-    Returns the rendering workers a :class:`~aamclone.clone.CloneSession` should have to stay
+    Returns the rendering workers a :class:`~aamclone.session.CloneSession` should have to stay
     within ``n`` threads: ``n``, or 0 for one thread (the targets then render on the thread
     that tracks).
     """

@@ -16,8 +16,9 @@ from pathlib import Path
 
 from .. import __version__
 from .._atomic import atomic_output, remove_partial
-from ..clone import METHODS, CloneSession
+from ..clone import METHODS
 from ..errors import JobFileError
+from ..session import CloneSession
 
 #: Columns a job file may have; ``source`` and ``target`` are required.
 COLUMNS = ("source", "target", "method", "gain", "head_motion", "output", "source_model")

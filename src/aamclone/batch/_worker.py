@@ -28,12 +28,12 @@ from distributed import WorkerPlugin
 from .. import __version__
 from .._atomic import remove_partial
 from .._threads import hold_threads
-from ..clone import CloneSession, check_compatible
+from ..clone import check_compatible
 from ..errors import AamcloneError
 from ..evaluate import FaceMemo, evaluate_clone, target_real_frames
 from ..fit import ReplayTracker, default_tracker
-from ..live import ClonePipeline, VideoSink
 from ..model import load_aam
+from ..session import ClonePipeline, CloneSession, VideoSink
 from ..training import build_from_media, model_from, save_model
 from ..video import count_frames, open_frames
 from ._jobs import Job, JobRow, clear_partial, input_stamp, write_record
@@ -43,7 +43,7 @@ from ._jobs import Job, JobRow, clear_partial, input_stamp, write_record
 class BatchOptions:
     """The options of every row that does not set its own (``aamclone clone``'s options).
 
-    ``mapping`` holds :class:`~aamclone.clone.CloneSession`'s keyword options (``gain`` and
+    ``mapping`` holds :class:`~aamclone.session.CloneSession`'s keyword options (``gain`` and
     ``head_motion`` among them), ``tracking`` :func:`~aamclone.fit.default_tracker`'s.
     ``threads`` is what each job may use; ``evaluate`` measures every output with
     :func:`~aamclone.evaluate.evaluate_clone` on about ``evaluate_frames`` of its frames.

@@ -52,8 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 def run(args: argparse.Namespace) -> int:
-    from ..clone import CloneSession
-    from ..live import ClonePipeline, VideoSink
+    from ..session import ClonePipeline, CloneSession, VideoSink
 
     workers = None
     if args.threads is not None:

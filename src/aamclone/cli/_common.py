@@ -215,7 +215,7 @@ def make_sessions(source_model, targets, replay, methods, args, stack: contextli
                   renderers: list[str] | None = None):
     """One CloneSession per method (per ``(method, renderer)`` when ``renderers`` is given),
     all driven by ``replay``; ``stack`` closes them."""
-    from ..clone import CloneSession
+    from ..session import CloneSession
 
     kwargs = mapping_kwargs(args)
     if renderers is None:

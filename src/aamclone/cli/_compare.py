@@ -2,7 +2,7 @@
 
 The source is tracked once through the video (one :class:`~aamclone.fit.Tracker`, frame after
 frame); the chosen frames' tracking results are then replayed into one
-:class:`~aamclone.clone.CloneSession` per method, so every tile is exactly what ``aamclone
+:class:`~aamclone.session.CloneSession` per method, so every tile is exactly what ``aamclone
 clone`` renders for that frame.
 
 Layout (``render.grid`` of equal tiles, each with a caption bar): a header row -- the source's

@@ -1,7 +1,7 @@
 """``aamclone evaluate``: how well clones follow the source, measured on the rendered frames.
 
 The source is tracked once; each frame's tracking result drives one
-:class:`~aamclone.clone.CloneSession` per method (the frames are exactly those ``aamclone clone``
+:class:`~aamclone.session.CloneSession` per method (the frames are exactly those ``aamclone clone``
 writes). Every ``--every``-th source frame and its clones go to
 :func:`~aamclone.evaluate.evaluate_clone`, which runs the dlib landmarker and face embedding on the
 images themselves; the target's real frames (its model's training frames when the model records

@@ -1,12 +1,12 @@
-"""Expression cloning: parameter mapping between models (Eq. 3), residual recovery (Eq. 4),
-substitution (the paper's Figure 4 A), head motion transfer, and the cloning session. The
-evaluation of rendered clones and self-reenactment are :mod:`aamclone.evaluate`.
+"""Expression cloning, the maths: parameter mapping between models (Eq. 3), residual recovery
+(Eq. 4), substitution (the paper's Figure 4 A), mouth and lid gains, head motion transfer, the
+one-person test. The session that runs them on video is :mod:`aamclone.session`; the evaluation
+of rendered clones and self-reenactment are :mod:`aamclone.evaluate`.
 
 Convention: model shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixels; a pose is a
 ``(2, 3)`` similarity from reference-frame to image pixels; images are RGB uint8.
 """
 
-from .._threads import HelpingPool  # the sessions' rendering pool
 from ..model import similarity_about  # re-exported: the head-motion helpers' own
 from ._identity import DLIB_SAME_PERSON, ONE_PERSON, one_person, portrait_distance
 from ._lids import LidTransfer, lid_heights, with_lid_heights
@@ -20,17 +20,8 @@ from ._mapping import (
 )
 from ._motion import HeadMotion
 from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
-from ._session import (
-    POSE_SMOOTHING,
-    CloneFrame,
-    CloneSession,
-    Target,
-    single_threaded_libraries,
-)
-from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
 __all__ = [
-    "HelpingPool",
     "DLIB_SAME_PERSON",
     "GAIN_REGIONS_68",
     "ONE_PERSON",
@@ -38,23 +29,15 @@ __all__ = [
     "METHODS",
     "MOUTH_SIZE_GAIN",
     "REFERENCES",
-    "CloneFrame",
-    "CloneSession",
-    "POSE_SMOOTHING",
     "HeadMotion",
     "Mapping",
     "LidTransfer",
     "lid_heights",
     "with_lid_heights",
-    "Target",
-    "TrackingProcess",
-    "TrackingProcessError",
-    "can_fork",
     "check_compatible",
     "shut_mouth_width",
     "one_person",
     "portrait_distance",
     "similarity_about",
-    "single_threaded_libraries",
     "vertex_gains",
 ]

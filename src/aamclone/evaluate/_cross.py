@@ -205,7 +205,7 @@ class ClonedFrames:
 
 def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, every: int,
                  on_frame: Callable[[str], None] | None = None) -> ClonedFrames:
-    """Run ``session`` (a :class:`~aamclone.clone.CloneSession` driven by ``tracker``, a
+    """Run ``session`` (a :class:`~aamclone.session.CloneSession` driven by ``tracker``, a
     :class:`~aamclone.fit.ReplayTracker`) over the first ``max_frames`` of ``frames`` and keep
     every ``every``-th frame with its neighbours."""
     from ..fit import TrackStatus

@@ -33,11 +33,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..clone import CloneSession
 from ..errors import AamcloneError, TrainingDataError
 from ..fit import default_tracker
 from ..landmarks import default_landmarker
 from ..model import AAM
+from ..session import CloneSession
 from ..training import build_from_media
 from ..video import open_frames, read_frames
 from ._evaluate import FEATURES, GAZE, _agreement, face_features, face_gaze, face_hull_sharpness
@@ -208,7 +208,7 @@ def self_reenactment(
     max_frames : int
         Drive with at most this many frames after the split.
     method, renderer, head_motion, mapping_options
-        As for :class:`~aamclone.clone.CloneSession`.
+        As for :class:`~aamclone.session.CloneSession`.
     landmarker : callable, optional
         ``image -> Landmarks or None`` (default: the dlib landmarker, detector on every image).
     sheet_frames : int

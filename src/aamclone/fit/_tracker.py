@@ -94,7 +94,7 @@ class TrackResult:
         The landmarker's own points on this frame (its last answer), None where it did not
         run or found nothing. The fit can stray from them where the model explains the image
         poorly (lp_d6's wide-open eyes: the fit's lids closed onto the iris, eye-opening r
-        with the landmarker 0.17 over 150 frames); :class:`~aamclone.clone.CloneSession`
+        with the landmarker 0.17 over 150 frames); :class:`~aamclone.session.CloneSession`
         takes the eyelids from them.
     """
 

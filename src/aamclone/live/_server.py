@@ -40,13 +40,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..clone import GAIN_REGIONS_68, METHODS, CloneSession, single_threaded_libraries
+from ..clone import GAIN_REGIONS_68, METHODS
 from ..errors import AamcloneError
 from ..fit import LOST, default_tracker
 from ..model import AAM
+from ..session import (
+    ClonePipeline,
+    CloneSession,
+    FrameHub,
+    VideoSink,
+    decode_jpeg,
+    encode_jpeg,
+    single_threaded_libraries,
+)
 from ._calibrate import PROMPTS, Calibration, Prompt, load_cached
 from ._guard import Guard, GuardMiddleware
-from ._pipeline import ClonePipeline, FrameHub, VideoSink, decode_jpeg, encode_jpeg
 
 if TYPE_CHECKING:  # FastAPI is imported when an app is made
     from fastapi import FastAPI

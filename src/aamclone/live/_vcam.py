@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 
 from ..errors import AamcloneError
+from ..session import FrameHub
 from ..video import Y4MWriter
-from ._pipeline import FrameHub
 
 __all__ = ["RecordingBackend", "VirtualCamera", "letterbox"]
 

@@ -15,13 +15,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._threads import HelpingPool, single_threaded_libraries
+from ..clone import HeadMotion, Mapping
 from ..errors import AamcloneError
 from ..fit import LOST, OneEuroFilter, Tracker, Tracking, TrackResult
 from ..landmarks import iris_positions, is_ibug68
 from ..model import AAM, apply_transform, fit_similarity
 from ..render import DrivingFrame, TargetScene
-from ._mapping import Mapping
-from ._motion import HeadMotion
 from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
 
@@ -160,7 +159,7 @@ class CloneSession:
         tracked. Default :data:`POSE_SMOOTHING`.
     track_process : bool, optional
         Whether :meth:`stream` tracks in a process of its own, forked now (see
-        :class:`~aamclone.clone.TrackingProcess`), so that the tracking, which holds the GIL
+        :class:`~aamclone.session.TrackingProcess`), so that the tracking, which holds the GIL
         for much of its time, runs beside the rendering threads instead of taking turns with
         them. The results are the same. Default: where it can (:func:`can_fork`: Linux, more
         than one core, no other thread running; True forks beside other threads too, which

@@ -1,6 +1,6 @@
 """The live loop as a library object: frames in (file, folder, camera, pushed), clones out (sinks).
 
-``ClonePipeline`` wraps a :class:`~aamclone.clone.CloneSession`: :meth:`ClonePipeline.run`
+``ClonePipeline`` wraps a :class:`~aamclone.session.CloneSession`: :meth:`ClonePipeline.run`
 streams a source through it (decoding in a thread ahead, targets rendered by the session's pool
 while the next frame is tracked); :meth:`ClonePipeline.push` clones one frame given by a caller
 (a browser). Every result goes to the pipeline's sinks. Settings (method, gains, head motion,
@@ -26,10 +26,11 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from ..clone import CloneFrame, CloneSession, single_threaded_libraries
+from .._threads import single_threaded_libraries
 from ..fit import LOST, TrackStatus
 from ..render import grid
 from ..video import Frame, FrameSource, Prefetch, ThreadedWriter, VideoWriter, open_frames
+from ._session import CloneFrame, CloneSession
 
 __all__ = [
     "ClonePipeline",
