@@ -200,6 +200,8 @@ def driving_mouth_polygon(face: np.ndarray, reach: float = LIP_REACH) -> np.ndar
     """The polygon ``(12, 2)`` that the driving mouth is drawn in, for iBUG 68 points ``face``
     ``(68+, 2)``: ``reach`` of the way from the inner lips (0) to the outer lips (1)."""
     return (1.0 - reach) * (_LIP_PAIRS @ face[:68]) + reach * face[48:60]
+
+
 #: The regions that are eyes, and which row of :func:`iris_positions` each is.
 _EYE_REGIONS = {"right_eye": 0, "left_eye": 1}
 #: An eye is drawn from a candidate whose lids are open about as far as the clone's: one
