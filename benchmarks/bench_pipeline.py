@@ -54,7 +54,13 @@ import numpy as np
 from _common import DATA, print_table
 from aamclone.fit import default_tracker
 from aamclone.render import alpha_blend, feather_mask
-from aamclone.session import ClonePipeline, CloneSession, VideoSink, single_threaded_libraries
+from aamclone.session import (
+    ClonePipeline,
+    CloneSession,
+    CloneSettings,
+    VideoSink,
+    single_threaded_libraries,
+)
 from aamclone.training import build_from_media, build_one_shot, save_model
 from aamclone.video import VideoWriter, open_frames, read_image
 
@@ -66,9 +72,8 @@ def run_once(source, targets, n_frames, encode, pipelined, tmp: Path,
              renderer: str = "texture", track_process: bool | None = None) -> float:
     """Frames per second of one pass over the first ``n_frames`` source frames."""
     tracker = default_tracker(source, init="landmarker")
-    session = CloneSession(source, targets, tracker, "map-residual",
-                           workers=None if pipelined else 0, renderer=renderer,
-                           track_process=track_process)
+    session = CloneSession(source, targets, tracker, CloneSettings(renderer=renderer),
+                           workers=None if pipelined else 0, track_process=track_process)
     path = DATA / "videos" / SOURCE
     if pipelined:
         # What `aamclone clone` runs: the library's pipeline and H.264 sink.
@@ -105,7 +110,7 @@ def stage_budget(source, targets, n_frames: int, tmp: Path) -> dict[str, float]:
     track, render, encode = [], [], []
     with single_threaded_libraries(), open_frames(DATA / "videos" / SOURCE) as frames:
         session = CloneSession(source, targets, default_tracker(source, init="landmarker"),
-                               "map-residual", workers=0, track_process=False)
+                               workers=0, track_process=False)
         # Encoded as VideoSink encodes each target (x264 ultrafast, one thread).
         writers = [VideoWriter(tmp / f"budget{i}.mp4", frames.fps, t.scene.image.shape[1::-1],
                                preset="ultrafast", threads=1, crf=20)

@@ -5,6 +5,7 @@ does nothing)."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -19,6 +20,7 @@ import pytest
 from aamclone.batch import (
     BatchOptions,
     format_report,
+    is_done,
     read_jobs,
     record_path,
     run_batch,
@@ -159,6 +161,34 @@ def test_corrupt_input_fails_its_own_row_only(batch_run):
         summary = list(csv.DictReader(f))
     assert [r["status"] for r in summary] == ["done", "done", "failed", "done"]
     assert all(float(r["fps"]) > 0 for r in summary if r["status"] == "done")
+
+
+def test_records_of_earlier_versions_still_count(batch_run):
+    """A record written before CloneSettings (the clone's settings as ``method`` and
+    ``mapping``, the clamp as ``k``) still marks its output done, unless a setting differs.
+    The records are left in that layout: the rerun below must skip them too."""
+    out = batch_run["out"]
+    rows = {r.output.name: r for j in read_jobs(batch_run["jobs_csv"], out) for r in j.rows}
+    for name, method in (("lp_d18_d10.mp4", "map-residual"), ("lp_d18_d0.mp4", "map-residual"),
+                         ("d18_d0_map.mp4", "map")):
+        row = rows[name]
+        record = json.loads(record_path(row.output).read_text())
+        settings = record["settings"]
+        options = BatchOptions(tracking=settings["tracking"], max_frames=settings["max_frames"],
+                               crf=settings["crf"], preset=settings["preset"])
+        assert is_done(row, options.row_settings(row))
+        del settings["clone"]
+        settings["method"] = method
+        settings["mapping"] = {"k": 3.0, "ellipsoid": False, "residual_weight": 1.0,
+                               "appearance_residual": None, "gain": 1.0, "region_gains": None,
+                               "appearance_gain": 1.0, "head_motion": 1.0,
+                               "renderer": "texture", "appearance_detail": 1.0,
+                               "background": "still"}
+        record_path(row.output).write_text(json.dumps(record, indent=1) + "\n")
+        assert is_done(row, options.row_settings(row))
+        other = BatchOptions(settings=options.settings.replace(k=2.0), tracking=options.tracking,
+                             max_frames=options.max_frames)
+        assert not is_done(row, other.row_settings(row))
 
 
 def test_rerun_of_finished_rows_does_nothing(batch_run, capsys):

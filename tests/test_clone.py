@@ -547,7 +547,7 @@ def test_pose_smoothing_steadies_jitter_and_follows_a_turn(data):
     a pose jittering by a pixel either way from frame to frame moves the targets much less,
     and a steady move is followed with little lag."""
     from aamclone.fit import TrackResult
-    from aamclone.session import CloneSession
+    from aamclone.session import CloneSession, CloneSettings
 
     src = data["source"]
     image, points = data["best_image"], data["best_points"]
@@ -568,8 +568,8 @@ def test_pose_smoothing_steadies_jitter_and_follows_a_turn(data):
     shifts = {}
     for smoothing in (None, 1.0):
         for name, offsets in (("jitter", jitter), ("ramp", ramp)):
-            session = CloneSession(src, [], Scripted(offsets), workers=0,
-                                   pose_smoothing=smoothing)
+            session = CloneSession(src, [], Scripted(offsets),
+                                   CloneSettings(pose_smoothing=smoothing), workers=0)
             poses = [session.analyse(image, k / 30).pose for k in range(n)]
             shifts[smoothing, name] = np.array([p[0, 2] for p in poses]) - poses[0][0, 2]
     raw_jitter = np.ptp(shifts[None, "jitter"][10:])

@@ -137,7 +137,7 @@ def background_change(frames: list[np.ndarray], points: np.ndarray, threshold: f
 
 
 def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone_models):
-    from aamclone.session import CloneSession
+    from aamclone.session import CloneSession, CloneSettings
     from aamclone.video import read_frames
 
     with warnings.catch_warnings():
@@ -149,7 +149,7 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
     for motion in (1.0, None):
         outs = []
         with CloneSession(source, [("hd", target)], default_tracker(source),
-                          head_motion=motion, workers=0) as session:
+                          CloneSettings(head_motion=motion), workers=0) as session:
             for i, img in enumerate(frames):
                 res = session.process(img, i / 7.5)
                 outs.append(res.outputs[0].copy())

@@ -119,11 +119,11 @@ def test_settings_change_between_frames_from_another_thread(models, source_frame
         before = p.settings
         # Bad values are refused in the caller's thread and change nothing.
         for bad in ({"gain": -1}, {"method": "magic"}, {"active": ["nobody"]},
-                    {"head_motion": 2}, {"colour": 1}):
+                    {"head_motion": 2}, {"colour": 1}, {"renderer": "aam"}):
             with pytest.raises(ValueError):
                 p.update(**bad)
         p.push(source_frames[10])
-        assert p.settings == before
+        assert p.settings == before and p.session.active == ["d10", "d0"]
         # From another thread, while frames are being pushed.
         errors = []
 
@@ -145,12 +145,12 @@ def test_settings_change_between_frames_from_another_thread(models, source_frame
         out = p.push(source_frames[30])
         np.testing.assert_array_equal(out.outputs[1], frozen)
         s = p.settings
-        assert s["gain"] == 2.0 and s["active"] == ["d10"] and s["head_motion"] == 0.0
-        assert s["region_gains"] == {"mouth": 1.2}
+        assert s.gain == 2.0 and p.session.active == ["d10"] and s.head_motion == 0.0
+        assert s.region_gains == {"mouth": 1.2}
         exaggerated = out.outputs[0].copy()
         p.update(gain=1.0, method="substitute")
         plain = p.push(source_frames[30]).outputs[0]
-        assert p.settings["method"] == "substitute"
+        assert p.settings.method == "substitute"
         assert np.abs(plain.astype(int) - exaggerated.astype(int)).mean() > 0.2
 
 

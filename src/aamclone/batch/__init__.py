@@ -8,7 +8,7 @@ a row that fails lands in ``failed.csv`` with its reason. ``run_job`` runs one j
 process, without Dask.
 """
 
-from ._jobs import COLUMNS, Job, JobRow, is_done, read_jobs, record_path
+from ._jobs import COLUMNS, ROW_SETTINGS, Job, JobRow, is_done, read_jobs, record_path
 from ._run import BatchReport, dask_client, format_report, run_batch
 from ._worker import (
     BatchOptions,
@@ -28,6 +28,7 @@ __all__ = [
     "JobResult",
     "JobRow",
     "OutputResult",
+    "ROW_SETTINGS",
     "WorkerSetup",
     "build_target",
     "dask_client",

@@ -16,12 +16,14 @@ from pathlib import Path
 
 from .. import __version__
 from .._atomic import atomic_output, remove_partial
-from ..clone import METHODS
 from ..errors import JobFileError
-from ..session import CloneSession
+from ..session import CloneSettings
 
+#: The settings (:class:`~aamclone.session.CloneSettings`, by their names) that a row may set
+#: for itself; the batch's options give the others.
+ROW_SETTINGS = ("method", "gain", "head_motion")
 #: Columns a job file may have; ``source`` and ``target`` are required.
-COLUMNS = ("source", "target", "method", "gain", "head_motion", "output", "source_model")
+COLUMNS = ("source", "target", *ROW_SETTINGS, "output", "source_model")
 #: Columns read and ignored: ``failed.csv`` adds ``reason``, so it can be run again as it is.
 IGNORED_COLUMNS = ("reason",)
 
@@ -31,8 +33,8 @@ class JobRow:
     """One output of a job file: ``source`` cloned onto ``target`` into ``output``.
 
     Paths are absolute (relative ones in the file are taken from the file's folder; a relative
-    ``output`` from the output folder). ``method``, ``gain`` and ``head_motion`` are None where
-    the row does not set them (the batch's options then apply).
+    ``output`` from the output folder). The :data:`ROW_SETTINGS` (``method``, ``gain``,
+    ``head_motion``) are None where the row does not set them (the batch's options then apply).
     """
 
     line: int
@@ -43,6 +45,11 @@ class JobRow:
     gain: float | None = None
     head_motion: float | None = None
     source_model: Path | None = None
+
+    def settings(self) -> dict:
+        """The settings this row sets for itself, by name (those not None)."""
+        return {name: getattr(self, name) for name in ROW_SETTINGS
+                if getattr(self, name) is not None}
 
     def as_csv(self) -> dict[str, str]:
         """The row as a job file's columns (absolute paths, unset values empty)."""
@@ -69,19 +76,15 @@ def _stem(path: Path) -> str:
     return path.stem if path.suffix else path.name
 
 
-def _number(text: str, what: str, where: str) -> float | None:
-    """A cell's setting as a number (None if empty), in the range the session allows."""
-    if not text.strip():
-        return None
+def _row_settings(cell: dict[str, str], where: str) -> dict:
+    """The :data:`ROW_SETTINGS` of a row's cells, checked as the settings check them (the
+    empty ones left out)."""
+    given = {name: cell[name] for name in ROW_SETTINGS if cell.get(name)}
     try:
-        value = float(text)
-    except ValueError:
-        raise JobFileError(f"{where}: {what} must be a number, got {text!r}") from None
-    try:
-        CloneSession.check_settings(**{what: value})
+        checked = CloneSettings().replace(**given)
     except ValueError as exc:
         raise JobFileError(f"{where}: {exc}") from None
-    return value
+    return {name: getattr(checked, name) for name in given}
 
 
 def read_jobs(path: str | os.PathLike, out_dir: str | os.PathLike) -> list[Job]:
@@ -125,10 +128,7 @@ def read_jobs(path: str | os.PathLike, out_dir: str | os.PathLike) -> list[Job]:
         for needed in ("source", "target"):
             if not cell.get(needed):
                 raise JobFileError(f"{where}: empty {needed}")
-        method = cell.get("method") or None
-        if method is not None and method not in METHODS:
-            raise JobFileError(f"{where}: method must be one of {', '.join(METHODS)}, "
-                               f"got {method!r}")
+        settings = _row_settings(cell, where)
         source = base / cell["source"]
         target = base / cell["target"]
         source_model = base / cell["source_model"] if cell.get("source_model") else None
@@ -138,10 +138,7 @@ def read_jobs(path: str | os.PathLike, out_dir: str | os.PathLike) -> list[Job]:
             raise JobFileError(f"{where}: output {output} is also line {outputs[output]}'s; "
                                "give one of them an 'output' of its own")
         outputs[output] = number
-        row = JobRow(number, source, target, output, method,
-                     _number(cell.get("gain", ""), "gain", where),
-                     _number(cell.get("head_motion", ""), "head_motion", where),
-                     source_model)
+        row = JobRow(number, source, target, output, source_model=source_model, **settings)
         key = (source, source_model)
         other = next((k for k in jobs if k[0] == source and k != key), None)
         if other is not None:
@@ -186,13 +183,32 @@ def record_path(output: Path) -> Path:
 
 
 def is_done(row: JobRow, settings: dict) -> bool:
-    """Whether ``row``'s output exists with a record of the same inputs and settings."""
+    """Whether ``row``'s output exists with a record of the same inputs and settings (a record
+    of an earlier version, its clone's settings as ``method`` and ``mapping``, is read too)."""
     try:
         record = json.loads(record_path(row.output).read_text())
     except (OSError, ValueError):
         return False
     return (row.output.is_file() and isinstance(record, dict)
-            and record.get("inputs") == row_inputs(row) and record.get("settings") == settings)
+            and record.get("inputs") == row_inputs(row)
+            and _recorded_settings(record.get("settings")) == settings)
+
+
+def _recorded_settings(recorded) -> dict | None:
+    """A record's settings, the clone's as :meth:`CloneSettings.as_dict` writes them: records
+    written before :class:`~aamclone.session.CloneSettings` have ``method`` and ``mapping``
+    (the other settings by the same names, ``k`` the clamp) instead of ``clone``. None when
+    they cannot be read."""
+    if not isinstance(recorded, dict) or "mapping" not in recorded:
+        return recorded
+    recorded = dict(recorded)
+    old = {"method": recorded.pop("method", None) or CloneSettings().method,
+           **(recorded.pop("mapping") or {})}
+    try:
+        clone = CloneSettings.from_dict(old)
+    except (TypeError, ValueError):
+        return None
+    return {"clone": json.loads(json.dumps(clone.as_dict())), **recorded}
 
 
 def write_record(row: JobRow, settings: dict, figures: dict) -> None:

@@ -33,7 +33,7 @@ from ..errors import AamcloneError
 from ..evaluate import FaceMemo, evaluate_clone, target_real_frames
 from ..fit import ReplayTracker, default_tracker
 from ..model import load_aam
-from ..session import ClonePipeline, CloneSession, VideoSink
+from ..session import ClonePipeline, CloneSession, CloneSettings, VideoSink
 from ..training import build_from_media, model_from, save_model
 from ..video import count_frames, open_frames
 from ._jobs import Job, JobRow, clear_partial, input_stamp, write_record
@@ -43,14 +43,14 @@ from ._jobs import Job, JobRow, clear_partial, input_stamp, write_record
 class BatchOptions:
     """The options of every row that does not set its own (``aamclone clone``'s options).
 
-    ``mapping`` holds :class:`~aamclone.session.CloneSession`'s keyword options (``gain`` and
-    ``head_motion`` among them), ``tracking`` :func:`~aamclone.fit.default_tracker`'s.
-    ``threads`` is what each job may use; ``evaluate`` measures every output with
-    :func:`~aamclone.evaluate.evaluate_clone` on about ``evaluate_frames`` of its frames.
+    ``settings`` are the clone's (a row may set its own ``method``, ``gain`` and
+    ``head_motion``: :data:`~aamclone.batch.ROW_SETTINGS`), ``tracking``
+    :func:`~aamclone.fit.default_tracker`'s options. ``threads`` is what each job may use;
+    ``evaluate`` measures every output with :func:`~aamclone.evaluate.evaluate_clone` on about
+    ``evaluate_frames`` of its frames.
     """
 
-    method: str = "map-residual"
-    mapping: dict = field(default_factory=dict)
+    settings: CloneSettings = field(default_factory=CloneSettings)
     tracking: dict = field(default_factory=dict)
     max_frames: int | None = None
     crf: int = 20
@@ -59,16 +59,15 @@ class BatchOptions:
     evaluate: bool = False
     evaluate_frames: int = 60
 
+    def clone_settings(self, row: JobRow) -> CloneSettings:
+        """The clone's settings of ``row``: the batch's, with those the row sets."""
+        return self.settings.replace(**row.settings())
+
     def row_settings(self, row: JobRow) -> dict:
-        """Everything that decides ``row``'s output, as plain JSON values (its record's)."""
-        mapping = dict(self.mapping)
-        if row.gain is not None:
-            mapping["gain"] = row.gain
-        if row.head_motion is not None:
-            mapping["head_motion"] = row.head_motion or None
-        settings = {"method": row.method or self.method, "mapping": mapping,
-                    "tracking": self.tracking, "max_frames": self.max_frames,
-                    "crf": self.crf, "preset": self.preset}
+        """Everything that decides ``row``'s output, as plain JSON values (its record's;
+        ``clone``: :meth:`clone_settings` as :meth:`CloneSettings.as_dict` gives them)."""
+        settings = {"clone": self.clone_settings(row).as_dict(), "tracking": self.tracking,
+                    "max_frames": self.max_frames, "crf": self.crf, "preset": self.preset}
         return json.loads(json.dumps(settings))
 
 
@@ -286,15 +285,14 @@ def _finish(result: JobResult) -> JobResult:
 def _clone(job: Job, runnable, source_model, options: BatchOptions, workers: int,
            on_frames) -> tuple[list[OutputResult], float]:
     """Track the source once and clone it onto every runnable row: one CloneSession per
-    distinct (method, gain, head motion), the first driven by the tracker, the others by its
-    results. Returns the rows' results (their outputs and records are in place) and the
-    streaming frame rate."""
+    distinct clone settings (method, gain, head motion), the first driven by the tracker, the
+    others by its results. Returns the rows' results (their outputs and records are in place)
+    and the streaming frame rate."""
 
     groups: dict[str, list[tuple[JobRow, object]]] = {}
     settings = {row.line: options.row_settings(row) for row, _ in runnable}
     for row, model in runnable:
-        s = settings[row.line]
-        key = json.dumps([s["method"], s["mapping"]], sort_keys=True)
+        key = json.dumps(settings[row.line]["clone"], sort_keys=True)
         groups.setdefault(key, []).append((row, model))
     with contextlib.ExitStack() as stack:
         frames = stack.enter_context(open_frames(job.source))
@@ -303,10 +301,10 @@ def _clone(job: Job, runnable, source_model, options: BatchOptions, workers: int
         sessions, sinks = [], []
         try:  # on any failure, no file is left and every rendering thread is stopped
             for k, members in enumerate(groups.values()):
-                s = settings[members[0][0].line]
                 drive = tracker if k == 0 else ReplayTracker(tracker)
                 session = CloneSession(source_model, [(r.output.stem, m) for r, m in members],
-                                       drive, s["method"], workers=workers, **s["mapping"])
+                                       drive, options.clone_settings(members[0][0]),
+                                       workers=workers)
                 sessions.append(session)
                 sink = VideoSink([r.output for r, _ in members], frames.fps,
                                  [t.scene.image.shape[1::-1] for t in session.targets],

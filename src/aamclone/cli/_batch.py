@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import AamcloneError
-from ._common import add_mapping_options, add_tracking_options, mapping_kwargs, tracking_kwargs
+from ._common import add_mapping_options, add_tracking_options, clone_settings, tracking_kwargs
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -56,8 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.threads < 1:
         raise AamcloneError(f"--threads must be at least 1, got {args.threads}")
     jobs = read_jobs(args.jobs, args.output)
-    mapping = mapping_kwargs(args)
-    options = BatchOptions(method=args.method, mapping=mapping, tracking=tracking_kwargs(args),
+    options = BatchOptions(settings=clone_settings(args), tracking=tracking_kwargs(args),
                            max_frames=args.max_frames, crf=args.crf, preset=args.preset,
                            threads=args.threads, evaluate=args.evaluate)
     n_rows = sum(len(j.rows) for j in jobs)

@@ -14,10 +14,10 @@ from ._common import (
     add_mapping_options,
     add_source_and_targets,
     add_tracking_options,
+    clone_settings,
     load_or_build,
     load_targets,
     make_tracker,
-    mapping_kwargs,
     stop_on_interrupt,
 )
 
@@ -54,6 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..session import ClonePipeline, CloneSession, VideoSink
 
+    settings = clone_settings(args)
     workers = None
     if args.threads is not None:
         if args.threads < 1:
@@ -64,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         frames = stack.enter_context(open_frames(args.source))
         tracker = make_tracker(source_model, args, frames.fps)
-        session = CloneSession(source_model, targets, tracker, args.method, workers=workers,
-                               **mapping_kwargs(args))
+        session = CloneSession(source_model, targets, tracker, settings,
+                               workers=workers)
         audio = frames.path if frames.path is not None and frames.has_audio else None
         try:
             sink = VideoSink.for_session(session, args.output, frames.fps, args.layout,

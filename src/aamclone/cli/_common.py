@@ -12,6 +12,7 @@ from ..clone import METHODS
 from ..errors import AamcloneError, IncompatibleModelsError
 from ..model import AAM, load_aam
 from ..render import RENDERERS
+from ..session import BACKGROUNDS, CloneSettings
 from ..training import model_from
 from ..warp import ReferenceFrame
 
@@ -31,37 +32,42 @@ def add_source_and_targets(p: argparse.ArgumentParser, source_help: str,
 def add_mapping_options(
     p: argparse.ArgumentParser,
     all_methods: str | None = None,
-    head_motion: float = 1.0,
+    head_motion: float | None = None,
     head_motion_note: str = "",
     both_renderers: bool = False,
 ) -> None:
-    """Options of the expression mapping, shared with ``compare`` and ``evaluate``.
+    """The flags of the clone's settings (:class:`~aamclone.session.CloneSettings`, whose
+    defaults and choices they take), shared by every command that clones;
+    :func:`clone_settings` reads them.
 
     ``all_methods`` (a description of what the option selects) adds ``--method all``, the
-    default then; ``head_motion`` is the default of ``--head-motion``; ``both_renderers`` adds
-    ``--renderer both``, the default then.
+    default then; ``head_motion`` is the default of ``--head-motion`` (None: the settings');
+    ``both_renderers`` adds ``--renderer both``, the default then.
     """
+    d = CloneSettings()
     if all_methods:
         p.add_argument("--method", choices=[*METHODS, "all"], default="all",
                        help=f"{all_methods}: substitute (Figure 4A), map (Eq. 3), map-residual "
                        "(Eq. 4) or all (default)")
     else:
-        p.add_argument("--method", choices=METHODS, default="map-residual",
+        p.add_argument("--method", choices=METHODS, default=d.method,
                        help="substitute (Figure 4A), map (Eq. 3) or map-residual (Eq. 4, "
                        "default)")
-    p.add_argument("--gain", type=float, default=1.0,
-                   help="expression gain: >1 exaggerates, <1 attenuates (default 1)")
+    p.add_argument("--gain", type=float, default=d.gain,
+                   help=f"expression gain: >1 exaggerates, <1 attenuates (default {d.gain:g})")
     p.add_argument("--mouth-gain", type=float, help="extra gain on the mouth region")
     p.add_argument("--eyes-gain", type=float, help="extra gain on the eyes")
     p.add_argument("--brows-gain", type=float, help="extra gain on the brows")
-    p.add_argument("--appearance-gain", type=float, default=1.0, help="gain on appearance")
-    p.add_argument("--clamp", type=float, default=3.0,
-                   help="hold mapped parameters within ±CLAMP sd of the target (0: off; 3); "
+    p.add_argument("--appearance-gain", type=float, default=d.appearance_gain,
+                   help="gain on appearance")
+    p.add_argument("--clamp", type=float, default=d.k,
+                   help=f"hold mapped parameters within ±CLAMP sd of the target (0: off; {d.k:g}); "
                         "the shape only between two people")
     p.add_argument("--ellipsoid", action="store_true",
                    help="clamp on the Mahalanobis distance instead of per parameter")
-    p.add_argument("--residual-weight", type=float, default=1.0,
-                   help="weight of Eq. 4's shape residuals in map-residual (0..1, default 1)")
+    p.add_argument("--residual-weight", type=float, default=d.residual_weight,
+                   help="weight of Eq. 4's shape residuals in map-residual (0..1, default "
+                   f"{d.residual_weight:g})")
     p.add_argument("--appearance-residual", type=float,
                    help="weight of the source's appearance change that the target's model "
                    "cannot express, added to it (0..1; default: 1 when source and target are "
@@ -71,36 +77,51 @@ def add_mapping_options(
         p.add_argument("--renderer", choices=(*RENDERERS, "both"), default="both",
                        help=f"{described}; both (default): a column each")
     else:
-        default = next(iter(RENDERERS))
-        p.add_argument("--renderer", choices=tuple(RENDERERS), default=default,
-                       help=f"{described} (default {default})")
-    p.add_argument("--appearance-detail", type=float, default=1.0,
+        p.add_argument("--renderer", choices=tuple(RENDERERS), default=d.renderer,
+                       help=f"{described} (default {d.renderer})")
+    p.add_argument("--appearance-detail", type=float, default=d.appearance_detail,
                    help="texture renderer: weight of the appearance model's (low-passed) shading "
-                   "change added to the real pixels (default 1; 0: real pixels only)")
-    p.add_argument("--background", choices=("still", "warp"), default="still",
+                   f"change added to the real pixels (default {d.appearance_detail:g}; 0: real "
+                   "pixels only)")
+    p.add_argument("--background", choices=BACKGROUNDS, default=d.background,
                    help="still: the person moves over a background that stays still (default); "
                    "warp: the whole frame is warped with the head")
+    head_motion = d.head_motion if head_motion is None else head_motion
     p.add_argument("--head-motion", type=float, default=head_motion,
                    help="how much of the source's head motion the targets follow "
                    f"(1 full, 0.5 damped, 0 still; default {head_motion:g}{head_motion_note})")
 
 
-def mapping_kwargs(args: argparse.Namespace) -> dict:
+def clone_settings(args: argparse.Namespace) -> CloneSettings:
+    """The clone's settings from :func:`add_mapping_options`'s flags (the one place where a
+    flag becomes a setting). ``--method all`` and ``--renderer both`` leave the settings'
+    default, which the command replaces for each session (see :func:`make_sessions`).
+
+    Raises
+    ------
+    AamcloneError
+        A flag's value is out of its setting's range (the message names the setting).
+    """
     regions = {k: v for k, v in (("mouth", args.mouth_gain), ("eyes", args.eyes_gain),
                                   ("brows", args.brows_gain)) if v is not None}
-    return dict(
-        k=args.clamp if args.clamp and args.clamp > 0 else None,
-        ellipsoid=args.ellipsoid,
-        residual_weight=args.residual_weight,
-        appearance_residual=args.appearance_residual,
-        gain=args.gain,
-        region_gains=regions or None,
-        appearance_gain=args.appearance_gain,
-        head_motion=args.head_motion if args.head_motion > 0 else None,
-        renderer=args.renderer,
-        appearance_detail=args.appearance_detail,
-        background=args.background,
-    )
+    d = CloneSettings()
+    try:
+        return CloneSettings(
+            method=args.method if args.method in METHODS else d.method,
+            k=args.clamp,
+            ellipsoid=args.ellipsoid,
+            residual_weight=args.residual_weight,
+            appearance_residual=args.appearance_residual,
+            gain=args.gain,
+            region_gains=regions or None,
+            appearance_gain=args.appearance_gain,
+            head_motion=args.head_motion,
+            renderer=args.renderer if args.renderer in RENDERERS else d.renderer,
+            appearance_detail=args.appearance_detail,
+            background=args.background,
+        )
+    except ValueError as exc:
+        raise AamcloneError(f"{exc} (see --help)") from None
 
 
 def add_tracking_options(p: argparse.ArgumentParser) -> None:
@@ -217,11 +238,11 @@ def make_sessions(source_model, targets, replay, methods, args, stack: contextli
     all driven by ``replay``; ``stack`` closes them."""
     from ..session import CloneSession
 
-    kwargs = mapping_kwargs(args)
+    settings = clone_settings(args)
     if renderers is None:
-        return {m: stack.enter_context(CloneSession(source_model, targets, replay, m, **kwargs))
+        return {m: stack.enter_context(CloneSession(source_model, targets, replay,
+                                                    settings.replace(method=m)))
                 for m in methods}
-    kwargs.pop("renderer")
-    return {(m, r): stack.enter_context(CloneSession(source_model, targets, replay, m,
-                                                     renderer=r, **kwargs))
+    return {(m, r): stack.enter_context(CloneSession(source_model, targets, replay,
+                                                     settings.replace(method=m, renderer=r)))
             for m in methods for r in renderers}

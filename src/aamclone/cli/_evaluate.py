@@ -29,11 +29,11 @@ from ._common import (
     add_source_and_targets,
     add_tracking_options,
     chosen_methods,
+    clone_settings,
     load_or_build,
     load_targets,
     make_sessions,
     make_tracker,
-    mapping_kwargs,
 )
 
 if TYPE_CHECKING:  # the evaluate package is imported when a command runs
@@ -209,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
             "tracking": counts,
             "every": args.every,
             "evaluated_frames": indices,
-            "options": mapping_kwargs(args),
+            "options": _options_doc(args),
             "results": _results_doc(results, indices),
         }
         _write_json(Path(args.json), doc)
@@ -237,6 +237,13 @@ def _results_doc(results: dict[str, dict], indices: list[int]) -> dict:
             for m, ev in per.items()}
         for n, per in results.items()
     }
+
+
+def _options_doc(args: argparse.Namespace) -> dict:
+    """The clone's settings for a JSON report, but the method (the report names its own)."""
+    options = clone_settings(args).as_dict()
+    del options["method"]
+    return options
 
 
 def _write_json(out: Path, doc: dict) -> None:
@@ -382,7 +389,7 @@ def run_matrix(args: argparse.Namespace) -> int:
         print(f"wrote {len(pairs)} sheets to {sheets_dir}")
     if args.json:
         doc = {"method": args.method_one, "max_frames": args.max_frames, "every": args.every,
-               "options": mapping_kwargs(args), "pairs": [p.as_dict() for p in pairs]}
+               "options": _options_doc(args), "pairs": [p.as_dict() for p in pairs]}
         _write_json(Path(args.json), doc)
     return 0
 

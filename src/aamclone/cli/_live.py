@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from ..errors import AamcloneError
-from ._common import add_mapping_options, load_or_build, load_targets, mapping_kwargs
+from ._common import add_mapping_options, clone_settings, load_or_build, load_targets
 
 #: The environment variable a fixed token can come from (an OBS scene keeps its URL).
 TOKEN_ENV = "AAMCLONE_LIVE_TOKEN"
@@ -111,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
     from ..live._server import UVICORN_OPTIONS
     from ..training import canonical_frame
 
+    settings = clone_settings(args)
     guard = make_guard(args)
     check_port(args.host, args.port)
     vcam_size = parse_size(args.vcam_size)
@@ -125,11 +126,9 @@ def run(args: argparse.Namespace) -> int:
         source_model = load_or_build(args.source_model, str(args.source or ""),
                                      option="--source-model")
     targets = load_targets(args.target, source_model or canonical_frame())
-    options = mapping_kwargs(args)
-    options["method"] = args.method
     config = LiveConfig(targets, source_model, source, cache, Path(args.record_dir),
-                        options, echo=args.echo, guard=guard, max_clients=args.max_clients,
-                        max_fps=args.max_fps)
+                        settings, echo=args.echo, guard=guard,
+                        max_clients=args.max_clients, max_fps=args.max_fps)
     server = LiveServer(config)
     app = create_app(config, server)
     vcam = None

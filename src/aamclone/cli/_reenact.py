@@ -18,7 +18,7 @@ from pathlib import Path
 from .._atomic import atomic_output
 from .._progress import Progress
 from ..errors import AamcloneError
-from ._common import add_mapping_options, mapping_kwargs
+from ._common import add_mapping_options, clone_settings
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluate import format_reenactment, self_reenactment
     from ..video import write_image
 
-    kwargs = mapping_kwargs(args)
+    settings = clone_settings(args)
     sheets = Path(args.sheets) if args.sheets else None
     if sheets is not None:
         sheets.mkdir(parents=True, exist_ok=True)
@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
                     warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # "only N images": expected here
                 res = self_reenactment(path, split=args.split, every=args.every,
-                                       max_frames=args.max_frames, on_frame=bar.step, **kwargs)
+                                       max_frames=args.max_frames, on_frame=bar.step,
+                                       settings=settings)
         except AamcloneError as exc:
             print(f"{path.name}: {exc}")
             failed.append(path.name)
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json and results:
         with atomic_output(Path(args.json)) as tmp:
             Path(tmp).write_text(json.dumps(
-                {"options": {k: v for k, v in kwargs.items()}, "split": args.split,
+                {"options": settings.as_dict(), "split": args.split,
                  "results": [_plain(r.as_dict()) for r in results]}, indent=2))
         print(f"wrote {args.json}")
     if failed:

@@ -37,7 +37,7 @@ from ..errors import AamcloneError, TrainingDataError
 from ..fit import default_tracker
 from ..landmarks import default_landmarker
 from ..model import AAM
-from ..session import CloneSession
+from ..session import CloneSession, CloneSettings
 from ..training import build_from_media
 from ..video import open_frames, read_frames
 from ._evaluate import FEATURES, GAZE, _agreement, face_features, face_gaze, face_hull_sharpness
@@ -187,13 +187,10 @@ def self_reenactment(
     split: float = 0.5,
     every: int = 3,
     max_frames: int = 300,
-    method: str = "map-residual",
-    renderer: str = "texture",
-    head_motion: float | None = 1.0,
+    settings: CloneSettings | None = None,
     landmarker: Callable | None = None,
     sheet_frames: int = 6,
     on_frame: Callable[[int, int | None], None] | None = None,
-    **mapping_options,
 ) -> ReenactmentResult:
     """Build from the first ``split`` of ``video``, drive with the rest, compare with real frames.
 
@@ -207,8 +204,9 @@ def self_reenactment(
         Evaluate every ``every``-th driving frame (each needs the landmarker on four images).
     max_frames : int
         Drive with at most this many frames after the split.
-    method, renderer, head_motion, mapping_options
-        As for :class:`~aamclone.session.CloneSession`.
+    settings : CloneSettings, optional
+        The clone's settings (default ``CloneSettings()``), as for
+        :class:`~aamclone.session.CloneSession`.
     landmarker : callable, optional
         ``image -> Landmarks or None`` (default: the dlib landmarker, detector on every image).
     sheet_frames : int
@@ -228,8 +226,7 @@ def self_reenactment(
 
     wanted = set(range(cut, stop - 1, max(1, every)))
     real, clones, around, fps, one = _drive(
-        video, source, target, cut, stop, wanted, on_frame, method=method, renderer=renderer,
-        head_motion=head_motion, **mapping_options)
+        video, source, target, cut, stop, wanted, on_frame, settings)
     if not clones:
         raise AamcloneError(f"{video}: nothing was cloned")
 
@@ -260,11 +257,11 @@ def _split_models(video: Path, split: float, max_frames: int
 
 
 def _drive(video: Path, source: AAM, target: AAM, cut: int, stop: int, wanted: set[int],
-           on_frame: Callable[[int, int | None], None] | None, **session_options
+           on_frame: Callable[[int, int | None], None] | None, settings: CloneSettings | None
            ) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray],
                       dict[int, tuple[np.ndarray, np.ndarray]], float, float]:
     """Clone ``video``'s frames ``cut`` to ``stop`` onto ``target`` (a session with
-    ``session_options``); returns the real frames of the ``wanted`` ones and of their next
+    ``settings``); returns the real frames of the ``wanted`` ones and of their next
     frames, the clones of the ``wanted`` ones, the grey neighbours (clone, real) of the
     ``wanted`` ones, for the flicker, the frames a second, and the mapping's one-person
     weight."""
@@ -275,7 +272,7 @@ def _drive(video: Path, source: AAM, target: AAM, cut: int, stop: int, wanted: s
     t0 = time.perf_counter()
     done = 0
     with CloneSession(source, [(video.stem, target)], default_tracker(source),
-                      workers=0, **session_options) as session, open_frames(video) as frames:
+                      settings, workers=0) as session, open_frames(video) as frames:
         one = float(session.targets[0].mapping.one_person)
         for frame in frames:
             if frame.index < cut:

@@ -47,6 +47,7 @@ from ..model import AAM
 from ..session import (
     ClonePipeline,
     CloneSession,
+    CloneSettings,
     FrameHub,
     VideoSink,
     decode_jpeg,
@@ -72,7 +73,8 @@ class LiveConfig:
 
     ``source_model`` None: each page calibrates (or the cached model at ``cache_path`` is
     used). ``source``: a server-side video or camera drives the clones instead of the page's
-    camera. ``echo``: no cloning, every target shows the frame sent (the benchmark's baseline).
+    camera. ``settings``: every session's to start with (each page then changes its own).
+    ``echo``: no cloning, every target shows the frame sent (the benchmark's baseline).
     """
 
     targets: list[tuple[str, AAM]]
@@ -80,7 +82,7 @@ class LiveConfig:
     source: str | int | None = None
     cache_path: Path | None = None
     record_dir: Path = Path(".")
-    session_options: dict = field(default_factory=dict)
+    settings: CloneSettings = field(default_factory=CloneSettings)
     echo: bool = False
     jpeg_quality: int = 80
     prompts: tuple[Prompt, ...] = PROMPTS  # the calibration's
@@ -133,6 +135,13 @@ CONTROL_RATE, CONTROL_BURST = 100, 20
 OVERRUN_NOTICE_S = 1.0
 
 
+def _settings_doc(session: CloneSession) -> dict:
+    """What a page is told of a session's settings: every one
+    (:meth:`~aamclone.session.CloneSettings.as_dict`, as :meth:`CloneSession.update` left
+    them) and ``active``, the targets rendered."""
+    return {**session.settings.as_dict(), "active": session.active}
+
+
 def _decode_frame(header: dict, payload: bytes) -> np.ndarray:
     """The RGB image of a frame message: ``format`` "rgba" (with ``width``, ``height``) or
     "jpeg" (also PNG); ValueError saying what is wrong."""
@@ -181,7 +190,7 @@ class LiveServer:
         if model is None:
             raise AamcloneError("no source model yet: calibrate first")
         tracker = default_tracker(model, init="landmarker")
-        return CloneSession(model, self.config.targets, tracker, **self.config.session_options)
+        return CloneSession(model, self.config.targets, tracker, self.config.settings)
 
     def set_source_model(self, model: AAM) -> None:
         with self._model_lock:
@@ -223,7 +232,7 @@ class LiveServer:
             "targets": self.names,
             "mode": "server" if self.config.source is not None else "browser",
             "calibrated": self.source_model is not None or self.config.echo,
-            "settings": p.settings if p is not None else None,
+            "settings": _settings_doc(p.session) if p is not None else None,
             "frames": p.stats.frames if p is not None else None,
             "fps": round(p.stats.fps, 2) if p is not None else None,
             "source_error": self.source_error,
@@ -282,7 +291,7 @@ class _Client:
     async def start_pipeline(self) -> None:
         session = await asyncio.to_thread(self.server.new_session)
         self.pipeline = ClonePipeline(session, [self.server.hub], limit_threads=False)
-        await self.send_json({"type": "settings", "settings": self.pipeline.settings})
+        await self.send_json({"type": "settings", "settings": _settings_doc(session)})
 
     # -- control messages --------------------------------------------------------------------
     async def on_text(self, text: str) -> float:
@@ -318,8 +327,7 @@ class _Client:
             except (ValueError, TypeError) as exc:
                 await self.send_json({"type": "error", "message": f"settings: {exc}"})
                 return
-            await self.send_json({"type": "settings", "settings": {**target.settings,
-                                                                    **options}})
+            await self.send_json({"type": "settings", "settings": _settings_doc(target.session)})
         elif kind == "calibrate":
             if self.server.config.source is not None:
                 await self.send_json({"type": "error", "message":
@@ -542,7 +550,7 @@ def _add_page_and_api(app: "FastAPI", server: LiveServer) -> None:
             server.pipeline.update(**body)
         except (ValueError, TypeError) as exc:
             return JSONResponse({"error": str(exc)}, 400)
-        return {**server.pipeline.settings, **body}
+        return _settings_doc(server.pipeline.session)
 
 
 def _add_mjpeg(app: "FastAPI", server: LiveServer) -> None:

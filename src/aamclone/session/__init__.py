@@ -1,6 +1,8 @@
 """A cloning session, the runtime: track a source, map each frame onto every target, composite
 the targets; and the pipeline that runs sources through it into sinks.
 
+- :class:`CloneSettings` holds every option of a session (the mapping's, the head motion, the
+  renderer and background, the pose smoothing), each named, checked and documented once.
 - :class:`CloneSession` clones a tracked source face onto several :class:`Target` s, frame by
   frame (:class:`CloneFrame`: what one frame produced); its targets render on a
   :class:`HelpingPool`, and its tracking may run in a :class:`TrackingProcess` of its own.
@@ -25,20 +27,18 @@ from ._pipeline import (
     encode_jpeg,
     output_paths,
 )
-from ._session import (
-    POSE_SMOOTHING,
-    CloneFrame,
-    CloneSession,
-    Target,
-    single_threaded_libraries,
-)
+from ._session import CloneFrame, CloneSession, Target, single_threaded_libraries
+from ._settings import BACKGROUNDS, GAIN_RANGE, POSE_SMOOTHING, CloneSettings
 from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
 __all__ = [
+    "BACKGROUNDS",
+    "GAIN_RANGE",
     "POSE_SMOOTHING",
     "CloneFrame",
     "ClonePipeline",
     "CloneSession",
+    "CloneSettings",
     "FrameHub",
     "HelpingPool",
     "PipelineStats",

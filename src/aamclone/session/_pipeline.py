@@ -31,6 +31,7 @@ from ..fit import LOST, TrackStatus
 from ..render import grid
 from ..video import Frame, FrameSource, Prefetch, ThreadedWriter, VideoWriter, open_frames
 from ._session import CloneFrame, CloneSession
+from ._settings import CloneSettings
 
 __all__ = [
     "ClonePipeline",
@@ -130,12 +131,13 @@ class ClonePipeline:
         self.decode_ahead = bool(decode_ahead)
 
     # -- settings and sinks (any thread) -------------------------------------------------------
-    def update(self, **settings) -> None:
+    def update(self, **changes) -> CloneSettings:
         """Change settings between frames, from any thread (see ``CloneSession.update``)."""
-        self.session.update(**settings)
+        return self.session.update(**changes)
 
     @property
-    def settings(self) -> dict:
+    def settings(self) -> CloneSettings:
+        """The session's settings (``CloneSession.settings``)."""
         return self.session.settings
 
     def add_sink(self, sink: Sink) -> None:

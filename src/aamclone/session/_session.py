@@ -21,6 +21,7 @@ from ..fit import LOST, OneEuroFilter, Tracker, Tracking, TrackResult
 from ..landmarks import iris_positions, is_ibug68
 from ..model import AAM, apply_transform, fit_similarity
 from ..render import DrivingFrame, TargetScene
+from ._settings import CloneSettings
 from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
 
@@ -42,15 +43,8 @@ class Target:
     _scenes: dict = field(default_factory=dict, repr=False)
 
 
-#: Cut-off at rest (Hz) of the One-Euro filter on the head pose the targets follow. The
-#: tracked pose jitters from frame to frame (the landmarker's points are whole pixels), and a
-#: target that follows it shakes, with the background bent around it. Measured on the
-#: self-reenactment of lp_d19 (lp_d6), the frame-to-frame flicker of the clone's face (median
-#: absolute second difference, grey levels): 2.51 (7.46) unsmoothed, 2.09 (6.78) smoothed; the
-#: real frames' 0.74 (6.83). SSIM in the face over the 11 clips: mean 0.8693 -> 0.8696 (lp_d19
-#: 0.842 -> 0.837, lp_d6 0.844 -> 0.847).
-POSE_SMOOTHING = 1.0
-#: ... and its speed coefficient (beta, per pixel a second).
+#: The speed coefficient (beta, per pixel a second) of the One-Euro filter on the head pose
+#: (its cut-off at rest is :attr:`CloneSettings.pose_smoothing`).
 POSE_SMOOTHING_BETA = 0.05
 #: Frames a second assumed for smoothing when a frame comes without its time.
 ASSUMED_FPS = 30.0
@@ -123,40 +117,15 @@ class CloneSession:
         is composited into).
     tracker : Tracker
         Tracks the source (built on ``source``).
-    method : {"substitute", "map", "map-residual"}
-    k : float or None
-        Hold mapped parameters within ``±k σ`` of the target's training data (None: no limit;
-        the shape's limits widen for one person, see :meth:`Mapping.between`).
-    ellipsoid : bool
-        Ellipsoidal (Mahalanobis) limit instead of a per-parameter box.
-    residual_weight : float
-        Weight of Eq. 4's residuals for ``map-residual``.
-    appearance_residual : float or None
-        Weight of the appearance the targets' vectors cannot express (None: the weight of one
-        person, for ``map-residual``; see :meth:`Mapping.between`).
-    gain, region_gains, appearance_gain :
-        Exaggerate (> 1) or attenuate (< 1) the expression, globally or per region.
-    head_motion : float or None
-        How much of the source's head motion (relative to its first tracked frame) the targets
-        follow: 1 fully, 0.5 damped, None or 0 a still head.
+    settings : CloneSettings, optional
+        The options of the clone (the mapping's, the head motion, the renderer, the background,
+        the pose smoothing; default ``CloneSettings()``). :meth:`update` changes some of them
+        while it runs.
     workers : int, optional
         Threads that render the targets (default: one per core, at most one per target; 0
         renders on the calling thread). The calling thread is one of them: it renders while
         it waits for the others, so the pool has ``workers - 1`` threads (one at least). The
         rendering kernels release the GIL, and each target has its own buffers.
-    renderer : {"texture", "aam"}
-        How the targets' faces are drawn (see :class:`~aamclone.render.TargetScene`): from the
-        target's real pixels and exemplars (default) or the paper's ``A0 + A lam``.
-    appearance_detail : float
-        With the texture renderer, the weight of the appearance model's change added to the
-        real pixels (see :class:`~aamclone.render.TargetScene`).
-    background : {"still", "warp"}
-        Whether the person moves over a still background or the whole frame is warped.
-    pose_smoothing : OneEuroFilter, float or None
-        The source's head pose, which the targets follow, is smoothed over time by a One-Euro
-        filter (:class:`~aamclone.fit.OneEuroFilter`, or one with this cut-off at rest in Hz;
-        the cut-off rises with the speed, so a turn passes with little lag); None: as
-        tracked. Default :data:`POSE_SMOOTHING`.
     track_process : bool, optional
         Whether :meth:`stream` tracks in a process of its own, forked now (see
         :class:`~aamclone.session.TrackingProcess`), so that the tracking, which holds the GIL
@@ -175,38 +144,30 @@ class CloneSession:
         source: AAM,
         targets: list[tuple[str, AAM]],
         tracker: Tracking,
-        method: str = "map-residual",
+        settings: CloneSettings | None = None,
         *,
-        k: float | None = 3.0,
-        ellipsoid: bool = False,
-        residual_weight: float = 1.0,
-        appearance_residual: float | None = None,
-        gain: float = 1.0,
-        region_gains: dict[str, float] | None = None,
-        appearance_gain: float = 1.0,
-        head_motion: float | None = 1.0,
         workers: int | None = None,
-        renderer: str = "texture",
-        appearance_detail: float = 1.0,
-        background: str = "still",
-        pose_smoothing: OneEuroFilter | float | None = POSE_SMOOTHING,
         track_process: bool | None = None,
     ) -> None:
+        if settings is None:
+            settings = CloneSettings()
+        elif not isinstance(settings, CloneSettings):
+            raise TypeError(f"settings must be a CloneSettings (e.g. CloneSettings(method="
+                            f"'map')), got {settings!r}")
         self.source = source
         self.tracker = tracker
+        # The settings in force, and those asked for (by update) that the next frame applies.
+        self._applied = self._requested = settings
+        self._active_requested: set[str] | None = None
         # The head pose, smoothed as the image positions of three frame points about the face.
         centre = source.frame.points.mean(axis=0)
         half = 0.5 * float(np.ptp(source.frame.points[:, 0]))
         self._pose_points = centre + np.array([[0.0, 0.0], [half, 0.0], [0.0, half]])
-        if isinstance(pose_smoothing, int | float):
-            pose_smoothing = OneEuroFilter(min_cutoff=float(pose_smoothing),
-                                           beta=POSE_SMOOTHING_BETA)
-        self._pose_filter: OneEuroFilter | None = pose_smoothing
+        self._pose_filter = (None if settings.pose_smoothing is None else OneEuroFilter(
+            min_cutoff=settings.pose_smoothing, beta=POSE_SMOOTHING_BETA))
         self._lid_filter = OneEuroFilter(min_cutoff=LID_SMOOTHING, beta=LID_SMOOTHING_BETA)
         self._analysed = 0
         self.targets: list[Target] = []
-        self.head_motion = float(head_motion or 0.0)
-        self._pending: dict = {}
         self._lock = threading.Lock()
         if workers is None:
             workers = max(1, min(os.cpu_count() or 1, len(targets)))
@@ -219,15 +180,9 @@ class CloneSession:
         # targets are prepared: the child loads the landmarker's files meanwhile.
         self._tracking = TrackingProcess(self) if track_process else None
         self._pool: HelpingPool | None = None  # (made once the targets are prepared)
-        mapping_options = dict(residual_weight=residual_weight,
-                               appearance_residual=appearance_residual, k=k,
-                               ellipsoid=ellipsoid, gain=gain, region_gains=region_gains,
-                               appearance_gain=appearance_gain)
         try:
             for name, model in targets:
-                self.targets.append(self._prepare_target(
-                    name, model, method, mapping_options, renderer, appearance_detail,
-                    background))
+                self.targets.append(self._prepare_target(name, model))
         except BaseException:
             self.close()
             raise
@@ -235,24 +190,24 @@ class CloneSession:
         # caller renders too while it waits, so the pool has a thread fewer (one at least).
         self._pool = HelpingPool(max(workers - 1, 1), "aamclone-render") if workers > 0 else None
 
-    def _prepare_target(self, name: str, model: AAM, method: str, mapping_options: dict,
-                        renderer: str, appearance_detail: float, background: str) -> Target:
-        """The target ``name``: ``model``'s mapping from the source (``method``,
-        ``mapping_options``) and the scene of its portrait (see the class's parameters)."""
+    def _prepare_target(self, name: str, model: AAM) -> Target:
+        """The target ``name``: ``model``'s mapping from the source and the scene of its
+        portrait, as the session's settings say."""
         if model.portrait is None:
             raise AamcloneError(
                 f"target {name}: the model has no portrait frame to composite into; "
                 "rebuild it with this version of aamclone"
             )
-        mapping = Mapping.between(self.source, model, method, **mapping_options)
+        settings = self._applied
+        mapping = Mapping.between(self.source, model, **settings.mapping_options())
         image, points = model.portrait
         cache = model.portrait_cache or {}
         person = ((cache["matte"], cache["plate"])
                   if "matte" in cache and "plate" in cache else None)
         scene = TargetScene.from_image(
             model, image, points, appearance_model=mapping.appearance_model,
-            renderer=renderer, appearance_detail=appearance_detail,
-            background=background, person=person,
+            renderer=settings.renderer, appearance_detail=settings.appearance_detail,
+            background=settings.background, person=person,
             # One person (NaN: two): the face is drawn from the target's frame
             # nearest the clone, and the driver's own appearance is right about the
             # eyes too.
@@ -261,7 +216,7 @@ class CloneSession:
         )
         # Always kept (follow 0: a still head), so that turning head motion on
         # mid-session measures it from the same first frame.
-        motion = HeadMotion(self.source.frame.points.mean(axis=0), follow=self.head_motion)
+        motion = HeadMotion(self.source.frame.points.mean(axis=0), follow=settings.head_motion)
         target = Target(name, model, mapping, scene, motion, scene.image.copy())
         target._scenes[id(mapping.appearance_model)] = scene
         return target
@@ -292,95 +247,87 @@ class CloneSession:
         self.close()
 
     # -- settings that change while it runs ---------------------------------------------------
-    #: Options :meth:`update` takes: those of :meth:`Mapping.replace` (but the reference,
-    #: which the models decide), ``head_motion`` and ``active`` (the names of the targets to
-    #: render).
-    OPTIONS = (*(o for o in Mapping.OPTIONS if o != "reference"), "head_motion", "active")
+    #: What :meth:`update` takes: the settings a running session changes (those of the mapping
+    #: and ``head_motion``: ``CloneSettings.names(live=True)``) and ``active`` (the names of
+    #: the targets to render).
+    OPTIONS = (*CloneSettings.names(live=True), "active")
 
-    def update(self, **options) -> None:
+    def update(self, **changes) -> CloneSettings:
         """Change settings from any thread; they take effect from the next rendered frame.
 
-        Takes the options of :meth:`Mapping.replace` (``method``, ``gain``, ``region_gains``,
-        ``k``, ...), ``head_motion`` (0..1) and ``active`` (names of the targets to render; the
-        others keep their last output). Values are checked here, so a bad one raises
-        ``ValueError`` in the caller's thread and changes nothing.
+        Takes the settings in :data:`OPTIONS` (``method``, ``gain``, ``region_gains``, ``k``,
+        ``head_motion``, ...; see :class:`CloneSettings`) and ``active`` (names of the targets
+        to render; the others keep their last output). Values are checked here, so a bad one
+        raises ``ValueError`` in the caller's thread and changes nothing. Returns the settings
+        asked for (:attr:`settings`).
         """
-        unknown = set(options) - set(self.OPTIONS)
+        active = changes.pop("active", None)
+        fixed = set(changes) & set(CloneSettings.names()) - set(self.OPTIONS)
+        if fixed:
+            raise ValueError(f"{', '.join(sorted(fixed))}: fixed while a session runs (these "
+                             f"change: {', '.join(self.OPTIONS)})")
+        unknown = set(changes) - set(self.OPTIONS)
         if unknown:
             raise ValueError(f"unknown settings: {', '.join(sorted(unknown))}")
-        options = self.check_settings(**options)
-        if "active" in options:
+        if active is not None:
             names = {t.name for t in self.targets}
-            active = set(options["active"])
+            active = set(active)
             if active - names:
                 raise ValueError(f"no target named {', '.join(sorted(active - names))} "
                                  f"(targets: {', '.join(sorted(names))})")
-            options["active"] = active
         with self._lock:
-            mapped = {k: v for k, v in {**self._pending, **options}.items()
-                      if k not in ("head_motion", "active")}
-            if mapped and self.targets:
-                # The mapping's own checks (method, weights, clamp, regions), here rather than
-                # on the rendering thread when the change is applied.
-                self.targets[0].mapping.check_options(**mapped)
-            self._pending.update(options)
+            settings = self._requested.replace(**changes)
+            options = settings.mapping_options()
+            if self.targets and options != self._applied.mapping_options():
+                # The mapping's own checks (region gains need 68 points), here rather than on
+                # the rendering thread when the change is applied.
+                self.targets[0].mapping.check_options(**options)
+            self._requested = settings
+            if active is not None:
+                self._active_requested = active
+        return settings
 
-    @staticmethod
-    def check_settings(**options) -> dict:
-        """The ranges of the gains (0..5) and of ``head_motion`` (0..1), checked and normalised
-        (``k`` <= 0 is None: no clamp); other options are returned as they are. Raises
-        ``ValueError`` naming the setting."""
-        options = dict(options)
-        for key in ("gain", "appearance_gain"):
-            if key in options and not 0.0 <= float(options[key]) <= 5.0:
-                raise ValueError(f"{key} must be in [0, 5], got {options[key]}")
-        if "head_motion" in options:
-            hm = float(options["head_motion"] or 0.0)
-            if not 0.0 <= hm <= 1.0:
-                raise ValueError(f"head_motion must be in [0, 1], got {hm}")
-            options["head_motion"] = hm
-        if "k" in options and options["k"] is not None:
-            options["k"] = float(options["k"]) if float(options["k"]) > 0 else None
-        if "region_gains" in options and options["region_gains"]:
-            gains = {str(r): float(g) for r, g in dict(options["region_gains"]).items()}
-            bad = [r for r, g in gains.items() if not 0.0 <= g <= 5.0]
-            if bad:
-                raise ValueError(f"region gains must be in [0, 5]: {', '.join(bad)}")
-            options["region_gains"] = gains
-        return options
+    @property
+    def settings(self) -> CloneSettings:
+        """The session's settings: those it was made with, changed by :meth:`update` (changes
+        take effect from the next rendered frame)."""
+        return self._requested
+
+    @property
+    def active(self) -> list[str]:
+        """The names of the targets rendered (with :meth:`update`'s change)."""
+        chosen = self._active_requested
+        return [t.name for t in self.targets
+                if (t.active if chosen is None else t.name in chosen)]
 
     def _apply_pending(self) -> None:
         """Apply :meth:`update`'s changes (called between frames, when no render runs)."""
         with self._lock:
-            pending, self._pending = self._pending, {}
-        if not pending:
+            settings, active = self._requested, self._active_requested
+            self._active_requested = None
+        if settings is self._applied and active is None:
             return
-        active = pending.pop("active", None)
-        head_motion = pending.pop("head_motion", None)
+        old, self._applied = self._applied, settings
+        remap = settings.mapping_options() != old.mapping_options()
+        follow = settings.head_motion != old.head_motion
+        if not (remap or follow or active is not None):
+            return
         for t in self.targets:
             if active is not None:
                 t.active = t.name in active
-            if head_motion is not None:
-                t.motion.follow = head_motion
-            if pending:
-                t.mapping = t.mapping.replace(**pending)
+            if follow:
+                t.motion.follow = settings.head_motion
+            if remap:
+                t.mapping = t.mapping.replace(**settings.mapping_options())
                 app = t.mapping.appearance_model
                 if id(app) not in t._scenes:
                     t._scenes[id(app)] = t.scene.with_appearance(app)
                 t.scene = t._scenes[id(app)]
-        if head_motion is not None:
-            self.head_motion = head_motion
 
     @property
-    def settings(self) -> dict:
-        """The settings in force (those :meth:`update` takes), from the first target."""
-        m = self.targets[0].mapping if self.targets else None
-        out = {"head_motion": self.head_motion,
-               "active": [t.name for t in self.targets if t.active]}
-        if m is not None:
-            out.update({k: v for k, v in m.options.items() if k in self.OPTIONS})
-            out["region_gains"] = dict(m.region_gains or {})
-        return out
+    def _pending(self) -> bool:
+        """Whether :meth:`update` asked for changes that no frame has applied yet."""
+        return self._requested is not self._applied or self._active_requested is not None
 
     def _render(self, t: Target, frame: CloneFrame, out: np.ndarray) -> np.ndarray:
         shape, lam_t = t.mapping.apply(frame.p, frame.lam)
