@@ -19,7 +19,10 @@ from aamclone.landmarks import get_landmarker, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
 from aamclone.render import (
     LIP_REACH,
+    SWITCH_MARGIN,
     DrivingFrame,
+    ExemplarChoice,
+    RegionCandidates,
     TargetScene,
     driving_mouth_polygon,
     mouth_gain,
@@ -437,3 +440,28 @@ def test_mouth_gain_keeps_the_targets_light_colour():
     assert light == pytest.approx(1.0) and np.allclose(tint, 1.0)
     light, tint = mouth_gain([250, 250, 250], [20, 20, 20])  # held to MOUTH_LIGHT
     assert light == pytest.approx(1.6) and np.allclose(tint, 1.0)
+
+
+def test_exemplar_choice_keeps_its_winner_until_another_is_nearer_by_the_margin():
+    """The choice alone, on synthetic candidates (no drawing): the nearest shape wins, and
+    stays the winner until another candidate is nearer by SWITCH_MARGIN."""
+    rng = np.random.default_rng(0)
+    shapes = rng.normal(size=(4, 6, 2))  # the base and three exemplars, six points each
+    cand = (shapes - shapes.mean(axis=1, keepdims=True)).reshape(4, -1)
+    # An eye alone: chosen at once, no cross-fade (REGION_SMOOTHING).
+    choice = ExemplarChoice([RegionCandidates("right_eye", np.arange(6), cand)], unit=1.0)
+    d2 = choice.distances(0, shapes[2] + 5.0, None)  # exemplar 1's shape, moved
+    assert d2.argmin() == 2 and d2[2] < 1e-18
+
+    def chosen(d):
+        idx, wts, base = choice.choose(0, [np.asarray(d, dtype=float)])
+        assert wts.tolist() == [1.0] and base == 0.0
+        return idx.tolist()
+
+    m = SWITCH_MARGIN
+    assert chosen(d2) == [1]
+    assert chosen([9.0, 1.0 - m + 0.1, 1.0, 9.0]) == [1]  # another nearer, not by the margin
+    assert chosen([9.0, 9.0, 1.0, 1.0 - m - 0.1]) == [2]  # nearer by more: a switch
+    assert chosen([9.0, 9.0, 0.5, 1.0]) == [2]
+    choice.reset()
+    assert chosen([9.0, 9.0, 0.5, 1.0]) == [1]

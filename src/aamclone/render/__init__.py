@@ -5,24 +5,21 @@ the top-left pixel.
 """
 
 from ._blend import alpha_blend, feather_mask
+from ._choice import SOURCE_MOUTH, SWITCH_MARGIN, ExemplarChoice, RegionCandidates
 from ._composite import RENDERERS, TargetScene
 from ._person import background_plate, beside_and_above_head, head_outline, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
-from ._texture import (
-    LIP_REACH,
-    SOURCE_MOUTH,
-    DrivingFrame,
-    RealTexture,
-    driving_mouth_polygon,
-    mouth_gain,
-)
+from ._texture import LIP_REACH, DrivingFrame, RealTexture, driving_mouth_polygon, mouth_gain
 
 __all__ = [
     "LIP_REACH",
     "RENDERERS",
     "SOURCE_MOUTH",
+    "SWITCH_MARGIN",
     "DrivingFrame",
+    "ExemplarChoice",
     "RealTexture",
+    "RegionCandidates",
     "TargetScene",
     "alpha_blend",
     "mouth_gain",

@@ -31,6 +31,10 @@ copy upsampled with Lanczos, :class:`~aamclone.warp.FineImage`):
   wider than the exemplar drawn, takes its inside (teeth, tongue) and the inner half of its
   lips from the driving frame, colour-matched to the clone's lips.
 
+Which candidate each region (and, for one person, the face) is drawn from, and with what weight,
+is chosen by :class:`~aamclone.render.ExemplarChoice` (``_choice``, with the constants that tune
+it); :class:`RealTexture` draws what it chooses.
+
 Convention: points are ``(n, 2)`` float ``(x, y)`` pixels, ``(0, 0)`` at the centre of the top-left
 pixel; model shapes are in the model's reference-frame pixels; images RGB uint8.
 """
@@ -54,6 +58,15 @@ from ..landmarks import (
 )
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
 from ..warp import FineImage, LazyFineImage, ReferenceFrame, sample_mesh, warp_to_frame
+from ._choice import (
+    _PORTRAIT,
+    ExemplarChoice,
+    RegionCandidates,
+    _centred,
+    _mean_of,
+    appearance_parts,
+    sharp_enough,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,54 +97,6 @@ EXEMPLAR_REGIONS = {
              0.05) for eye in ("right_eye", "left_eye")},
 }
 
-#: Softness of the choice. A candidate's squared distance to the clone, per region, is its
-#: shape distance (RMS point distance, inter-ocular distances) over SHAPE_SCALE plus its
-#: appearance distance (RMS, grey levels) over APPEARANCE_SCALE, squared; one unit farther than
-#: the nearest candidate gives weight exp(-1/2).
-SHAPE_SCALE = 0.01
-APPEARANCE_SCALE = 6.0
-#: A region changes exemplar only when another candidate is nearer by this much (squared
-#: distance units): no flicker between near-equals.
-SWITCH_MARGIN = 2.0
-#: Weights are smoothed over frames (exponentially, this much of the new frame's): a change
-#: of mouth is a cross-fade over about three frames.
-SMOOTHING = 0.6
-#: ... but the eyes change at once: two eyes cross-faded show two irises where the gaze moved
-#: (lp_d10's driven by her own second half were mid-fade in 32-40% of frames, doubled), and
-#: real gaze moves in jumps. The clone's eyes change from frame to frame no more than the real
-#: eyes do (95th percentile of the mean change in the eye boxes, lp_d10: 17.7 grey levels,
-#: real 23.6; lp_d6: 16.4, real 18.6).
-REGION_SMOOTHING = {"right_eye": 1.0, "left_eye": 1.0}
-#: Regions chosen together, by their mean distance: both eyes come from one exemplar, since
-#: gaze and lids move together (chosen apart, one eye looked ahead for two frames while the
-#: other looked aside with the real ones: lp_d10, frames 303-304).
-COUPLED = {"right_eye": "left_eye", "left_eye": "right_eye"}
-#: When even the nearest exemplar's mouth is this far from the clone's (shape distance in
-#: SHAPE_SCALE units), the inside of the mouth starts to come from the driving frame; beyond
-#: the second value it comes from there alone.
-SOURCE_MOUTH = (3.0, 6.0)
-#: ... and also when the clone's mouth opens wider than the mouth drawn (the openings of the
-#: chosen exemplars, by their weights) by the first value (inner-lip gap in IODs), fully from
-#: the second: a half-open mouth stretched open shows no more teeth, only taller lips
-#: (lp_d19's broad smiles, 0.18 IOD open, were rendered 0.11 open, by dlib, from his widest
-#: exemplar, 0.14).
-OPEN_DEFICIT = (0.01, 0.04)
-#: The eyes' distance also counts where they look: the driving face's horizontal iris
-#: positions (:func:`~aamclone.landmarks.iris_positions`, eye widths) against each
-#: candidate's, less GAZE_TOLERANCE (about the estimate's noise from frame to frame), over
-#: GAZE_SCALE, squared. Landmarks do not show gaze, and the appearance model, a PCA of the
-#: whole face, shows little of it (self-reenactment, gaze correlation with the real frames:
-#: franck 0.15 -> 0.86, lp_d3 0.24 -> 0.88, lp_d6 0.51 -> 0.82). The vertical position is
-#: left out: it moves with the lids, which the shape distance already weighs (with it, eye
-#: opening followed less: lp_d18 r 0.78 -> 0.61). A candidate whose iris is not found (lids
-#: narrowed onto it) counts as GAZE_MISSING eye widths away (0.04 let franck's narrow-eyed
-#: exemplars in whatever the gaze: his clones' gaze r 0.93 -> 0.36). The gaze costs some of
-#: the lids' say: cross-person, eye-opening r fell (median 0.77 -> 0.67) as the gaze r rose
-#: (0.36 -> 0.76). Capping the term at 9 units traded back (lp_d10's five pairs: eye-opening
-#: r 0.66 -> 0.73, gaze r 0.90 -> 0.71): a clone that looks elsewhere is the worse miss.
-GAZE_SCALE = 0.02
-GAZE_TOLERANCE = 0.01
-GAZE_MISSING = 0.1
 #: Regions where the base, when it is chosen, is drawn from its own pixels over the face
 #: (which has the appearance model's change added, see ``TargetScene``): that change, a PCA
 #: of the whole face, moves an iris as a ghost, half here and half there.
@@ -140,18 +105,6 @@ BASE_REAL = ("right_eye", "left_eye")
 #: this many times (:class:`~aamclone.warp.FineImage`): more faithful than bicubic resampling
 #: of the originals, at the same sharpness, and a quarter of its cost per frame.
 SUPERSAMPLE = 3
-#: With :attr:`RealTexture.base_choice` (one person: the target is the driver), the face
-#: itself, not only its mouth and eyes, comes from the target's real frame (the portrait or an
-#: exemplar) whose whole shape is nearest the clone's: the cheeks and folds of a smile, the
-#: foreshortening of a turned head. It changes only when another frame is nearer by BASE_MARGIN
-#: (squared distance units, as SWITCH_MARGIN), cross-faded over about five frames
-#: (BASE_SMOOTHING); a change at once was a pop, the face changing 2.6 times as much as between
-#: other frames (lp_d19). Only frames at least BASE_SHARPNESS as sharp as the portrait in the
-#: face (Laplacian variance, less the mouth and eyes) take part: lp_d9's soft frames closed more
-#: of its gap but left its clone 0.62 as sharp as the real frames.
-BASE_MARGIN = 20.0
-BASE_SMOOTHING = 0.45
-BASE_SHARPNESS = 0.9
 #: A face's width in inter-ocular distances: the unit of a model without iBUG 68 eyes.
 FACE_WIDTH_IODS = 2.5
 #: Each region's ring (where an exemplar's colour is matched to the base's, and its
@@ -202,31 +155,16 @@ def driving_mouth_polygon(face: np.ndarray, reach: float = LIP_REACH) -> np.ndar
     return (1.0 - reach) * (_LIP_PAIRS @ face[:68]) + reach * face[48:60]
 
 
-#: The regions that are eyes, and which row of :func:`iris_positions` each is.
-_EYE_REGIONS = {"right_eye": 0, "left_eye": 1}
-#: An eye is drawn from a candidate whose lids are open about as far as the clone's: one
-#: opened or shut by more than EYE_STRETCH (lid gap over eye width; about 0.3 open, under 0.1
-#: shut) costs ((difference - EYE_STRETCH) / EYE_STRETCH_SCALE) squared. Without it, between two
-#: people the appearance term chose vr5's blink (opening 0.20) for every frame of
-#: cap13_edit2's open eyes (0.33): warped open, its shut lids smeared into a dark blur with no
-#: iris behind her glasses.
-EYE_STRETCH = 0.05
-EYE_STRETCH_SCALE = 0.01
+@dataclass(kw_only=True)
+class _Region(RegionCandidates):
+    """A region's candidates (chosen by :class:`ExemplarChoice`) and how it is drawn."""
 
-
-@dataclass
-class _Region:
-    name: str
     outline: np.ndarray  # landmarks the mask is drawn around
     growth: tuple[float, float]
     feather: float  # fraction of the IOD
-    choose: np.ndarray  # landmarks that choose the exemplar
-    candidates: np.ndarray  # (K + 1, 2 * len(choose)) centred shapes / IOD; row 0 = the base
     app_index: np.ndarray  # indices into appearance vectors of the region's frame pixels
     app_candidates: np.ndarray  # (K + 1, len(app_index)) the candidates' real values there
     gains: np.ndarray  # (K, 3) colour gain of each exemplar to the base around the region
-    weights: np.ndarray | None = None  # (K + 1,) last frame's smoothed weights
-    winner: int | None = None  # the candidate the weights move towards
 
 
 @njit(cache=True, nogil=True)
@@ -336,76 +274,6 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth):
                 dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _mean_of(points, idx):
-    """The mean ``(x, y)`` of ``points[idx]``."""
-    mx, my = 0.0, 0.0
-    for i in range(idx.shape[0]):
-        mx += points[idx[i], 0]
-        my += points[idx[i], 1]
-    return mx / idx.shape[0], my / idx.shape[0]
-
-
-@njit(cache=True, nogil=True)
-def _candidate_d2(candidates, sel, shape, unit, norms, cross, gram, lam, n_app, out):
-    """Squared distances ``out`` (K + 1,) of the clone to a region's candidates: the shape
-    part, the mean squared distance in SHAPE_SCALE units of ``shape[sel]`` centred and over
-    ``unit`` to the ``(K + 1, 2 m)`` ``candidates`` (made by :func:`_centred`), plus, if
-    ``n_app`` > 0, the appearance part of :meth:`RealTexture.distances` (``norms - 2 cross lam
-    + lam gram lam`` over ``n_app`` values). One compiled pass, in place of a dozen small
-    numpy calls a region and frame."""
-    m = sel.shape[0]
-    mx, my = _mean_of(shape, sel)
-    shape_norm = m * SHAPE_SCALE * SHAPE_SCALE
-    for k in range(candidates.shape[0]):
-        acc = 0.0
-        for i in range(m):
-            dx = candidates[k, 2 * i] - (shape[sel[i], 0] - mx) / unit
-            dy = candidates[k, 2 * i + 1] - (shape[sel[i], 1] - my) / unit
-            acc += dx * dx + dy * dy
-        out[k] = acc / shape_norm
-    if n_app > 0:
-        n_lam = lam.shape[0]
-        quad = 0.0
-        for a in range(n_lam):
-            row = 0.0
-            for b in range(n_lam):
-                row += gram[a, b] * lam[b]
-            quad += lam[a] * row
-        app_norm = n_app * APPEARANCE_SCALE * APPEARANCE_SCALE
-        for k in range(candidates.shape[0]):
-            dot = 0.0
-            for a in range(n_lam):
-                dot += cross[k, a] * lam[a]
-            out[k] += max(norms[k] - 2.0 * dot + quad, 0.0) / app_norm
-
-
-@njit(cache=True, nogil=True)
-def _smoothed_choice(d2, winner, previous, weights, smoothing, margin):
-    """The winner of the candidates at squared distances ``d2`` (hysteresis: the current
-    ``winner``, -1 for none, stays unless another is nearer by ``margin``), and into
-    ``weights`` the one-hot choice smoothed with ``previous`` (empty: none; ``smoothing`` of
-    the new frame's), weights under 0.06 dropped, normalised. Returns the winner."""
-    best = 0
-    for k in range(1, d2.shape[0]):
-        if d2[k] < d2[best]:
-            best = k
-    if winner >= 0 and d2[winner] <= d2[best] + margin:
-        best = winner
-    total = 0.0
-    for k in range(d2.shape[0]):
-        w = 1.0 if k == best else 0.0
-        if previous.shape[0] > 0:
-            w = smoothing * w + (1.0 - smoothing) * previous[k]
-        if w < 0.06:
-            w = 0.0
-        weights[k] = w
-        total += w
-    for k in range(d2.shape[0]):
-        weights[k] /= total
-    return best
-
-
 @njit(cache=True, nogil=True)
 def _bounds(xs, ys, pad, x0, y0, h, w):
     """The bounds ``(by0, by1, bx0, bx1)`` of the points ``(xs, ys)`` grown by ``pad``, relative
@@ -444,18 +312,6 @@ def _region_outline(shape, outline, gx, gy, pose, pad, x0, y0, h, w, shifted):
     by0, by1, bx0, bx1 = _bounds(px, py, pad, x0, y0, h, w)
     _shift16(px, py, x0 + bx0, y0 + by0, shifted)
     return by0, by1, bx0, bx1
-
-
-def _centred(shapes: np.ndarray, unit: float) -> np.ndarray:
-    """Shapes ``(K, m, 2)`` centred on their mean and flattened, in IODs: ``(K, 2 m)``."""
-    return (shapes - shapes.mean(axis=1, keepdims=True)).reshape(len(shapes), -1) / unit
-
-
-#: No appearance part for _candidate_d2 (norms, cross, gram, n, lam); no previous weights.
-_NO_APP = (np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)), 0, np.zeros(0))
-_NO_WEIGHTS = np.zeros(0)
-#: choose_base's answer without a choice: the portrait, whole.
-_PORTRAIT = (np.zeros(1, dtype=np.int64), np.ones(1))
 
 
 def _sharpness(frame: ReferenceFrame, faces: np.ndarray, regions: list) -> np.ndarray:
@@ -523,8 +379,9 @@ def _exemplar_region(frame: ReferenceFrame, name: str, spec: tuple, low: np.ndar
         gains = np.clip(ring_vals[0] / np.maximum(ring_vals[1:], 1.0), *RING_GAIN)
     idx = np.asarray(choose)
     cand = _centred(np.concatenate([base_shape[None, idx], shapes[:, idx]]), unit)
-    return _Region(name, np.asarray(outline), (gx, gy), feather, idx, cand, app_index,
-                   np.ascontiguousarray(low[:, app_index]), gains)
+    return _Region(name, idx, cand, outline=np.asarray(outline), growth=(gx, gy),
+                   feather=feather, app_index=app_index,
+                   app_candidates=np.ascontiguousarray(low[:, app_index]), gains=gains)
 
 
 class RealTexture:
@@ -589,49 +446,38 @@ class RealTexture:
         self.regions: list[_Region] = [
             _exemplar_region(frame, name, spec, low, base_shape, shapes, self._unit)
             for name, spec in regions.items()] if keep else []
-        # (K + 1, 2, 2) where the base's and the exemplars' eyes look (NaN: not found), and
-        # which eye (0 right, 1 left) each region is, if any.
-        self._irises = np.stack([iris_positions(image, points)]
-                                + [iris_positions(exemplars.images[k], exemplars.points[k])
-                                   for k in keep]) if self.regions else np.zeros((0, 2, 2))
-        self._eye_of = [_EYE_REGIONS.get(r.name) for r in self.regions]
+        # (K + 1, 2, 2) where the base's and the exemplars' eyes look (NaN: not found).
+        irises = np.stack([iris_positions(image, points)]
+                          + [iris_positions(exemplars.images[k], exemplars.points[k])
+                             for k in keep]) if self.regions else np.zeros((0, 2, 2))
         # The faces the base can be drawn from (see BASE_MARGIN): the portrait's and the
         # exemplars' whole shapes, and which are sharp enough.
         self.base_choice = False
         self._base_exemplars = np.array([-1] + list(keep), dtype=np.int64)
-        self._base_shapes = _centred(np.concatenate([base_shape[None], shapes]), self._unit)
+        base_shapes = _centred(np.concatenate([base_shape[None], shapes]), self._unit)
         # Which are sharp enough is found when first asked (see base_sharp): 20 ms a scene
         # that a target of another person never uses.
         self._base_sharp: np.ndarray | None = None
         self._sharp_regions = [(np.asarray(o), gx * RING_GROWTH, gy * RING_GROWTH)
                                for _, o, gx, gy, _ in regions.values()] if self.regions else []
-        self._base_winner: int | None = None
-        self._base_weights: np.ndarray | None = None
-        names = [r.name for r in self.regions]
-        self._partner = [names.index(COUPLED[r.name]) if COUPLED.get(r.name) in names else None
-                         for r in self.regions]
-        # Per region: the candidates' squared norms about the mean, their products with
-        # the components, the components' Gram matrix, the number of values (see distances).
-        self._app_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
-        self.set_appearance(appearance)
         self._affines = np.zeros((len(frame.triangles), 2, 3))
         self.last_choice: dict[str, list[tuple[int, float]]] = {}
-        self._source_mouth: float | None = None  # weight of the driving frame's inner mouth
         self._has_mouth = is_ibug68(n)
         # The mouths the clone's is compared with to decide how much of the driving frame's
         # inner mouth to show: the base's and the exemplars' (a one-shot target has only the
-        # base, and no exemplar regions).
-        self._mouth_candidates = None
-        self._eye_openings: np.ndarray | None = None
+        # base, and no exemplar regions), their openings, and the eyes' (see EYE_STRETCH).
+        mouth = openings = eye_open = None
         if self._has_mouth:
             idx = np.asarray(EXEMPLAR_REGIONS["mouth"][0])
-            self._mouth_candidates = (idx, _centred(
-                np.concatenate([base_shape[None, idx], shapes[:, idx]]), self._unit))
+            mouth = (idx, _centred(np.concatenate([base_shape[None, idx], shapes[:, idx]]),
+                                   self._unit))
             # (K + 1,) the base's and the exemplars' mouth openings.
-            self._openings = np.array([mouth_opening(base_shape)]
-                                      + [mouth_opening(q) for q in shapes])
+            openings = np.array([mouth_opening(base_shape)] + [mouth_opening(q) for q in shapes])
             # (K + 1, 2) the base's and the exemplars' eye openings (see EYE_STRETCH).
-            self._eye_openings = np.array([eye_openings(q) for q in [base_shape, *shapes]])
+            eye_open = np.array([eye_openings(q) for q in [base_shape, *shapes]])
+        self._choice = ExemplarChoice(self.regions, self._unit, base_shapes, irises, eye_open,
+                                      mouth, openings)
+        self.set_appearance(appearance)
 
     @staticmethod
     def _mask(points, outline, gx, gy, shape) -> np.ndarray:
@@ -645,25 +491,21 @@ class RealTexture:
     @property
     def uses_gaze(self) -> bool:
         """Whether the driving face's irises choose anything here (the scene has eye regions)."""
-        return any(e is not None for e in self._eye_of)
+        return self._choice.uses_gaze
 
     def set_appearance(self, appearance: tuple[np.ndarray, np.ndarray] | None) -> None:
         """Use this appearance basis ``(mean, components)`` for the parameters of :meth:`draw`."""
-        self._app_parts = []
+        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         self._base_lams = None
         if appearance is not None:
             mean = np.asarray(appearance[0], np.float64)
             comps = np.asarray(appearance[1], np.float64)
             # (K + 1, l) the portrait's and the exemplars' own parameters (as project gives).
             self._base_lams = ((self._low - mean) @ comps.T).astype(np.float32)
-            for r in self.regions:
-                # |c - (m + lam A)|^2 = |c - m|^2 - 2 lam . (c - m) A^T + lam A A^T lam over
-                # the region's pixels: per frame O(K l + l^2) instead of O((K + l) pixels).
-                a = comps[:, r.app_index]
-                centred = r.app_candidates.astype(np.float64) - mean[r.app_index]
-                self._app_parts.append((np.ascontiguousarray((centred**2).sum(axis=1)),
-                                        np.ascontiguousarray(centred @ a.T),
-                                        np.ascontiguousarray(a @ a.T), len(r.app_index)))
+            parts = [appearance_parts(r.app_candidates, mean, comps, r.app_index)
+                     for r in self.regions]
+        # (A new list: a copy's basis is its own.)
+        self._choice.app_parts = parts
 
     def copy(self, appearance: tuple[np.ndarray, np.ndarray] | None = None) -> RealTexture:
         """The same precomputation with its own state (for another scene or thread), with
@@ -673,8 +515,7 @@ class RealTexture:
         other.regions = [dataclasses.replace(r, weights=None, winner=None) for r in self.regions]
         other._affines = np.zeros_like(self._affines)
         other.last_choice = {}
-        other._source_mouth = None
-        other._base_winner = other._base_weights = None
+        other._choice = self._choice.copy(other.regions)
         if appearance is not None:
             other.set_appearance(appearance)
         return other
@@ -683,78 +524,35 @@ class RealTexture:
     def source_mouth_weight(self) -> float:
         """How much of the last drawn mouth's inside came from the driving frame (0 to 1;
         smoothed over frames, see SOURCE_MOUTH and OPEN_DEFICIT)."""
-        return float(self._source_mouth or 0.0)
+        return float(self._choice.source_mouth or 0.0)
 
     def reset(self) -> None:
         """Forget the smoothing over frames (an unrelated stream of frames follows)."""
-        for r in self.regions:
-            r.weights = None
-            r.winner = None
-        self._source_mouth = None
-        self._base_winner = self._base_weights = None
+        self._choice.reset()
 
     # -- choosing ----------------------------------------------------------------------------
     def shape_distances(self, k: int, shape: np.ndarray) -> np.ndarray:
         """Squared shape distances (K + 1,) of region ``k``'s candidates (base first), in
         SHAPE_SCALE units."""
-        return self.distances(k, shape, None)
+        return self._choice.distances(k, shape, None)
 
     def distances(self, k: int, shape: np.ndarray, lam: np.ndarray | None) -> np.ndarray:
-        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone."""
-        r = self.regions[k]
-        if lam is None or not self._app_parts:
-            return self._d2(r.candidates, r.choose, shape)
-        norms, cross, gram, n = self._app_parts[k]
-        return self._d2(r.candidates, r.choose, shape, norms, cross, gram, n,
-                        np.ascontiguousarray(lam, dtype=np.float64))
-
-    def _d2(self, candidates, sel, shape, *appearance) -> np.ndarray:
-        """:func:`_candidate_d2` of ``shape`` (n, 2) to ``candidates``, with the appearance
-        part ``(norms, cross, gram, n, lam)`` if given."""
-        norms, cross, gram, n, lam = appearance or _NO_APP
-        out = np.empty(len(candidates))
-        _candidate_d2(candidates, sel, np.ascontiguousarray(shape, dtype=np.float64),
-                      self._unit, norms, cross, gram, lam, n, out)
-        return out
+        """Squared distances (K + 1,) of region ``k``'s candidates (base first) to the clone
+        (:meth:`ExemplarChoice.distances`)."""
+        return self._choice.distances(k, shape, lam)
 
     def choose(self, k: int, d2: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
         """Exemplar indices and weights for region ``k``, and the base's weight (smoothed),
-        given every region's :meth:`distances` ``d2`` (coupled regions use their mean).
-
-        One winner at a time (a blend of two different eyes or mouths is a blurred ghost):
-        the nearest candidate, but the current one is kept unless another is clearly nearer
-        (hysteresis, SWITCH_MARGIN); the smoothing over frames (REGION_SMOOTHING) turns a
-        change of mouth into a short cross-fade.
-        """
-        r = self.regions[k]
-        partner = self._partner[k]
-        # (Coupled, both regions make the same choice, frame by frame.)
-        d = d2[k] if partner is None else 0.5 * (d2[k] + d2[partner])
-        w = np.empty(len(d))
-        r.winner = int(_smoothed_choice(d, -1 if r.winner is None else r.winner,
-                                        _NO_WEIGHTS if r.weights is None else r.weights, w,
-                                        REGION_SMOOTHING.get(r.name, SMOOTHING),
-                                        SWITCH_MARGIN))
-        r.weights = w
-        nz = np.flatnonzero(w[1:])
-        return nz, w[1:][nz], float(w[0])
+        given every region's :meth:`distances` ``d2`` (:meth:`ExemplarChoice.choose`)."""
+        return self._choice.choose(k, d2)
 
     def choose_base(self, shape: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The frames the face is drawn from, as indices (0 the portrait, ``k + 1`` exemplar
         ``k``) and weights (summing to 1), for a clone of ``shape`` (n, 2, model frame): the
         portrait alone unless :attr:`base_choice` (see BASE_MARGIN). Updates the smoothing."""
-        if not self.base_choice or len(self._base_shapes) < 2:
+        if not self.base_choice or len(self._choice.base_shapes) < 2:
             return _PORTRAIT
-        d2 = self._d2(self._base_shapes, np.arange(len(self.frame.points)), shape)
-        d2[~self.base_sharp] = np.inf
-        w = np.empty(len(d2))
-        self._base_winner = int(_smoothed_choice(
-            d2, -1 if self._base_winner is None else self._base_winner,
-            _NO_WEIGHTS if self._base_weights is None else self._base_weights, w,
-            BASE_SMOOTHING, BASE_MARGIN))
-        self._base_weights = w
-        nz = np.flatnonzero(w)
-        return nz, w[nz]
+        return self._choice.choose_base(shape, self.base_sharp)
 
     @property
     def base_exemplars(self) -> np.ndarray:
@@ -769,7 +567,7 @@ class RealTexture:
             sharp = np.ones(len(self._low), dtype=bool)
             if self._sharp_regions:
                 measured = _sharpness(self.frame, self._low, self._sharp_regions)
-                sharp = measured >= BASE_SHARPNESS * measured[0]
+                sharp = sharp_enough(measured)
             self._base_sharp = sharp
         return self._base_sharp
 
@@ -777,7 +575,7 @@ class RealTexture:
     def base_weights(self) -> np.ndarray | None:
         """(K + 1,) the bases' weights in the last frame (None before one, or when
         :attr:`base_choice` is off)."""
-        return self._base_weights
+        return self._choice.base_weights
 
     @property
     def base_faces(self) -> np.ndarray:
@@ -805,11 +603,8 @@ class RealTexture:
         """
         h, w = tri.shape
         scale = similarity_scale(pose)
-        d2 = [self.distances(k, shape, lam) for k in range(len(self.regions))]
-        if source is not None and self.uses_gaze:
-            self._add_gaze(d2, source)
-        if self._eye_openings is not None:
-            self._add_eye_stretch(d2, shape)
+        d2 = self._choice.region_distances(
+            shape, lam, source.gaze() if source is not None and self.uses_gaze else None)
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, d2)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
@@ -846,50 +641,10 @@ class RealTexture:
                 total += base_w
             _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, total)
         if self._has_mouth:
-            # The mouth drawn: the base's, or the mouth region's choice (smoothed weights).
-            mouth = next((r.weights for r in self.regions if r.name == "mouth"), None)
-            drawn = float(self._openings[0] if mouth is None else mouth @ self._openings)
-            self._update_source_mouth(shape, drawn)
-        if source is not None and self._has_mouth and (self._source_mouth or 0.0) > 0.02:
-            self._draw_source_mouth(face, pose, tri, x0, y0, out, source, self._source_mouth)
-
-    def _add_gaze(self, d2: list[np.ndarray], source: DrivingFrame) -> None:
-        """Add to each eye region's distances ``d2`` how far its candidates' irises are from
-        the driving face's (GAZE_SCALE)."""
-        irises = source.gaze()
-        for k, eye in enumerate(self._eye_of):
-            if eye is None or not np.isfinite(irises[eye, 0]):
-                continue  # a closed eye: its lids say enough
-            off = np.abs(self._irises[:, eye, 0] - irises[eye, 0])
-            off = np.where(np.isfinite(off), np.maximum(off - GAZE_TOLERANCE, 0.0),
-                           GAZE_MISSING)
-            d2[k] += (off / GAZE_SCALE) ** 2
-
-    def _add_eye_stretch(self, d2: list[np.ndarray], shape: np.ndarray) -> None:
-        """Add to each eye region's distances ``d2`` the cost of stretching its candidates'
-        lids to the clone's ``shape`` (see EYE_STRETCH)."""
-        clone = eye_openings(shape)
-        for k, eye in enumerate(self._eye_of):
-            if eye is None:
-                continue
-            off = np.abs(self._eye_openings[:, eye] - clone[eye]) - EYE_STRETCH
-            d2[k] += (np.maximum(off, 0.0) / EYE_STRETCH_SCALE) ** 2
-
-    def _update_source_mouth(self, shape: np.ndarray, drawn: float) -> None:
-        """The driving mouth's weight (smoothed over frames) for the clone's ``shape``: how far
-        its mouth is from the nearest of the base's and the exemplars' (SOURCE_MOUTH), or how
-        much wider it opens than the mouth ``drawn`` (OPEN_DEFICIT), whichever asks more."""
-        idx, cand = self._mouth_candidates
-        d2 = self._d2(cand, idx, shape)
-        lo, hi = SOURCE_MOUTH
-        # (min/max: np.clip on a scalar costs 40 us)
-        target = min(max((float(d2.min()) ** 0.5 - lo) / (hi - lo), 0.0), 1.0)
-        lo, hi = OPEN_DEFICIT
-        deficit = mouth_opening(shape) - drawn
-        target = max(target, min(max((deficit - lo) / (hi - lo), 0.0), 1.0))
-        prev = self._source_mouth
-        self._source_mouth = target if prev is None else (
-            SMOOTHING * target + (1 - SMOOTHING) * prev)
+            self._choice.update_source_mouth(shape)
+        weight = self._choice.source_mouth
+        if source is not None and self._has_mouth and (weight or 0.0) > 0.02:
+            self._draw_source_mouth(face, pose, tri, x0, y0, out, source, weight)
 
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
         """The driving frame's mouth (inside the clone's inner lips and over the inner part of
