@@ -237,15 +237,17 @@ Embed = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def _default_tools() -> tuple[Landmark, Embed]:
-    from ..landmarks import DlibLandmarker
+    from ..landmarks import default_embedder, default_landmarker
 
-    lm = DlibLandmarker()
+    lm = default_landmarker()
+    # The landmarker's own embedding when it has one (dlib's: its models are loaded).
+    embedder = lm if hasattr(lm, "embedding") else default_embedder()
 
     def find(image: np.ndarray) -> np.ndarray | None:
         found = lm(image)
         return None if found is None else found.points
 
-    return find, lm.embedding
+    return find, embedder.embedding
 
 
 def _agreement(src: np.ndarray, cln: np.ndarray) -> FeatureAgreement:
