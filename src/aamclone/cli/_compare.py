@@ -180,7 +180,8 @@ def _fit_text(texts: str | list[str], width: int, scale: float) -> tuple[str, fl
 
 def method_caption(name: str, method: str, level: int, renderer: str | None = None) -> str:
     """A method tile's caption: 0 long, 1 short, 2 shortest (the tint tells the target)."""
-    r = "" if renderer is None else (" texture" if renderer == "texture" else " AAM")
+    # (The paper's renderer in capitals; any other by its name.)
+    r = "" if renderer is None else (" AAM" if renderer == "aam" else f" {renderer}")
     return (f"{name} {METHOD_LABELS[method]}{r}", f"{name} {_SHORT_LABELS[method]}{r}",
             f"{_SHORT_LABELS[method]}{r}")[level]
 
