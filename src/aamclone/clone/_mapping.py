@@ -568,14 +568,22 @@ class _ShapeRelation:
         return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset, same)
 
 
+def _two_people_weight(rel: _ShapeRelation, reference: str) -> float:
+    """How far what is done only between two people applies (the lids' own transfer, the
+    mouth's size): 1 with ``"openings"``, the complement of :attr:`Mapping.one_person` with
+    ``"auto"`` (1 where that is NaN: a one-shot source), 0 with ``"target"`` and ``"mean"``."""
+    if reference not in ("auto", "openings"):
+        return 0.0
+    if reference == "openings" or not np.isfinite(rel.one_person):
+        return 1.0
+    return 1.0 - rel.one_person
+
+
 def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
                   gains: np.ndarray) -> LidTransfer | None:
     """The eyelids' own transfer (two people, 68 points), or None."""
-    if not is_ibug68(source.n_points) or reference not in ("auto", "openings"):
-        return None
-    weight = 1.0 if reference == "openings" or not np.isfinite(rel.one_person) \
-        else 1.0 - rel.one_person
-    if weight <= 0:
+    weight = _two_people_weight(rel, reference)
+    if not is_ibug68(source.n_points) or weight <= 0:
         return None
     base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
     shapes = None if target.exemplars is None else target.exemplars.shapes
@@ -602,15 +610,11 @@ def shut_mouth_width(model: AAM) -> float:
     """The width of ``model``'s shut mouth (outer corners, points 48 and 54) over its
     inter-ocular distance: the median over its exemplars whose lips part at most
     _SHUT_MOUTH, else its mean shape's."""
-    shapes = [model.shape_model.mean]
-    if model.exemplars is not None:
-        shapes = [*model.exemplars.shapes, *shapes]
-    widths = [float(np.linalg.norm(q[54] - q[48]) / interocular_distance(q)) for q in shapes
-              if mouth_opening(q) <= _SHUT_MOUTH]
-    if not widths:
-        q = model.shape_model.mean
-        return float(np.linalg.norm(q[54] - q[48]) / interocular_distance(q))
-    return float(np.median(widths))
+    mean = model.shape_model.mean
+    shapes = [mean] if model.exemplars is None else [*model.exemplars.shapes, mean]
+    shut = [q for q in shapes if mouth_opening(q) <= _SHUT_MOUTH] or [mean]
+    return float(np.median([np.linalg.norm(q[54] - q[48]) / interocular_distance(q)
+                            for q in shut]))
 
 
 def _with_mouth_size_gain(g: np.ndarray, source: AAM, target: AAM, rel: _ShapeRelation,
@@ -627,11 +631,8 @@ def _with_mouth_size_gain(g: np.ndarray, source: AAM, target: AAM, rel: _ShapeRe
 def _mouth_size_gain(source: AAM, target: AAM, rel: _ShapeRelation, reference: str) -> float:
     """The gain on the mouth's displacements: MOUTH_SIZE_GAIN's for two people (in proportion
     to :attr:`Mapping.one_person`'s complement with ``"auto"``), 1 for one person."""
-    if not is_ibug68(target.n_points) or reference not in ("auto", "openings"):
-        return 1.0
-    weight = 1.0 if reference == "openings" or not np.isfinite(rel.one_person) \
-        else 1.0 - rel.one_person
-    if weight <= 0:
+    weight = _two_people_weight(rel, reference)
+    if not is_ibug68(target.n_points) or weight <= 0:
         return 1.0
     ratio = shut_mouth_width(target) / shut_mouth_width(source)
     ratio = min(max(ratio, MOUTH_SIZE_GAIN[0]), MOUTH_SIZE_GAIN[1])
