@@ -119,3 +119,19 @@ def test_evaluate_checks_lengths(clip):
         evaluate_clone(clip["drive"], clip["clones"][:2], clip["target_frames"], identity=False)
     with pytest.raises(ValueError, match="target frame"):
         evaluate_clone(clip["drive"], clip["clones"], [], identity=False)
+
+
+def test_one_person_in_source_and_target_is_recognised_by_the_target_alone():
+    # cap13_edit2 and cap12_edit are webcam clips of one man: a "clone" that is his real
+    # face is nearer whichever clip it was taken from, so nearer-the-target-than-the-source
+    # cannot count; within dlib's threshold of the target must.
+    source = clip_frames("cap13_edit2", [20, 200, 400])
+    target = clip_frames("cap12_edit", [30, 300, 600])
+    clones = clip_frames("cap13_edit2", [100, 300, 500])
+    ev = evaluate_clone(source, clones, target)
+    assert ev.same_person and ev.source_target_distance < ev.threshold
+    assert ev.recognised_as_target == 1.0
+    assert "one person" in format_evaluation(ev)
+    # Two people stay two: lp_d18 and lp_d10 (the clip fixture's pair).
+    other = evaluate_clone(source, clones, clip_frames("lp_d10", [0, 200, 400]))
+    assert not other.same_person and other.recognised_as_target == 0.0

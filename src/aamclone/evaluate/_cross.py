@@ -454,6 +454,10 @@ def format_matrix(pairs: Sequence[PairEvaluation]) -> str:
         f"{h} {'>= ' + format(lo, 'g') if hi is None else f'{lo:g}-{hi:g}'}"
         for h, (lo, hi) in GOALS.items()) + "  (! outside; ~ outside where the source's own "
         "retest r is under the goal: not measurable in this window)")
+    same = [f"{p.source} -> {p.target}" for p in pairs if p.evaluation.same_person]
+    if same:
+        lines.append("one person in source and target (as target: within the threshold of the "
+                     "target alone): " + ", ".join(same))
     retests = {p.source: p.source_retest for p in pairs if p.source_retest}
     if retests:
         lines.append("source retest r (the landmarks read again on the same frames, in the box "

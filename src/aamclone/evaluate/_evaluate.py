@@ -187,9 +187,12 @@ class CloneEvaluation:
         to the source's frames (NaN without embeddings).
     recognised_as_target : float
         Fraction of the clone frames with a face that are closer to the target than to the source
-        and within ``threshold`` of the target.
+        and within ``threshold`` of the target; where source and target are one person
+        (:attr:`same_person`), within ``threshold`` of the target alone.
     target_self_distance : float
         Mean distance between the target's real frames (the spread to compare with).
+    source_target_distance : float
+        Mean distance between the source's real frames and the target's.
     sharpness_ratio : float
         Mean face sharpness of the clones / that of the target's real frames.
     clone_sharpness, target_sharpness : float
@@ -213,6 +216,13 @@ class CloneEvaluation:
     target_sharpness: float
     threshold: float
     per_frame: dict[str, np.ndarray] = field(repr=False)
+    source_target_distance: float = float("nan")
+
+    @property
+    def same_person(self) -> bool:
+        """Whether the source's real frames and the target's are one person (their mean
+        embedding distance under :attr:`threshold`): a clone cannot then be told nearer one."""
+        return bool(self.source_target_distance < self.threshold)
 
     def as_dict(self) -> dict:
         """Plain JSON-friendly numbers (no per-frame arrays)."""
@@ -225,6 +235,7 @@ class CloneEvaluation:
             "distance_to_source": self.distance_to_source,
             "recognised_as_target": self.recognised_as_target,
             "target_self_distance": self.target_self_distance,
+            "source_target_distance": self.source_target_distance,
             "sharpness_ratio": self.sharpness_ratio,
             "clone_sharpness": self.clone_sharpness,
             "target_sharpness": self.target_sharpness,
@@ -369,13 +380,16 @@ def evaluate_clone(
     features, per_frame = _expression_agreement(source_frames, src_pts, clone_frames, cln_pts)
     sharp, tgt_sharp = _sharpness(clone_frames, cln_pts, target_frames, tgt_pts)
 
-    d_t, d_s, self_dist = np.full(n, np.nan), np.full(n, np.nan), float("nan")
+    d_t, d_s = np.full(n, np.nan), np.full(n, np.nan)
+    self_dist = cross_dist = float("nan")
     if identity:
-        d_t, d_s, self_dist = _identity_distances(embedder, source_frames, src_pts,
-                                                  clone_frames, cln_pts, target_frames,
-                                                  tgt_pts)
+        d_t, d_s, self_dist, cross_dist = _identity_distances(
+            embedder, source_frames, src_pts, clone_frames, cln_pts, target_frames, tgt_pts)
     found = np.array([p is not None for p in cln_pts])
-    recognised = (d_t < threshold) & ((d_t < d_s) | ~np.isfinite(d_s))
+    # One person driving another clip of himself: nearer the target than the source means
+    # nothing then, so within the threshold of the target is enough.
+    one_person = cross_dist < threshold
+    recognised = (d_t < threshold) & ((d_t < d_s) | ~np.isfinite(d_s) | one_person)
     frac = float(recognised[found].mean()) if identity and found.any() else float("nan")
 
     clone_sharp = _nanmean(sharp)
@@ -392,6 +406,7 @@ def evaluate_clone(
         clone_sharpness=clone_sharp,
         target_sharpness=tgt_sharp,
         threshold=float(threshold),
+        source_target_distance=cross_dist,
         per_frame={
             **per_frame,
             "distance_to_target": d_t,
@@ -444,16 +459,22 @@ def _sharpness(clone_frames: Sequence[np.ndarray], cln_pts: list[np.ndarray | No
 
 
 def _identity_distances(embedder, source_frames, src_pts, clone_frames, cln_pts,
-                        target_frames, tgt_pts) -> tuple[np.ndarray, np.ndarray, float]:
+                        target_frames, tgt_pts
+                        ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Per clone frame, the mean embedding distance to the target's real frames and to the
-    source's (NaN where no face); and the target frames' mean distance to each other."""
+    source's (NaN where no face); the target frames' mean distance to each other, and the
+    source frames' mean distance to the target's."""
     def embed_all(frames, pts):
         return [embedder(f, p) for f, p in zip(frames, pts, strict=True) if p is not None]
 
     n = len(clone_frames)
-    d_t, d_s, self_dist = np.full(n, np.nan), np.full(n, np.nan), float("nan")
+    d_t, d_s = np.full(n, np.nan), np.full(n, np.nan)
+    self_dist = cross_dist = float("nan")
     e_t = embed_all(target_frames, tgt_pts)
     e_s = embed_all(source_frames, src_pts)
+    if e_t and e_s:
+        cross_dist = float(np.linalg.norm(np.stack(e_s)[:, None] - np.stack(e_t)[None],
+                                          axis=2).mean())
     if len(e_t) > 1:
         et = np.stack(e_t)
         dd = np.linalg.norm(et[:, None] - et[None], axis=2)
@@ -466,7 +487,7 @@ def _identity_distances(embedder, source_frames, src_pts, clone_frames, cln_pts,
             d_t[i] = float(np.linalg.norm(np.stack(e_t) - e, axis=1).mean())
         if e_s:
             d_s[i] = float(np.linalg.norm(np.stack(e_s) - e, axis=1).mean())
-    return d_t, d_s, self_dist
+    return d_t, d_s, self_dist, cross_dist
 
 
 def format_evaluation(ev: CloneEvaluation, title: str | None = None) -> str:
@@ -482,7 +503,8 @@ def format_evaluation(ev: CloneEvaluation, title: str | None = None) -> str:
                  f"(target's own frames {ev.target_self_distance:.3f}), "
                  f"to source {ev.distance_to_source:.3f}; "
                  f"recognised as target {100 * ev.recognised_as_target:.0f}% "
-                 f"(threshold {ev.threshold:g})")
+                 f"(threshold {ev.threshold:g}"
+                 + ("; source and target are one person" if ev.same_person else "") + ")")
     lines.append(f"sharpness: clone {ev.clone_sharpness:.1f} / target {ev.target_sharpness:.1f} "
                  f"= {ev.sharpness_ratio:.2f}")
     missing = ", ".join(map(str, ev.no_face_frames)) or "none"
