@@ -272,6 +272,34 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
         [np.linalg.norm(s[54] - s[48]) / interocular_distance(s) for s in shut]))
 
 
+def test_two_peoples_appearance_is_measured_from_their_portraits(data, again):
+    """Between two people the source's appearance change from its portrait, mapped, is added
+    to the target portrait's parameters (not Eq. 3's change from the source's mean onto the
+    target's mean): the source's portrait maps onto the target's; one person, Eq. 3 alone."""
+    src = data["source"]
+    lam_src = src.project(*src.portrait).lam
+    params = src.project(data["best_image"], data["best_points"])
+    assert Mapping.between(src, again).appearance_offset is None
+    assert Mapping.between(src, src).appearance_offset is None
+    for tgt, _, _ in data["targets"].values():
+        m = Mapping.between(src, tgt, "map-residual", k=None)
+        lam_tgt = tgt.project(*tgt.portrait).lam
+        np.testing.assert_allclose(m.apply_appearance(lam_src), lam_tgt, atol=1e-9)
+        change = m.apply_appearance(params.lam) - lam_tgt
+        np.testing.assert_allclose(change, m.appearance_R @ (params.lam - lam_src), atol=1e-9)
+        # The gain scales the change from the portrait.
+        twice = m.replace(appearance_gain=2.0)
+        np.testing.assert_allclose(twice.apply_appearance(params.lam) - lam_tgt, 2 * change,
+                                   atol=1e-9)
+        # The paper's reference, and substitution, measure from the means as Eq. 3 does.
+        for other in (Mapping.between(src, tgt, "map", reference="mean", k=None),
+                      Mapping.between(src, tgt, "substitute", k=None)):
+            assert other.appearance_offset is None
+        plain = Mapping.between(src, tgt, "map", reference="mean", k=None)
+        np.testing.assert_allclose(plain.apply_appearance(params.lam),
+                                   plain.appearance_R @ params.lam, atol=1e-9)
+
+
 def test_residual_weight_one_reproduces_normalised_displacement(data):
     src = data["source"]
     p = src.project(data["best_image"], data["best_points"]).p
@@ -332,8 +360,10 @@ def test_appearance_residual_recovers_source_appearance_displacement(data):
     _, lam = m.apply(np.zeros(src.shape_model.n_params), lam_s)
     app = m.appearance_model
     assert app.n_params > tgt.appearance_model.n_params
-    got = app.instance(lam).astype(np.float64) - tgt.appearance_model.mean
-    want = lam_s @ src.appearance_model.components.astype(np.float64)
+    # Two people: the change from the source's portrait, added to the target's portrait.
+    lam_src, lam_tgt = src.project(*src.portrait).lam, tgt.project(*tgt.portrait).lam
+    got = app.instance(lam).astype(np.float64) - tgt.appearance_model.instance(lam_tgt)
+    want = (lam_s - lam_src) @ src.appearance_model.components.astype(np.float64)
     np.testing.assert_allclose(got, want, atol=1e-2 * np.abs(want).max())
 
 
@@ -432,7 +462,9 @@ def test_region_and_global_gains(data):
     rest = np.setdiff1d(np.arange(68), mouth)
     np.testing.assert_allclose(d2[mouth], 1.5 * d1[mouth], atol=1e-9)
     np.testing.assert_allclose(d2[rest], 0.5 * d1[rest], atol=1e-9)
-    np.testing.assert_allclose(lam2, 2.0 * lam1)
+    # Two people: the appearance gain scales the change from the target's portrait.
+    centre = base.apply_appearance(src.project(*src.portrait).lam)
+    np.testing.assert_allclose(lam2 - centre, 2.0 * (lam1 - centre), atol=1e-9)
     with pytest.raises(ValueError, match="unknown region"):
         base.replace(region_gains={"ears": 2.0})
 

@@ -186,8 +186,11 @@ def test_the_background_stays_still_while_the_head_moves(hd_clips, videos, clone
 def test_a_head_turned_target_follows_the_mouth_and_stays_itself(tmp_path, videos, capsys):
     """Issue 9's goal on the target whose head turns (franck, the FGNet talking face), as a
     user runs it: ``aamclone evaluate lp_d6.mp4 --target franck.mp4``. Measured: mouth
-    opening r 0.95, amplitude 0.76, recognised as franck in 30 of 30 frames (with the mapping
-    from the target's whole mean shape, before the "auto" reference: 0.91, 0.67 and 28 of 30)."""
+    opening r 0.91, amplitude 0.88, recognised as franck in 29 of 30 frames, mean embedding
+    distance 0.50 (with the appearance measured from the models' means, not the portraits:
+    0.96, 1.04, 30 of 30 and 0.46, the clone drawn towards his average, smiling face, a smile
+    on her neutral frames; with the mapping from the target's whole mean shape, before the
+    "auto" reference: 0.91, 0.67 and 28 of 30)."""
     import json
 
     out = tmp_path / "eval.json"
@@ -201,5 +204,5 @@ def test_a_head_turned_target_follows_the_mouth_and_stays_itself(tmp_path, video
     assert result["n_frames"] == 30 and result["no_face_frames"] == []
     assert mouth["correlation"] >= 0.85
     assert 0.7 <= mouth["amplitude_ratio"] <= 1.4
-    assert result["recognised_as_target"] == 1.0
-    assert result["distance_to_target"] < result["distance_to_source"]
+    assert result["recognised_as_target"] >= 29 / 30
+    assert result["distance_to_target"] < 0.55 < result["distance_to_source"]

@@ -48,6 +48,20 @@ The expression the source's displacements are measured from (:meth:`Mapping.betw
 
 A one-shot source (a single neutral photo) always measures from its own mean.
 
+Between two people the *appearance* is measured from the portraits likewise (with the weight
+of two people, :attr:`Mapping.appearance_offset`): the source's change from its portrait,
+mapped, is added to the target portrait's parameters, where Eq. 3 adds the change from the
+source's mean to the target's mean. The real-texture renderer draws the portrait plus the
+change from it, so about the means every clone of a video target carried the portrait's
+offset from its model's average face, negated: a pale veil over the face, drawn towards the
+average (franck, lp_d0, vr4, vr5 washed out). Measured from the portraits (lp_d6, cap13_edit2,
+vr2, lp_d3 onto every other shared clip, 56 pairs): face sharpness at least 0.8 of the
+target's real frames on 45 pairs (31 before), every goal of the cross-person evaluation met
+on 6 (3); but mouth shape 49 -> 44 pairs in its goal and eye-opening amplitude 39 -> 33 (the
+average face's half-open mouth and softer lids had read as wider openings). Not for a
+one-photo target (its mean is its photo; the driver's offset from its own portrait lowered
+lp_d3's brows and the sharpness there: pairs meeting every goal 28 -> 21 of 90).
+
 Convention: shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixels (the models' own
 coordinates; a similarity pose takes them into an image); shape vectors interleave
 ``(x1, y1, ..., xn, yn)``. Appearance vectors are ``(N * C,)`` over the shared reference frame's
@@ -198,6 +212,13 @@ class Mapping:
         With ``reference="auto"``: how surely source and target are one person (0..1, from
         their portraits), the weight of the ``"target"`` reference in the blend (NaN for the
         other references, and for a one-shot source, which measures from its own mean).
+    appearance_offset : (l,) float64 or None
+        Added to the mapped appearance parameters before they are held to ``±k σ``: between
+        two people (in proportion to their weight, see :attr:`one_person`) the target
+        portrait's parameters less the mapped parameters of the source's portrait, so that
+        the source's change from its portrait is added to the target's (see the module
+        docstring). None for one person, ``"substitute"``, the ``"target"`` and ``"mean"``
+        references, a one-photo target and models without portraits.
     mouth_size_gain : float
         The gain in force on the mouth's displacements beside ``gain`` and ``region_gains``:
         between two people the target's shut mouth's width over the source's
@@ -227,6 +248,7 @@ class Mapping:
     one_person: float
     appearance_weight: float
     mouth_size_gain: float
+    appearance_offset: np.ndarray | None
     # Precomputed per-frame operators (see apply), set by between() (not constructor options).
     _p_op: np.ndarray | None = field(init=False, repr=False)
     _basis: np.ndarray = field(init=False, repr=False)
@@ -238,6 +260,9 @@ class Mapping:
     _src_app_limits: _Limits | None = field(init=False, repr=False)
     _tgt_app_limits: _Limits | None = field(init=False, repr=False)
     _lids: LidTransfer | None = field(init=False, repr=False)
+    # With appearance_offset: what the source's portrait maps onto (the appearance gain's
+    # centre).
+    _a_centre: np.ndarray | None = field(init=False, repr=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -310,6 +335,7 @@ class Mapping:
         g, mouth_gain = _with_mouth_size_gain(g, source, target, rel, reference)
         ops, appearance_R, app_weight = _operators(
             source, target, rel, g, method, residual_weight, appearance_residual, k, ellipsoid)
+        app_offset = _appearance_offset(source, target, rel, reference, ops)
         mapping = cls(
             source=source, target=target, method=method, appearance_model=ops.appearance_model,
             appearance_R=appearance_R, appearance_weight=app_weight, one_person=rel.one_person,
@@ -318,7 +344,7 @@ class Mapping:
             residual_weight=float(residual_weight), appearance_gain=float(appearance_gain),
             appearance_residual=None if appearance_residual is None else float(appearance_residual),
             k=None if k is None else float(k), ellipsoid=bool(ellipsoid), region_gains=region_gains,
-            mouth_size_gain=mouth_gain)
+            mouth_size_gain=mouth_gain, appearance_offset=app_offset)
         mapping._set_operators(ops, rel, _lid_transfer(source, target, rel, reference, g[::2]))
         return mapping
 
@@ -338,6 +364,9 @@ class Mapping:
             "_src_app_limits": ops.src_app,
             "_tgt_app_limits": ops.tgt_app,
             "_lids": lids,
+            "_a_centre": None if self.appearance_offset is None or self.source.portrait is None
+            else ops.a_op @ self.source.project(*self.source.portrait).lam
+            + self.appearance_offset,
         }
         for name, value in operators.items():
             object.__setattr__(self, name, value)  # frozen: set once, here
@@ -422,8 +451,14 @@ class Mapping:
                 lam = self._src_app_limits(lam)
         else:
             lam = self._a_op @ np.asarray(lam_s, dtype=np.float64)
+            offset = self.appearance_offset
+            if offset is not None:
+                lam += offset
             if self._tgt_app_limits is not None:
                 lam = self._tgt_app_limits(lam)
+            if self.appearance_gain != 1.0 and offset is not None:
+                # The gain scales the change from the target's portrait, not from its mean.
+                return self._a_centre + self.appearance_gain * (lam - self._a_centre)
         if self.appearance_gain != 1.0:
             lam *= self.appearance_gain
         return lam
@@ -590,6 +625,21 @@ def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
     source_shapes = None if source.exemplars is None else source.exemplars.shapes
     return LidTransfer.of(source.shape_model.mean, base, shapes,
                           bool(target.info.get("one_shot")), gains, weight, source_shapes)
+
+
+def _appearance_offset(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
+                       ops: _Operators) -> np.ndarray | None:
+    """:attr:`Mapping.appearance_offset`: between two people, the target portrait's
+    appearance parameters less the mapped ones of the source's portrait, or None."""
+    weight = _two_people_weight(rel, reference)
+    if (weight <= 0 or ops.a_op is None or target.info.get("one_shot")
+            or target.appearance_model.n_params == 0
+            or source.portrait is None or target.portrait is None):
+        return None
+    lam_s = source.project(*source.portrait).lam
+    lam_t = np.zeros(ops.a_op.shape[0])  # the extra residual components, if any, stay 0
+    lam_t[:target.appearance_model.n_params] = target.project(*target.portrait).lam
+    return weight * (lam_t - ops.a_op @ lam_s)
 
 
 #: Between two people the mouth's displacements are scaled by the target's mouth width over
