@@ -22,7 +22,11 @@ Run: ``python benchmarks/bench_fit.py`` (from the repository root; ``--quick`` f
    verification, from the landmarker or from the previous fit, and dlib alone (detector and
    predictor on every frame). NME: mean point error over the distance between the outer eye
    corners (the ground truth's). Cost: median milliseconds a frame, and over dlib's shape
-   predictor alone in the same boxes (issue 33's goal: <= 1.3).
+   predictor alone in the same boxes (issue 33's goal: <= 1.3). Last, issue 33's *automatic*
+   models: a new model of the rendered face from dlib's points on 15 other rendered frames
+   (as ``aamclone build`` makes one from video), tracking the same frames, held and unheld;
+   and that model rebuilt once from its own fits of its 15 frames (self-training; the goal:
+   NME <= 0.9 x dlib's).
 
 Which numbers are what: table 1 is against human annotation (IMM), table 2 against dlib's own
 points (pseudo-labels: a tracker that agrees with dlib scores well whether or not dlib is
@@ -243,21 +247,10 @@ def tracking_benchmark(count: int) -> None:
 
 def ground_truth_benchmark(count: int) -> None:
     from aamclone.landmarks import DlibLandmarker
-    from aamclone.model import AAMParams
-    from aamclone.video import read_frames
 
-    video, start = TRACK_VIDEO, TRACK_START
+    start = TRACK_START
     aam, lm = tracking_model(count)
-    frames, truth = [], []
-    for f in read_frames(video, list(range(start, start + count))):
-        found = lm(f.image)
-        if found is None:
-            continue
-        params = aam.project(f.image, found.points)
-        image = f.image.copy()
-        aam.render(AAMParams(params.pose, params.p, params.lam), image)
-        frames.append(image)
-        truth.append(aam.shape_in_image(params))
+    frames, truth = rendered(aam, lm, list(range(start, start + count)))
     truth = np.stack(truth)
     corners = np.linalg.norm(truth[:, 36] - truth[:, 45], axis=1)
 
@@ -283,16 +276,61 @@ def ground_truth_benchmark(count: int) -> None:
         rows.append((f"{label}, verify {'on' if verify else 'off'}",
                      nme(np.stack([r.points for r in res])),
                      np.array([r.track_ms for r in res[1:]])))
+    rows += automatic_model_rows(aam, lm, start, frames, nme)
     print(f"\n== Tracking against ground truth: lp_d6's model rendering itself on frames "
           f"{start}-{start + count - 1} ({len(frames)} frames); NME over the outer eye corners ==")
     print(f"dlib's shape predictor alone in a box: median {pred:.2f} ms")
-    print(f"{'tracker':44s} {'median NME':>10s} {'mean NME':>9s} {'p95 NME':>8s} "
+    print(f"{'tracker':52s} {'median NME':>10s} {'mean NME':>9s} {'p95 NME':>8s} "
           f"{'median ms':>10s} {'x predictor':>11s}")
     for label, err, ms in rows:
         tail = (f"{np.median(ms):10.2f} {np.median(ms) / pred:11.2f}" if ms is not None
                 else f"{'':10s} {'':11s}")
-        print(f"{label:44s} {np.nanmedian(err):10.4f} {np.nanmean(err):9.4f} "
+        print(f"{label:52s} {np.nanmedian(err):10.4f} {np.nanmean(err):9.4f} "
               f"{np.nanpercentile(err, 95):8.4f} {tail}")
+
+
+def rendered(aam, lm, indices: list[int]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Frames of TRACK_VIDEO with ``aam``'s face rendered at the parameters projecting dlib's
+    points on each (real motion and surroundings), and the rendered faces' exact points."""
+    from aamclone.model import AAMParams
+    from aamclone.video import read_frames
+
+    frames, truth = [], []
+    for f in read_frames(TRACK_VIDEO, indices):
+        found = lm(f.image)
+        if found is None:
+            continue
+        params = aam.project(f.image, found.points)
+        image = f.image.copy()
+        aam.render(AAMParams(params.pose, params.p, params.lam), image)
+        frames.append(image)
+        truth.append(aam.shape_in_image(params))
+    return frames, truth
+
+
+def automatic_model_rows(aam, lm, start: int, frames: list[np.ndarray], nme) -> list:
+    """Issue 33's automatic models on the same ground truth: a new model of the rendered face
+    built from dlib's points on 15 rendered frames before the scored ones (as ``aamclone
+    build`` builds from video), tracking the scored frames; and the same model rebuilt once
+    from its own fits of its 15 frames (self-training)."""
+    from aamclone.fit import ProjectOutFitter
+    from aamclone.landmarks import DlibLandmarker
+
+    train, _ = rendered(aam, lm, list(range(start - 150, start, 10)))
+    points = [lm.require(im).points for im in train]
+    rows = []
+    for label in ("automatic model", "automatic model rebuilt from its fits"):
+        model = build_aam(train, points, info={"landmarker": "dlib"})
+        for anchor in (None, 0.0):
+            tracker = Tracker(model, DlibLandmarker(verify=False), anchor=anchor)
+            res = [tracker.track(im) for im in frames]
+            rows.append((f"{label}, anchor {'default' if anchor is None else f'{anchor:g}'}",
+                         nme(np.stack([r.points for r in res])),
+                         np.array([r.track_ms for r in res[1:]])))
+        fitter = ProjectOutFitter(model, n_pixels=10000)
+        points = [fitter.fit(im, q, max_iters=30).points for im, q in zip(train, points,
+                                                                           strict=True)]
+    return rows
 
 
 def main() -> None:
