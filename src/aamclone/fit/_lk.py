@@ -337,7 +337,9 @@ class LucasKanadeFitter:
         which alone would pass for a fit: the grey-level spread of the sampled pixels against
         that of the model's mean face tells them apart (``min(1, spread / (0.3 * mean's))``).
         """
-        ref = float(self._a0.std())
+        ref = getattr(self, "_a0_spread", None)
+        if ref is None:  # the mean face's spread, once (a fit a frame asked for it again)
+            ref = self._a0_spread = float(self._a0.std())
         if ref <= 0:
             return 1.0
         return float(min(1.0, self._warped.std() / (0.3 * ref)))
@@ -565,13 +567,36 @@ class LucasKanadeFitter:
         anchor mapped into the reference frame by the pose's linear part.
         """
         h = self._gauss_newton_hessian()
-        mu = float(np.trace(h)) / len(h)
-        r = (points - anchor) @ np.linalg.inv(transform[:, :2]).T
+        mu, step_h, step_b = self._anchored_solve(h, prior)
+        (a, b), (c, d) = transform[0, :2], transform[1, :2]
+        det = a * d - b * c
+        # (points - anchor) @ inv(transform[:, :2]).T, the 2 x 2 inverse written out
+        diff = points - anchor
+        r = np.empty_like(diff)
+        r[:, 0] = (d * diff[:, 0] - b * diff[:, 1]) / det
+        r[:, 1] = (a * diff[:, 1] - c * diff[:, 0]) / det
         wr = (w[:, None] * r).ravel()
-        dq = np.linalg.solve(h + mu * prior, h @ dq + mu * (self._B.T @ wr))
+        dq = step_h @ dq + step_b @ wr
         n = len(self._err)
         cost = float(np.sqrt(residual * residual + mu * float(wr @ r.ravel()) / n))
         return dq, cost
+
+
+    def _anchored_solve(self, h: np.ndarray, prior: np.ndarray
+                        ) -> tuple[float, np.ndarray, np.ndarray]:
+        """``mu = trace(h) / q`` and the anchored step's two operators, ``(h + mu prior)^-1 h``
+        (q, q) and ``mu (h + mu prior)^-1 B^T`` (q, 2n): the step is their products with the
+        image term's step and the weighted anchor offset. Kept while ``h`` and ``prior`` are
+        the same arrays (project-out's Gauss-Newton matrix is fixed: one solve a model, not one
+        an iteration)."""
+        cached = getattr(self, "_anchored_ops", None)
+        if cached is not None and cached[0] is h and cached[1] is prior:
+            return cached[2]
+        mu = float(np.trace(h)) / len(h)
+        inv = np.linalg.inv(h + mu * prior)
+        ops = (mu, inv @ h, mu * (inv @ self._B.T))
+        self._anchored_ops = (h, prior, ops)
+        return ops
 
 
 class ProjectOutFitter(LucasKanadeFitter):
