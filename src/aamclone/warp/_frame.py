@@ -185,6 +185,12 @@ class ReferenceFrame:
         return np.ascontiguousarray(self._raster[1][ys, xs])
 
     @cached_property
+    def pixel_vertices(self) -> np.ndarray:
+        """(N, 3) int32: the vertices of the triangle each pixel lies in (one lookup less a
+        pixel for the per-frame warps)."""
+        return np.ascontiguousarray(self.triangles[self.pixel_triangles], dtype=np.int32)
+
+    @cached_property
     def _flat_index(self) -> np.ndarray:
         return np.flatnonzero(self.mask.ravel())
 

@@ -59,16 +59,12 @@ def warp_to_frame(
         raise ValueError(f"out must be float32 {(n, ch)}, got {out.dtype} {out.shape}")
     # cv2.remap takes maps of at most 32767 columns: lay the pixel list out in rows of _ROW.
     rows = -(-n // _ROW)
-    map_x = np.full((rows, _ROW), -1.0, dtype=np.float32)
-    map_y = np.full((rows, _ROW), -1.0, dtype=np.float32)
-    _kernels.barycentric_map(
-        frame.pixel_triangles,
-        frame.pixel_barycentric,
-        frame.triangles,
-        points,
-        map_x.reshape(1, -1),
-        map_y.reshape(1, -1),
-    )
+    map_x = np.empty((rows, _ROW), dtype=np.float32)
+    map_y = np.empty((rows, _ROW), dtype=np.float32)
+    flat_x, flat_y = map_x.reshape(-1), map_y.reshape(-1)
+    flat_x[n:] = -1.0  # the last row's tail, past the frame's pixels
+    flat_y[n:] = -1.0
+    _kernels.barycentric_map(frame.pixel_vertices, frame.pixel_barycentric, points, flat_x, flat_y)
     sampled = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     sampled = sampled.reshape(rows * _ROW, ch)[:n]
     if out is None:

@@ -150,21 +150,22 @@ def affine_map(tri_index, affines, x_lo, y_lo, map_x, map_y):
 
 
 @njit(cache=True, nogil=True)
-def barycentric_map(pixel_tri, pixel_bary, triangles, points, map_x, map_y):
+def barycentric_map(pixel_verts, pixel_bary, points, map_x, map_y):
     """Position in the image (``points``) of each reference pixel, from its barycentric coordinates.
 
-    Writes ``map_x[0, i]``, ``map_y[0, i]`` (float32) for pixel ``i`` of the frame.
+    ``pixel_verts`` (N, 3) are the vertices of each pixel's triangle
+    (``ReferenceFrame.pixel_vertices``). Writes ``map_x[i]``, ``map_y[i]`` (float32, 1-D) for
+    pixel ``i`` of the frame.
     """
-    for i in range(pixel_tri.shape[0]):
-        t = pixel_tri[i]
-        a = triangles[t, 0]
-        b = triangles[t, 1]
-        c = triangles[t, 2]
+    for i in range(pixel_verts.shape[0]):
+        a = pixel_verts[i, 0]
+        b = pixel_verts[i, 1]
+        c = pixel_verts[i, 2]
         wa = pixel_bary[i, 0]
         wb = pixel_bary[i, 1]
         wc = pixel_bary[i, 2]
-        map_x[0, i] = wa * points[a, 0] + wb * points[b, 0] + wc * points[c, 0]
-        map_y[0, i] = wa * points[a, 1] + wb * points[b, 1] + wc * points[c, 1]
+        map_x[i] = wa * points[a, 0] + wb * points[b, 0] + wc * points[c, 0]
+        map_y[i] = wa * points[a, 1] + wb * points[b, 1] + wc * points[c, 1]
 
 
 @njit(cache=True, nogil=True)
