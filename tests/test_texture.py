@@ -25,6 +25,7 @@ from aamclone.render import (
     RegionCandidates,
     TargetScene,
     driving_mouth_polygon,
+    eye_whites,
     mouth_gain,
 )
 
@@ -167,6 +168,74 @@ def test_a_mouth_wider_than_any_exemplar_opens_onto_the_driving_mouth(clone_mode
     print(f"changed: inner mouth {diff[inner].mean():.1f} grey levels, inner half of the lips "
           f"{diff[lip_half].mean():.1f}, outside {diff[outside].mean():.2f}")
     assert diff[inner].mean() > 10 and diff[lip_half].mean() > 3 and diff[outside].mean() < 0.5
+
+
+def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(videos, data_dir):
+    """A one-photo target with darker lips (its photo's lips darkened to 45%, the same eyes):
+    the inner half of the lips darkens with them, the inside of the driving mouth (teeth,
+    tongue) keeps the light measured on the eyes' whites, as bright as onto the photo as it
+    is. Measured (mean grey inside): matched to the lips 95.5 on the photo, 84.3 with its
+    lips darker; by the eyes' whites 128.1 both."""
+    import cv2
+
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
+    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
+    target = build_one_shot(photo, name="137_03")
+    points = target.portrait[1]
+    source = open_driving_mouth(videos)
+    # The target's mean shape with the mouth opened as the driving frame's.
+    shape = target.shape_model.mean.copy()
+    own = own_shape(target, source.points)
+    shape[48:68] = own[48:68] - own[48:68].mean(axis=0) + shape[48:68].mean(axis=0)
+    lam = np.zeros(target.appearance_model.n_params)
+    dark = photo.copy()
+    lips = np.zeros(photo.shape[:2], np.uint8)
+    cv2.fillPoly(lips, [np.round(points[48:60]).astype(np.int32)], 1)
+    dark[lips > 0] = (dark[lips > 0] * 0.45).astype(np.uint8)
+    means = []
+    for model, portrait in ((target, photo),
+                            (build_one_shot(dark, points, name="137_03 darker"), dark)):
+        scene = TargetScene.from_image(model, portrait, points)
+        for _ in range(4):
+            out = scene.render(shape, lam, source=source)
+        face = apply_transform(scene.pose, shape)
+        inner = np.zeros(photo.shape[:2], np.uint8)
+        cv2.fillPoly(inner, [np.round(face[60:68]).astype(np.int32)], 1)
+        core = cv2.erode(inner, np.ones((7, 7), np.uint8)) > 0
+        drawn = np.zeros(photo.shape[:2], np.uint8)
+        cv2.fillPoly(drawn, [np.round(driving_mouth_polygon(face)).astype(np.int32)], 1)
+        band = (drawn > 0) & ~(cv2.dilate(inner, np.ones((9, 9), np.uint8)) > 0)
+        grey = out.astype(float).mean(axis=2)
+        means.append((grey[core].mean(), grey[band].mean()))
+    (inside, band), (inside_dark, band_dark) = means
+    print(f"inside {inside:.1f} -> {inside_dark:.1f}, lips' inner half {band:.1f} -> "
+          f"{band_dark:.1f} grey levels")
+    assert inside_dark > 0.9 * inside
+    assert band_dark < 0.9 * band
+
+
+def test_eye_whites_are_measured_on_open_eyes_only(target):
+    import cv2
+
+    image, points = target.portrait
+    # Eyes painted white with a dark iris in the middle: the whites are the white.
+    painted = np.full_like(image, 120)
+    for eye in (range(36, 42), range(42, 48)):
+        poly = np.round(points[list(eye)]).astype(np.int32)
+        cv2.fillPoly(painted, [poly], (230, 225, 215))
+        centre = np.round(points[list(eye)].mean(axis=0)).astype(int)
+        cv2.circle(painted, tuple(int(v) for v in centre),
+                   int(0.35 * np.ptp(points[list(eye), 1])) + 1, (40, 30, 20), -1)
+    np.testing.assert_allclose(eye_whites(painted, points), (230, 225, 215), atol=8)
+    whites = eye_whites(image, points)
+    assert whites is not None and whites.shape == (3,) and np.all((whites > 30) & (whites < 256))
+    shut = points.copy()
+    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        shut[[upper, lower], 1] = (points[upper, 1] + points[lower, 1]) / 2
+    assert eye_whites(image, shut) is None
+    assert eye_whites(image, points[:60]) is None
 
 
 def test_the_driving_mouth_is_drawn_into_the_inner_half_of_the_lips():

@@ -9,7 +9,14 @@ from ._choice import SOURCE_MOUTH, SWITCH_MARGIN, ExemplarChoice, RegionCandidat
 from ._composite import RENDERERS, TargetScene
 from ._person import background_plate, beside_and_above_head, head_outline, person_matte
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
-from ._texture import LIP_REACH, DrivingFrame, RealTexture, driving_mouth_polygon, mouth_gain
+from ._texture import (
+    LIP_REACH,
+    DrivingFrame,
+    RealTexture,
+    driving_mouth_polygon,
+    eye_whites,
+    mouth_gain,
+)
 
 __all__ = [
     "LIP_REACH",
@@ -28,6 +35,7 @@ __all__ = [
     "contact_sheet",
     "draw_mesh",
     "driving_mouth_polygon",
+    "eye_whites",
     "feather_mask",
     "grid",
     "head_outline",

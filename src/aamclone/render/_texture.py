@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -83,6 +84,11 @@ class DrivingFrame:
         """Where the driving eyes look, ``(2, 2)`` (NaN for an eye not found)."""
         return self.irises if self.irises is not None else iris_positions(self.image,
                                                                              self.points)
+
+    @cached_property
+    def whites(self) -> np.ndarray | None:
+        """The colour of the driving eyes' whites (:func:`eye_whites`), once a frame."""
+        return eye_whites(self.image, self.points)
 
 
 # The mouth's exemplar is chosen by both lips, its mask drawn around the outer.
@@ -226,6 +232,19 @@ def _lip_means(clone, source, lips, inner, tri):
 MOUTH_LIGHT = (0.5, 1.6)
 MOUTH_TINT = (0.75, 1.33)
 _LUMA = np.array([0.299, 0.587, 0.114])
+#: The inside of the driving mouth (teeth, tongue, its darkness) is darkened no further than
+#: the light on the whites of the eyes says (:func:`eye_whites`; brightened by the lips alone):
+#: the lips' colour is their pigment as much as the light, and no one's tongue is as dark as
+#: dark lips. lp_d18's open "oh" onto a photo of a man with dark lips (London 137_03): matched
+#: to his lips (gain 0.5, a blue tint) his tongue was lavender grey and his lower teeth gone
+#: in shadow, dlib read the opening 0.24-0.40 where the mapped shape's was 0.53-0.59; by the
+#: eyes' whites, a pink tongue and both rows of teeth, 0.40-0.46. Brightened by the whites too
+#: (lp_d18's dim whites against a lit photo's: gains up to 1.6), the dark of her mouth paled
+#: and dlib read her 20 widest-open mouths flatter on the 30 London photos (shape ratio,
+#: median, 0.76 -> 0.70). The inner half of the lips (LIP_REACH) keeps the lips' match. An eye
+#: whose lids part less than this much of its width has no whites to measure (a blink: the
+#: last open frame's whites hold).
+WHITES_MIN_OPENING = 0.2
 
 
 def _teeth_greys(patch: np.ndarray, inner: np.ndarray) -> tuple[float, float]:
@@ -239,9 +258,37 @@ def _teeth_greys(patch: np.ndarray, inner: np.ndarray) -> tuple[float, float]:
     return float(lo), float(max(hi, lo + 0.05))
 
 
+def eye_whites(image: np.ndarray, points: np.ndarray) -> np.ndarray | None:
+    """The mean RGB colour ``(3,)`` of the whites of a face's open eyes: inside each eye's
+    six points (68-point scheme), the pixels between the 75th and the 95th percentile of grey
+    (above the iris and lashes, below reflections in glasses); None when neither eye is open
+    (see WHITES_MIN_OPENING) and six pixels wide or more."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) != 68:
+        return None
+    h, w = image.shape[:2]
+    found = []
+    for eye, opening in zip(("right_eye", "left_eye"), eye_openings(points), strict=True):
+        poly = np.round(points[IBUG68_REGIONS[eye]]).astype(np.int32)
+        x0, y0 = np.maximum(poly.min(axis=0), 0)
+        x1, y1 = np.minimum(poly.max(axis=0) + 1, (w, h))
+        if not opening >= WHITES_MIN_OPENING or x1 - x0 < 6 or y1 - y0 < 2:
+            continue
+        mask = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+        cv2.fillPoly(mask, [poly - (x0, y0)], 255)
+        pixels = image[y0:y1, x0:x1][mask > 0].astype(np.float64)
+        if len(pixels) < 6:
+            continue
+        grey = pixels.mean(axis=1)
+        lo, hi = np.percentile(grey, [75, 95])
+        found.append(pixels[(grey >= lo) & (grey <= hi)])
+    return np.concatenate(found).mean(axis=0) if found else None
+
+
 def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray) -> tuple[float, np.ndarray]:
     """``(light, tint (3,))`` that make the driving frame's mouth colours the clone's, from
-    the mean RGB colours ``(3,)`` of the two faces' lips (see MOUTH_LIGHT, MOUTH_TINT)."""
+    the mean RGB colours ``(3,)`` of the two faces' lips (or of their eyes' whites, see
+    WHITES_MIN_OPENING; MOUTH_LIGHT, MOUTH_TINT)."""
     clone = np.asarray(lips_clone, dtype=np.float64)
     source = np.maximum(np.asarray(lips_source, dtype=np.float64), 1.0)
     light = float(_LUMA @ clone) / max(float(_LUMA @ source), 1.0)
@@ -250,24 +297,28 @@ def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray) -> tuple[float, 
 
 
 @njit(cache=True, nogil=True)
-def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth):
+def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, light_in,
+                 tint_in):
     """Blend ``patch`` into ``dst`` with ``alpha / 255 * weight`` where covered, its colour
     multiplied by ``light`` faded out towards white, ``1 + (light - 1) (1 - grey)`` (grey in
     [0, 1]), and by ``tint`` (3,) faded out over ``teeth`` = (lo, hi), the greys from which a
     pixel of this mouth starts to be, and is, its brightest (its teeth): teeth keep their
     colour (the lips' difference in colour is the lips' own pigment as much as the light's),
-    the tongue takes the target's warmth, however pale it is."""
+    the tongue takes the target's warmth, however pale it is. Where ``inside`` (uint8) is
+    255 the gains are ``light_in`` and ``tint_in`` instead (blended between)."""
     lo, hi = teeth
     for y in range(tri.shape[0]):
         for x in range(tri.shape[1]):
             a = alpha[y, x] / 255.0 * weight
             if a <= 0.0 or tri[y, x] < 0:
                 continue
+            m = inside[y, x] / 255.0
             grey = (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
-            g = 1.0 + (light - 1.0) * (1.0 - grey)
+            g = 1.0 + (light + m * (light_in - light) - 1.0) * (1.0 - grey)
             fade = 1.0 - min(max((grey - lo) / (hi - lo), 0.0), 1.0)  # the tint's share
             for c in range(3):
-                v = patch[y, x, c] * g * (1.0 + (tint[c] - 1.0) * fade)
+                t = tint[c] + m * (tint_in[c] - tint[c])
+                v = patch[y, x, c] * g * (1.0 + (t - 1.0) * fade)
                 v = min(max(v + 0.5, 0.0), 255.0)
                 v = np.floor(v)  # the colour is a uint8 image, then blended
                 d = dst[y, x, c] * (1.0 - a) + a * v
@@ -421,6 +472,10 @@ class RealTexture:
                  points: np.ndarray, appearance: tuple[np.ndarray, np.ndarray] | None = None,
                  regions: dict | None = None, base: FineImage | None = None) -> None:
         n = len(frame.points)
+        # The eyes' whites of the scene's frame and (the last found) of the driving frames,
+        # for the driving mouth's light (see WHITES_MIN_OPENING).
+        self._whites = eye_whites(image, points)
+        self._source_whites: np.ndarray | None = None
         if exemplars.n_points != n:
             raise ValueError(f"exemplars have {exemplars.n_points} points, the frame {n}")
         if regions is None:
@@ -515,6 +570,7 @@ class RealTexture:
         other.regions = [dataclasses.replace(r, weights=None, winner=None) for r in self.regions]
         other._affines = np.zeros_like(self._affines)
         other.last_choice = {}
+        other._source_whites = None
         other._choice = self._choice.copy(other.regions)
         if appearance is not None:
             other.set_appearance(appearance)
@@ -529,6 +585,7 @@ class RealTexture:
     def reset(self) -> None:
         """Forget the smoothing over frames (an unrelated stream of frames follows)."""
         self._choice.reset()
+        self._source_whites = None
 
     # -- choosing ----------------------------------------------------------------------------
     def shape_distances(self, k: int, shape: np.ndarray) -> np.ndarray:
@@ -692,6 +749,21 @@ class RealTexture:
         n, lips_clone, lips_source = _lip_means(region, patch, lip_mask, inner, sub)
         if n > 8:
             light, tint = mouth_gain(lips_clone, lips_source)
+        # The inside no darker than the light on the eyes' whites says (WHITES_MIN_OPENING).
+        light_in, tint_in = light, tint
+        whites = source.whites
+        if whites is not None:
+            self._source_whites = whites
+        if self._whites is not None and self._source_whites is not None:
+            light_w, tint_w = mouth_gain(self._whites, self._source_whites)
+            if min(light_w, 1.0) > light:
+                light_in, tint_in = min(light_w, 1.0), tint_w
+        teeth = _teeth_greys(patch, inner)
         _soften(paste, sigma)
-        _blend_faded(region, patch, paste, sub, light, tint, float(weight),
-                     _teeth_greys(patch, inner))
+        # The inside's light reaches the inner lips' line (the teeth along it are the
+        # inside's), fading into the lips' beyond it.
+        reach = int(np.ceil(2 * sigma))
+        inside = cv2.dilate(inner, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
+        _soften(inside, sigma)
+        _blend_faded(region, patch, paste, sub, light, tint, float(weight), teeth, inside,
+                     light_in, tint_in)
