@@ -251,11 +251,51 @@ def _teeth_greys(patch: np.ndarray, inner: np.ndarray) -> tuple[float, float]:
     """``(lo, hi)`` greys (0-1) of the inner mouth ``patch`` (where ``inner`` > 128) from which
     a pixel starts to count as its teeth and fully does: its median and 95th percentile (the
     teeth are the brightest of a mouth, whatever the light)."""
-    grey = patch[inner > 128].mean(axis=1) / 255.0
-    if grey.size < 8:
-        return 1.0, 2.0
-    lo, hi = np.percentile(grey, [50, 95])
+    lo, hi = _grey_percentiles(patch, inner, 0.5, 0.95)
     return float(lo), float(max(hi, lo + 0.05))
+
+
+@njit(cache=True, nogil=True)
+def _grey_percentiles(patch, inner, q0, q1):
+    """``np.percentile(grey, (100 q0, 100 q1))`` (linear, as numpy computes it) of the greys
+    ``(r + g + b) / 3 / 255`` of ``patch`` where ``inner`` > 128, or ``(1, 2)`` with under 8.
+
+    A grey is one of 766 sums, so the order statistics come from their histogram, without
+    the masked copy and the sort (numpy's percentile cost 0.16 ms a mouth)."""
+    hist = np.zeros(766, np.int64)
+    n = 0
+    for y in range(inner.shape[0]):
+        for x in range(inner.shape[1]):
+            if inner[y, x] > 128:
+                hist[np.int64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]] += 1
+                n += 1
+    if n < 8:
+        return 1.0, 2.0
+    return _percentile_of(hist, n, q0), _percentile_of(hist, n, q1)
+
+
+@njit(cache=True, nogil=True)
+def _percentile_of(hist, n, q):
+    """numpy's linear percentile ``q`` (0-1) of the greys whose sums ``hist`` counts (``n``)."""
+    virtual = (n - 1) * q  # numpy's virtual index (method 'linear')
+    prev = np.floor(virtual)
+    t = virtual - prev
+    i0 = min(max(np.int64(prev), 0), n - 1)
+    i1 = min(max(np.int64(prev) + 1, 0), n - 1)
+    a = b = 0.0
+    seen = 0
+    for v in range(hist.shape[0]):
+        c = hist[v]
+        if c == 0:
+            continue
+        if seen <= i0 < seen + c:
+            a = (v / 3.0) / 255.0  # as np.mean over the channels, then / 255
+        if seen <= i1 < seen + c:
+            b = (v / 3.0) / 255.0
+            break
+        seen += c
+    d = b - a
+    return b - d * (1.0 - t) if t >= 0.5 else a + d * t
 
 
 def eye_whites(image: np.ndarray, points: np.ndarray) -> np.ndarray | None:

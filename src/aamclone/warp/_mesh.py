@@ -393,7 +393,7 @@ class GridWarp:
         return n
 
     #: Rows per band of :meth:`over` (each band's columns are its rows' extents).
-    BAND = 96
+    BAND = 48
     #: A band's columns that the opaque box covers in every row are skipped when this wide.
     MIN_HOLE = 24
 
