@@ -335,7 +335,7 @@ class Mapping:
         g, mouth_gain = _with_mouth_size_gain(g, source, target, rel, reference)
         ops, appearance_R, app_weight = _operators(
             source, target, rel, g, method, residual_weight, appearance_residual, k, ellipsoid)
-        app_offset = _appearance_offset(source, target, rel, reference, ops)
+        app_offset, app_centre = _appearance_offset(source, target, rel, reference, ops)
         mapping = cls(
             source=source, target=target, method=method, appearance_model=ops.appearance_model,
             appearance_R=appearance_R, appearance_weight=app_weight, one_person=rel.one_person,
@@ -345,13 +345,15 @@ class Mapping:
             appearance_residual=None if appearance_residual is None else float(appearance_residual),
             k=None if k is None else float(k), ellipsoid=bool(ellipsoid), region_gains=region_gains,
             mouth_size_gain=mouth_gain, appearance_offset=app_offset)
-        mapping._set_operators(ops, rel, _lid_transfer(source, target, rel, reference, g[::2]))
+        mapping._set_operators(ops, rel, _lid_transfer(source, target, rel, reference, g[::2]),
+                               app_centre)
         return mapping
 
     def _set_operators(self, ops: _Operators, rel: _ShapeRelation,
-                       lids: LidTransfer | None) -> None:
+                       lids: LidTransfer | None, app_centre: np.ndarray | None) -> None:
         """Set the per-frame operators (see :meth:`apply`) of a mapping :meth:`between` is
-        making: ``ops``, the target's base moved by ``rel``, the eyelids' transfer ``lids``."""
+        making: ``ops``, the target's base moved by ``rel``, the eyelids' transfer ``lids``,
+        what the source's portrait maps onto ``app_centre`` (with an appearance offset)."""
         st = self.target.shape_model
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
@@ -364,9 +366,7 @@ class Mapping:
             "_src_app_limits": ops.src_app,
             "_tgt_app_limits": ops.tgt_app,
             "_lids": lids,
-            "_a_centre": None if self.appearance_offset is None or self.source.portrait is None
-            else ops.a_op @ self.source.project(*self.source.portrait).lam
-            + self.appearance_offset,
+            "_a_centre": app_centre,
         }
         for name, value in operators.items():
             object.__setattr__(self, name, value)  # frozen: set once, here
@@ -628,18 +628,23 @@ def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
 
 
 def _appearance_offset(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
-                       ops: _Operators) -> np.ndarray | None:
-    """:attr:`Mapping.appearance_offset`: between two people, the target portrait's
-    appearance parameters less the mapped ones of the source's portrait, or None."""
+                       ops: _Operators) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """:attr:`Mapping.appearance_offset` (between two people, the target portrait's
+    appearance parameters less the mapped ones of the source's portrait), and what the
+    source's portrait maps onto with it; or None, None."""
     weight = _two_people_weight(rel, reference)
     if (weight <= 0 or ops.a_op is None or target.info.get("one_shot")
             or target.appearance_model.n_params == 0
             or source.portrait is None or target.portrait is None):
-        return None
-    lam_s = source.project(*source.portrait).lam
+        return None, None
+    mapped = ops.a_op @ source.project(*source.portrait).lam
     lam_t = np.zeros(ops.a_op.shape[0])  # the extra residual components, if any, stay 0
     lam_t[:target.appearance_model.n_params] = target.project(*target.portrait).lam
-    return weight * (lam_t - ops.a_op @ lam_s)
+    offset = weight * (lam_t - mapped)
+    centre = mapped + offset
+    offset.setflags(write=False)
+    centre.setflags(write=False)
+    return offset, centre
 
 
 #: Between two people the mouth's displacements are scaled by the target's mouth width over
