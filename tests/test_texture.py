@@ -238,6 +238,47 @@ def test_eye_whites_are_measured_on_open_eyes_only(target):
     assert eye_whites(image, points[:60]) is None
 
 
+def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(data_dir, monkeypatch):
+    """A one-photo target's eyes shut by the mapped shape: the photo's open eye, warped
+    shut, squeezes its white into a bright line between the lids; filled in from the lids
+    around it (LID_GAP), the line is as dark as they are."""
+    from aamclone.render import _texture
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
+    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
+    target = build_one_shot(photo, name="137_03")
+    points = target.portrait[1]
+    shape = target.shape_model.mean.copy()
+    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        middle = (shape[upper, 1] + shape[lower, 1]) / 2
+        shape[upper, 1], shape[lower, 1] = middle - 0.4, middle + 0.4
+    lam = np.zeros(target.appearance_model.n_params)
+
+    def slit_contrast() -> float:
+        scene = TargetScene.from_image(target, photo, points)
+        grey = scene.render(shape, lam).astype(float).mean(axis=2)
+        face = apply_transform(scene.pose, shape)
+        contrast = []
+        for eye in (range(36, 42), range(42, 48)):
+            p = face[list(eye)]
+            xs = np.arange(int(p[0, 0]) + 3, int(p[3, 0]) - 2)
+            ys = np.interp(xs, [p[0, 0], (p[1, 0] + p[5, 0]) / 2, (p[2, 0] + p[4, 0]) / 2,
+                                p[3, 0]],
+                           [p[0, 1], (p[1, 1] + p[5, 1]) / 2, (p[2, 1] + p[4, 1]) / 2, p[3, 1]])
+            line = grey[np.round(ys).astype(int), xs]
+            lids = np.concatenate([grey[np.round(ys).astype(int) + d, xs] for d in (-4, 4)])
+            contrast.append(line.mean() - lids.mean())
+        return float(np.mean(contrast))
+
+    filled = slit_contrast()
+    monkeypatch.setattr(_texture, "_close_lid_gaps", lambda *args: None)
+    slit = slit_contrast()
+    print(f"the line between the lids against the lids: {slit:.1f} grey levels, filled "
+          f"{filled:.1f}")
+    assert slit > 10 and filled < 0.5 * slit
+
+
 def test_the_driving_mouth_is_drawn_into_the_inner_half_of_the_lips():
     rng = np.random.default_rng(3)
     face = rng.normal(size=(68, 2)) * 3 + 100

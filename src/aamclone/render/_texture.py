@@ -120,6 +120,18 @@ RING_GROWTH = 1.35
 RING_GAIN = (0.7, 1.4)
 #: A region whose base weight is above this is the base alone: not drawn.
 BASE_ALONE = 0.98
+#: A clone's eye shut much further than the eye it is drawn from (a photo's open eye, the only
+#: one a one-photo target has) compresses that eye's white into a bright slit between the
+#: lids: a yellow line across London 137_03's shut eyes under lp_d18's blinks. From the first
+#: to the second of these fractions of the drawn eye's opening, the gap between the clone's
+#: lids is filled in from the lids around it (inpainting), wholly at the first. An exemplar
+#: as shut as the clone (a video target's blink) is drawn as it is.
+LID_GAP = (0.15, 0.35)
+#: ... and from the first to the second of these grey levels that the gap is brighter than the
+#: lids around it: a dark line of lashes is a shut eye already (filled in, the light-skinned
+#: London photos' shut eyes under lp_d3's squints lost their lashes' edges: sharpness ratio
+#: 0.91 -> 0.86, median of 30).
+LID_GAP_BRIGHT = (5.0, 20.0)
 #: A region's box reaches this many feather sigmas past its outline (the feather's tail).
 FEATHER_REACH = 2.5
 
@@ -363,6 +375,44 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
                 v = np.floor(v)  # the colour is a uint8 image, then blended
                 d = dst[y, x, c] * (1.0 - a) + a * v
                 dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
+
+
+def _close_lid_gaps(face: np.ndarray, ratios: np.ndarray, x0: int, y0: int,
+                    out: np.ndarray) -> None:
+    """Fill in the gap between the lids of each eye of ``face`` (68 points, frame pixels)
+    whose opening over that of the eye it was drawn from, ``ratios`` (2,), is under
+    LID_GAP's second value, from the lids around it, in ``out`` (the face's box at
+    ``(x0, y0)``)."""
+    lo, hi = LID_GAP
+    h, w = out.shape[:2]
+    for eye, ratio in zip(("right_eye", "left_eye"), ratios, strict=True):
+        weight = min(max((hi - ratio) / (hi - lo), 0.0), 1.0)
+        if weight <= 0.0:
+            continue
+        poly = face[IBUG68_REGIONS[eye]] - (x0, y0)
+        bx0, by0 = np.maximum(np.floor(poly.min(axis=0)).astype(int) - 4, 0)
+        bx1, by1 = np.minimum(np.ceil(poly.max(axis=0)).astype(int) + 5, (w, h))
+        if bx1 - bx0 < 4 or by1 - by0 < 3:
+            continue
+        roi = out[by0:by1, bx0:bx1]
+        mask = np.zeros(roi.shape[:2], np.uint8)
+        cv2.fillPoly(mask, [np.round((poly - (bx0, by0)) * 16).astype(np.int32)], 255,
+                     cv2.LINE_AA, 4)
+        # The slit and the pixel around it (its bright edge), filled from beyond; only as
+        # far as it is brighter than the lids around it (a dark line of lashes is a shut eye).
+        mask = cv2.dilate(np.where(mask > 64, 255, 0).astype(np.uint8), np.ones((3, 3), np.uint8))
+        ring = cv2.dilate(mask, np.ones((7, 7), np.uint8)) > mask
+        grey = roi.mean(axis=2)
+        if not ring.any():
+            continue
+        bright = float(grey[mask > 0].mean() - grey[ring].mean())
+        weight *= min(max((bright - LID_GAP_BRIGHT[0]) / (LID_GAP_BRIGHT[1] - LID_GAP_BRIGHT[0]),
+                          0.0), 1.0)
+        if weight <= 0.0:
+            continue
+        filled = cv2.inpaint(roi, mask, 2, cv2.INPAINT_TELEA)
+        alpha = cv2.GaussianBlur(mask, (3, 3), 0).astype(np.float32)[..., None] * (weight / 255)
+        roi[:] = (roi * (1.0 - alpha) + filled * alpha + 0.5).astype(np.uint8)
 
 
 @njit(cache=True, nogil=True)
@@ -702,12 +752,19 @@ class RealTexture:
         scale = similarity_scale(pose)
         d2 = self._choice.region_distances(
             shape, lam, source.gaze() if source is not None and self.uses_gaze else None)
+        opens = self._choice.eye_openings
+        # The openings of the eyes the clone's are drawn from (the base's unless an exemplar's).
+        drawn_open = None if opens is None else opens[0].copy()
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, d2)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
             real_base = r.name in BASE_REAL and base_w > 0.0
             if not real_base and (len(idx) == 0 or base_w > BASE_ALONE):
                 continue
+            eye = self._choice.eye_of[k]
+            if eye is not None and drawn_open is not None:
+                drawn_open[eye] = ((float(wts @ opens[1 + idx, eye]) + base_w * opens[0, eye])
+                                   / max(float(wts.sum()) + base_w, 1e-9))
             sigma = r.feather * self._unit * scale
             shifted = np.empty((len(r.outline), 2), np.int32)
             by0, by1, bx0, bx1 = _region_outline(shape, r.outline, r.growth[0], r.growth[1],
@@ -742,6 +799,8 @@ class RealTexture:
         weight = self._choice.source_mouth
         if source is not None and self._has_mouth and (weight or 0.0) > 0.02:
             self._draw_source_mouth(face, pose, tri, x0, y0, out, source, weight)
+        if drawn_open is not None:
+            _close_lid_gaps(face, eye_openings(face) / np.maximum(drawn_open, 1e-6), x0, y0, out)
 
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
         """The driving frame's mouth (inside the clone's inner lips and over the inner part of
