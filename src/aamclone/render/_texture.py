@@ -403,7 +403,7 @@ def _close_lid_gaps(face: np.ndarray, ratios: np.ndarray, x0: int, y0: int,
         mask = cv2.dilate(np.where(mask > 64, 255, 0).astype(np.uint8), np.ones((3, 3), np.uint8))
         ring = cv2.dilate(mask, np.ones((7, 7), np.uint8)) > mask
         grey = roi.mean(axis=2)
-        if not ring.any():
+        if not ring.any() or not mask.any():  # (an eye outside the frame)
             continue
         bright = float(grey[mask > 0].mean() - grey[ring].mean())
         weight *= min(max((bright - LID_GAP_BRIGHT[0]) / (LID_GAP_BRIGHT[1] - LID_GAP_BRIGHT[0]),
