@@ -211,6 +211,7 @@ class LucasKanadeFitter:
         basis, eig = _weighted_basis(comps, am.eigenvalues, n_appearance)
         self.appearance_eigenvalues = eig
         self._a0 = np.ascontiguousarray(mean, dtype=np.float32)
+        self._a0_spread = float(self._a0.std())  # (contrast_quality's reference)
         self._A = np.ascontiguousarray(basis, dtype=np.float32)  # (l, N)
         self.n_appearance = int(self._A.shape[0])
 
@@ -221,7 +222,7 @@ class LucasKanadeFitter:
         self._B = basis_q  # (2n, q), orthonormal
         self.n_params = basis_q.shape[1]
         tri = frame.triangles
-        self._pixel_verts = np.ascontiguousarray(tri[frame.pixel_triangles], dtype=np.int32)
+        self._pixel_verts = frame.pixel_vertices
         self._pixel_bary = np.ascontiguousarray(frame.pixel_barycentric, dtype=np.float32)
         self._Bx = np.ascontiguousarray(basis_q[0::2])  # (n, q)
         self._By = np.ascontiguousarray(basis_q[1::2])
@@ -247,6 +248,8 @@ class LucasKanadeFitter:
         if residual_level is None:
             residual_level = self._default_residual_level()
         self.residual_level = float(residual_level)
+        # (h, prior, their anchored step's operators), see _anchored_solve.
+        self._anchored_ops: tuple | None = None
         self._precompute()
         self.coarse: LucasKanadeFitter | None = None
         if coarse is not None:
@@ -337,9 +340,7 @@ class LucasKanadeFitter:
         which alone would pass for a fit: the grey-level spread of the sampled pixels against
         that of the model's mean face tells them apart (``min(1, spread / (0.3 * mean's))``).
         """
-        ref = getattr(self, "_a0_spread", None)
-        if ref is None:  # the mean face's spread, once (a fit a frame asked for it again)
-            ref = self._a0_spread = float(self._a0.std())
+        ref = self._a0_spread
         if ref <= 0:
             return 1.0
         return float(min(1.0, self._warped.std() / (0.3 * ref)))
@@ -581,7 +582,6 @@ class LucasKanadeFitter:
         cost = float(np.sqrt(residual * residual + mu * float(wr @ r.ravel()) / n))
         return dq, cost
 
-
     def _anchored_solve(self, h: np.ndarray, prior: np.ndarray
                         ) -> tuple[float, np.ndarray, np.ndarray]:
         """``mu = trace(h) / q`` and the anchored step's two operators, ``(h + mu prior)^-1 h``
@@ -589,7 +589,7 @@ class LucasKanadeFitter:
         image term's step and the weighted anchor offset. Kept while ``h`` and ``prior`` are
         the same arrays (project-out's Gauss-Newton matrix is fixed: one solve a model, not one
         an iteration)."""
-        cached = getattr(self, "_anchored_ops", None)
+        cached = self._anchored_ops
         if cached is not None and cached[0] is h and cached[1] is prior:
             return cached[2]
         mu = float(np.trace(h)) / len(h)
