@@ -389,15 +389,15 @@ def _close_lid_gaps(face: np.ndarray, ratios: np.ndarray, x0: int, y0: int,
         weight = min(max((hi - ratio) / (hi - lo), 0.0), 1.0)
         if weight <= 0.0:
             continue
-        poly = face[IBUG68_REGIONS[eye]] - (x0, y0)
-        bx0, by0 = np.maximum(np.floor(poly.min(axis=0)).astype(int) - 4, 0)
-        bx1, by1 = np.minimum(np.ceil(poly.max(axis=0)).astype(int) + 5, (w, h))
+        poly = face[IBUG68_REGIONS[eye]]
+        by0, by1, bx0, bx1 = _bounds(poly[:, 0], poly[:, 1], 4, x0, y0, h, w)
         if bx1 - bx0 < 4 or by1 - by0 < 3:
             continue
         roi = out[by0:by1, bx0:bx1]
         mask = np.zeros(roi.shape[:2], np.uint8)
-        cv2.fillPoly(mask, [np.round((poly - (bx0, by0)) * 16).astype(np.int32)], 255,
-                     cv2.LINE_AA, 4)
+        shifted = np.empty((len(poly), 2), np.int32)
+        _shift16(poly[:, 0], poly[:, 1], x0 + bx0, y0 + by0, shifted)
+        cv2.fillPoly(mask, [shifted], 255, cv2.LINE_AA, 4)
         # The slit and the pixel around it (its bright edge), filled from beyond; only as
         # far as it is brighter than the lids around it (a dark line of lashes is a shut eye).
         mask = cv2.dilate(np.where(mask > 64, 255, 0).astype(np.uint8), np.ones((3, 3), np.uint8))
