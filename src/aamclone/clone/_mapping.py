@@ -75,7 +75,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import IncompatibleModelsError
-from ..landmarks import IBUG68_INNER_LIP_PAIRS, interocular_distance, is_ibug68, mouth_opening
+from ..landmarks import (
+    IBUG68_INNER_LIP_PAIRS,
+    interocular_distance,
+    is_ibug68,
+    mouth_opening,
+    mouth_width,
+)
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
 from ._identity import one_person
 from ._lids import LidTransfer
@@ -668,8 +674,7 @@ def shut_mouth_width(model: AAM) -> float:
     mean = model.shape_model.mean
     shapes = [mean] if model.exemplars is None else [*model.exemplars.shapes, mean]
     shut = [q for q in shapes if mouth_opening(q) <= _SHUT_MOUTH] or [mean]
-    return float(np.median([np.linalg.norm(q[54] - q[48]) / interocular_distance(q)
-                            for q in shut]))
+    return float(np.median([mouth_width(q) for q in shut]))
 
 
 def _with_mouth_size_gain(g: np.ndarray, source: AAM, target: AAM, rel: _ShapeRelation,

@@ -46,6 +46,7 @@ from ..landmarks import (
     interocular_distance,
     is_ibug68,
     mouth_opening,
+    mouth_width,
 )
 
 __all__ = [
@@ -81,12 +82,11 @@ def face_features(points: np.ndarray) -> np.ndarray:
     if not iod > 0:
         return np.full(len(FEATURES), np.nan)
 
-    mouth_width = float(np.hypot(*(p[48] - p[54]))) / iod
     brows = [
         np.hypot(*(p[17:22].mean(axis=0) - p[36:42].mean(axis=0))),
         np.hypot(*(p[22:27].mean(axis=0) - p[42:48].mean(axis=0))),
     ]
-    return np.array([mouth_opening(p), mouth_width, eye_opening(p), np.mean(brows) / iod])
+    return np.array([mouth_opening(p), mouth_width(p), eye_opening(p), np.mean(brows) / iod])
 
 
 #: The feature measured in the images, not the landmarks: where the eyes look (the mean of
@@ -247,18 +247,20 @@ Landmark = Callable[[np.ndarray], "np.ndarray | None"]
 Embed = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def _default_tools() -> tuple[Landmark, Embed]:
-    from ..landmarks import default_embedder, default_landmarker
+def _embedder_of(landmarker):
+    """The landmarker's own embedding when it has one (dlib's: its models are loaded), else
+    the package's default embedder."""
+    return landmarker if hasattr(landmarker, "embedding") else default_embedder()
 
+
+def _default_tools() -> tuple[Landmark, Embed]:
     lm = default_landmarker()
-    # The landmarker's own embedding when it has one (dlib's: its models are loaded).
-    embedder = lm if hasattr(lm, "embedding") else default_embedder()
 
     def find(image: np.ndarray) -> np.ndarray | None:
         found = lm(image)
         return None if found is None else found.points
 
-    return find, embedder.embedding
+    return find, _embedder_of(lm).embedding
 
 
 def _agreement(src: np.ndarray, cln: np.ndarray) -> FeatureAgreement:
@@ -289,9 +291,7 @@ class FaceMemo:
 
     def __init__(self, landmarker=None, embedder=None) -> None:
         self.landmarker = landmarker or default_landmarker()
-        # The landmarker's own embedding when it has one (dlib's: its models are loaded).
-        self.embedder = embedder or (self.landmarker if hasattr(self.landmarker, "embedding")
-                                     else default_embedder())
+        self.embedder = embedder or _embedder_of(self.landmarker)
         self._points: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
         self._embeddings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -472,21 +472,21 @@ def _identity_distances(embedder, source_frames, src_pts, clone_frames, cln_pts,
     self_dist = cross_dist = float("nan")
     e_t = embed_all(target_frames, tgt_pts)
     e_s = embed_all(source_frames, src_pts)
-    if e_t and e_s:
-        cross_dist = float(np.linalg.norm(np.stack(e_s)[:, None] - np.stack(e_t)[None],
-                                          axis=2).mean())
-    if len(e_t) > 1:
-        et = np.stack(e_t)
-        dd = np.linalg.norm(et[:, None] - et[None], axis=2)
-        self_dist = float(dd[np.triu_indices(len(et), 1)].mean())
+    e_t = np.stack(e_t) if e_t else None
+    e_s = np.stack(e_s) if e_s else None
+    if e_t is not None and e_s is not None:
+        cross_dist = float(np.linalg.norm(e_s[:, None] - e_t[None], axis=2).mean())
+    if e_t is not None and len(e_t) > 1:
+        dd = np.linalg.norm(e_t[:, None] - e_t[None], axis=2)
+        self_dist = float(dd[np.triu_indices(len(e_t), 1)].mean())
     for i, (f, p) in enumerate(zip(clone_frames, cln_pts, strict=True)):
         if p is None:
             continue
         e = embedder(f, p)
-        if e_t:
-            d_t[i] = float(np.linalg.norm(np.stack(e_t) - e, axis=1).mean())
-        if e_s:
-            d_s[i] = float(np.linalg.norm(np.stack(e_s) - e, axis=1).mean())
+        if e_t is not None:
+            d_t[i] = float(np.linalg.norm(e_t - e, axis=1).mean())
+        if e_s is not None:
+            d_s[i] = float(np.linalg.norm(e_s - e, axis=1).mean())
     return d_t, d_s, self_dist, cross_dist
 
 

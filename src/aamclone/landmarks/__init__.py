@@ -29,6 +29,7 @@ from ._ibug68 import (
     interocular_distance,
     is_ibug68,
     mouth_opening,
+    mouth_width,
     polygon_area,
     triangulation_problems,
 )
@@ -74,6 +75,7 @@ __all__ = [
     "is_ibug68",
     "iris_positions",
     "mouth_opening",
+    "mouth_width",
     "polygon_area",
     "read_landmarks",
     "register_landmarker",

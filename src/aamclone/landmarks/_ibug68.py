@@ -136,6 +136,14 @@ _LOWER_INNER_LIPS = np.array([b for _, b in IBUG68_INNER_LIP_PAIRS])
 IBUG68_EYE_LIDS = ((36, 39, ((37, 41), (38, 40))), (42, 45, ((43, 47), (44, 46))))
 
 
+def mouth_width(points: np.ndarray) -> float:
+    """The distance between the mouth's outer corners (points 48 and 54) over the IOD (NaN
+    where the IOD is not positive); ``points`` (68, 2) iBUG landmarks, scale-free."""
+    p = np.asarray(points, dtype=np.float64)
+    iod = interocular_distance(p)
+    return float(np.hypot(*(p[48] - p[54]))) / iod if iod > 0 else float("nan")
+
+
 def mouth_opening(points: np.ndarray) -> float:
     """The inner-lip gap (mean of the three vertical inner-lip distances) over the IOD.
 
