@@ -263,8 +263,17 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
         unscaled = m.replace(region_gains={"mouth": 1.0 / m.mouth_size_gain})
         d = m.apply(params.p, params.lam)[0] - tgt.shape_model.mean
         d0 = unscaled.apply(params.p, params.lam)[0] - tgt.shape_model.mean
-        np.testing.assert_allclose(d[mouth], m.mouth_size_gain * d0[mouth], atol=1e-9)
-        np.testing.assert_allclose(d[rest], d0[rest], atol=1e-9)
+        np.testing.assert_allclose(d[mouth, 0], m.mouth_size_gain * d0[mouth, 0], atol=1e-9)
+        # Down the face, besides the philtrum's hold (test_philtrum): each lowers the mouth
+        # rigidly (its corners half as far) and the chin with it, by what its lip lacks.
+        lowered = d[mouth, 1] - m.mouth_size_gain * d0[mouth, 1]
+        corners = np.isin(mouth, [48, 54, 60, 64])
+        np.testing.assert_allclose(lowered[~corners], lowered[~corners][0], atol=1e-9)
+        np.testing.assert_allclose(lowered[corners], lowered[~corners][0] / 2, atol=1e-9)
+        jaw = np.arange(5, 12)
+        still = np.setdiff1d(rest, jaw)
+        np.testing.assert_allclose(d[still], d0[still], atol=1e-9)
+        np.testing.assert_allclose(d[jaw, 0], d0[jaw, 0], atol=1e-9)
     # The width of a shut mouth, from the exemplars whose lips meet.
     shapes = src.exemplars.shapes
     shut = [s for s in shapes if mouth_opening(s) <= 0.05]
@@ -324,6 +333,17 @@ def test_residual_weight_one_reproduces_normalised_displacement(data):
         np.testing.assert_allclose(s_t_rot @ rot_res.T, 0, atol=1e-9)
 
 
+#: The points the philtrum's hold may lower, in y only (see test_philtrum): the mouth and chin.
+HELD = np.r_[5:12, 48:68]
+NOT_HELD = np.setdiff1d(np.arange(68), HELD)
+
+
+def assert_alike_but_the_hold(a: np.ndarray, b: np.ndarray) -> None:
+    """Two (68, 2) shapes equal but for the philtrum's hold: every x, and y off HELD."""
+    np.testing.assert_allclose(a[:, 0], b[:, 0], atol=1e-9)
+    np.testing.assert_allclose(a[NOT_HELD], b[NOT_HELD], atol=1e-9)
+
+
 def test_residual_weight_interpolates(data):
     src = data["source"]
     tgt = data["targets"]["lp_d0"][0]
@@ -334,7 +354,7 @@ def test_residual_weight_interpolates(data):
     sh = Mapping.between(src, tgt, "map-residual", residual_weight=0.5, k=None).apply(p, lam)[0]
     eq3 = Mapping.between(src, tgt, "map", k=None).apply(p, lam)[0]
     np.testing.assert_allclose(s0, eq3, atol=1e-12)
-    np.testing.assert_allclose(sh, 0.5 * (s0 + s1), atol=1e-9)
+    assert_alike_but_the_hold(sh, 0.5 * (s0 + s1))
 
 
 def test_substitute_uses_target_means_and_source_vectors(data):
@@ -460,8 +480,10 @@ def test_region_and_global_gains(data):
     d2 = s2 - tgt.shape_model.mean
     mouth = GAIN_REGIONS_68["mouth"]
     rest = np.setdiff1d(np.arange(68), mouth)
-    np.testing.assert_allclose(d2[mouth], 1.5 * d1[mouth], atol=1e-9)
-    np.testing.assert_allclose(d2[rest], 0.5 * d1[rest], atol=1e-9)
+    gained_d1 = d1.copy()
+    gained_d1[mouth] *= 1.5
+    gained_d1[rest] *= 0.5
+    assert_alike_but_the_hold(d2, gained_d1)
     # Two people: the appearance gain scales the change from the target's portrait.
     centre = base.apply_appearance(src.project(*src.portrait).lam)
     np.testing.assert_allclose(lam2 - centre, 2.0 * (lam1 - centre), atol=1e-9)

@@ -19,6 +19,7 @@ from ._mapping import (
     shut_mouth_width,
 )
 from ._motion import HeadMotion
+from ._philtrum import PhiltrumHold, philtrum_height
 from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
 
 __all__ = [
@@ -32,6 +33,8 @@ __all__ = [
     "HeadMotion",
     "Mapping",
     "LidTransfer",
+    "PhiltrumHold",
+    "philtrum_height",
     "lid_heights",
     "with_lid_heights",
     "check_compatible",

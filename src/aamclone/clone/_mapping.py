@@ -85,6 +85,7 @@ from ..landmarks import (
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
 from ._identity import one_person
 from ._lids import LidTransfer
+from ._philtrum import PhiltrumHold
 from ._regions import GAIN_REGIONS_68, OPENING_REGIONS_68, vertex_gains
 
 __all__ = ["METHODS", "REFERENCES", "Mapping", "check_compatible"]
@@ -269,6 +270,7 @@ class Mapping:
     # With appearance_offset: what the source's portrait maps onto (the appearance gain's
     # centre).
     _a_centre: np.ndarray | None = field(init=False, repr=False)
+    _philtrum: PhiltrumHold | None = field(init=False, repr=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -352,14 +354,16 @@ class Mapping:
             k=None if k is None else float(k), ellipsoid=bool(ellipsoid), region_gains=region_gains,
             mouth_size_gain=mouth_gain, appearance_offset=app_offset)
         mapping._set_operators(ops, rel, _lid_transfer(source, target, rel, reference, g[::2]),
-                               app_centre)
+                               app_centre, _philtrum_hold(source, target, rel, reference))
         return mapping
 
     def _set_operators(self, ops: _Operators, rel: _ShapeRelation,
-                       lids: LidTransfer | None, app_centre: np.ndarray | None) -> None:
+                       lids: LidTransfer | None, app_centre: np.ndarray | None,
+                       philtrum: PhiltrumHold | None) -> None:
         """Set the per-frame operators (see :meth:`apply`) of a mapping :meth:`between` is
         making: ``ops``, the target's base moved by ``rel``, the eyelids' transfer ``lids``,
-        what the source's portrait maps onto ``app_centre`` (with an appearance offset)."""
+        what the source's portrait maps onto ``app_centre`` (with an appearance offset), the
+        upper lip's hold below the nose ``philtrum``."""
         st = self.target.shape_model
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
@@ -373,6 +377,7 @@ class Mapping:
             "_tgt_app_limits": ops.tgt_app,
             "_lids": lids,
             "_a_centre": app_centre,
+            "_philtrum": philtrum,
         }
         for name, value in operators.items():
             object.__setattr__(self, name, value)  # frozen: set once, here
@@ -439,7 +444,8 @@ class Mapping:
             if self._res is not None:
                 d += p @ self._res
         d += self._mean
-        return d.reshape(-1, 2)
+        shape = d.reshape(-1, 2)
+        return shape if self._philtrum is None else self._philtrum.apply(shape, p)
 
     def apply_lids(self, shape: np.ndarray, source_points: np.ndarray | None) -> np.ndarray:
         """``shape`` (a mapped target shape, ``(n, 2)``) with its eyelids taken from the
@@ -631,6 +637,18 @@ def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
     source_shapes = None if source.exemplars is None else source.exemplars.shapes
     return LidTransfer.of(source.shape_model.mean, base, shapes,
                           bool(target.info.get("one_shot")), gains, weight, source_shapes)
+
+
+def _philtrum_hold(source: AAM, target: AAM, rel: _ShapeRelation,
+                   reference: str) -> PhiltrumHold | None:
+    """The upper lip's hold below the nose (two people, 68 points; see :mod:`._philtrum`),
+    or None."""
+    weight = _two_people_weight(rel, reference)
+    if not is_ibug68(source.n_points) or weight <= 0:
+        return None
+    ss = source.shape_model
+    base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
+    return PhiltrumHold.of(ss.mean, ss.components, rel.reference_p, base, weight)
 
 
 def _appearance_offset(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
