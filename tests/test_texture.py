@@ -216,6 +216,52 @@ def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(vide
     assert band_dark < 0.9 * band
 
 
+def test_a_photos_appearance_detail_is_shading_in_its_own_colour(clone_models, data_dir,
+                                                                  monkeypatch):
+    """A one-photo target borrows the driver's appearance modes; the change they add to the
+    photo is their grey change in the photo's own face colour (each channel in proportion to
+    the face's mean colour), not the driver's hues. Measured on London 137_03 (dark skin)
+    under lp_d18's first mode at 2 sigma: per-channel slopes of the change against its grey
+    (R, G, B) against the face's proportions."""
+    from aamclone.clone import Mapping
+    from aamclone.render import _composite
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
+    driver = clone_models["d18"][1]
+    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
+    target = build_one_shot(photo, name="137_03")
+    points = target.portrait[1]
+    mapping = Mapping.between(driver, target)
+    shape = target.shape_model.mean
+    lam = np.zeros(mapping.appearance_model.n_params)
+    changed = lam.copy()
+    changed[0] = 2.0 * driver.appearance_model.param_std[0]
+
+    def slopes() -> tuple[np.ndarray, np.ndarray]:
+        scene = TargetScene.from_image(target, photo, points,
+                                       appearance_model=mapping.appearance_model)
+        still = scene.render(shape, lam).astype(np.float64)
+        diff = scene.render(shape, changed).astype(np.float64) - still
+        face = apply_transform(scene.pose, shape)
+        rows, cols = face_box(face, pad=-0.1)
+        d = diff[rows, cols].reshape(-1, 3)
+        grey = d.mean(axis=1)
+        keep = np.abs(grey) > 3
+        assert keep.sum() > 200
+        fit = (d[keep] * grey[keep, None]).sum(axis=0) / (grey[keep] ** 2).sum()
+        colour = photo[rows, cols].reshape(-1, 3).astype(np.float64).mean(axis=0)
+        return fit, colour / colour.mean()
+
+    own, proportion = slopes()
+    monkeypatch.setattr(_composite, "_in_own_colour", lambda comps, face: comps)
+    borrowed, _ = slopes()
+    print(f"slopes {np.round(own, 3)} in the photo's colour, {np.round(borrowed, 3)} in the "
+          f"driver's; the face's proportions {np.round(proportion, 3)}")
+    np.testing.assert_allclose(own, proportion, atol=0.02)
+    assert np.abs(borrowed - proportion).max() > 2 * np.abs(own - proportion).max()
+
+
 def test_eye_whites_are_measured_on_open_eyes_only(target):
     import cv2
 

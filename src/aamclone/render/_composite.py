@@ -687,10 +687,15 @@ def _appearance_state(scene: TargetScene, eye_detail_fade: bool, base_choice: bo
                               (app.mean, app.components))
         texture.base_choice = bool(base_choice)
     detail = texture is not None and scene.appearance_detail > 0
+    detail_comps = None
+    if detail:
+        detail_comps = _low_pass(aam.frame, app_comps[:DETAIL_MODES], c)
+        if aam.appearance_model.n_params == 0 and c == 3:  # the driver's modes (one photo)
+            detail_comps = _in_own_colour(detail_comps, texture.base_faces[0])
     return {
         "_lam_frame": (scene.params.lam.astype(np.float32) if app is aam.appearance_model
                        else _project(app, aam, image, points)),
-        **_detail(_low_pass(aam.frame, app_comps[:DETAIL_MODES], c) if detail else None),
+        **_detail(detail_comps),
         **_eye_detail(aam, scene.params.p, eye_detail_fade and detail),
         "_texture": texture,
         "_face_width": float(np.ptp(aam.frame.points[:, 0])),
@@ -1097,6 +1102,30 @@ def _detail(components: np.ndarray | None) -> dict:
     scale = np.where(peak > 0, peak / 32767.0, 1.0).astype(np.float32)
     q = np.round(components / scale[:, None]).astype(np.int16)
     return {"_detail_components": q, "_detail_scale": scale}
+
+
+def _in_own_colour(components: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """RGB detail ``components`` (k, P * 3) as the change of their grey (the mean of the
+    channels) in the colour of ``face`` (its pixels, (..., 3) flat): each channel in the
+    proportion of the face's mean colour.
+
+    A one-photo target borrows the driver's appearance modes: its detail is the driver's
+    change in the driver's colours, laid on another person's skin. On a dark-skinned face
+    (London 137_03) lp_d6's changes round her mouth and cheeks (red lips and skin against a
+    white wall) drew an ashy blue-grey ring round the mouth and a lavender tongue; on lighter
+    skin, grey-green smudges on her turned, blurred frames. In the photo's own colour the
+    shading and creases stay and the driver's hues go. 3 drivers onto 10 London photos, pairs
+    meeting each goal before -> after: mouth shape 11 -> 13, mouth r 24 -> 23, eye amplitude
+    20 -> 19, brows 28 -> 27, sharpness 22 -> 21, the rest alike (every goal 5 -> 4); without
+    any detail brows fell 28 -> 25 (median r 0.83 -> 0.71) and sharpness 22 -> 19.
+    """
+    colour = np.asarray(face, dtype=np.float64).reshape(-1, 3).mean(axis=0)
+    tint = (colour / max(float(colour.mean()), 1.0)).astype(np.float32)
+    k = len(components)
+    if k == 0:
+        return components
+    grey = components.reshape(k, -1, 3).mean(axis=2, keepdims=True)
+    return (grey * tint).reshape(k, -1).astype(components.dtype)
 
 
 def _low_pass(frame: ReferenceFrame, components: np.ndarray, channels: int) -> np.ndarray:
