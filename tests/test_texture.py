@@ -287,8 +287,12 @@ def test_eye_whites_are_measured_on_open_eyes_only(target):
 def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(data_dir, monkeypatch):
     """A one-photo target's eyes shut by the mapped shape: the photo's open eye, warped
     shut, squeezes its white into a bright line between the lids; filled in from the lids
-    around it (LID_GAP), the line is as dark as they are."""
+    around it (LID_GAP), the line is as dark as they are. (Between a photo's lids the eye is
+    also drawn uncovered, turned down with the lids, which leaves no such line: that is left
+    out here, to see the filling on its own.)"""
     from aamclone.render import _texture
+
+    monkeypatch.setattr(_texture, "_uncover_eye", lambda *args: None)
     from aamclone.training import build_one_shot
     from aamclone.video import read_image
 
@@ -323,6 +327,67 @@ def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(data_dir, mon
     print(f"the line between the lids against the lids: {slit:.1f} grey levels, filled "
           f"{filled:.1f}")
     assert slit > 10 and filled < 0.5 * slit
+
+
+def test_a_photos_lids_cover_its_eyes_without_squashing_them(data_dir, monkeypatch):
+    """A one-photo target's lower lids raised (a squint): between the lids the eye is the
+    photo's own, where it was (the lids cover the iris and whites, UNCOVERED_EYE); warped with
+    the lids, it was squashed up towards the upper lid."""
+    import cv2
+
+    from aamclone.render import _texture
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
+    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
+    target = build_one_shot(photo, name="137_03")
+    points = target.portrait[1]
+    shape = target.shape_model.mean.copy()
+    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        shape[lower, 1] -= 0.45 * (shape[lower, 1] - shape[upper, 1])
+    lam = np.zeros(target.appearance_model.n_params)
+
+    def difference_from_the_photo() -> float:
+        scene = TargetScene.from_image(target, photo, points)
+        out = scene.render(shape, lam).astype(float)
+        face = apply_transform(scene.pose, shape)
+        diffs = []
+        for eye in (range(36, 42), range(42, 48)):
+            inside = np.zeros(photo.shape[:2], np.uint8)
+            cv2.fillPoly(inside, [np.round(face[list(eye)]).astype(np.int32)], 1)
+            inside = cv2.erode(inside, np.ones((3, 3), np.uint8)) > 0
+            assert inside.sum() > 30
+            diffs.append(np.abs(out[inside] - photo[inside].astype(float)).mean())
+        return float(np.mean(diffs))
+
+    covered = difference_from_the_photo()
+    monkeypatch.setattr(_texture, "_uncover_eye", lambda *args: None)
+    squashed = difference_from_the_photo()
+    print(f"between the lids, against the photo's own eye: {covered:.1f} grey levels, warped "
+          f"with the lids {squashed:.1f}")
+    assert covered < 3.0 and squashed > 3 * covered
+    monkeypatch.undo()
+    # The upper lids lowered instead (a look down): the eye turns down with them, its iris
+    # (the darkest quarter between the lids) as far as the lids came down (3.5 of 3.9 px).
+    shape = target.shape_model.mean.copy()
+    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        shape[upper, 1] += 0.3 * (shape[lower, 1] - shape[upper, 1])
+    scene = TargetScene.from_image(target, photo, points)
+    out = scene.render(shape, lam)
+    face = apply_transform(scene.pose, shape)
+
+    def iris_y(image, at):
+        inside = np.zeros(image.shape[:2], np.uint8)
+        cv2.fillPoly(inside, [np.round(at[36:42]).astype(np.int32)], 1)
+        inside = cv2.erode(inside, np.ones((3, 3), np.uint8)) > 0
+        ys = np.nonzero(inside)[0]
+        grey = image.astype(float).mean(axis=2)[inside]
+        return ys[grey <= np.percentile(grey, 25)].mean()
+
+    lid = face[[37, 38], 1].mean() - points[[37, 38], 1].mean()
+    moved = iris_y(out, face) - iris_y(photo, points)
+    print(f"upper lids {lid:.2f} px lower: the iris {moved:.2f} px")
+    assert lid > 2 and 0.6 * lid < moved < 1.3 * lid
 
 
 def test_the_driving_mouth_is_drawn_into_the_inner_half_of_the_lips():

@@ -132,6 +132,21 @@ LID_GAP = (0.15, 0.35)
 #: London photos' shut eyes under lp_d3's squints lost their lashes' edges: sharpness ratio
 #: 0.91 -> 0.86, median of 30).
 LID_GAP_BRIGHT = (5.0, 20.0)
+#: An eye is the ball behind the lids: the lids cover it as they close, they do not squash it.
+#: Warped with the lids, a photo's iris was squashed towards the lid that moved: lp_d18's
+#: squints (lower lids raised) onto London 143_03 and 137_03 drew irises rolled up under the
+#: upper lid over a band of white. So between a one-photo clone's lids the eye is the photo's
+#: eye moved by the similarity of its corners: wholly where the clone's eye opens at most the
+#: first of these times as wide as the photo's, not at all from the second on (the photo has
+#: no more eye to show; the lids' stretch draws it). An upper lid lower than the photo's is a
+#: look down: the eye turns down with it (held still, lp_d3's downward looks onto London
+#: 135_03 showed whites under a hidden iris). 90 photo pairs: eye amplitude 59 -> 62 pairs in
+#: the goal, eyes r 58 -> 59, but sharpness 70 -> 61 (median 0.85 -> 0.82): a squashed eye's
+#: compressed lashes and lid lines had counted as detail (lp_d3 onto 135_03, the Laplacian's
+#: variance 1568 -> 1334 over the face, 617 -> 613 with the eyes blurred away). A video
+#: target's eyes, real eyes of its exemplars nearly as open, are left so (drawn so too, 56
+#: video pairs: eye amplitude 34 -> 35, every goal 6 -> 4 at the sharpness and brows goals).
+UNCOVERED_EYE = (1.0, 1.15)
 #: A region's box reaches this many feather sigmas past its outline (the feather's tail).
 FEATHER_REACH = 2.5
 
@@ -375,6 +390,57 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
                 v = np.floor(v)  # the colour is a uint8 image, then blended
                 d = dst[y, x, c] * (1.0 - a) + a * v
                 dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
+
+
+def _lid_normal(points: np.ndarray, corners: list) -> np.ndarray:
+    """The unit vector across the eye's corner line (the corners in the scheme's order, left
+    to right in the image), downwards for an upright face."""
+    d = points[corners[1]] - points[corners[0]]
+    d = d / max(float(np.hypot(*d)), 1e-9)
+    return np.array([-d[1], d[0]])
+
+
+def _lid_height(points: np.ndarray, corners: list, lid: list) -> float:
+    """How far below the eye's corner line the lid's points lie (their mean; pixels)."""
+    mid = points[corners].mean(axis=0)
+    return float((points[lid].mean(axis=0) - mid) @ _lid_normal(points, corners))
+
+
+def _uncover_eye(face: np.ndarray, eye: int, ratio: float, image: np.ndarray,
+                 points: np.ndarray, x0: int, y0: int, out: np.ndarray) -> None:
+    """Draw eye ``eye``'s inside (0 the right eye, points 36-41, 1 the left; between the lids
+    of ``face``, 68 points in frame pixels) as the eye of ``image`` (an upsampled copy of the
+    frame it is drawn from, landmarks ``points`` there) moved by the similarity of its
+    corners, and down as far as the clone's upper lid is lower than its, where the clone's eye
+    opens no wider than it (its opening over that eye's, ``ratio``; see UNCOVERED_EYE), into
+    ``out`` (the face's box at ``(x0, y0)``)."""
+    full, none = UNCOVERED_EYE
+    weight = min(max((none - ratio) / (none - full), 0.0), 1.0)
+    h, w = out.shape[:2]
+    idx = IBUG68_REGIONS[("right_eye", "left_eye")[eye]]
+    poly = face[idx]
+    by0, by1, bx0, bx1 = _bounds(poly[:, 0], poly[:, 1], 2, x0, y0, h, w)
+    if weight <= 0.0 or bx1 - bx0 < 3 or by1 - by0 < 2:
+        return
+    corners = [idx[0], idx[3]]  # the eye's two corners
+    upper = [idx[1], idx[2]]  # the upper lid's points
+    box = np.array([x0 + bx0, y0 + by0], dtype=np.float64)
+    size = (bx1 - bx0, by1 - by0)
+    to_source = fit_similarity(face[corners] - box, points[corners])
+    # An upper lid lower than the source's looks down: the eye turns down with it.
+    lower_by = (_lid_height(face, corners, upper)
+                - _lid_height(points, corners, upper) / similarity_scale(to_source))
+    if lower_by > 0:
+        to_source[:, 2] -= to_source[:, :2] @ (lower_by * _lid_normal(face, corners))
+    drawn = cv2.warpAffine(image, to_source, size, flags=cv2.INTER_LINEAR
+                           | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    mask = np.zeros((size[1], size[0]), dtype=np.uint8)
+    shifted = np.empty((len(poly), 2), np.int32)
+    _shift16(poly[:, 0], poly[:, 1], box[0], box[1], shifted)
+    cv2.fillPoly(mask, [shifted], 255, cv2.LINE_AA, 4)
+    alpha = mask.astype(np.float32)[..., None] * (weight / 255.0)
+    roi = out[by0:by1, bx0:bx1]
+    roi[:] = (roi * (1.0 - alpha) + drawn * alpha + 0.5).astype(np.uint8)
 
 
 def _close_lid_gaps(face: np.ndarray, ratios: np.ndarray, x0: int, y0: int,
@@ -800,7 +866,12 @@ class RealTexture:
         if source is not None and self._has_mouth and (weight or 0.0) > 0.02:
             self._draw_source_mouth(face, pose, tri, x0, y0, out, source, weight)
         if drawn_open is not None:
-            _close_lid_gaps(face, eye_openings(face) / np.maximum(drawn_open, 1e-6), x0, y0, out)
+            ratios = eye_openings(face) / np.maximum(drawn_open, 1e-6)
+            if not self.regions:  # a photo's eyes, its portrait's (UNCOVERED_EYE)
+                for eye, ratio in enumerate(ratios):
+                    _uncover_eye(face, eye, float(ratio), self._base_fine.image,
+                                 self._base_fine_points, x0, y0, out)
+            _close_lid_gaps(face, ratios, x0, y0, out)
 
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
         """The driving frame's mouth (inside the clone's inner lips and over the inner part of
