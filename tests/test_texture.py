@@ -329,12 +329,19 @@ def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(data_dir, mon
     assert slit > 10 and filled < 0.5 * slit
 
 
+def between_the_lids(size: tuple[int, int], eye: np.ndarray) -> np.ndarray:
+    """(H, W) bool: inside the eye's six points, a pixel in from them."""
+    import cv2
+
+    inside = np.zeros(size, np.uint8)
+    cv2.fillPoly(inside, [np.round(eye).astype(np.int32)], 1)
+    return cv2.erode(inside, np.ones((3, 3), np.uint8)) > 0
+
+
 def test_a_photos_lids_cover_its_eyes_without_squashing_them(data_dir, monkeypatch):
     """A one-photo target's lower lids raised (a squint): between the lids the eye is the
     photo's own, where it was (the lids cover the iris and whites, UNCOVERED_EYE); warped with
     the lids, it was squashed up towards the upper lid."""
-    import cv2
-
     from aamclone.render import _texture
     from aamclone.training import build_one_shot
     from aamclone.video import read_image
@@ -353,9 +360,7 @@ def test_a_photos_lids_cover_its_eyes_without_squashing_them(data_dir, monkeypat
         face = apply_transform(scene.pose, shape)
         diffs = []
         for eye in (range(36, 42), range(42, 48)):
-            inside = np.zeros(photo.shape[:2], np.uint8)
-            cv2.fillPoly(inside, [np.round(face[list(eye)]).astype(np.int32)], 1)
-            inside = cv2.erode(inside, np.ones((3, 3), np.uint8)) > 0
+            inside = between_the_lids(photo.shape[:2], face[list(eye)])
             assert inside.sum() > 30
             diffs.append(np.abs(out[inside] - photo[inside].astype(float)).mean())
         return float(np.mean(diffs))
@@ -377,9 +382,7 @@ def test_a_photos_lids_cover_its_eyes_without_squashing_them(data_dir, monkeypat
     face = apply_transform(scene.pose, shape)
 
     def iris_y(image, at):
-        inside = np.zeros(image.shape[:2], np.uint8)
-        cv2.fillPoly(inside, [np.round(at[36:42]).astype(np.int32)], 1)
-        inside = cv2.erode(inside, np.ones((3, 3), np.uint8)) > 0
+        inside = between_the_lids(image.shape[:2], at[36:42])
         ys = np.nonzero(inside)[0]
         grey = image.astype(float).mean(axis=2)[inside]
         return ys[grey <= np.percentile(grey, 25)].mean()
@@ -661,6 +664,35 @@ def test_mouth_gain_keeps_the_targets_light_colour():
     assert light == pytest.approx(1.0) and np.allclose(tint, 1.0)
     light, tint = mouth_gain([250, 250, 250], [20, 20, 20])  # held to MOUTH_LIGHT
     assert light == pytest.approx(1.6) and np.allclose(tint, 1.0)
+
+
+def test_the_driving_mouth_is_sharpened_as_far_as_its_lips_are_softer():
+    """A driving mouth softer than the clone's lips is sharpened towards them (their
+    Laplacians' spread), at most by MOUTH_SHARPEN's gain; one as sharp, or sharper, is left."""
+    import cv2
+
+    from aamclone.render._texture import MOUTH_SHARPEN, _sharpen_to
+
+    rng = np.random.default_rng(0)
+    sharp = np.clip(rng.normal(128, 30, (40, 60, 3)), 0, 255).astype(np.uint8)
+    sharp = cv2.GaussianBlur(sharp, (0, 0), 0.7)
+    lips = np.zeros((40, 60), bool)
+    lips[5:35, 5:55] = True
+
+    def spread(image):
+        return cv2.Laplacian(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), cv2.CV_32F)[lips].std()
+
+    soft = cv2.GaussianBlur(sharp, (0, 0), 0.8)
+    patch = soft.copy()
+    _sharpen_to(patch, sharp, lips)
+    print(f"Laplacian spread: lips {spread(sharp):.1f}, driving mouth {spread(soft):.1f} -> "
+          f"{spread(patch):.1f}")
+    assert spread(soft) < spread(patch) <= 1.05 * spread(sharp) + 1.0
+    assert spread(patch) <= (1.0 + MOUTH_SHARPEN[1]) * 1.3 * spread(soft)
+    for same in (sharp.copy(), cv2.GaussianBlur(sharp, (0, 0), 0.3)):
+        kept = same.copy()
+        _sharpen_to(kept, soft, lips)  # the clone's lips the softer
+        np.testing.assert_array_equal(kept, same)
 
 
 def test_exemplar_choice_keeps_its_winner_until_another_is_nearer_by_the_margin():

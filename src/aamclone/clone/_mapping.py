@@ -429,7 +429,8 @@ class Mapping:
 
     # -- per frame ---------------------------------------------------------------------------
     def apply_shape(self, p_s: np.ndarray) -> np.ndarray:
-        """The target shape ``(n, 2)`` in target reference-frame coordinates for source ``p_s``."""
+        """The target shape ``(n, 2)`` in target reference-frame coordinates for source ``p_s``
+        (between two people with its upper lip held below the nose, see :mod:`._philtrum`)."""
         p = np.array(p_s, dtype=np.float64)  # a copy: the limits clamp in place
         if self._src_shape_limits is not None:
             p = self._src_shape_limits(p)

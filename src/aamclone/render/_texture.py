@@ -132,6 +132,11 @@ LID_GAP = (0.15, 0.35)
 #: London photos' shut eyes under lp_d3's squints lost their lashes' edges: sharpness ratio
 #: 0.91 -> 0.86, median of 30).
 LID_GAP_BRIGHT = (5.0, 20.0)
+#: The driving mouth comes from a video frame, most often softer than the target's (a photo's
+#: above all): drawn as it is, lp_d18's open mouths were a soft patch in the London photos'
+#: sharp faces. It is sharpened (an unsharp mask of this sigma, pixels) as far as its lips are
+#: softer than the clone's lips as drawn, with a gain of at most the second value.
+MOUTH_SHARPEN = (1.0, 0.8)
 #: An eye is the ball behind the lids: the lids cover it as they close, they do not squash it.
 #: Warped with the lids, a photo's iris was squashed towards the lid that moved: lp_d18's
 #: squints (lower lids raised) onto London 143_03 and 137_03 drew irises rolled up under the
@@ -390,6 +395,24 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
                 v = np.floor(v)  # the colour is a uint8 image, then blended
                 d = dst[y, x, c] * (1.0 - a) + a * v
                 dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
+
+
+def _sharpen_to(patch: np.ndarray, region: np.ndarray, lips: np.ndarray) -> None:
+    """Sharpen ``patch`` (the driving mouth, (h, w, 3) uint8, in place) as far as its lips
+    (``lips``, (h, w) bool) are softer than the clone's lips in ``region`` (as drawn, the
+    same box): an unsharp mask of gain their Laplacians' spread over its own less one, held
+    to MOUTH_SHARPEN."""
+    if lips.sum() < 16:
+        return
+    def spread(image: np.ndarray) -> float:
+        grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        return float(cv2.Laplacian(grey, cv2.CV_32F)[lips].std())
+    sigma, most = MOUTH_SHARPEN
+    gain = min(max(spread(region) / max(spread(patch), 1e-6) - 1.0, 0.0), most)
+    if gain < 0.02:
+        return
+    blurred = cv2.GaussianBlur(patch, (0, 0), sigma)
+    cv2.addWeighted(patch, 1.0 + gain, blurred, -gain, 0.0, dst=patch)
 
 
 def _lid_normal(points: np.ndarray, corners: list) -> np.ndarray:
@@ -915,6 +938,7 @@ class RealTexture:
         _shift16(lips[:, 0], lips[:, 1], x0 + bx0, y0 + by0, lip_poly)
         cv2.fillPoly(lip_mask, [lip_poly], 255, cv2.LINE_AA, 4)
         region = out[by0:by1, bx0:bx1]
+        _sharpen_to(patch, region, (lip_mask > 128) & (inner < 128))
         light, tint = 1.0, np.ones(3)
         n, lips_clone, lips_source = _lip_means(region, patch, lip_mask, inner, sub)
         if n > 8:
