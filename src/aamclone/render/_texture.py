@@ -49,6 +49,7 @@ import cv2
 import numpy as np
 from numba import njit
 
+from ..clone import lid_heights
 from ..landmarks import (
     IBUG68_REGIONS,
     eye_openings,
@@ -415,20 +416,6 @@ def _sharpen_to(patch: np.ndarray, region: np.ndarray, lips: np.ndarray) -> None
     cv2.addWeighted(patch, 1.0 + gain, blurred, -gain, 0.0, dst=patch)
 
 
-def _lid_normal(points: np.ndarray, corners: list) -> np.ndarray:
-    """The unit vector across the eye's corner line (the corners in the scheme's order, left
-    to right in the image), downwards for an upright face."""
-    d = points[corners[1]] - points[corners[0]]
-    d = d / max(float(np.hypot(*d)), 1e-9)
-    return np.array([-d[1], d[0]])
-
-
-def _lid_height(points: np.ndarray, corners: list, lid: list) -> float:
-    """How far below the eye's corner line the lid's points lie (their mean; pixels)."""
-    mid = points[corners].mean(axis=0)
-    return float((points[lid].mean(axis=0) - mid) @ _lid_normal(points, corners))
-
-
 def _uncover_eye(face: np.ndarray, eye: int, ratio: float, image: np.ndarray,
                  points: np.ndarray, x0: int, y0: int, out: np.ndarray) -> None:
     """Draw eye ``eye``'s inside (0 the right eye, points 36-41, 1 the left; between the lids
@@ -446,15 +433,15 @@ def _uncover_eye(face: np.ndarray, eye: int, ratio: float, image: np.ndarray,
     if weight <= 0.0 or bx1 - bx0 < 3 or by1 - by0 < 2:
         return
     corners = [idx[0], idx[3]]  # the eye's two corners
-    upper = [idx[1], idx[2]]  # the upper lid's points
     box = np.array([x0 + bx0, y0 + by0], dtype=np.float64)
     size = (bx1 - bx0, by1 - by0)
     to_source = fit_similarity(face[corners] - box, points[corners])
-    # An upper lid lower than the source's looks down: the eye turns down with it.
-    lower_by = (_lid_height(face, corners, upper)
-                - _lid_height(points, corners, upper) / similarity_scale(to_source))
+    # An upper lid lower than the source's (in eye widths) looks down: the eye turns down
+    # with it, across the clone's corner line.
+    lower_by = float(lid_heights(face)[eye, :2].mean() - lid_heights(points)[eye, :2].mean())
     if lower_by > 0:
-        to_source[:, 2] -= to_source[:, :2] @ (lower_by * _lid_normal(face, corners))
+        across = face[corners[1]] - face[corners[0]]  # an eye width long
+        to_source[:, 2] -= to_source[:, :2] @ (lower_by * np.array([-across[1], across[0]]))
     drawn = cv2.warpAffine(image, to_source, size, flags=cv2.INTER_LINEAR
                            | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
     mask = np.zeros((size[1], size[0]), dtype=np.uint8)
