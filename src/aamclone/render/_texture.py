@@ -444,10 +444,7 @@ def _uncover_eye(face: np.ndarray, eye: int, ratio: float, image: np.ndarray,
         to_source[:, 2] -= to_source[:, :2] @ (lower_by * np.array([-across[1], across[0]]))
     drawn = cv2.warpAffine(image, to_source, size, flags=cv2.INTER_LINEAR
                            | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-    mask = np.zeros((size[1], size[0]), dtype=np.uint8)
-    shifted = np.empty((len(poly), 2), np.int32)
-    _shift16(poly[:, 0], poly[:, 1], box[0], box[1], shifted)
-    cv2.fillPoly(mask, [shifted], 255, cv2.LINE_AA, 4)
+    mask = _polygon_mask(poly, box[0], box[1], (size[1], size[0]))
     alpha = mask.astype(np.float32)[..., None] * (weight / 255.0)
     roi = out[by0:by1, bx0:bx1]
     roi[:] = (roi * (1.0 - alpha) + drawn * alpha + 0.5).astype(np.uint8)
@@ -470,10 +467,7 @@ def _close_lid_gaps(face: np.ndarray, ratios: np.ndarray, x0: int, y0: int,
         if bx1 - bx0 < 4 or by1 - by0 < 3:
             continue
         roi = out[by0:by1, bx0:bx1]
-        mask = np.zeros(roi.shape[:2], np.uint8)
-        shifted = np.empty((len(poly), 2), np.int32)
-        _shift16(poly[:, 0], poly[:, 1], x0 + bx0, y0 + by0, shifted)
-        cv2.fillPoly(mask, [shifted], 255, cv2.LINE_AA, 4)
+        mask = _polygon_mask(poly, x0 + bx0, y0 + by0, roi.shape[:2])
         # The slit and the pixel around it (its bright edge), filled from beyond; only as
         # far as it is brighter than the lids around it (a dark line of lashes is a shut eye).
         mask = cv2.dilate(np.where(mask > 64, 255, 0).astype(np.uint8), np.ones((3, 3), np.uint8))
@@ -510,6 +504,16 @@ def _shift16(xs, ys, ox, oy, shifted):
     for i in range(xs.shape[0]):
         shifted[i, 0] = np.int32(np.rint((xs[i] - ox) * 16.0))
         shifted[i, 1] = np.int32(np.rint((ys[i] - oy) * 16.0))
+
+
+def _polygon_mask(poly: np.ndarray, ox: float, oy: float, size: tuple[int, int]) -> np.ndarray:
+    """The polygon ``poly`` ((m, 2) frame pixels) filled in a box at ``(ox, oy)`` of ``size``
+    ``(h, w)``: a uint8 mask, 255 inside, anti-aliased at 1/16 px."""
+    mask = np.zeros(size, dtype=np.uint8)
+    shifted = np.empty((len(poly), 2), np.int32)
+    _shift16(poly[:, 0], poly[:, 1], ox, oy, shifted)
+    cv2.fillPoly(mask, [shifted], 255, cv2.LINE_AA, 4)
+    return mask
 
 
 @njit(cache=True, nogil=True)
@@ -899,18 +903,12 @@ class RealTexture:
             return
         bh, bw = by1 - by0, bx1 - bx0
         sub = tri[by0:by1, bx0:bx1]
-        inner = np.zeros((bh, bw), dtype=np.uint8)
-        shifted = np.empty((len(poly), 2), np.int32)
-        _shift16(poly[:, 0], poly[:, 1], x0 + bx0, y0 + by0, shifted)
-        cv2.fillPoly(inner, [shifted], 255, cv2.LINE_AA, 4)
+        inner = _polygon_mask(poly, x0 + bx0, y0 + by0, (bh, bw))
         if inner.max() == 0:
             return
         # Drawn into the inner half of the lips too (LIP_REACH); the colour is matched, and
         # the teeth found, from the lips and inside of the mouth as they are.
-        paste = np.zeros((bh, bw), dtype=np.uint8)
-        drawn_px = np.empty((len(drawn), 2), np.int32)
-        _shift16(drawn[:, 0], drawn[:, 1], x0 + bx0, y0 + by0, drawn_px)
-        cv2.fillPoly(paste, [drawn_px], 255, cv2.LINE_AA, 4)
+        paste = _polygon_mask(drawn, x0 + bx0, y0 + by0, (bh, bw))
         patch = np.empty((bh, bw, 3), dtype=np.uint8)
         mx = np.empty((bh, bw), dtype=np.float32)
         my = np.empty((bh, bw), dtype=np.float32)
@@ -920,10 +918,7 @@ class RealTexture:
                     self.frame.triangles, sub, x0 + bx0, y0 + by0, patch, self._affines, mx,
                     my, cv2.INTER_CUBIC, cv2.BORDER_REPLICATE)
         # Colour: the source's lips against the clone's (already drawn) lips.
-        lip_mask = np.zeros((bh, bw), dtype=np.uint8)
-        lip_poly = np.empty((len(lips), 2), np.int32)
-        _shift16(lips[:, 0], lips[:, 1], x0 + bx0, y0 + by0, lip_poly)
-        cv2.fillPoly(lip_mask, [lip_poly], 255, cv2.LINE_AA, 4)
+        lip_mask = _polygon_mask(lips, x0 + bx0, y0 + by0, (bh, bw))
         region = out[by0:by1, bx0:bx1]
         _sharpen_to(patch, region, (lip_mask > 128) & (inner < 128))
         light, tint = 1.0, np.ones(3)
