@@ -22,7 +22,8 @@ Run: ``python benchmarks/bench_fit.py`` (from the repository root; ``--quick`` f
    verification, from the landmarker or from the previous fit, and dlib alone (detector and
    predictor on every frame). NME: mean point error over the distance between the outer eye
    corners (the ground truth's). Cost: median milliseconds a frame, and over dlib's shape
-   predictor alone in the same boxes (issue 33's goal: <= 1.3). Last, issue 33's *automatic*
+   predictor alone in dlib's boxes, timed on each frame just before the tracker's step (the
+   median of the frames' ratios; issue 33's goal: <= 1.3). Last, issue 33's *automatic*
    models: a new model of the rendered face from dlib's points on 15 other rendered frames
    (as ``aamclone build`` makes one from video), tracking the same frames, held and unheld;
    and that model rebuilt once from its own fits of its 15 frames (self-training; the goal:
@@ -257,34 +258,30 @@ def ground_truth_benchmark(count: int) -> None:
     def nme(points: np.ndarray) -> np.ndarray:
         return np.linalg.norm(points - truth, axis=2).mean(axis=1) / corners
 
-    dlib_pts, pred_ms = [], []
+    dlib_pts, boxes = [], []
     for image in frames:
         found = lm(image)
         dlib_pts.append(found.points if found is not None else np.full((68, 2), np.nan))
-        if found is not None:
-            t0 = time.perf_counter()
-            lm.fit(image, found.box)
-            pred_ms.append((time.perf_counter() - t0) * 1e3)
-    pred = float(np.median(pred_ms))
+        boxes.append(None if found is None else found.box)
+    timed = _TimedAgainstPredictor(lm, frames, boxes)
     rows = [("dlib alone (detect + predict)", nme(np.stack(dlib_pts)), None)]
     for init, anchor, verify in (("landmarker", None, False), ("landmarker", None, True),
                                  ("landmarker", 0.0, False), ("landmarker", 0.0, True),
                                  ("previous", 0.0, False)):
         tracker = Tracker(aam, DlibLandmarker(verify=verify), init=init, anchor=anchor)
-        res = [tracker.track(im) for im in frames]
         label = f"init={init}, anchor {'default' if anchor is None else f'{anchor:g}'}"
-        rows.append((f"{label}, verify {'on' if verify else 'off'}",
-                     nme(np.stack([r.points for r in res])),
-                     np.array([r.track_ms for r in res[1:]])))
-    rows += automatic_model_rows(aam, lm, start, frames, nme)
+        rows.append((f"{label}, verify {'on' if verify else 'off'}", *timed(tracker, nme)))
+    rows += automatic_model_rows(aam, lm, start, frames, nme, timed)
     print(f"\n== Tracking against ground truth: lp_d6's model rendering itself on frames "
           f"{start}-{start + count - 1} ({len(frames)} frames); NME over the outer eye corners ==")
-    print(f"dlib's shape predictor alone in a box: median {pred:.2f} ms")
+    print(f"dlib's shape predictor alone in dlib's boxes: median {timed.median_ms():.2f} ms "
+          "(timed on each frame just before the tracker, in every row)")
     print(f"{'tracker':52s} {'median NME':>10s} {'mean NME':>9s} {'p95 NME':>8s} "
           f"{'median ms':>10s} {'x predictor':>11s}")
     for label, err, ms in rows:
-        tail = (f"{np.median(ms):10.2f} {np.median(ms) / pred:11.2f}" if ms is not None
-                else f"{'':10s} {'':11s}")
+        # The ratio frame by frame (each frame's two costs in the same state), its median.
+        tail = (f"{np.median(ms[0]):10.2f} {np.median(ms[0] / ms[1]):11.2f}"
+                if ms is not None else f"{'':10s} {'':11s}")
         print(f"{label:52s} {np.nanmedian(err):10.4f} {np.nanmean(err):9.4f} "
               f"{np.nanpercentile(err, 95):8.4f} {tail}")
 
@@ -308,7 +305,38 @@ def rendered(aam, lm, indices: list[int]) -> tuple[list[np.ndarray], list[np.nda
     return frames, truth
 
 
-def automatic_model_rows(aam, lm, start: int, frames: list[np.ndarray], nme) -> list:
+class _TimedAgainstPredictor:
+    """Tracks ``frames`` with a tracker, timing on each frame dlib's shape predictor alone in
+    dlib's own box (``boxes``) just before the tracker's step: the two costs are measured in the
+    same state of the machine (its speed drifts by tens of percent within a run, as other work
+    comes and goes), and their ratio is issue 33's cost goal."""
+
+    def __init__(self, lm, frames: list[np.ndarray], boxes: list) -> None:
+        self.lm, self.frames, self.boxes = lm, frames, boxes
+        self.all_ms: list[float] = []
+
+    def __call__(self, tracker, nme) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """(NME a frame, (tracker ms, predictor ms) a frame after the first)."""
+        points, track_ms, pred_ms = [], [], []
+        for k, (image, box) in enumerate(zip(self.frames, self.boxes, strict=True)):
+            if box is not None:
+                t0 = time.perf_counter()
+                self.lm.fit(image, box)
+                ms = (time.perf_counter() - t0) * 1e3
+            result = tracker.track(image)
+            points.append(result.points)
+            if k and box is not None:
+                pred_ms.append(ms)
+                track_ms.append(result.track_ms)
+        self.all_ms += pred_ms
+        return nme(np.stack(points)), (np.array(track_ms), np.array(pred_ms))
+
+    def median_ms(self) -> float:
+        return float(np.median(self.all_ms))
+
+
+def automatic_model_rows(aam, lm, start: int, frames: list[np.ndarray], nme,
+                         timed: _TimedAgainstPredictor) -> list:
     """Issue 33's automatic models on the same ground truth: a new model of the rendered face
     built from dlib's points on 15 rendered frames before the scored ones (as ``aamclone
     build`` builds from video), tracking the scored frames; and the same model rebuilt once
@@ -323,10 +351,8 @@ def automatic_model_rows(aam, lm, start: int, frames: list[np.ndarray], nme) -> 
         model = build_aam(train, points, info={"landmarker": "dlib"})
         for anchor in (None, 0.0):
             tracker = Tracker(model, DlibLandmarker(verify=False), anchor=anchor)
-            res = [tracker.track(im) for im in frames]
             rows.append((f"{label}, anchor {'default' if anchor is None else f'{anchor:g}'}",
-                         nme(np.stack([r.points for r in res])),
-                         np.array([r.track_ms for r in res[1:]])))
+                         *timed(tracker, nme)))
         fitter = ProjectOutFitter(model, n_pixels=10000)
         points = [fitter.fit(im, q, max_iters=30).points for im, q in zip(train, points,
                                                                            strict=True)]

@@ -229,8 +229,10 @@ class Tracker:
         default One-Euro filter. Off by default (it did not lower the error on our videos).
     max_iters, tol : int, float
         Passed to :meth:`LucasKanadeFitter.fit` for tracked frames (redetected frames get
-        ``2 * max_iters``). ``max_iters`` defaults to 5 with ``init="landmarker"`` (the start is
-        close: 3 iterations already give the same error on ``lp_d6.mp4``) and 10 otherwise.
+        ``2 * max_iters``). With ``init="landmarker"`` they default to 5 and 0.15 px RMS (the
+        start is close: on ``bench_fit.py --truth`` the fit then stops after 3.6 iterations on
+        average, at the NME of 5, and self-reenactment closes the same gap; 0.25 px stopped
+        after 3 and lost 0.01 of the gap), otherwise to 10 and 0.05 px.
     n_pixels : int, optional
         Working reference-frame size for a fitter made here (default 10 000, see
         :class:`~aamclone.fit.LucasKanadeFitter`).
@@ -255,7 +257,7 @@ class Tracker:
         quality_threshold: float = 0.35,
         smoothing: OneEuroFilter | float | None = None,
         max_iters: int | None = None,
-        tol: float = 0.05,
+        tol: float | None = None,
         n_pixels: int | None = 10_000,
         fps: float = 30.0,
         anchor: float | np.ndarray | None = None,
@@ -283,6 +285,8 @@ class Tracker:
         if max_iters is None:
             max_iters = 5 if init == "landmarker" else 10
         self.max_iters = int(max_iters)
+        if tol is None:
+            tol = 0.15 if init == "landmarker" else 0.05
         self.tol = float(tol)
         self.fps = float(fps)
         if anchor is None:
