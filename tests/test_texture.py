@@ -262,6 +262,54 @@ def test_a_photos_appearance_detail_is_shading_in_its_own_colour(clone_models, d
     assert np.abs(borrowed - proportion).max() > 2 * np.abs(own - proportion).max()
 
 
+def test_a_photos_detail_leaves_its_mesh_outline_and_the_make_up_beside_its_eyes(
+        clone_models, data_dir, monkeypatch):
+    """A one-photo target's detail is the driver's modes: at the mesh's outline they carry the
+    driver's hair and background moving in and out of her mesh, beside her eyes her make-up.
+    The photo's detail fades in from the outline (PHOTO_DETAIL_OUTLINE) and the eyes' fade
+    reaches across over the make-up (PHOTO_EYE_DETAIL_GROWTH). Measured on the scene's detail
+    modes (London 137_03 under lp_d18): their mean size within 0.1 inter-ocular distances of
+    the outline over that deeper inside, with and without the fade."""
+    import cv2
+
+    from aamclone.clone import Mapping
+    from aamclone.landmarks import IBUG68_REGIONS, interocular_distance
+    from aamclone.render import _composite
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
+    driver = clone_models["d18"][1]
+    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
+    target = build_one_shot(photo, name="137_03")
+    mapping = Mapping.between(driver, target)
+    frame = target.frame
+    dist = cv2.distanceTransform(np.pad(frame.mask.astype(np.uint8), 1), cv2.DIST_L2, 5)
+    dist = dist[1:-1, 1:-1] / interocular_distance(frame.points)
+    rim, deep = frame.mask & (dist < 0.1), dist > 0.4
+
+    def rim_over_deep() -> tuple[float, TargetScene]:
+        scene = TargetScene.from_image(target, photo, target.portrait[1],
+                                       appearance_model=mapping.appearance_model)
+        size = np.abs(scene._detail_components.astype(np.float64)).reshape(
+            len(scene._detail_components), *frame.shape, 3).mean(axis=(0, 3))
+        return float(size[rim].mean() / size[deep].mean()), scene
+
+    faded, scene = rim_over_deep()
+    monkeypatch.setattr(_composite, "_faded_at_outline", lambda comps, frame, c: comps)
+    unfaded, _ = rim_over_deep()
+    print(f"detail at the outline over inside: {faded:.3f} faded, {unfaded:.3f} not")
+    assert faded < 0.15 and unfaded > 0.5
+    # Half an eye width beyond each eye's outer corner (her eyeliner's wing), the detail fades.
+    w = frame.shape[1]
+    for (idx, weight), eye, corner in zip(scene._eye_detail, ("right_eye", "left_eye"),
+                                          (0, 3), strict=True):
+        q = frame.points[IBUG68_REGIONS[eye]]
+        wing = q[corner] + 0.5 * (q[corner] - q[3 - corner])
+        x, y = np.round(wing).astype(int)
+        at = np.flatnonzero(idx == y * w + x)
+        assert at.size == 1 and weight[at[0]] > 0.5, eye
+
+
 def test_eye_whites_are_measured_on_open_eyes_only(target):
     import cv2
 

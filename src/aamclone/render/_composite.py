@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from numba import njit
-from scipy.spatial import ConvexHull
 
 from ..landmarks import IBUG68_REGIONS, eye_openings, interocular_distance, is_ibug68
 from ..model import (
@@ -690,8 +689,10 @@ def _appearance_state(scene: TargetScene, eye_detail_fade: bool, base_choice: bo
     detail_comps = None
     if detail:
         detail_comps = _low_pass(aam.frame, app_comps[:DETAIL_MODES], c)
-        if aam.appearance_model.n_params == 0 and c == 3:  # the driver's modes (one photo)
+        if _borrows_modes(aam) and c == 3:  # the driver's modes (one photo)
             detail_comps = _in_own_colour(detail_comps, texture.base_faces[0])
+        if _borrows_modes(aam):
+            detail_comps = _faded_at_outline(detail_comps, aam.frame, c)
     return {
         "_lam_frame": (scene.params.lam.astype(np.float32) if app is aam.appearance_model
                        else _project(app, aam, image, points)),
@@ -904,6 +905,8 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     moving with its outline, was tried too: the London photo pairs' median error ratio rose
     0.92 -> 0.98, its thin triangles squashed by a smile, and lp_d3 needs only this one.)
     """
+    from scipy.spatial import ConvexHull  # (see delaunay_triangles: imported when used)
+
     h, w = size
     hull = ConvexHull(points)
     hull_idx = hull.vertices  # counter-clockwise in (x, y)
@@ -1059,6 +1062,16 @@ DETAIL_ZERO = 128
 #: unchanged.
 EYE_DETAIL_GROWTH = (1.8, 4.0)
 EYE_DETAIL_FADE = (0.6, 0.9)
+#: EYE_DETAIL_GROWTH for a one-photo target, whose detail is the driver's own modes': grown
+#: across over the driver's make-up beside the eyes. lp_d6's winged eyeliner, moving over her
+#: mesh as her eyes open wide, drew dark wings above the outer corners of London 126_03's eyes
+#: (changes of -50 grey levels there) at 1.8; none at 2.6.
+PHOTO_EYE_DETAIL_GROWTH = (2.6, 4.0)
+#: A one-photo target's detail fades in from the mesh's outline over this many inter-ocular
+#: distances (smoothstep): there the driver's modes carry her hair and background moving in and
+#: out of her mesh as her head turns (lp_d6's dark hair at her temples drew dark marks on the
+#: temples of London 126_03 and 137_03 on her turns), not a change of the face.
+PHOTO_DETAIL_OUTLINE = 0.3
 
 
 @njit(cache=True, nogil=True)
@@ -1072,6 +1085,24 @@ def _fade_towards_zero(flat, idx, weight, fade):
             row[c] = np.uint8(DETAIL_ZERO + (np.float64(row[c]) - DETAIL_ZERO) * kept + 0.5)
 
 
+def _borrows_modes(aam: AAM) -> bool:
+    """Whether ``aam`` (a one-photo target's model) has no appearance modes of its own: its
+    detail is drawn from the driver's."""
+    return aam.appearance_model.n_params == 0
+
+
+def _faded_at_outline(components: np.ndarray, frame: ReferenceFrame, channels: int
+                      ) -> np.ndarray:
+    """Detail ``components`` (k, P * channels, laid out on ``frame``) faded in from the mesh's
+    outline over PHOTO_DETAIL_OUTLINE inter-ocular distances (a smoothstep of the distance)."""
+    inside = np.pad(frame.mask.astype(np.uint8), 1)  # the frame's edge counts as outside
+    dist = cv2.distanceTransform(inside, cv2.DIST_L2, 5)[1:-1, 1:-1]
+    t = np.clip(dist / (PHOTO_DETAIL_OUTLINE * interocular_distance(frame.points)), 0.0, 1.0)
+    fade = (t * t * (3.0 - 2.0 * t)).astype(np.float32).reshape(1, -1, 1)
+    k = len(components)
+    return (components.reshape(k, -1, channels) * fade).reshape(k, -1).astype(components.dtype)
+
+
 def _eye_detail(aam: AAM, p: np.ndarray, enabled: bool) -> dict:
     """The scene's ``_eye_detail`` (per eye: flat pixel indices of the model frame and their
     weights) and ``_eye_open`` (the portrait's eye openings, its shape parameters ``p``)."""
@@ -1080,12 +1111,13 @@ def _eye_detail(aam: AAM, p: np.ndarray, enabled: bool) -> dict:
     frame = aam.frame
     fp = frame.points
     iod = float(interocular_distance(fp))
+    growth = PHOTO_EYE_DETAIL_GROWTH if _borrows_modes(aam) else EYE_DETAIL_GROWTH
     masks = []
     for eye in ("right_eye", "left_eye"):  # eye_openings' order
         q = fp[IBUG68_REGIONS[eye]]
         centre = q.mean(axis=0)
         mask = np.zeros(frame.shape, np.float32)
-        grown = centre + (q - centre) * EYE_DETAIL_GROWTH
+        grown = centre + (q - centre) * growth
         cv2.fillConvexPoly(mask, cv2.convexHull(grown.astype(np.float32)).astype(np.int32), 1.0)
         mask = cv2.GaussianBlur(mask, (0, 0), 0.05 * iod).ravel()
         keep = np.flatnonzero(mask > 0.01)
