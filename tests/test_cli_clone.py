@@ -175,3 +175,18 @@ def test_wide_open_mouth_opens_the_targets_mouths(videos, models, tmp_path, lm):
         # models' means, 0.50 against 0.54 from their portraits, the frames alike to the eye),
         # so the three frames' means are compared: d10 0.488 vs 0.507, d0 0.530 vs 0.542.
         assert got[name, "map-residual"][1] > got[name, "map"][1] - 0.03, got
+
+
+def test_the_clone_command_imports_no_scipy_spatial_before_its_tracking_process_starts():
+    """scipy.spatial takes 0.3 s to import. ``aamclone clone`` forks its tracking process
+    (which then loads dlib's files, the start-up's longest wait) once its source model is
+    loaded; what the command imports up to then is on the path of every start-up. The scene's
+    set-up, after the fork, imports scipy.spatial for its hull and triangulation."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import aamclone.cli._clone, aamclone.session, aamclone.model; "
+            "print('scipy.spatial' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "False"

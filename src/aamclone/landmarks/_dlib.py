@@ -8,7 +8,9 @@ output is rounded to whole pixels).
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import hashlib
 import math
 from pathlib import Path
 
@@ -16,6 +18,8 @@ import cv2
 import dlib
 import numpy as np
 
+from .._atomic import atomic_output
+from .._cache import user_cache
 from ..errors import MediaError
 from ._landmarker import Box, Landmarker, Landmarks, register_landmarker
 
@@ -40,7 +44,31 @@ _WINDOW = 80
 
 @functools.cache
 def _detector():
-    return dlib.get_frontal_face_detector()
+    """dlib's frontal face detector, from the user's cache (:func:`_detector_file`) when a
+    sound copy is there: read in about 1 ms, where dlib decodes its compiled-in copy in
+    0.2-0.3 s, on the path of every start-up (the tracking process's first frame waits for
+    it). Written there on first use. (dlib's own serialisation: data, no code.)"""
+    path = _detector_file()
+    digest = path.with_name(path.name + ".sha256")
+    try:
+        if hashlib.sha256(path.read_bytes()).hexdigest() == digest.read_text().strip():
+            return dlib.fhog_object_detector(str(path))
+    except (OSError, RuntimeError, UnicodeDecodeError):
+        pass  # none yet, unreadable or damaged: decoded anew, and the copy written again
+    detector = dlib.get_frontal_face_detector()
+    with contextlib.suppress(OSError, RuntimeError):
+        with atomic_output(path) as tmp:
+            detector.save(str(tmp))
+            data = tmp.read_bytes()
+        # The digest last: a copy without its digest (or with another's) is not used.
+        with atomic_output(digest) as tmp:
+            tmp.write_text(hashlib.sha256(data).hexdigest() + "\n")
+    return detector
+
+
+def _detector_file() -> Path:
+    """Where the detector's copy is kept in the user's cache, by dlib's version."""
+    return user_cache() / "dlib" / f"frontal_face_detector-{dlib.__version__}.svm"
 
 
 def _model_file(kind: str) -> str:

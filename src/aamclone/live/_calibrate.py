@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._cache import user_cache
 from ..errors import AamcloneError
 from ..model import AAM, load_aam
 from ..training import build_from_media, canonical_frame, save_model
@@ -53,8 +54,7 @@ KEEP_FPS = 10.0
 def cached_model_path(name: str = "source", cache_dir: str | os.PathLike | None = None) -> Path:
     """Where a calibrated model is kept: ``$AAMCLONE_CACHE`` or ``~/.cache/aamclone``, under
     ``live/NAME.aam``."""
-    base = Path(cache_dir) if cache_dir else Path(
-        os.environ.get("AAMCLONE_CACHE") or Path.home() / ".cache" / "aamclone")
+    base = Path(cache_dir) if cache_dir else user_cache()
     return base / "live" / f"{name}.aam"
 
 

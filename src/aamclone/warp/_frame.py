@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import Delaunay
 
 from . import _kernels
 
@@ -26,6 +25,10 @@ def delaunay_triangles(points: np.ndarray) -> np.ndarray:
     Counter-clockwise here means a positive signed area in (x right, y down) coordinates, i.e. the
     vertices run clockwise as seen on screen.
     """
+    # Imported here: scipy.spatial takes 0.3 s to import, which a clone's start-up would wait
+    # for before its tracking process can start (a scene's set-up needs it only after).
+    from scipy.spatial import Delaunay
+
     points = np.asarray(points, dtype=np.float64)
     tri = Delaunay(points).simplices.astype(np.int32)
     return orient_triangles(points, tri)
