@@ -19,7 +19,15 @@ import pytest
 
 from aamclone.fit import default_tracker
 from aamclone.live import LiveConfig, Prompt, RecordingBackend, VirtualCamera, create_app, letterbox
-from aamclone.session import ClonePipeline, CloneSession, FrameHub, VideoSink, can_fork, encode_jpeg
+from aamclone.session import (
+    ClonePipeline,
+    CloneSession,
+    FrameHub,
+    TrackingProcess,
+    VideoSink,
+    can_fork,
+    encode_jpeg,
+)
 from aamclone.video import Frame, Y4MWriter, open_frames, read_frames
 from conftest import live_client
 
@@ -68,23 +76,47 @@ def test_tracking_process_gives_the_frames_of_tracking_here(models, videos):
     """Streams tracked by a process of their own give the very results (points, parameters,
     frames) of those tracked in this one, and the process ends with the session."""
     runs = {}
-    for forked in (True, False):
-        session = _session(models, track_process=forked)
-        assert session.track_process is forked
-        process = session.tracking.process if forked else None
-        got = runs[forked] = []
+    for way in ("early", "forked", "here"):
+        if way == "early":  # forked before the session, which attaches it (aamclone clone)
+            early = TrackingProcess.early()
+            assert early is not None and not early.attached
+            session = _session(models, track_process=early)
+            assert session.tracking is early and early.attached
+        else:
+            session = _session(models, track_process=way == "forked")
+        assert session.track_process is (way != "here")
+        process = session.tracking.process if way != "here" else None
+        got = runs[way] = []
         with ClonePipeline(session) as p:
             for _, r in p.frames(videos / "lp_d18.mp4", max_frames=20):
                 got.append((r.track.points.copy(), r.p.copy(), r.source_irises,
                             [o.copy() for o in r.outputs]))
-        if forked:
+        if process is not None:
             assert not process.is_alive()
-    for (pa, qa, ia, oa), (pb, qb, ib, ob) in zip(runs[True], runs[False], strict=True):
-        np.testing.assert_array_equal(pa, pb)
-        np.testing.assert_array_equal(qa, qb)
-        np.testing.assert_array_equal(ia, ib)
-        for x, y in zip(oa, ob, strict=True):
-            np.testing.assert_array_equal(x, y)
+    for way in ("early", "forked"):
+        for (pa, qa, ia, oa), (pb, qb, ib, ob) in zip(runs[way], runs["here"], strict=True):
+            np.testing.assert_array_equal(pa, pb)
+            np.testing.assert_array_equal(qa, qb)
+            np.testing.assert_array_equal(ia, ib)
+            for x, y in zip(oa, ob, strict=True):
+                np.testing.assert_array_equal(x, y)
+
+
+@needs_fork
+def test_an_early_tracking_process_unused_or_never_attached_is_closed(models):
+    """A tracking process forked early is closed by a session with no use for one (no
+    rendering threads), and closes cleanly with no session at all."""
+    early = TrackingProcess.early()
+    session = _session(models, track_process=early, workers=0)
+    assert not session.track_process
+    early.process.join(5)
+    assert not early.process.is_alive()
+    session.close()
+    lone = TrackingProcess.early()
+    with pytest.raises(ValueError, match="no session yet"):
+        lone.analyse(np.zeros((8, 8, 3), np.uint8), 0.0)
+    lone.close()
+    assert not lone.process.is_alive()
 
 
 @needs_fork

@@ -52,7 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 def run(args: argparse.Namespace) -> int:
-    from ..session import ClonePipeline, CloneSession, VideoSink
+    from ..session import ClonePipeline, CloneSession, TrackingProcess, VideoSink
 
     settings = clone_settings(args)
     workers = None
@@ -60,13 +60,18 @@ def run(args: argparse.Namespace) -> int:
         if args.threads < 1:
             raise AamcloneError(f"--threads must be at least 1, got {args.threads}")
         workers = hold_threads(args.threads)
-    source_model = load_or_build(args.source_model, args.source, option="--source-model")
-    targets = load_targets(args.target, source_model)
+    # The tracking process forked first: it loads dlib's files (0.6 s) while the models load
+    # and the targets are prepared here (issue 34: the first frame 1.6 -> 1.4 s after the start).
+    early = TrackingProcess.early() if workers != 0 else None
     with contextlib.ExitStack() as stack:
+        if early is not None:
+            stack.callback(early.close)  # (the session's once attached; closing it twice is safe)
+        source_model = load_or_build(args.source_model, args.source, option="--source-model")
+        targets = load_targets(args.target, source_model)
         frames = stack.enter_context(open_frames(args.source))
         tracker = make_tracker(source_model, args, frames.fps)
         session = CloneSession(source_model, targets, tracker, settings,
-                               workers=workers)
+                               workers=workers, track_process=early)
         audio = frames.path if frames.path is not None and frames.has_audio else None
         try:
             sink = VideoSink.for_session(session, args.output, frames.fps, args.layout,

@@ -136,7 +136,9 @@ class CloneSession:
         (``workers`` not 0) and ``tracker`` is a :class:`~aamclone.fit.Tracker` (not a
         replay). The tracker's state is then that process's: :meth:`stream`
         continues it, while :meth:`process` and :meth:`analyse` use the session's own
-        tracker, which streams leave as it was.
+        tracker, which streams leave as it was. A :class:`TrackingProcess` made by
+        :meth:`TrackingProcess.early` is attached to the session and used as such (closed if
+        the session has no use for one, as with the default).
     """
 
     def __init__(
@@ -171,14 +173,27 @@ class CloneSession:
         self._lock = threading.Lock()
         if workers is None:
             workers = max(1, min(os.cpu_count() or 1, len(targets)))
+        early = track_process if isinstance(track_process, TrackingProcess) else None
+        if early is not None:
+            track_process = None
         if track_process is None:
             # Only a tracker of its own (a replay is fed by the parent, frame by frame).
-            track_process = workers > 0 and isinstance(tracker, Tracker) and can_fork()
+            track_process = workers > 0 and isinstance(tracker, Tracker) and can_fork(
+                alone=early is None)
         elif track_process and not can_fork(alone=False):
             raise ValueError("track_process needs a fork (Linux) and more than one core")
+        if early is not None and not track_process:
+            early.close()
+            early = None
+        if early is not None:
+            try:
+                early.attach(self)
+            except BaseException:
+                early.close()
+                raise
         # Forked before the rendering threads start (see TrackingProcess), and before the
         # targets are prepared: the child loads the landmarker's files meanwhile.
-        self._tracking = TrackingProcess(self) if track_process else None
+        self._tracking = early or (TrackingProcess(self) if track_process else None)
         self._pool: HelpingPool | None = None  # (made once the targets are prepared)
         try:
             for name, model in targets:

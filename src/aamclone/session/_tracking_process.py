@@ -63,17 +63,23 @@ class TrackingProcess:
 
     Parameters
     ----------
-    session : CloneSession
+    session : CloneSession or None
         Forked as it is now: the child analyses with its tracker, source model and pose filter,
         and their state continues there (the parent's copies are left as they are). Fork it
-        before the session starts threads of its own.
+        before the session starts threads of its own. None: forked now, before there is a
+        session (see :meth:`early`); :meth:`attach` sends it what it analyses with.
+    load : callable, optional
+        With no ``session``: what the child runs at once while it waits for :meth:`attach`
+        (loading the landmarker's files).
     """
 
-    def __init__(self, session) -> None:
+    def __init__(self, session, load=None) -> None:
         self._buf = mmap.mmap(-1, BUFFER_BYTES)  # anonymous and shared: the child has it too
         ctx = multiprocessing.get_context("fork")
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_serve, args=(session, child, self._buf),
+        self._attached = session is not None
+        self._sending: threading.Thread | None = None
+        self._process = ctx.Process(target=_serve, args=(session, child, self._buf, load),
                                     name="aamclone-tracking", daemon=True)
         # Forked with OpenCV and BLAS held to one thread, which the child keeps: their pools'
         # threads do not exist in a child, and reconfiguring OpenCV's there waits on them for
@@ -85,6 +91,50 @@ class TrackingProcess:
         child.close()
         self._closed = False
 
+    @classmethod
+    def early(cls) -> TrackingProcess | None:
+        """A tracking process forked before the session is made, which loads dlib's files
+        (0.6 s, the longest wait of a start-up) while this process loads the models and
+        prepares the targets; :meth:`attach` gives it the session. None where no tracking
+        process can be made (see :func:`can_fork`).
+
+        Numba's first use (its registries: 0.25 s) comes before the fork, which both
+        processes need: the child's first fit would otherwise wait for it."""
+        if not can_fork():
+            return None
+        _first_use_of_numba()
+        return cls(None, load=_load_landmarker)
+
+    @property
+    def attached(self) -> bool:
+        """Whether the child has its session (forked with it, or sent by :meth:`attach`)."""
+        return self._attached
+
+    def attach(self, session) -> None:
+        """Send an :meth:`early` child what ``session.analyse`` uses (its tracker, source
+        model and filters, pickled through the pipe: 18 MB), in their state now.
+
+        Sent by a thread of its own: the child reads it only once dlib's files are loaded,
+        and until then the pipe would hold this process up (0.3 s) instead of its targets'
+        preparation. The first frame waits for it."""
+        if self._attached:
+            raise ValueError("the tracking process already has its session")
+        message = ("attach", _analysis_of(session))
+        self._sending = threading.Thread(target=self._send_quietly, args=(message,),
+                                         name="aamclone-attach", daemon=True)
+        self._sending.start()
+        self._attached = True
+
+    def _send_quietly(self, message) -> None:
+        with contextlib.suppress(OSError, ValueError):  # a dead child: analyse says so
+            self._conn.send(message)
+
+    def _sent(self, timeout: float | None = None) -> None:
+        """Wait for :meth:`attach`'s message to be sent (at most ``timeout`` seconds)."""
+        sending, self._sending = self._sending, None
+        if sending is not None:
+            sending.join(timeout)
+
     @property
     def process(self):
         """The child process (a :class:`multiprocessing.Process`)."""
@@ -95,6 +145,9 @@ class TrackingProcess:
         ``irises`` is None unless ``gaze`` asks for where the eyes look."""
         if self._closed:
             raise TrackingProcessError("the tracking process is closed")
+        if not self._attached:
+            raise ValueError("the tracking process has no session yet (see attach)")
+        self._sent()
         image = np.asarray(image)
         if image.dtype == np.uint8 and image.nbytes <= BUFFER_BYTES:
             np.copyto(np.frombuffer(self._buf, np.uint8, image.size).reshape(image.shape),
@@ -118,6 +171,7 @@ class TrackingProcess:
         """End the child (killed if it does not finish within CLOSE_TIMEOUT_S)."""
         if not self._closed:
             self._closed = True
+            self._sent(CLOSE_TIMEOUT_S)
             with contextlib.suppress(OSError):
                 self._conn.send(None)
         self._process.join(CLOSE_TIMEOUT_S)
@@ -134,15 +188,46 @@ class TrackingProcess:
         self.close()
 
 
-def _serve(session, conn, buf: mmap.mmap) -> None:
-    """The child's loop: analyse each frame sent until ``None``."""
+def _first_use_of_numba() -> None:
+    """Numba's registries loaded, by the first call of one of the package's kernels (a
+    one-triangle frame's mask)."""
+    from ..warp import ReferenceFrame
+
+    _ = ReferenceFrame(np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]]),
+                       np.array([[0, 1, 2]], np.int32), (4, 4)).mask
+
+
+def _load_landmarker() -> None:
+    """The default landmarker's files (see :func:`aamclone.fit.default_tracker`)."""
+    from ..landmarks import default_landmarker
+
+    default_landmarker(verify=False).load()
+
+
+def _analysis_of(session):
+    """A session with only what its :meth:`~aamclone.session.CloneSession.analyse` uses (to
+    pickle: no targets, threads or locks)."""
+    shell = object.__new__(type(session))
+    shell.__dict__.update({k: session.__dict__[k] for k in ANALYSIS_STATE})
+    return shell
+
+
+#: The attributes of a session that its ``analyse`` reads and updates.
+ANALYSIS_STATE = ("source", "tracker", "_pose_points", "_pose_filter", "_lid_filter",
+                  "_analysed")
+
+
+def _serve(session, conn, buf: mmap.mmap, load=None) -> None:
+    """The child's loop: analyse each frame sent until ``None``; with no ``session``, run
+    ``load`` and take the session from the first message (:meth:`TrackingProcess.attach`)."""
     # What the parent made is never collected here: a decoder freed in a forked child can wait
     # for ever on its worker threads (which the child does not have), and collecting would
     # copy pages the child only reads.
     gc.freeze()
     # The landmarker's files (0.5 s), loaded at once: the parent prepares its targets meanwhile
     # (or they were loaded before the fork, and this costs nothing).
-    load = getattr(session.tracker, "load", None)
+    if load is None and session is not None:
+        load = getattr(session.tracker, "load", None)
     if load is not None:
         try:
             load()
@@ -155,6 +240,9 @@ def _serve(session, conn, buf: mmap.mmap) -> None:
             return  # the parent is gone
         if message is None:
             return
+        if isinstance(message[0], str):  # ("attach", session)
+            session = message[1]
+            continue
         frame, time_s, gaze = message
         try:
             if isinstance(frame, tuple):
