@@ -1095,11 +1095,13 @@ def _faded_at_outline(components: np.ndarray, frame: ReferenceFrame, channels: i
                       ) -> np.ndarray:
     """Detail ``components`` (k, P * channels, laid out on ``frame``) faded in from the mesh's
     outline over PHOTO_DETAIL_OUTLINE inter-ocular distances (a smoothstep of the distance)."""
+    k = len(components)
+    if k == 0:
+        return components
     inside = np.pad(frame.mask.astype(np.uint8), 1)  # the frame's edge counts as outside
     dist = cv2.distanceTransform(inside, cv2.DIST_L2, 5)[1:-1, 1:-1]
     t = np.clip(dist / (PHOTO_DETAIL_OUTLINE * interocular_distance(frame.points)), 0.0, 1.0)
     fade = (t * t * (3.0 - 2.0 * t)).astype(np.float32).reshape(1, -1, 1)
-    k = len(components)
     return (components.reshape(k, -1, channels) * fade).reshape(k, -1).astype(components.dtype)
 
 
