@@ -78,8 +78,8 @@ def test_tracking_process_gives_the_frames_of_tracking_here(models, videos):
     runs = {}
     for way in ("early", "forked", "here"):
         if way == "early":  # forked before the session, which attaches it (aamclone clone)
-            early = TrackingProcess.early()
-            assert early is not None and not early.attached
+            early = _early()
+            assert not early.attached
             session = _session(models, track_process=early)
             assert session.tracking is early and early.attached
         else:
@@ -102,17 +102,34 @@ def test_tracking_process_gives_the_frames_of_tracking_here(models, videos):
                 np.testing.assert_array_equal(x, y)
 
 
+def _early() -> TrackingProcess:
+    """What :meth:`TrackingProcess.early` makes, made whether or not other threads run (the
+    earlier tests' may: ``early`` then declines, see below)."""
+    from aamclone.session._tracking_process import _load_landmarker
+
+    return TrackingProcess(None, load=_load_landmarker)
+
+
 @needs_fork
 def test_an_early_tracking_process_unused_or_never_attached_is_closed(models):
     """A tracking process forked early is closed by a session with no use for one (no
-    rendering threads), and closes cleanly with no session at all."""
-    early = TrackingProcess.early()
+    rendering threads), and closes cleanly with no session at all; none is forked early
+    beside another thread (a fork keeps only the calling thread)."""
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        assert TrackingProcess.early() is None
+    finally:
+        release.set()
+        other.join()
+    early = _early()
     session = _session(models, track_process=early, workers=0)
     assert not session.track_process
     early.process.join(5)
     assert not early.process.is_alive()
     session.close()
-    lone = TrackingProcess.early()
+    lone = _early()
     with pytest.raises(ValueError, match="no session yet"):
         lone.analyse(np.zeros((8, 8, 3), np.uint8), 0.0)
     lone.close()

@@ -14,6 +14,8 @@ being serialised, and no other thread's state is torn in the child), and runs
 :meth:`CloneSession.analyse` there. Each frame goes through shared memory; the answer (the
 tracker's result, the source's parameters, where its eyes look) comes back through a pipe. The
 parent waits for it in a system call, which releases the GIL, and renders meanwhile.
+``aamclone clone`` forks it earlier still, before the models are loaded
+(:meth:`TrackingProcess.early`), and the session then sends it what its analysis uses.
 
 Convention: frames are RGB uint8 ``(H, W, 3)``; points ``(n, 2)`` float ``(x, y)`` pixels.
 """
@@ -29,6 +31,7 @@ import sys
 import threading
 import traceback
 import warnings
+from multiprocessing.reduction import ForkingPickler
 
 import numpy as np
 
@@ -119,15 +122,16 @@ class TrackingProcess:
         preparation. The first frame waits for it."""
         if self._attached:
             raise ValueError("the tracking process already has its session")
-        message = ("attach", _analysis_of(session))
-        self._sending = threading.Thread(target=self._send_quietly, args=(message,),
+        # Pickled here, as the state is now (15 ms); the child's recv unpickles it.
+        payload = ForkingPickler.dumps(("attach", _analysis_of(session)))
+        self._sending = threading.Thread(target=self._send_quietly, args=(payload,),
                                          name="aamclone-attach", daemon=True)
         self._sending.start()
         self._attached = True
 
-    def _send_quietly(self, message) -> None:
+    def _send_quietly(self, payload) -> None:
         with contextlib.suppress(OSError, ValueError):  # a dead child: analyse says so
-            self._conn.send(message)
+            self._conn.send_bytes(payload)
 
     def _sent(self, timeout: float | None = None) -> None:
         """Wait for :meth:`attach`'s message to be sent (at most ``timeout`` seconds)."""
