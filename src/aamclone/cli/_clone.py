@@ -6,7 +6,7 @@ import argparse
 import contextlib
 
 from .._progress import Progress
-from .._threads import hold_threads
+from .._threads import hold_threads, single_threaded_libraries
 from .._timing import process_started
 from ..errors import AamcloneError
 from ..video import open_frames
@@ -64,14 +64,20 @@ def run(args: argparse.Namespace) -> int:
     # and the targets are prepared here (issue 34: the first frame 1.6 -> 1.4 s after the start).
     early = TrackingProcess.early() if workers != 0 else None
     with contextlib.ExitStack() as stack:
+        setup = contextlib.nullcontext()
         if early is not None:
             stack.callback(early.close)  # (the session's once attached; closing it twice is safe)
-        source_model = load_or_build(args.source_model, args.source, option="--source-model")
-        targets = load_targets(args.target, source_model)
-        frames = stack.enter_context(open_frames(args.source))
-        tracker = make_tracker(source_model, args, frames.fps)
-        session = CloneSession(source_model, targets, tracker, settings,
-                               workers=workers, track_process=early)
+            # BLAS's and OpenCV's second threads would wait for the core the child loads on
+            # (the tracker's set-up took 0.3 s instead of 0.02).
+            setup = single_threaded_libraries()
+        with setup:
+            source_model = load_or_build(args.source_model, args.source,
+                                         option="--source-model")
+            targets = load_targets(args.target, source_model)
+            frames = stack.enter_context(open_frames(args.source))
+            tracker = make_tracker(source_model, args, frames.fps)
+            session = CloneSession(source_model, targets, tracker, settings,
+                                   workers=workers, track_process=early)
         audio = frames.path if frames.path is not None and frames.has_audio else None
         try:
             sink = VideoSink.for_session(session, args.output, frames.fps, args.layout,
