@@ -68,13 +68,13 @@ def run(args: argparse.Namespace) -> int:
         if early is not None:
             stack.callback(early.close)  # (the session's once attached; closing it twice is safe)
             # BLAS's and OpenCV's second threads would wait for the core the child loads on
-            # (the tracker's set-up took 0.3 s instead of 0.02).
+            # (the tracker's set-up took 0.3 s instead of 0.02). (Models built from video
+            # here, which takes longer than the child's loading, keep their threads.)
             setup = single_threaded_libraries()
+        source_model = load_or_build(args.source_model, args.source, option="--source-model")
+        targets = load_targets(args.target, source_model)
+        frames = stack.enter_context(open_frames(args.source))
         with setup:
-            source_model = load_or_build(args.source_model, args.source,
-                                         option="--source-model")
-            targets = load_targets(args.target, source_model)
-            frames = stack.enter_context(open_frames(args.source))
             tracker = make_tracker(source_model, args, frames.fps)
             session = CloneSession(source_model, targets, tracker, settings,
                                    workers=workers, track_process=early)
