@@ -42,6 +42,7 @@ pixel; model shapes are in the model's reference-frame pixels; images RGB uint8.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -75,16 +76,21 @@ from ._choice import (
 class DrivingFrame:
     """The driving frame a clone is drawn from: its image (RGB uint8), its landmarks ``(n, 2)``
     and, when already found, where its eyes look (``irises``, as
-    :func:`~aamclone.landmarks.iris_positions` gives them; found from the image otherwise)."""
+    :func:`~aamclone.landmarks.iris_positions` gives them; else ``find_irises()`` if given,
+    called only by a scene that uses the gaze; else found from the image). One a frame, for
+    every target: what it measures (:attr:`whites`) is measured once."""
 
     image: np.ndarray
     points: np.ndarray
     irises: np.ndarray | None = None
+    find_irises: Callable[[], np.ndarray | None] | None = None
 
     def gaze(self) -> np.ndarray:
         """Where the driving eyes look, ``(2, 2)`` (NaN for an eye not found)."""
-        return self.irises if self.irises is not None else iris_positions(self.image,
-                                                                             self.points)
+        irises = self.irises
+        if irises is None and self.find_irises is not None:
+            irises = self.find_irises()
+        return irises if irises is not None else iris_positions(self.image, self.points)
 
     @cached_property
     def whites(self) -> np.ndarray | None:

@@ -344,17 +344,15 @@ class CloneSession:
         """Whether :meth:`update` asked for changes that no frame has applied yet."""
         return self._requested is not self._applied or self._active_requested is not None
 
-    def _render(self, t: Target, frame: CloneFrame, out: np.ndarray) -> np.ndarray:
+    def _render(self, t: Target, frame: CloneFrame, out: np.ndarray,
+                driving: DrivingFrame | None) -> np.ndarray:
         shape, lam_t = t.mapping.apply(frame.p, frame.lam)
         shape = t.mapping.apply_lids(shape, frame.source_lids)
         # The motion is followed (follow 0: the pose it gives is the portrait's) so that its
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
         target_pose = None if t.motion.follow == 0.0 else moved
-        source = None if frame.image is None else DrivingFrame(
-            frame.image, frame.source_points,
-            frame.source_irises if t.scene.uses_gaze else None)
-        return t.scene.render(shape, lam_t, target_pose, out=out, source=source)
+        return t.scene.render(shape, lam_t, target_pose, out=out, source=driving)
 
     def analyse(self, image: np.ndarray, time_s: float | None = None) -> CloneFrame:
         """Track ``image`` and compute the source's parameters (nothing is rendered yet)."""
@@ -409,14 +407,18 @@ class CloneSession:
                 if t.spare is None:
                     t.spare = np.empty_like(t.last)
         previous = after if overlap else [None] * len(self.targets)
+        # One driving frame for every target: its eyes' whites measured once, where they look
+        # found once (by the frame) and only if a target uses the gaze.
+        driving = None if frame.image is None else DrivingFrame(
+            frame.image, frame.source_points, find_irises=lambda: frame.source_irises)
 
         def job(index: int, t: Target):
             if t.active and frame.p is not None:
                 if overlap:
-                    out = self._render(t, frame, t.spare)
+                    out = self._render(t, frame, t.spare, driving)
                     t.spare, t.last = t.last, out
                 else:
-                    out = self._render(t, frame, t.last)
+                    out = self._render(t, frame, t.last, driving)
             else:
                 out = t.last
             if each is not None:
