@@ -26,10 +26,12 @@ after another on one thread (tracking, each target's render, each target's H.264
 their sum, and the frame rate that sum would allow on 2 cores shared perfectly, beside the
 pipeline's measured rate (how much of that the two cores give when both are busy).
 
-The render cost is also given in units of F (issue 34), measured in the same run: for each
-target frame, one bilinear ``cv2.remap`` of the whole frame (fixed-point maps, one thread) plus
-one alpha blend of it at the same size, what any renderer that warps the target's own pixels
-must at least do (goal: render <= 3 F a target).
+The render cost is also given in units of F (issue 34), measured in the same loop as the
+render: for each target frame, one bilinear ``cv2.remap`` of the whole frame (fixed-point maps,
+one thread) plus one alpha blend of it at the same size, what any renderer that warps the
+target's own pixels must at least do, timed once a target right after each frame's render
+(its frame as far from the caches as the render's), and, as before, alone and repeated (warm
+caches: a lower F, a higher ratio). Goal: render <= 3 F a target.
 
 Start-up (issue 34): ``aamclone clone --max-frames 1`` with one and with six ``.aam`` targets
 (as ``aamclone build`` writes them), the time from the process's start to the first frame out,
@@ -104,9 +106,49 @@ def run_once(source, targets, n_frames, encode, pipelined, tmp: Path,
     return n / elapsed
 
 
+class Floor:
+    """The floor F of each target: one bilinear remap of its frame through fixed-point maps (a
+    small head motion: 2 degrees, 2% scale, a fractional shift) and one alpha blend of the
+    result at the frame's size, on one thread. :meth:`time` times one of them."""
+
+    def __init__(self, targets) -> None:
+        import cv2
+
+        self.cases = []
+        for _, model in targets:
+            image = np.ascontiguousarray(model.portrait[0])
+            h, w = image.shape[:2]
+            m = cv2.getRotationMatrix2D((w / 2, h / 2), 2.0, 1.02)
+            m[:, 2] += (0.37, -0.61)
+            ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+            mx = (m[0, 0] * xs + m[0, 1] * ys + m[0, 2]).astype(np.float32)
+            my = (m[1, 0] * xs + m[1, 1] * ys + m[1, 2]).astype(np.float32)
+            maps = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+            cover = np.zeros((h, w), np.uint8)
+            cv2.ellipse(cover, (w // 2, h // 2), (w // 3, h // 2 - 4), 0, 0, 360, 255, -1)
+            self.cases.append((image, maps, feather_mask(cover, 8), np.empty_like(image),
+                               image.copy()))
+
+    def time(self, k: int) -> float:
+        """Seconds of target ``k``'s floor, once."""
+        import cv2
+
+        image, maps, alpha, moved, dst = self.cases[k]
+        t0 = time.perf_counter()
+        cv2.remap(image, *maps, cv2.INTER_LINEAR, dst=moved, borderMode=cv2.BORDER_REPLICATE)
+        alpha_blend(dst, moved, alpha)
+        return time.perf_counter() - t0
+
+
 def stage_budget(source, targets, n_frames: int, tmp: Path) -> dict[str, float]:
     """Median CPU milliseconds a frame of each stage, one after another on one thread:
-    ``track`` (the source's analysis), ``render`` and ``encode`` (all targets together)."""
+    ``track`` (the source's analysis), ``render`` and ``encode`` (all targets together); and
+    ``floor``, F (the mean over the targets of each one's median :class:`Floor`), each
+    target's timed once a frame right after the frame's render, so that the render and its
+    floor are measured in the same state of the machine (one run's F, timed in a pass of its
+    own, read 2.0 ms where the others read 0.9-1.1)."""
+    floor = Floor(targets)
+    floors: list[list[float]] = [[] for _ in targets]
     track, render, encode = [], [], []
     with single_threaded_libraries(), open_frames(DATA / "videos" / SOURCE) as frames:
         session = CloneSession(source, targets, default_tracker(source, init="landmarker"),
@@ -134,44 +176,26 @@ def stage_budget(source, targets, n_frames: int, tmp: Path) -> dict[str, float]:
             session.render(result, each=each)
             render.append(spent["render"])
             encode.append(spent["encode"])
+            for k, times in enumerate(floors):
+                times.append(floor.time(k))
         for w in writers:
             w.close()
         session.close()
     skip = min(10, n_frames // 4)  # the first frames compile and fill caches
-    return {k: float(np.median(v[skip:]) * 1e3)
-            for k, v in (("track", track), ("render", render), ("encode", encode))}
+    out = {k: float(np.median(v[skip:]) * 1e3)
+           for k, v in (("track", track), ("render", render), ("encode", encode))}
+    out["floor"] = float(np.mean([np.median(t[skip:]) * 1e3 for t in floors]))
+    return out
 
 
 def floor_ms(targets, repeat: int = 40) -> list[float]:
-    """F of each target, in ms: one bilinear remap of its frame through fixed-point maps (a
-    small head motion: 2 degrees, 2% scale, a fractional shift) and one alpha blend of the
-    result at the frame's size, on one thread (median of ``repeat``)."""
-    import cv2
-
-    out = []
+    """F of each target in ms, timed alone: :class:`Floor` ``repeat`` times in a row (its
+    frame then stays in the caches; median of the last ``repeat - 5``), as this benchmark
+    measured F before it timed F in the render's loop as well."""
+    floor = Floor(targets)
     with single_threaded_libraries():
-        for _, model in targets:
-            image = np.ascontiguousarray(model.portrait[0])
-            h, w = image.shape[:2]
-            m = cv2.getRotationMatrix2D((w / 2, h / 2), 2.0, 1.02)
-            m[:, 2] += (0.37, -0.61)
-            ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-            mx = (m[0, 0] * xs + m[0, 1] * ys + m[0, 2]).astype(np.float32)
-            my = (m[1, 0] * xs + m[1, 1] * ys + m[1, 2]).astype(np.float32)
-            maps = cv2.convertMaps(mx, my, cv2.CV_16SC2)
-            cover = np.zeros((h, w), np.uint8)
-            cv2.ellipse(cover, (w // 2, h // 2), (w // 3, h // 2 - 4), 0, 0, 360, 255, -1)
-            alpha = feather_mask(cover, 8)
-            moved, dst = np.empty_like(image), image.copy()
-            times = []
-            for _ in range(repeat):
-                t0 = time.perf_counter()
-                cv2.remap(image, *maps, cv2.INTER_LINEAR, dst=moved,
-                          borderMode=cv2.BORDER_REPLICATE)
-                alpha_blend(dst, moved, alpha)
-                times.append(time.perf_counter() - t0)
-            out.append(float(np.median(times[5:]) * 1e3))
-    return out
+        return [float(np.median([floor.time(k) for _ in range(repeat)][5:]) * 1e3)
+                for k in range(len(targets))]
 
 
 #: "the first frame 1.23 s after the start", as ``aamclone clone`` prints it.
@@ -230,7 +254,8 @@ def main() -> int:
             shot_rows.append([f"{n_targets} one-shot target{'s' if n_targets > 1 else ''}",
                               "yes", float(np.median(runs)), f">= {goal} fps"])
         budget = stage_budget(source, targets, args.frames, Path(tmp))
-        floors = floor_ms(targets)
+        f_loop = budget.pop("floor")
+        f_alone = float(np.mean(floor_ms(targets)))
         # Start-up, from model files as aamclone build writes them.
         src_path = Path(tmp) / "source.aam"
         save_model(source, src_path)
@@ -258,11 +283,15 @@ def main() -> int:
     print(f"2 cores shared perfectly would give {bound:.1f} fps; the pipeline gave "
           f"{six_fps:.1f} ({six_fps / bound:.0%} of it, goal >= 85%: two busy cores of this "
           "machine do not run as two idle ones)")
-    f_mean = float(np.mean(floors))
+    per_target = budget["render"] / 6
     print_table("the floor F (one bilinear remap + one alpha blend of a target frame, one "
                 "thread) and the render in units of it",
-                ["F ms (mean of the 6 targets)", "render ms a target", "render in F", "goal"],
-                [[f_mean, budget["render"] / 6, budget["render"] / 6 / f_mean, "<= 3 F"]])
+                ["F timed", "F ms (mean of the 6 targets)", "render ms a target",
+                 "render in F", "goal"],
+                [["in the render's loop (cold caches, as the render)", f_loop, per_target,
+                  per_target / f_loop, "<= 3 F"],
+                 ["alone, repeated (warm caches)", f_alone, per_target, per_target / f_alone,
+                  "<= 3 F"]])
     print_table("start-up: from the process's start to the first frame out (median)",
                 ["aamclone clone", "seconds", "goal"], start_rows)
     return 0
