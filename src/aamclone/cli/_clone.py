@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
             raise AamcloneError(f"--threads must be at least 1, got {args.threads}")
         workers = hold_threads(args.threads)
     # The tracking process forked first: it loads dlib's files (0.6 s) while the models load
-    # and the targets are prepared here (issue 34: the first frame 1.6 -> 1.4 s after the start).
+    # and the targets are prepared here (issue 34; with the detector's cached copy and
+    # scipy.spatial imported later, the first frame came 1.9 -> 1.5 s after the start).
     early = TrackingProcess.early() if workers != 0 else None
     with contextlib.ExitStack() as stack:
         setup = contextlib.nullcontext()
