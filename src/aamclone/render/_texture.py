@@ -422,14 +422,16 @@ def _sharpen_to(patch: np.ndarray, region: np.ndarray, lips: np.ndarray) -> None
     cv2.addWeighted(patch, 1.0 + gain, blurred, -gain, 0.0, dst=patch)
 
 
-def _uncover_eye(face: np.ndarray, eye: int, ratio: float, image: np.ndarray,
-                 points: np.ndarray, x0: int, y0: int, out: np.ndarray) -> None:
+def _uncover_eye(face: np.ndarray, eye: int, ratio: float, lower_by: float,
+                 image: np.ndarray, points: np.ndarray, x0: int, y0: int,
+                 out: np.ndarray) -> None:
     """Draw eye ``eye``'s inside (0 the right eye, points 36-41, 1 the left; between the lids
     of ``face``, 68 points in frame pixels) as the eye of ``image`` (an upsampled copy of the
     frame it is drawn from, landmarks ``points`` there) moved by the similarity of its
-    corners, and down as far as the clone's upper lid is lower than its, where the clone's eye
-    opens no wider than it (its opening over that eye's, ``ratio``; see UNCOVERED_EYE), into
-    ``out`` (the face's box at ``(x0, y0)``)."""
+    corners, and down by ``lower_by`` eye widths (how much lower the clone's upper lid is than
+    its, :func:`~aamclone.clone.lid_heights`), where the clone's eye opens no wider than it
+    (its opening over that eye's, ``ratio``; see UNCOVERED_EYE), into ``out`` (the face's box
+    at ``(x0, y0)``)."""
     full, none = UNCOVERED_EYE
     weight = min(max((none - ratio) / (none - full), 0.0), 1.0)
     h, w = out.shape[:2]
@@ -442,9 +444,8 @@ def _uncover_eye(face: np.ndarray, eye: int, ratio: float, image: np.ndarray,
     box = np.array([x0 + bx0, y0 + by0], dtype=np.float64)
     size = (bx1 - bx0, by1 - by0)
     to_source = fit_similarity(face[corners] - box, points[corners])
-    # An upper lid lower than the source's (in eye widths) looks down: the eye turns down
-    # with it, across the clone's corner line.
-    lower_by = float(lid_heights(face)[eye, :2].mean() - lid_heights(points)[eye, :2].mean())
+    # An upper lid lower than the source's looks down: the eye turns down with it, across
+    # the clone's corner line.
     if lower_by > 0:
         across = face[corners[1]] - face[corners[0]]  # an eye width long
         to_source[:, 2] -= to_source[:, :2] @ (lower_by * np.array([-across[1], across[0]]))
@@ -454,6 +455,12 @@ def _uncover_eye(face: np.ndarray, eye: int, ratio: float, image: np.ndarray,
     alpha = mask.astype(np.float32)[..., None] * (weight / 255.0)
     roi = out[by0:by1, bx0:bx1]
     roi[:] = (roi * (1.0 - alpha) + drawn * alpha + 0.5).astype(np.uint8)
+
+
+def _upper_lids(points: np.ndarray) -> np.ndarray:
+    """Each eye's upper lid above its corner line, in eye widths (2,): the mean of its two
+    :func:`~aamclone.clone.lid_heights`."""
+    return lid_heights(points)[:, :2].mean(axis=1)
 
 
 def _close_lid_gaps(face: np.ndarray, ratios: np.ndarray, x0: int, y0: int,
@@ -672,6 +679,9 @@ class RealTexture:
         shapes = exemplars.shapes[keep]
         self._base_fine = base if base is not None else FineImage.of(image, SUPERSAMPLE, points)
         self._base_fine_points = self._base_fine.points(points)
+        # (The portrait's upper lids, for UNCOVERED_EYE's look down: measured once.)
+        self._base_upper_lids = (_upper_lids(self._base_fine_points) if len(points) == 68
+                                 else None)
         # (Whole values, from uint8 images: kept as uint8 for the bases' appearance parameters.)
         self._low = low.astype(np.uint8)
         self.regions: list[_Region] = [
@@ -888,9 +898,10 @@ class RealTexture:
         if drawn_open is not None:
             ratios = eye_openings(face) / np.maximum(drawn_open, 1e-6)
             if not self.regions:  # a photo's eyes, its portrait's (UNCOVERED_EYE)
+                lowered = _upper_lids(face) - self._base_upper_lids
                 for eye, ratio in enumerate(ratios):
-                    _uncover_eye(face, eye, float(ratio), self._base_fine.image,
-                                 self._base_fine_points, x0, y0, out)
+                    _uncover_eye(face, eye, float(ratio), float(lowered[eye]),
+                                 self._base_fine.image, self._base_fine_points, x0, y0, out)
             _close_lid_gaps(face, ratios, x0, y0, out)
 
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
