@@ -689,9 +689,9 @@ def _appearance_state(scene: TargetScene, eye_detail_fade: bool, base_choice: bo
     detail_comps = None
     if detail:
         detail_comps = _low_pass(aam.frame, app_comps[:DETAIL_MODES], c)
-        if _borrows_modes(aam) and c == 3:  # the driver's modes (one photo)
-            detail_comps = _in_own_colour(detail_comps, texture.base_faces[0])
-        if _borrows_modes(aam):
+        if _borrows_modes(aam):  # the driver's modes (one photo)
+            if c == 3:
+                detail_comps = _in_own_colour(detail_comps, texture.base_faces[0])
             detail_comps = _faded_at_outline(detail_comps, aam.frame, c)
     return {
         "_lam_frame": (scene.params.lam.astype(np.float32) if app is aam.appearance_model
