@@ -35,6 +35,17 @@ def target(clone_models):
     return clone_models["d10"][1]
 
 
+@pytest.fixture(scope="module")
+def london_137(data_dir):
+    """London 137_03 (a dark-skinned face) and its one-photo model (built once here: the
+    photo tests below only read it)."""
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
+    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
+    return photo, build_one_shot(photo, name="137_03")
+
+
 def own_shape(model, points):
     """The landmarks ``points`` aligned into the model's reference frame."""
     return apply_transform(fit_similarity(points, model.frame.points), points)
@@ -170,7 +181,7 @@ def test_a_mouth_wider_than_any_exemplar_opens_onto_the_driving_mouth(clone_mode
     assert diff[inner].mean() > 10 and diff[lip_half].mean() > 3 and diff[outside].mean() < 0.5
 
 
-def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(videos, data_dir):
+def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(videos, london_137):
     """A one-photo target with darker lips (its photo's lips darkened to 45%, the same eyes):
     the inner half of the lips darkens with them, the inside of the driving mouth (teeth,
     tongue) keeps the light measured on the eyes' whites, as bright as onto the photo as it
@@ -179,10 +190,8 @@ def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(vide
     import cv2
 
     from aamclone.training import build_one_shot
-    from aamclone.video import read_image
 
-    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
-    target = build_one_shot(photo, name="137_03")
+    photo, target = london_137
     points = target.portrait[1]
     source = open_driving_mouth(videos)
     # The target's mean shape with the mouth opened as the driving frame's.
@@ -216,7 +225,7 @@ def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(vide
     assert band_dark < 0.9 * band
 
 
-def test_a_photos_appearance_detail_is_shading_in_its_own_colour(clone_models, data_dir,
+def test_a_photos_appearance_detail_is_shading_in_its_own_colour(clone_models, london_137,
                                                                   monkeypatch):
     """A one-photo target borrows the driver's appearance modes; the change they add to the
     photo is their grey change in the photo's own face colour (each channel in proportion to
@@ -225,12 +234,9 @@ def test_a_photos_appearance_detail_is_shading_in_its_own_colour(clone_models, d
     (R, G, B) against the face's proportions."""
     from aamclone.clone import Mapping
     from aamclone.render import _composite
-    from aamclone.training import build_one_shot
-    from aamclone.video import read_image
 
     driver = clone_models["d18"][1]
-    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
-    target = build_one_shot(photo, name="137_03")
+    photo, target = london_137
     points = target.portrait[1]
     mapping = Mapping.between(driver, target)
     shape = target.shape_model.mean
@@ -263,7 +269,7 @@ def test_a_photos_appearance_detail_is_shading_in_its_own_colour(clone_models, d
 
 
 def test_a_photos_detail_leaves_its_mesh_outline_and_the_make_up_beside_its_eyes(
-        clone_models, data_dir, monkeypatch):
+        clone_models, london_137, monkeypatch):
     """A one-photo target's detail is the driver's modes: at the mesh's outline they carry the
     driver's hair and background moving in and out of her mesh, beside her eyes her make-up.
     The photo's detail fades in from the outline (PHOTO_DETAIL_OUTLINE) and the eyes' fade
@@ -275,12 +281,9 @@ def test_a_photos_detail_leaves_its_mesh_outline_and_the_make_up_beside_its_eyes
     from aamclone.clone import Mapping
     from aamclone.landmarks import IBUG68_REGIONS, interocular_distance
     from aamclone.render import _composite
-    from aamclone.training import build_one_shot
-    from aamclone.video import read_image
 
     driver = clone_models["d18"][1]
-    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
-    target = build_one_shot(photo, name="137_03")
+    photo, target = london_137
     mapping = Mapping.between(driver, target)
     frame = target.frame
     dist = cv2.distanceTransform(np.pad(frame.mask.astype(np.uint8), 1), cv2.DIST_L2, 5)
@@ -332,7 +335,7 @@ def test_eye_whites_are_measured_on_open_eyes_only(target):
     assert eye_whites(image, points[:60]) is None
 
 
-def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(data_dir, monkeypatch):
+def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(london_137, monkeypatch):
     """A one-photo target's eyes shut by the mapped shape: the photo's open eye, warped
     shut, squeezes its white into a bright line between the lids; filled in from the lids
     around it (LID_GAP), the line is as dark as they are. (Between a photo's lids the eye is
@@ -341,11 +344,8 @@ def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(data_dir, mon
     from aamclone.render import _texture
 
     monkeypatch.setattr(_texture, "_uncover_eye", lambda *args: None)
-    from aamclone.training import build_one_shot
-    from aamclone.video import read_image
 
-    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
-    target = build_one_shot(photo, name="137_03")
+    photo, target = london_137
     points = target.portrait[1]
     shape = target.shape_model.mean.copy()
     for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
@@ -386,16 +386,13 @@ def between_the_lids(size: tuple[int, int], eye: np.ndarray) -> np.ndarray:
     return cv2.erode(inside, np.ones((3, 3), np.uint8)) > 0
 
 
-def test_a_photos_lids_cover_its_eyes_without_squashing_them(data_dir, monkeypatch):
+def test_a_photos_lids_cover_its_eyes_without_squashing_them(london_137, monkeypatch):
     """A one-photo target's lower lids raised (a squint): between the lids the eye is the
     photo's own, where it was (the lids cover the iris and whites, UNCOVERED_EYE); warped with
     the lids, it was squashed up towards the upper lid."""
     from aamclone.render import _texture
-    from aamclone.training import build_one_shot
-    from aamclone.video import read_image
 
-    photo = read_image(data_dir / "london" / "neutral" / "137_03.jpg")
-    target = build_one_shot(photo, name="137_03")
+    photo, target = london_137
     points = target.portrait[1]
     shape = target.shape_model.mean.copy()
     for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
