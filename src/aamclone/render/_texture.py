@@ -270,6 +270,13 @@ def _lip_means(clone, source, lips, inner, tri):
 #: photo (130_03); faded out by grey alone, lp_d3's dim teeth still did on vr4.
 MOUTH_LIGHT = (0.5, 1.6)
 MOUTH_TINT = (0.75, 1.33)
+#: ... and the inner half of the lips drawn from it (LIP_REACH), outside the inside, to these:
+#: beside the clone's own lips, they are to be their colour. Held to MOUTH_LIGHT and
+#: MOUTH_TINT, lp_d3's lips (mean RGB 101, 47, 35 in her orange light) stayed an orange band
+#: on London 128_03's and 137_03's lips (147, 95, 103: blue wanted 1.84 x the brightness
+#: gain, held to 1.33) and on vr4's and lp_d18's.
+LIPS_LIGHT = (0.3, 3.0)
+LIPS_TINT = (0.4, 2.5)
 _LUMA = np.array([0.299, 0.587, 0.114])
 #: The inside of the driving mouth (teeth, tongue, its darkness) is darkened no further than
 #: the light on the whites of the eyes says (:func:`eye_whites`; brightened by the lips alone):
@@ -364,15 +371,18 @@ def eye_whites(image: np.ndarray, points: np.ndarray) -> np.ndarray | None:
     return np.concatenate(found).mean(axis=0) if found else None
 
 
-def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray) -> tuple[float, np.ndarray]:
+def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray,
+               light_range: tuple[float, float] = MOUTH_LIGHT,
+               tint_range: tuple[float, float] = MOUTH_TINT) -> tuple[float, np.ndarray]:
     """``(light, tint (3,))`` that make the driving frame's mouth colours the clone's, from
     the mean RGB colours ``(3,)`` of the two faces' lips (or of their eyes' whites, see
-    WHITES_MIN_OPENING; MOUTH_LIGHT, MOUTH_TINT)."""
+    WHITES_MIN_OPENING), held to ``light_range`` and ``tint_range`` (MOUTH_LIGHT,
+    MOUTH_TINT; LIPS_LIGHT, LIPS_TINT for the lips)."""
     clone = np.asarray(lips_clone, dtype=np.float64)
     source = np.maximum(np.asarray(lips_source, dtype=np.float64), 1.0)
     light = float(_LUMA @ clone) / max(float(_LUMA @ source), 1.0)
-    tint = np.clip(clone / source / max(light, 1e-6), *MOUTH_TINT)
-    return min(max(light, MOUTH_LIGHT[0]), MOUTH_LIGHT[1]), tint
+    tint = np.clip(clone / source / max(light, 1e-6), *tint_range)
+    return min(max(light, light_range[0]), light_range[1]), tint
 
 
 @njit(cache=True, nogil=True)
@@ -380,11 +390,13 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
                  tint_in):
     """Blend ``patch`` into ``dst`` with ``alpha / 255 * weight`` where covered, its colour
     multiplied by ``light`` faded out towards white, ``1 + (light - 1) (1 - grey)`` (grey in
-    [0, 1]), and by ``tint`` (3,) faded out over ``teeth`` = (lo, hi), the greys from which a
-    pixel of this mouth starts to be, and is, its brightest (its teeth): teeth keep their
-    colour (the lips' difference in colour is the lips' own pigment as much as the light's),
-    the tongue takes the target's warmth, however pale it is. Where ``inside`` (uint8) is
-    255 the gains are ``light_in`` and ``tint_in`` instead (blended between)."""
+    [0, 1]), and by ``tint`` (3,). Where ``inside`` (uint8) is 255 the gains are ``light_in``
+    and ``tint_in`` instead (blended between), and the tint fades out over ``teeth`` = (lo,
+    hi), the greys from which a pixel of the inside starts to be, and is, its brightest (its
+    teeth): teeth keep their colour (the lips' difference in colour is the lips' own pigment
+    as much as the light's), the tongue takes the target's warmth, however pale it is. The
+    lips keep all of their tint: brighter than a shut mouth's dark inside, they had counted as
+    its teeth and kept the driver's colour (lp_d3's orange lower lip on London photos)."""
     lo, hi = teeth
     for y in range(tri.shape[0]):
         for x in range(tri.shape[1]):
@@ -394,7 +406,7 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
             m = inside[y, x] / 255.0
             grey = (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
             g = 1.0 + (light + m * (light_in - light) - 1.0) * (1.0 - grey)
-            fade = 1.0 - min(max((grey - lo) / (hi - lo), 0.0), 1.0)  # the tint's share
+            fade = 1.0 - m * min(max((grey - lo) / (hi - lo), 0.0), 1.0)  # the tint's share
             for c in range(3):
                 t = tint[c] + m * (tint_in[c] - tint[c])
                 v = patch[y, x, c] * g * (1.0 + (t - 1.0) * fade)
@@ -938,10 +950,11 @@ class RealTexture:
         lip_mask = _polygon_mask(lips, x0 + bx0, y0 + by0, (bh, bw))
         region = out[by0:by1, bx0:bx1]
         _sharpen_to(patch, region, (lip_mask > 128) & (inner < 128))
-        light, tint = 1.0, np.ones(3)
+        light, tint = lips_light, lips_tint = 1.0, np.ones(3)
         n, lips_clone, lips_source = _lip_means(region, patch, lip_mask, inner, sub)
         if n > 8:
             light, tint = mouth_gain(lips_clone, lips_source)
+            lips_light, lips_tint = mouth_gain(lips_clone, lips_source, LIPS_LIGHT, LIPS_TINT)
         # The inside no darker than the light on the eyes' whites says (WHITES_MIN_OPENING).
         light_in, tint_in = light, tint
         whites = source.whites
@@ -958,5 +971,5 @@ class RealTexture:
         reach = int(np.ceil(2 * sigma))
         inside = cv2.dilate(inner, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
         _soften(inside, sigma)
-        _blend_faded(region, patch, paste, sub, light, tint, float(weight), teeth, inside,
-                     light_in, tint_in)
+        _blend_faded(region, patch, paste, sub, lips_light, lips_tint, float(weight), teeth,
+                     inside, light_in, tint_in)
