@@ -10,14 +10,14 @@ widened: on a one-photo target a squint with a doubled upper lid.
 So the lids are transferred on their own: where each pair of lid points meets (the middle of
 their heights across the eye's corner line, in eye widths) moves as the driver's does, from the
 target's mean; how far apart they are is the target's mean opening in the proportion of the
-driver's, counted from the driver's shut eye (:attr:`LidTransfer.source_shut`: dlib reads a
-shut eye as 0.08-0.16 eye widths open), as far as the eye closes (opening wider, and a still
-eye's jitter, go as the driver's change), so that the driver's blink shuts a wider eye too (the
-driver's change added to the target's mean left lp_d3's and lp_d18's blinks a slit on London
-photos whose eyes are wider: eye-opening amplitude 0.59-0.90, 0.83-1.07 in proportion). It is
-held to what the target's eye can do (never crossed, never opened wider than the target's
-widest training eye, or for one photo a little over the photo's own). The corners, and where
-along the eye each lid point sits, stay the mapped shape's.
+driver's, counted from the driver's shut eye (:attr:`LidTransfer.source_shut`: dlib reads a shut
+eye as 0.08-0.16 eye widths open; within SHUT_MARGIN of it the eye is shut), as far as the eye
+closes (opening wider, and a still eye's jitter, go as the driver's change), so that the
+driver's blink shuts a wider eye too (the driver's change added to the target's mean left
+lp_d3's and lp_d18's blinks a slit on London photos whose eyes are wider: eye-opening amplitude
+0.59-0.90, 0.83-1.07 in proportion). It is held to what the target's eye can do (never crossed,
+never opened wider than the target's widest training eye, or for one photo a little over the
+photo's own). The corners, and where along the eye each lid point sits, stay the mapped shape's.
 
 Convention: points are iBUG 68 ``(68, 2)`` ``(x, y)``, y down; heights are positive downwards.
 """
@@ -47,6 +47,11 @@ VIDEO_EYE_OPENING = 1.1
 #: The driver's eye counts as shut at its narrowest training eye, but at no more than this
 #: share of its mean opening (a clip without a blink: its narrowest eye is a squint).
 SHUT_AT_MOST = 0.5
+#: ... and as shut up to this share of the way from there to its mean opening: the narrowest
+#: of a few training eyes reads lower than the driver's blinks do (dlib reads a shut eye as
+#: 0.08-0.16 eye widths open), and without it lp_d18's blinks (at 0.09-0.13 of that way)
+#: left London 135_03's eyes 15-20% open, a slit with the iris and its catchlight in it.
+SHUT_MARGIN = 0.15
 
 
 def _axes(points: np.ndarray, left: int, right: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -142,14 +147,16 @@ class LidTransfer:
         src = lid_heights(source_points)
         h = self.target_mean + self.gains * (src - self.source_mean)
         centre = 0.5 * (h[:, :2] + h[:, 2:])
-        # Closing, the opening goes in proportion, from the driver's shut eye to its mean, as
-        # far as the eye closes (a still eye's jitter is not scaled up); opening wider, as the
-        # driver's change. The gains act on the change from the target's mean.
+        # Closing, the opening goes in proportion, from the driver's shut eye (and the margin
+        # above it) to its mean, as far as the eye closes (a still eye's jitter is not scaled
+        # up); opening wider, as the driver's change. The gains act on the change from the
+        # target's mean.
         shut, t_open = self.source_shut, _openings(self.target_mean)
         s_open, s_mean = _openings(src), _openings(self.source_mean)
         span = np.maximum(s_mean - shut, 1e-6)
         ratio = np.maximum(s_open - shut, 0.0) / span
-        closing = np.clip((s_mean - s_open) / span, 0.0, 1.0)
+        ratio = np.maximum(ratio - SHUT_MARGIN, 0.0) / (1.0 - SHUT_MARGIN)
+        closing = np.clip(1.0 - ratio, 0.0, 1.0)
         g = 0.5 * (self.gains[:, :2] + self.gains[:, 2:])
         change = (1.0 - closing) * (s_open - s_mean) + closing * (ratio - 1.0) * t_open
         half = 0.5 * np.clip(t_open + g * change, 0.0, self.max_opening)
