@@ -717,11 +717,12 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
         return opening(lid_heights(driven(change)))
 
     np.testing.assert_allclose(closed_by(1.0), 0, atol=1e-6)
-    # ... and so within SHUT_MARGIN of it (the driver's blinks read a little wider than its
-    # narrowest training eye), the way to it rescaled to the rest.
-    np.testing.assert_allclose(closed_by(1.0 - 0.9 * SHUT_MARGIN), 0, atol=1e-6)
-    left = (0.5 - SHUT_MARGIN) / (1.0 - SHUT_MARGIN)
-    half_way = opening(base) + left * (-0.5 * span) + (1 - left) * (left - 1.0) * opening(base)
+    # ... and so a little above it (the driver's blinks read a little wider than its
+    # narrowest training eye: SHUT_MARGIN), going over to the proportion above that.
+    lo, hi = SHUT_MARGIN
+    np.testing.assert_allclose(closed_by(1.0 - 0.9 * lo), 0, atol=1e-6)
+    assert np.all(closed_by(1.0 - 0.5 * (lo + hi)) < 0.5 * (lo + hi) * opening(base))
+    half_way = opening(base) + 0.5 * (-0.5 * span) + 0.5 * (0.5 - 1.0) * opening(base)
     np.testing.assert_allclose(closed_by(0.5), half_way, atol=1e-6)
     # Shut harder than shut: the lids meet and never cross.
     harder = lid_heights(driven(np.array([0.5, 0.5, -0.2, -0.2])))

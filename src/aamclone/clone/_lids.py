@@ -11,9 +11,9 @@ So the lids are transferred on their own: where each pair of lid points meets (t
 their heights across the eye's corner line, in eye widths) moves as the driver's does, from the
 target's mean; how far apart they are is the target's mean opening in the proportion of the
 driver's, counted from the driver's shut eye (:attr:`LidTransfer.source_shut`: dlib reads a shut
-eye as 0.08-0.16 eye widths open; within SHUT_MARGIN of it the eye is shut), as far as the eye
-closes (opening wider, and a still eye's jitter, go as the driver's change), so that the
-driver's blink shuts a wider eye too (the driver's change added to the target's mean left
+eye as 0.08-0.16 eye widths open; just above it the eye is still shut, see SHUT_MARGIN), as far
+as the eye closes (opening wider, and a still eye's jitter, go as the driver's change), so that
+the driver's blink shuts a wider eye too (the driver's change added to the target's mean left
 lp_d3's and lp_d18's blinks a slit on London photos whose eyes are wider: eye-opening amplitude
 0.59-0.90, 0.83-1.07 in proportion). It is held to what the target's eye can do (never crossed,
 never opened wider than the target's widest training eye, or for one photo a little over the
@@ -47,11 +47,14 @@ VIDEO_EYE_OPENING = 1.1
 #: The driver's eye counts as shut at its narrowest training eye, but at no more than this
 #: share of its mean opening (a clip without a blink: its narrowest eye is a squint).
 SHUT_AT_MOST = 0.5
-#: ... and as shut up to this share of the way from there to its mean opening: the narrowest
-#: of a few training eyes reads lower than the driver's blinks do (dlib reads a shut eye as
-#: 0.08-0.16 eye widths open), and without it lp_d18's blinks (at 0.09-0.13 of that way)
-#: left London 135_03's eyes 15-20% open, a slit with the iris and its catchlight in it.
-SHUT_MARGIN = 0.15
+#: ... and as shut up to the first of these shares of the way from there to its mean opening,
+#: going over to the proportion at the second: the narrowest of a few training eyes reads lower
+#: than the driver's blinks do (dlib reads a shut eye as 0.08-0.16 eye widths open), and
+#: without it lp_d18's blinks (at 0.09-0.13 of that way) left London 135_03's eyes 15-20% open,
+#: a slit with the iris and its catchlight in it. (Rescaling the whole way from 0.15 instead,
+#: lp_d3's lids lowered looking down, at 0.2-0.5, closed further too: brows r on her 14 video
+#: pairs, median, 0.56 -> 0.53.)
+SHUT_MARGIN = (0.12, 0.3)
 
 
 def _axes(points: np.ndarray, left: int, right: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -155,7 +158,8 @@ class LidTransfer:
         s_open, s_mean = _openings(src), _openings(self.source_mean)
         span = np.maximum(s_mean - shut, 1e-6)
         ratio = np.maximum(s_open - shut, 0.0) / span
-        ratio = np.maximum(ratio - SHUT_MARGIN, 0.0) / (1.0 - SHUT_MARGIN)
+        lo, hi = SHUT_MARGIN
+        ratio = ratio * np.clip((ratio - lo) / (hi - lo), 0.0, 1.0)
         closing = np.clip(1.0 - ratio, 0.0, 1.0)
         g = 0.5 * (self.gains[:, :2] + self.gains[:, 2:])
         change = (1.0 - closing) * (s_open - s_mean) + closing * (ratio - 1.0) * t_open
