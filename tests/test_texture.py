@@ -377,6 +377,23 @@ def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(london_137, m
     assert slit > 10 and filled < 0.5 * slit
 
 
+def test_a_shut_eyes_catchlight_is_filled_in_and_its_lashes_kept():
+    """Between a shut eye's lids, a dark line of lashes with a catchlight in it (the photo's
+    iris squeezed shut): the catchlight goes, the lashes stay (pixel by pixel, not by the
+    gap's mean, which the lashes keep darker than the lids around them)."""
+    from aamclone.render._texture import _close_lid_gaps
+
+    out = np.full((40, 60, 3), 150, np.uint8)
+    face = np.zeros((68, 2))
+    face[36:42] = [(10, 20), (18, 17), (26, 17), (34, 20), (26, 23), (18, 23)]
+    face[42:48] = face[36:42] + (100, 0)  # the other eye outside the box
+    out[19:22, 10:35] = 40  # the lashes
+    out[20, 22:24] = 250  # the catchlight
+    _close_lid_gaps(face, np.array([0.05, 1.0]), 0, 0, out)
+    assert out[20, 22:24].mean() < 120  # no brighter than the lashes around it and the lids
+    assert out[20, 13:19].mean() < 60 and out[20, 28:32].mean() < 60  # the lashes are kept
+
+
 def between_the_lids(size: tuple[int, int], eye: np.ndarray) -> np.ndarray:
     """(H, W) bool: inside the eye's six points, a pixel in from them."""
     import cv2

@@ -134,10 +134,12 @@ BASE_ALONE = 0.98
 #: lids is filled in from the lids around it (inpainting), wholly at the first. An exemplar
 #: as shut as the clone (a video target's blink) is drawn as it is.
 LID_GAP = (0.15, 0.35)
-#: ... and from the first to the second of these grey levels that the gap is brighter than the
-#: lids around it: a dark line of lashes is a shut eye already (filled in, the light-skinned
-#: London photos' shut eyes under lp_d3's squints lost their lashes' edges: sharpness ratio
-#: 0.91 -> 0.86, median of 30).
+#: ... and from the first to the second of these grey levels that a pixel of the gap is
+#: brighter than the lids around it would fill it: a dark line of lashes is a shut eye already
+#: (filled in, the light-skinned London photos' shut eyes under lp_d3's squints lost their
+#: lashes' edges: sharpness ratio 0.91 -> 0.86, median of 30), a catchlight in it is not (a
+#: white dot in London 126_03's shut eyes under lp_d18's blinks, the gap's mean no brighter
+#: than the lids).
 LID_GAP_BRIGHT = (5.0, 20.0)
 #: The driving mouth comes from a video frame, most often softer than the target's (a photo's
 #: above all): drawn as it is, lp_d18's open mouths were a soft patch in the London photos'
@@ -497,16 +499,16 @@ def _close_lid_gaps(face: np.ndarray, ratios: np.ndarray, x0: int, y0: int,
         # far as it is brighter than the lids around it (a dark line of lashes is a shut eye).
         mask = cv2.dilate(np.where(mask > 64, 255, 0).astype(np.uint8), np.ones((3, 3), np.uint8))
         ring = cv2.dilate(mask, np.ones((7, 7), np.uint8)) > mask
-        grey = roi.mean(axis=2)
         if not ring.any() or not mask.any():  # (an eye outside the frame)
             continue
-        bright = float(grey[mask > 0].mean() - grey[ring].mean())
-        weight *= min(max((bright - LID_GAP_BRIGHT[0]) / (LID_GAP_BRIGHT[1] - LID_GAP_BRIGHT[0]),
-                          0.0), 1.0)
-        if weight <= 0.0:
-            continue
-        filled = cv2.inpaint(roi, mask, 2, cv2.INPAINT_TELEA)
-        alpha = cv2.GaussianBlur(mask, (3, 3), 0).astype(np.float32)[..., None] * (weight / 255)
+        # Pixel by pixel: a catchlight in a dark line of lashes goes (to the darker of the
+        # lids around and the lashes beside it), the lashes stay.
+        filled = np.minimum(cv2.inpaint(roi, mask, 2, cv2.INPAINT_TELEA),
+                            cv2.morphologyEx(roi, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8)))
+        lo_b, hi_b = LID_GAP_BRIGHT
+        bright = roi.mean(axis=2) - filled.mean(axis=2)
+        alpha = np.clip((bright - lo_b) / (hi_b - lo_b), 0.0, 1.0).astype(np.float32)
+        alpha = (alpha * (mask > 0))[..., None] * weight  # (soft already: by brightness)
         roi[:] = (roi * (1.0 - alpha) + filled * alpha + 0.5).astype(np.uint8)
 
 
