@@ -732,27 +732,34 @@ def test_mouth_gain_keeps_the_targets_light_colour():
 def test_the_driving_lips_take_the_clones_lip_colour():
     """The inner half of the lips drawn from the driving frame becomes the clone's lips'
     colour, however far apart the two are (lp_d3's orange lips in orange light onto London
-    128_03's pink ones) and however bright the lips are against a shut mouth's dark inside
-    (they are not its teeth: those keep their colour only inside)."""
-    from aamclone.render._texture import LIPS_LIGHT, LIPS_TINT, _blend_faded
+    128_03's pink ones) and however bright the lips are against a shut mouth's dark inside:
+    they are not its teeth. Only inside, a bright pixel paler than the lips (a tooth) keeps its
+    colour; one as saturated as the lips takes their tint."""
+    from aamclone.render._texture import LIPS_LIGHT, LIPS_TINT, _blend_faded, _saturation
 
     clone_lips, source_lips = np.array([147.0, 95, 103]), np.array([101.0, 47, 35])
+    tooth = np.array([200.0, 180, 150])
     light, tint = mouth_gain(clone_lips, source_lips, LIPS_LIGHT, LIPS_TINT)
-    patch = np.tile(source_lips.astype(np.uint8), (6, 8, 1))
     tri = np.zeros((6, 8), np.int32)
     alpha = np.full((6, 8), 255, np.uint8)
-    dark_inside = (0.1, 0.2)  # the greys of a shut mouth's inside: the lips are brighter
-    for inside, near in ((0, 6.0), (255, None)):
+    dark_inside = (0.1, 0.2)  # the greys of a shut mouth's inside: lips and teeth are brighter
+
+    def drawn(colour, inside):
+        patch = np.tile(colour.astype(np.uint8), (6, 8, 1))
         dst = np.zeros_like(patch)
-        mask = np.full((6, 8), inside, np.uint8)
-        _blend_faded(dst, patch, alpha, tri, light, tint, 1.0, dark_inside, mask, 1.0, tint)
-        if near is not None:  # the lips: the clone's colour, within the fade towards white
-            grey = source_lips.mean() / 255
-            want = clone_lips * (1 + (light - 1) * (1 - grey)) / light
-            assert np.abs(dst[0, 0] - want).max() < near
-            assert dst[0, 0, 2] > 1.8 * source_lips[2]  # no longer orange
-        else:  # inside, as bright as teeth: their own colour
-            assert np.abs(dst[0, 0].astype(float) - source_lips).max() <= 1
+        _blend_faded(dst, patch, alpha, tri, light, tint, 1.0, dark_inside,
+                     np.full((6, 8), inside, np.uint8), 1.0, tint, _saturation(source_lips))
+        return dst[0, 0].astype(float)
+
+    # The lips: the clone's colour, within the fade of the light towards white.
+    grey = source_lips.mean() / 255
+    want = clone_lips * (1 + (light - 1) * (1 - grey)) / light
+    assert np.abs(drawn(source_lips, 0) - want).max() < 6.0
+    assert drawn(source_lips, 0)[2] > 1.8 * source_lips[2]  # no longer orange
+    # Inside: a tooth keeps its colour, a lip's colour takes the tint however bright.
+    assert np.abs(drawn(tooth, 255) - tooth).max() <= 1
+    assert np.abs(drawn(source_lips, 255) - source_lips * tint).max() <= 1
+
 
 def test_the_driving_mouth_is_sharpened_as_far_as_its_lips_are_softer():
     """A driving mouth softer than the clone's lips is sharpened towards them (their

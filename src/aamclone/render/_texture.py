@@ -293,6 +293,12 @@ _LUMA = np.array([0.299, 0.587, 0.114])
 #: whose lids part less than this much of its width has no whites to measure (a blink: the
 #: last open frame's whites hold).
 WHITES_MIN_OPENING = 0.2
+#: A mouth opened under the first of these inner-lip gaps (inter-ocular distances) has no
+#: inside to show, only the line where its lips meet: it is drawn with the lips' colour match
+#: throughout, the inside's light and teeth coming in up to the second. With the inside's, the
+#: lips along that line, brighter than its dark middle, counted as teeth and kept the driver's
+#: colour (a red-orange line between the lips of London photos under lp_d3's parted lips).
+INSIDE_OPENING = (0.05, 0.15)
 
 
 def _teeth_greys(patch: np.ndarray, inner: np.ndarray) -> tuple[float, float]:
@@ -373,6 +379,12 @@ def eye_whites(image: np.ndarray, points: np.ndarray) -> np.ndarray | None:
     return np.concatenate(found).mean(axis=0) if found else None
 
 
+def _saturation(rgb: np.ndarray) -> float:
+    """``(max - min) / max`` of a colour ``(3,)``."""
+    c = np.asarray(rgb, dtype=np.float64)
+    return float((c.max() - c.min()) / max(c.max(), 1.0))
+
+
 def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray,
                light_range: tuple[float, float] = MOUTH_LIGHT,
                tint_range: tuple[float, float] = MOUTH_TINT) -> tuple[float, np.ndarray]:
@@ -389,16 +401,18 @@ def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray,
 
 @njit(cache=True, nogil=True)
 def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, light_in,
-                 tint_in):
+                 tint_in, lips_sat):
     """Blend ``patch`` into ``dst`` with ``alpha / 255 * weight`` where covered, its colour
     multiplied by ``light`` faded out towards white, ``1 + (light - 1) (1 - grey)`` (grey in
     [0, 1]), and by ``tint`` (3,). Where ``inside`` (uint8) is 255 the gains are ``light_in``
     and ``tint_in`` instead (blended between), and the tint fades out over ``teeth`` = (lo,
     hi), the greys from which a pixel of the inside starts to be, and is, its brightest (its
-    teeth): teeth keep their colour (the lips' difference in colour is the lips' own pigment
-    as much as the light's), the tongue takes the target's warmth, however pale it is. The
-    lips keep all of their tint: brighter than a shut mouth's dark inside, they had counted as
-    its teeth and kept the driver's colour (lp_d3's orange lower lip on London photos)."""
+    teeth), as far as it is paler than the lips (under half their saturation ``lips_sat``:
+    wholly; as saturated: not at all): teeth keep their colour (the lips' difference in
+    colour is the lips' own pigment as much as the light's), the tongue takes the target's
+    warmth, however pale it is. The lips keep all of their tint: brighter than a shut mouth's
+    dark inside, they had counted as its teeth and kept the driver's colour (lp_d3's orange
+    lower lip on London photos, and the lower lip's inner edge below her teeth)."""
     lo, hi = teeth
     for y in range(tri.shape[0]):
         for x in range(tri.shape[1]):
@@ -408,7 +422,12 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
             m = inside[y, x] / 255.0
             grey = (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
             g = 1.0 + (light + m * (light_in - light) - 1.0) * (1.0 - grey)
-            fade = 1.0 - m * min(max((grey - lo) / (hi - lo), 0.0), 1.0)  # the tint's share
+            # The teeth's share: bright, and paler than the lips (a lip as bright is no tooth).
+            hi_c = max(patch[y, x, 0], patch[y, x, 1], patch[y, x, 2])
+            lo_c = min(patch[y, x, 0], patch[y, x, 1], patch[y, x, 2])
+            sat = (np.float64(hi_c) - lo_c) / max(np.float64(hi_c), 1.0)
+            pale = min(max((lips_sat - sat) / (0.5 * lips_sat + 1e-6), 0.0), 1.0)
+            fade = 1.0 - m * pale * min(max((grey - lo) / (hi - lo), 0.0), 1.0)  # tint's share
             for c in range(3):
                 t = tint[c] + m * (tint_in[c] - tint[c])
                 v = patch[y, x, c] * g * (1.0 + (t - 1.0) * fade)
@@ -973,5 +992,9 @@ class RealTexture:
         reach = int(np.ceil(2 * sigma))
         inside = cv2.dilate(inner, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
         _soften(inside, sigma)
+        lo, hi = INSIDE_OPENING
+        opened = min(max((mouth_opening(face) - lo) / (hi - lo), 0.0), 1.0)
+        if opened < 1.0:
+            inside = (inside * opened + 0.5).astype(np.uint8)
         _blend_faded(region, patch, paste, sub, lips_light, lips_tint, float(weight), teeth,
-                     inside, light_in, tint_in)
+                     inside, light_in, tint_in, _saturation(lips_source) if n > 8 else 1.0)
