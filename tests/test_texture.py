@@ -225,6 +225,51 @@ def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(vide
     assert band_dark < 0.9 * band
 
 
+def test_a_barely_parted_driving_mouth_takes_the_lips_colour_throughout(videos, london_137,
+                                                                       monkeypatch):
+    """A driving mouth parted by a line (the clone's inner lips 0.02 IODs apart) in orange
+    light (its blue halved) onto a photo: what is drawn of it is the photo's lips' colour, the
+    line between the lips too (INSIDE_OPENING); with the inside's gains there, the lips along
+    it counted as teeth and kept the orange."""
+    import cv2
+
+    from aamclone.landmarks import interocular_distance
+    from aamclone.render import _texture
+
+    photo, target = london_137
+    points = target.portrait[1]
+    source = open_driving_mouth(videos)
+    orange = source.image.copy()
+    orange[..., 2] //= 2
+    source = DrivingFrame(orange, source.points)
+    shape = target.shape_model.mean.copy()
+    gap = 0.02 * interocular_distance(shape)
+    middle = 0.5 * (shape[61:64, 1] + shape[[67, 66, 65], 1])
+    shape[61:64, 1], shape[[67, 66, 65], 1] = middle - gap / 2, middle + gap / 2
+    lam = np.zeros(target.appearance_model.n_params)
+    lips = np.zeros(photo.shape[:2], np.uint8)
+    cv2.fillPoly(lips, [np.round(points[48:60]).astype(np.int32)], 1)
+    want = photo[lips > 0].astype(float).mean(axis=0)
+
+    def blue_over_red(inside_opening) -> float:
+        monkeypatch.setattr(_texture, "INSIDE_OPENING", inside_opening)
+        scene = TargetScene.from_image(target, photo, points)
+        for _ in range(4):
+            out = scene.render(shape, lam, source=source)
+        face = apply_transform(scene.pose, shape)
+        line = np.zeros(photo.shape[:2], np.uint8)  # the line and the lips along it
+        cv2.fillPoly(line, [np.round(face[60:68]).astype(np.int32)], 1)
+        line = cv2.dilate(line, np.ones((5, 5), np.uint8))
+        rgb = out[line > 0].astype(float).mean(axis=0)
+        return float(rgb[2] / rgb[0])
+
+    gated, ungated = blue_over_red((0.05, 0.15)), blue_over_red((-2.0, -1.0))
+    print(f"blue over red along the line {gated:.3f} (the inside's gains: {ungated:.3f}), "
+          f"the photo's lips {want[2] / want[0]:.3f}")
+    assert abs(gated - want[2] / want[0]) < abs(ungated - want[2] / want[0])
+    assert abs(gated - want[2] / want[0]) < 0.1
+
+
 def test_a_photos_appearance_detail_is_shading_in_its_own_colour(clone_models, london_137,
                                                                   monkeypatch):
     """A one-photo target borrows the driver's appearance modes; the change they add to the
