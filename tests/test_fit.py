@@ -142,6 +142,27 @@ def test_anchor_draws_the_fit_to_its_points(person, cls):
         fitter.fit(image, start, anchor=anchor[:10], anchor_weight=1.0)
 
 
+def test_the_anchored_step_kernel_is_the_closed_form():
+    """The compiled anchored step equals its closed form in numpy: ``step_h dq + step_b (w r)``
+    with ``r`` the mesh's offset from the anchor through the inverse of the pose's linear part,
+    and ``(w r) . r``; per-point weights, a rotated and scaled pose."""
+    from aamclone.fit import _kernels
+
+    rng = np.random.default_rng(3)
+    q, n = 12, 68
+    dq, points = rng.normal(size=q), rng.normal(size=(n, 2)) * 40
+    anchor = points + rng.normal(size=(n, 2))
+    pose = np.array([[1.7, -0.2, 3.0], [0.3, 1.6, -4.0]])
+    w = rng.uniform(0.1, 2.0, n)
+    step_h, step_b = rng.normal(size=(q, q)), rng.normal(size=(q, 2 * n))
+    out = np.empty(q)
+    wrr = _kernels.anchored_step(dq, points, anchor, pose, w, step_h, step_b, out)
+    r = (points - anchor) @ np.linalg.inv(pose[:, :2]).T
+    wr = (w[:, None] * r).ravel()
+    np.testing.assert_allclose(out, step_h @ dq + step_b @ wr, rtol=1e-12, atol=1e-12)
+    assert wrr == pytest.approx(float(wr @ r.ravel()), rel=1e-12)
+
+
 def test_no_iterations_evaluates_the_start(person):
     """``max_iters=0``: the start's projection onto the model, with its residual and quality."""
     aam, data = person

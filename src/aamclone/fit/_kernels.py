@@ -261,3 +261,30 @@ def gauss_newton_terms_tri(
                 wxx[vk, vj] += acc[t, 6 + idx]
                 wxy[vk, vj] += acc[t, 15 + idx]
                 wyy[vk, vj] += acc[t, 24 + idx]
+
+
+@njit(cache=True, nogil=True)
+def anchored_step(dq, points, anchor, transform, w, step_h, step_b, out):
+    """The anchored Gauss-Newton step (see ``LucasKanadeFitter._anchored``) into ``out`` (q,):
+    ``step_h @ dq + step_b @ (w r)``, with ``r`` (n, 2) the mesh's offset from the anchor
+    taken through the inverse of the pose's linear part; returns ``(w r) . r``."""
+    a, b = transform[0, 0], transform[0, 1]
+    c, d = transform[1, 0], transform[1, 1]
+    det = a * d - b * c
+    q = dq.shape[0]
+    for i in range(q):
+        s = 0.0
+        for j in range(q):
+            s += step_h[i, j] * dq[j]
+        out[i] = s
+    wrr = 0.0
+    for k in range(points.shape[0]):
+        dx = points[k, 0] - anchor[k, 0]
+        dy = points[k, 1] - anchor[k, 1]
+        rx = (d * dx - b * dy) / det
+        ry = (a * dy - c * dx) / det
+        wx, wy = w[k] * rx, w[k] * ry
+        wrr += wx * rx + wy * ry
+        for i in range(q):
+            out[i] += step_b[i, 2 * k] * wx + step_b[i, 2 * k + 1] * wy
+    return wrr

@@ -515,7 +515,8 @@ class LucasKanadeFitter:
                     break
             composed = self._compose(points, step * dq)
             transform, p, new = self._project(composed, p, 2)
-            change = float(np.sqrt(np.mean((new - points) ** 2)))
+            moved = (new - points).ravel()
+            change = float(np.sqrt(moved @ moved / moved.size))
             points = new
             if change < tol:
                 converged = True
@@ -569,18 +570,12 @@ class LucasKanadeFitter:
         """
         h = self._gauss_newton_hessian()
         mu, step_h, step_b = self._anchored_solve(h, prior)
-        (a, b), (c, d) = transform[0, :2], transform[1, :2]
-        det = a * d - b * c
-        # (points - anchor) @ inv(transform[:, :2]).T, the 2 x 2 inverse written out
-        diff = points - anchor
-        r = np.empty_like(diff)
-        r[:, 0] = (d * diff[:, 0] - b * diff[:, 1]) / det
-        r[:, 1] = (a * diff[:, 1] - c * diff[:, 0]) / det
-        wr = (w[:, None] * r).ravel()
-        dq = step_h @ dq + step_b @ wr
+        out = np.empty_like(dq)
+        # (One compiled pass: in numpy, about a dozen small array operations an iteration.)
+        wrr = _kernels.anchored_step(dq, points, anchor, transform, w, step_h, step_b, out)
         n = len(self._err)
-        cost = float(np.sqrt(residual * residual + mu * float(wr @ r.ravel()) / n))
-        return dq, cost
+        cost = float(np.sqrt(residual * residual + mu * wrr / n))
+        return out, cost
 
     def _anchored_solve(self, h: np.ndarray, prior: np.ndarray
                         ) -> tuple[float, np.ndarray, np.ndarray]:
