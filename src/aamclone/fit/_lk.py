@@ -331,7 +331,7 @@ class LucasKanadeFitter:
             return 0.0
         std = np.where(self._param_std > 0, self._param_std, 1.0)
         z = (np.asarray(p) - self._param_mean) / std
-        return float(np.sqrt(np.mean(z**2)))
+        return float(np.sqrt(z @ z / len(z)))
 
     def contrast_quality(self) -> float:
         """1 when the last sampled image has a face's contrast, falling to 0 for a flat one.
@@ -343,7 +343,8 @@ class LucasKanadeFitter:
         ref = self._a0_spread
         if ref <= 0:
             return 1.0
-        return float(min(1.0, self._warped.std() / (0.3 * ref)))
+        spread = cv2.meanStdDev(self._warped)[1][0, 0]  # (numpy's std: 3 passes, 15 us)
+        return float(min(1.0, spread / (0.3 * ref)))
 
     def quality(self, residual: float, p: np.ndarray) -> float:
         """How much a fit looks like a face the model knows, in [0, 1].
