@@ -343,7 +343,7 @@ class LucasKanadeFitter:
         ref = self._a0_spread
         if ref <= 0:
             return 1.0
-        spread = cv2.meanStdDev(self._warped)[1][0, 0]  # (numpy's std: 3 passes, 15 us)
+        spread = cv2.meanStdDev(self._warped)[1][0, 0]  # (numpy's std: 23 us, 3 us here)
         return float(min(1.0, spread / (0.3 * ref)))
 
     def quality(self, residual: float, p: np.ndarray) -> float:
