@@ -517,8 +517,7 @@ def _close_lid_gaps(face: np.ndarray, ratios: np.ndarray, x0: int, y0: int,
         # The slit and the pixel around it (its bright edge), filled from beyond; only as
         # far as it is brighter than the lids around it (a dark line of lashes is a shut eye).
         mask = cv2.dilate(np.where(mask > 64, 255, 0).astype(np.uint8), np.ones((3, 3), np.uint8))
-        ring = cv2.dilate(mask, np.ones((7, 7), np.uint8)) > mask
-        if not ring.any() or not mask.any():  # (an eye outside the frame)
+        if not mask.any() or mask.all():  # (an eye outside the frame: no lids around it)
             continue
         # Pixel by pixel: a catchlight in a dark line of lashes goes (to the darker of the
         # lids around and the lashes beside it), the lashes stay.
