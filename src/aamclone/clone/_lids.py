@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..landmarks import IBUG68_EYE_LIDS
 
@@ -57,12 +58,44 @@ SHUT_AT_MOST = 0.5
 SHUT_MARGIN = (0.12, 0.3)
 
 
-def _axes(points: np.ndarray, left: int, right: int) -> tuple[np.ndarray, np.ndarray, float]:
-    c0, c1 = points[left], points[right]
-    width = float(np.hypot(*(c1 - c0)))
-    u = (c1 - c0) / max(width, 1e-9)
-    v = np.array([-u[1], u[0]])  # down for an upright face
-    return 0.5 * (c0 + c1), v, width
+@njit(cache=True, nogil=True)
+def across_eye_lines(p, points, corners, in_iods, move_to, out):
+    """Heights across each eye's corner line: per eye ``e`` (``corners[e]`` its two corner
+    points of ``p`` (68, 2), the image's left first), each of ``points[e]``'s signed distance
+    from the line (positive downwards for an upright face), in the eye's width or, with
+    ``in_iods``, in inter-ocular distances (between the eye centres), into ``out``; with
+    ``move_to`` (as ``out``) non-empty, each of those points of ``p`` is moved across the line
+    to its height there instead (in place), its place along the line kept. One compiled pass
+    (in numpy, two dozen calls on arrays this small cost 25-40 us a frame and target)."""
+    iod = 1.0
+    if in_iods:
+        cx, cy = 0.0, 0.0
+        for i in range(36, 42):
+            cx += p[i + 6, 0] - p[i, 0]
+            cy += p[i + 6, 1] - p[i, 1]
+        iod = max(np.sqrt(cx * cx + cy * cy) / 6.0, 1e-9)
+    for e in range(points.shape[0]):
+        a, b = corners[e, 0], corners[e, 1]
+        dx, dy = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1]
+        w = max(np.sqrt(dx * dx + dy * dy), 1e-9)
+        vx, vy = -dy / w, dx / w  # down for an upright face
+        mx, my = 0.5 * (p[a, 0] + p[b, 0]), 0.5 * (p[a, 1] + p[b, 1])
+        unit = iod if in_iods else w
+        for k in range(points.shape[1]):
+            i = points[e, k]
+            now = (p[i, 0] - mx) * vx + (p[i, 1] - my) * vy
+            if move_to.shape[0] == 0:
+                out[e, k] = now / unit
+            else:
+                step = move_to[e, k] * unit - now
+                p[i, 0] += step * vx
+                p[i, 1] += step * vy
+
+
+#: Per eye, its lid points in :func:`lid_heights`'s column order, and its corners.
+_LID_INDEX = np.array([(*up, *low) for _, _, up, low in EYES_68])
+_EYE_CORNERS = np.array([(left, right) for left, right, _, _ in EYES_68])
+_NOT_MOVED = np.zeros((0, 4))
 
 
 def lid_heights(points: np.ndarray) -> np.ndarray:
@@ -73,11 +106,9 @@ def lid_heights(points: np.ndarray) -> np.ndarray:
     (2, 4) float64
         Per eye (image left first): upper lid points, then lower (paired columns 0-2, 1-3).
     """
-    p = np.asarray(points, dtype=np.float64)
     out = np.empty((2, 4))
-    for e, (left, right, up, low) in enumerate(EYES_68):
-        mid, v, width = _axes(p, left, right)
-        out[e] = (p[[*up, *low]] - mid) @ v / max(width, 1e-9)
+    across_eye_lines(np.ascontiguousarray(points, dtype=np.float64), _LID_INDEX, _EYE_CORNERS,
+                     False, _NOT_MOVED, out)
     return out
 
 
@@ -85,11 +116,8 @@ def with_lid_heights(points: np.ndarray, heights: np.ndarray) -> np.ndarray:
     """``points`` (a copy) with each lid point moved across its eye's corner line to
     ``heights`` (as :func:`lid_heights` gives them), its place along the eye kept."""
     p = np.array(points, dtype=np.float64)
-    for e, (left, right, up, low) in enumerate(EYES_68):
-        mid, v, width = _axes(p, left, right)
-        idx = [*up, *low]
-        now = (p[idx] - mid) @ v
-        p[idx] += np.outer(heights[e] * width - now, v)
+    across_eye_lines(p, _LID_INDEX, _EYE_CORNERS, False,
+                     np.ascontiguousarray(heights, dtype=np.float64), _NOT_MOVED)
     return p
 
 
