@@ -689,7 +689,8 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
     s_mean = lid_heights(mean)
 
     def driven(change):
-        return m.apply_lids(shape, apply_transform(pose, with_lid_heights(mean, s_mean + change)))
+        driver = apply_transform(pose, with_lid_heights(mean, s_mean + change))
+        return m.apply_landmarks(shape, driver)
 
     def opening(h):
         return h[:, 2:] - h[:, :2]
@@ -736,4 +737,58 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
     for same in (Mapping.between(src, src, "map-residual"),
                  Mapping.between(src, tgt, "map-residual", reference="mean")):
         out = same.apply_shape(src.shape_model.param_mean)
-        assert same.apply_lids(out, apply_transform(pose, mean)) is out
+        assert same.apply_landmarks(out, apply_transform(pose, mean)) is out
+
+
+# -- brows from the driver's landmarks ------------------------------------------------------------
+def test_brow_heights_round_trip_and_move_only_the_brows_across_their_eyes(data):
+    from aamclone.clone import brow_heights, with_brow_heights
+
+    p = data["best_points"]
+    h = brow_heights(p)
+    assert h.shape == (2, 5) and np.all(h < 0)  # above the eyes, y down
+    np.testing.assert_allclose(with_brow_heights(p, h), p, atol=1e-9)
+    raised = h - 0.05
+    moved = with_brow_heights(p, raised)
+    np.testing.assert_allclose(brow_heights(moved), raised, atol=1e-9)
+    np.testing.assert_array_equal(moved[np.r_[0:17, 27:68]], p[np.r_[0:17, 27:68]])
+    for (left, right), idx in (((36, 39), range(17, 22)), ((42, 45), range(22, 27))):
+        u = (p[right] - p[left]) / np.linalg.norm(p[right] - p[left])
+        np.testing.assert_allclose((moved[list(idx)] - p[list(idx)]) @ u, 0, atol=1e-9)
+
+
+def test_brows_follow_the_driver_from_the_targets_mean_within_the_drivers_range(data):
+    from aamclone.clone import brow_heights, with_brow_heights
+    from aamclone.clone._brows import BROW_MARGIN
+
+    src = data["source"]
+    tgt = data["targets"]["lp_d10"][0]
+    m = Mapping.between(src, tgt, "map-residual")
+    shape = m.apply_shape(src.shape_model.param_mean)
+    base = brow_heights(m._mean.reshape(-1, 2))
+    pose = np.array([[1.7, -0.2, 120.0], [0.2, 1.7, 80.0]])  # the driver anywhere in its image
+    mean = src.shape_model.mean
+    s_mean = brow_heights(mean)
+
+    def driven(change):
+        driver = apply_transform(pose, with_brow_heights(mean, s_mean + change))
+        return m.apply_landmarks(shape, driver)
+
+    # At the driver's mean, the target's mean brows; raised or lowered as far as the driver's
+    # (in inter-ocular distances), one brow at a time.
+    np.testing.assert_allclose(brow_heights(driven(0.0)), base, atol=1e-6)
+    step = np.array([[-0.03] * 5, [0.02] * 5])
+    np.testing.assert_allclose(brow_heights(driven(step)), base + step, atol=1e-6)
+    # A brow far beyond any of the driver's training shapes is held at their range, widened.
+    seen = np.array([brow_heights(q) for q in src.exemplars.shapes])
+    lo, hi = seen.min(axis=0), seen.max(axis=0)
+    top = np.minimum(lo, s_mean) - BROW_MARGIN * (np.maximum(hi, s_mean) - np.minimum(lo, s_mean))
+    np.testing.assert_allclose(brow_heights(driven(-1.0)), base + top - s_mean, atol=1e-6)
+    # The rest of the face stays as it is (the mapped shape's, its lids the driver's).
+    np.testing.assert_allclose(driven(step)[np.r_[0:17, 27:68]],
+                               driven(0.0)[np.r_[0:17, 27:68]], atol=1e-9)
+    # One person, or the paper's own reference: the mapped brows as they are.
+    for same in (Mapping.between(src, src, "map-residual"),
+                 Mapping.between(src, tgt, "map-residual", reference="mean")):
+        out = same.apply_shape(src.shape_model.param_mean)
+        assert same.apply_landmarks(out, apply_transform(pose, mean)) is out

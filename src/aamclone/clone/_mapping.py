@@ -83,6 +83,7 @@ from ..landmarks import (
     mouth_width,
 )
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
+from ._brows import BrowTransfer
 from ._identity import one_person
 from ._lids import LidTransfer
 from ._philtrum import PhiltrumHold
@@ -267,6 +268,7 @@ class Mapping:
     _src_app_limits: _Limits | None = field(init=False, repr=False)
     _tgt_app_limits: _Limits | None = field(init=False, repr=False)
     _lids: LidTransfer | None = field(init=False, repr=False)
+    _brows: BrowTransfer | None = field(init=False, repr=False)
     # With appearance_offset: what the source's portrait maps onto (the appearance gain's
     # centre).
     _a_centre: np.ndarray | None = field(init=False, repr=False)
@@ -354,16 +356,17 @@ class Mapping:
             k=None if k is None else float(k), ellipsoid=bool(ellipsoid), region_gains=region_gains,
             mouth_size_gain=mouth_gain, appearance_offset=app_offset)
         mapping._set_operators(ops, rel, _lid_transfer(source, target, rel, reference, g[::2]),
+                               _brow_transfer(source, target, rel, reference, g[::2]),
                                app_centre, _philtrum_hold(source, target, rel, reference))
         return mapping
 
     def _set_operators(self, ops: _Operators, rel: _ShapeRelation,
-                       lids: LidTransfer | None, app_centre: np.ndarray | None,
-                       philtrum: PhiltrumHold | None) -> None:
+                       lids: LidTransfer | None, brows: BrowTransfer | None,
+                       app_centre: np.ndarray | None, philtrum: PhiltrumHold | None) -> None:
         """Set the per-frame operators (see :meth:`apply`) of a mapping :meth:`between` is
-        making: ``ops``, the target's base moved by ``rel``, the eyelids' transfer ``lids``,
-        what the source's portrait maps onto ``app_centre`` (with an appearance offset), the
-        upper lip's hold below the nose ``philtrum``."""
+        making: ``ops``, the target's base moved by ``rel``, the eyelids' and the brows'
+        transfers ``lids`` and ``brows``, what the source's portrait maps onto ``app_centre``
+        (with an appearance offset), the upper lip's hold below the nose ``philtrum``."""
         st = self.target.shape_model
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
@@ -376,6 +379,7 @@ class Mapping:
             "_src_app_limits": ops.src_app,
             "_tgt_app_limits": ops.tgt_app,
             "_lids": lids,
+            "_brows": brows,
             "_a_centre": app_centre,
             "_philtrum": philtrum,
         }
@@ -448,13 +452,19 @@ class Mapping:
         shape = d.reshape(-1, 2)
         return shape if self._philtrum is None else self._philtrum.apply(shape, p)
 
-    def apply_lids(self, shape: np.ndarray, source_points: np.ndarray | None) -> np.ndarray:
-        """``shape`` (a mapped target shape, ``(n, 2)``) with its eyelids taken from the
-        driver's landmarks ``source_points`` (``(n, 2)`` image pixels; see
-        :class:`~aamclone.clone.LidTransfer`): between two people (with the ``"auto"`` or
-        ``"openings"`` reference, 68-point models) the lids follow the driver's, held to what
-        the target's eyes can do. ``shape`` itself where that does not apply."""
-        return shape if self._lids is None else self._lids.apply(shape, source_points)
+    def apply_landmarks(self, shape: np.ndarray, source_points: np.ndarray | None
+                        ) -> np.ndarray:
+        """``shape`` (a mapped target shape, ``(n, 2)``) with its eyelids and brows taken
+        from the driver's landmarks ``source_points`` (``(n, 2)`` image pixels; see
+        :class:`~aamclone.clone.LidTransfer` and :class:`~aamclone.clone.BrowTransfer`):
+        between two people (with the ``"auto"`` or ``"openings"`` reference, 68-point models)
+        the lids and brows follow the driver's, the lids held to what the target's eyes can
+        do. ``shape`` itself where that does not apply."""
+        if self._lids is not None:
+            shape = self._lids.apply(shape, source_points)
+        if self._brows is not None:
+            shape = self._brows.apply(shape, source_points)
+        return shape
 
     def apply_appearance(self, lam_s: np.ndarray) -> np.ndarray:
         """Parameters of :attr:`appearance_model` for source appearance parameters ``lam_s``."""
@@ -617,9 +627,10 @@ class _ShapeRelation:
 
 
 def _two_people_weight(rel: _ShapeRelation, reference: str) -> float:
-    """How far what is done only between two people applies (the lids' own transfer, the
-    mouth's size): 1 with ``"openings"``, the complement of :attr:`Mapping.one_person` with
-    ``"auto"`` (1 where that is NaN: a one-shot source), 0 with ``"target"`` and ``"mean"``."""
+    """How far what is done only between two people applies (the lids' and brows' own
+    transfers, the mouth's size): 1 with ``"openings"``, the complement of
+    :attr:`Mapping.one_person` with ``"auto"`` (1 where that is NaN: a one-shot source), 0 with
+    ``"target"`` and ``"mean"``."""
     if reference not in ("auto", "openings"):
         return 0.0
     if reference == "openings" or not np.isfinite(rel.one_person):
@@ -638,6 +649,17 @@ def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
     source_shapes = None if source.exemplars is None else source.exemplars.shapes
     return LidTransfer.of(source.shape_model.mean, base, shapes,
                           bool(target.info.get("one_shot")), gains, weight, source_shapes)
+
+
+def _brow_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
+                   gains: np.ndarray) -> BrowTransfer | None:
+    """The brows' own transfer (two people, 68 points), or None."""
+    weight = _two_people_weight(rel, reference)
+    if not is_ibug68(source.n_points) or weight <= 0:
+        return None
+    base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
+    source_shapes = None if source.exemplars is None else source.exemplars.shapes
+    return BrowTransfer.of(source.shape_model.mean, base, gains, weight, source_shapes)
 
 
 def _philtrum_hold(source: AAM, target: AAM, rel: _ShapeRelation,

@@ -73,7 +73,8 @@ class CloneFrame:
     #: (e.g. its JPEG, encoded by the target's rendering thread).
     extras: list | None = field(default=None, repr=False)
     #: The landmarker's points on this frame, smoothed over time (None where it did not run):
-    #: the driver's eyelids, which the mappings take from here (:meth:`Mapping.apply_lids`).
+    #: the driver's eyelids and brows, which the mappings take from here
+    #: (:meth:`Mapping.apply_landmarks`).
     source_lids: np.ndarray | None = field(default=None, repr=False)
     #: Where the source's eyes look when already found (by the tracking process), else found
     #: on first use by :attr:`source_irises`.
@@ -347,7 +348,7 @@ class CloneSession:
     def _render(self, t: Target, frame: CloneFrame, out: np.ndarray,
                 driving: DrivingFrame | None) -> np.ndarray:
         shape, lam_t = t.mapping.apply(frame.p, frame.lam)
-        shape = t.mapping.apply_lids(shape, frame.source_lids)
+        shape = t.mapping.apply_landmarks(shape, frame.source_lids)
         # The motion is followed (follow 0: the pose it gives is the portrait's) so that its
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
