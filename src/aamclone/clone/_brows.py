@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..landmarks import IBUG68_EYE_LIDS, IBUG68_REGIONS
-from ._lids import across_eye_lines
+from ._lids import heights_across, moved_across, transferred
 
 __all__ = ["BROW_POINTS", "BrowTransfer", "brow_heights", "with_brow_heights"]
 
@@ -37,7 +37,6 @@ BROWS_68 = tuple((left, right, tuple(IBUG68_REGIONS[brow].tolist()))
 BROW_POINTS = np.array([i for _, _, idx in BROWS_68 for i in idx])
 _BROW_INDEX = BROW_POINTS.reshape(2, 5)
 _CORNERS = np.array([(left, right) for left, right, _ in BROWS_68])
-_NOT_MOVED = np.zeros((0, 5))
 #: The driver's brow heights are held to its training shapes' range widened by this share of
 #: the range on either side (see the module docstring).
 BROW_MARGIN = 0.5
@@ -51,19 +50,13 @@ def brow_heights(points: np.ndarray) -> np.ndarray:
     (2, 5) float64
         Per brow (the right brow, over the image's left eye, first), its points in order.
     """
-    out = np.empty((2, 5))
-    across_eye_lines(np.ascontiguousarray(points, dtype=np.float64), _BROW_INDEX, _CORNERS,
-                     True, _NOT_MOVED, out)
-    return out
+    return heights_across(points, _BROW_INDEX, _CORNERS, True)
 
 
 def with_brow_heights(points: np.ndarray, heights: np.ndarray) -> np.ndarray:
     """``points`` (a copy) with each brow point moved across its eye's corner line to
     ``heights`` (as :func:`brow_heights` gives them), its place along the eye kept."""
-    p = np.array(points, dtype=np.float64)
-    across_eye_lines(p, _BROW_INDEX, _CORNERS, True,
-                     np.ascontiguousarray(heights, dtype=np.float64), _NOT_MOVED)
-    return p
+    return moved_across(points, heights, _BROW_INDEX, _CORNERS, True)
 
 
 @dataclass(frozen=True)
@@ -114,9 +107,5 @@ class BrowTransfer:
     def apply(self, shape: np.ndarray, source_points: np.ndarray | None) -> np.ndarray:
         """The mapped ``shape`` (68, 2) with its brows from ``source_points`` (unchanged
         without them, or at weight 0)."""
-        if source_points is None or self.weight <= 0 or not np.all(np.isfinite(source_points)):
-            return shape
-        want = self.heights(source_points)
-        if self.weight < 1:
-            want = self.weight * want + (1 - self.weight) * brow_heights(shape)
-        return with_brow_heights(shape, want)
+        return transferred(shape, source_points, self.weight, self.heights, brow_heights,
+                           with_brow_heights)

@@ -92,10 +92,29 @@ def across_eye_lines(p, points, corners, in_iods, move_to, out):
                 p[i, 1] += step * vy
 
 
+def heights_across(points: np.ndarray, index: np.ndarray, corners: np.ndarray,
+                   in_iods: bool) -> np.ndarray:
+    """:func:`across_eye_lines`' heights of ``points`` (68, 2) at ``index`` (2, k), per eye
+    of ``corners`` (2, 2): ``(2, k)``."""
+    out = np.empty(index.shape)
+    across_eye_lines(np.ascontiguousarray(points, dtype=np.float64), index, corners, in_iods,
+                     np.zeros((0, index.shape[1])), out)
+    return out
+
+
+def moved_across(points: np.ndarray, heights: np.ndarray, index: np.ndarray,
+                 corners: np.ndarray, in_iods: bool) -> np.ndarray:
+    """``points`` (a copy) with those at ``index`` moved across their eyes' corner lines to
+    ``heights`` (as :func:`heights_across` gives them)."""
+    p = np.array(points, dtype=np.float64)
+    across_eye_lines(p, index, corners, in_iods, np.ascontiguousarray(heights, np.float64),
+                     np.zeros((0, index.shape[1])))
+    return p
+
+
 #: Per eye, its lid points in :func:`lid_heights`'s column order, and its corners.
 _LID_INDEX = np.array([(*up, *low) for _, _, up, low in EYES_68])
 _EYE_CORNERS = np.array([(left, right) for left, right, _, _ in EYES_68])
-_NOT_MOVED = np.zeros((0, 4))
 
 
 def lid_heights(points: np.ndarray) -> np.ndarray:
@@ -106,19 +125,13 @@ def lid_heights(points: np.ndarray) -> np.ndarray:
     (2, 4) float64
         Per eye (image left first): upper lid points, then lower (paired columns 0-2, 1-3).
     """
-    out = np.empty((2, 4))
-    across_eye_lines(np.ascontiguousarray(points, dtype=np.float64), _LID_INDEX, _EYE_CORNERS,
-                     False, _NOT_MOVED, out)
-    return out
+    return heights_across(points, _LID_INDEX, _EYE_CORNERS, False)
 
 
 def with_lid_heights(points: np.ndarray, heights: np.ndarray) -> np.ndarray:
     """``points`` (a copy) with each lid point moved across its eye's corner line to
     ``heights`` (as :func:`lid_heights` gives them), its place along the eye kept."""
-    p = np.array(points, dtype=np.float64)
-    across_eye_lines(p, _LID_INDEX, _EYE_CORNERS, False,
-                     np.ascontiguousarray(heights, dtype=np.float64), _NOT_MOVED)
-    return p
+    return moved_across(points, heights, _LID_INDEX, _EYE_CORNERS, False)
 
 
 def _openings(heights: np.ndarray) -> np.ndarray:
@@ -197,9 +210,18 @@ class LidTransfer:
     def apply(self, shape: np.ndarray, source_points: np.ndarray | None) -> np.ndarray:
         """The mapped ``shape`` (68, 2) with its lids from ``source_points`` (unchanged
         without them, or at weight 0)."""
-        if source_points is None or self.weight <= 0 or not np.all(np.isfinite(source_points)):
-            return shape
-        want = self.heights(source_points)
-        if self.weight < 1:
-            want = self.weight * want + (1 - self.weight) * lid_heights(shape)
-        return with_lid_heights(shape, want)
+        return transferred(shape, source_points, self.weight, self.heights, lid_heights,
+                           with_lid_heights)
+
+
+def transferred(shape: np.ndarray, source_points: np.ndarray | None, weight: float,
+                heights, measure, move) -> np.ndarray:
+    """``shape`` (68, 2) with the ``heights(source_points)`` a transfer wants, blended by
+    ``weight`` with its own (``measure(shape)``), set by ``move(shape, heights)``; ``shape``
+    itself without ``source_points`` (or with some not finite), or at weight 0."""
+    if source_points is None or weight <= 0 or not np.all(np.isfinite(source_points)):
+        return shape
+    want = heights(source_points)
+    if weight < 1:
+        want = weight * want + (1 - weight) * measure(shape)
+    return move(shape, want)

@@ -355,8 +355,7 @@ class Mapping:
             appearance_residual=None if appearance_residual is None else float(appearance_residual),
             k=None if k is None else float(k), ellipsoid=bool(ellipsoid), region_gains=region_gains,
             mouth_size_gain=mouth_gain, appearance_offset=app_offset)
-        mapping._set_operators(ops, rel, _lid_transfer(source, target, rel, reference, g[::2]),
-                               _brow_transfer(source, target, rel, reference, g[::2]),
+        mapping._set_operators(ops, rel, *_driver_transfers(source, target, rel, reference, g[::2]),
                                app_centre, _philtrum_hold(source, target, rel, reference))
         return mapping
 
@@ -638,28 +637,19 @@ def _two_people_weight(rel: _ShapeRelation, reference: str) -> float:
     return 1.0 - rel.one_person
 
 
-def _lid_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
-                  gains: np.ndarray) -> LidTransfer | None:
-    """The eyelids' own transfer (two people, 68 points), or None."""
+def _driver_transfers(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
+                      gains: np.ndarray) -> tuple[LidTransfer | None, BrowTransfer | None]:
+    """The eyelids' and the brows' own transfers (two people, 68 points), or Nones."""
     weight = _two_people_weight(rel, reference)
     if not is_ibug68(source.n_points) or weight <= 0:
-        return None
+        return None, None
     base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
     shapes = None if target.exemplars is None else target.exemplars.shapes
     source_shapes = None if source.exemplars is None else source.exemplars.shapes
-    return LidTransfer.of(source.shape_model.mean, base, shapes,
+    lids = LidTransfer.of(source.shape_model.mean, base, shapes,
                           bool(target.info.get("one_shot")), gains, weight, source_shapes)
-
-
-def _brow_transfer(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
-                   gains: np.ndarray) -> BrowTransfer | None:
-    """The brows' own transfer (two people, 68 points), or None."""
-    weight = _two_people_weight(rel, reference)
-    if not is_ibug68(source.n_points) or weight <= 0:
-        return None
-    base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
-    source_shapes = None if source.exemplars is None else source.exemplars.shapes
-    return BrowTransfer.of(source.shape_model.mean, base, gains, weight, source_shapes)
+    brows = BrowTransfer.of(source.shape_model.mean, base, gains, weight, source_shapes)
+    return lids, brows
 
 
 def _philtrum_hold(source: AAM, target: AAM, rel: _ShapeRelation,
