@@ -778,8 +778,9 @@ def test_the_driving_lips_take_the_clones_lip_colour():
     """The inner half of the lips drawn from the driving frame becomes the clone's lips'
     colour, however far apart the two are (lp_d3's orange lips in orange light onto London
     128_03's pink ones) and however bright the lips are against a shut mouth's dark inside:
-    they are not its teeth. Only inside, a bright pixel paler than the lips (a tooth) keeps its
-    colour; one as saturated as the lips takes their tint."""
+    they are not its teeth. A bright pixel paler than the lips (a tooth) keeps its colour,
+    inside or in the lips' band (a grimace's teeth between lips hardly parted); one as
+    saturated as the lips takes their tint."""
     from aamclone.render._texture import LIPS_LIGHT, LIPS_TINT, _blend_faded, _saturation
 
     clone_lips, source_lips = np.array([147.0, 95, 103]), np.array([101.0, 47, 35])
@@ -801,8 +802,10 @@ def test_the_driving_lips_take_the_clones_lip_colour():
     want = clone_lips * (1 + (light - 1) * (1 - grey)) / light
     assert np.abs(drawn(source_lips, 0) - want).max() < 6.0
     assert drawn(source_lips, 0)[2] > 1.8 * source_lips[2]  # no longer orange
-    # Inside: a tooth keeps its colour, a lip's colour takes the tint however bright.
+    # Inside: a tooth keeps its colour, a lip's colour takes the tint however bright; in the
+    # lips' band a tooth is the inside's too.
     assert np.abs(drawn(tooth, 255) - tooth).max() <= 1
+    assert np.abs(drawn(tooth, 0) - tooth).max() <= 1
     assert np.abs(drawn(source_lips, 255) - source_lips * tint).max() <= 1
 
 

@@ -264,10 +264,10 @@ def _lip_means(clone, source, lips, inner, tri):
 #: The driving mouth's colour is made the clone's from lips to lips: a brightness gain (luma
 #: ratio) held to MOUTH_LIGHT and a tint per channel (each channel's ratio over the brightness
 #: gain) held to MOUTH_TINT, the brightness faded out on bright pixels, the tint on the
-#: mouth's teeth, its brightest (see ``_blend_faded``). lp_d6
-#: (pale lips in white light) onto lp_d3 (brown lips, orange light): per-channel ratios (0.69,
-#: 0.56, 0.38). Each held to 0.7 on its own and faded like the brightness, as before, they
-#: were a grey 0.7 that her pale tongue hardly took: a cold lavender tongue in a warm face.
+#: mouth's teeth, of its brighter half and paler than its lips (see ``_blend_faded``).
+#: lp_d6 (pale lips in white light) onto lp_d3 (brown lips, orange light): per-channel ratios
+#: (0.69, 0.56, 0.38). Each held to 0.7 on its own and faded like the brightness, as before,
+#: they were a grey 0.7 that her pale tongue hardly took: a cold lavender tongue in a warm face.
 #: With the tint on teeth as well, lp_d18's cream teeth turned mint green on a pale-lipped
 #: photo (130_03); faded out by grey alone, lp_d3's dim teeth still did on vr4.
 MOUTH_LIGHT = (0.5, 1.6)
@@ -303,9 +303,13 @@ INSIDE_OPENING = (0.05, 0.15)
 
 def _teeth_greys(patch: np.ndarray, inner: np.ndarray) -> tuple[float, float]:
     """``(lo, hi)`` greys (0-1) of the inner mouth ``patch`` (where ``inner`` > 128) from which
-    a pixel starts to count as its teeth and fully does: its median and 95th percentile (the
-    teeth are the brightest of a mouth, whatever the light)."""
-    lo, hi = _grey_percentiles(patch, inner, 0.5, 0.95)
+    a pixel starts to count as its teeth and fully does (if it is paler than the lips, see
+    ``_blend_faded``): its 25th and 50th percentiles. The teeth are the brighter half of a
+    mouth, whatever the light; the dark gaps and shadow are the rest. From the median and the
+    95th percentile, the half of a grimace's teeth below its median (a mouth of teeth, lp_d3's
+    in her orange light) took the tint of the lips' colours (London 130_03's and vr1's pink
+    over her orange: red 0.76, blue 1.33) and her cream teeth turned mint green."""
+    lo, hi = _grey_percentiles(patch, inner, 0.25, 0.5)
     return float(lo), float(max(hi, lo + 0.05))
 
 
@@ -406,28 +410,33 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
     multiplied by ``light`` faded out towards white, ``1 + (light - 1) (1 - grey)`` (grey in
     [0, 1]), and by ``tint`` (3,). Where ``inside`` (uint8) is 255 the gains are ``light_in``
     and ``tint_in`` instead (blended between), and the tint fades out over ``teeth`` = (lo,
-    hi), the greys from which a pixel of the inside starts to be, and is, its brightest (its
-    teeth), as far as it is paler than the lips (under half their saturation ``lips_sat``:
-    wholly; as saturated: not at all): teeth keep their colour (the lips' difference in
-    colour is the lips' own pigment as much as the light's), the tongue takes the target's
-    warmth, however pale it is. The lips keep all of their tint: brighter than a shut mouth's
-    dark inside, they had counted as its teeth and kept the driver's colour (lp_d3's orange
-    lower lip on London photos, and the lower lip's inner edge below her teeth)."""
+    hi), the greys from which a pixel of the mouth starts to be, and is, of its brighter half
+    (its teeth, see ``_teeth_greys``), as far as it is paler than the lips (under half their
+    saturation ``lips_sat``: wholly; as saturated: not at all): teeth keep their colour (the
+    lips' difference in colour is the lips' own pigment as much as the light's), the tongue
+    takes the target's warmth, however pale it is. The lips keep all of their tint: brighter
+    than a shut mouth's dark inside, they had counted as its teeth and kept the driver's colour
+    (lp_d3's orange lower lip on London photos, and the lower lip's inner edge below her
+    teeth). A tooth drawn in the lips' band, or between lips hardly parted, is the inside's all
+    the same."""
     lo, hi = teeth
     for y in range(tri.shape[0]):
         for x in range(tri.shape[1]):
             a = alpha[y, x] / 255.0 * weight
             if a <= 0.0 or tri[y, x] < 0:
                 continue
-            m = inside[y, x] / 255.0
             grey = (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
-            g = 1.0 + (light + m * (light_in - light) - 1.0) * (1.0 - grey)
             # The teeth's share: bright, and paler than the lips (a lip as bright is no tooth).
             hi_c = max(patch[y, x, 0], patch[y, x, 1], patch[y, x, 2])
             lo_c = min(patch[y, x, 0], patch[y, x, 1], patch[y, x, 2])
             sat = (np.float64(hi_c) - lo_c) / max(np.float64(hi_c), 1.0)
             pale = min(max((lips_sat - sat) / (0.5 * lips_sat + 1e-6), 0.0), 1.0)
-            fade = 1.0 - m * pale * min(max((grey - lo) / (hi - lo), 0.0), 1.0)  # tint's share
+            tooth = pale * min(max((grey - lo) / (hi - lo), 0.0), 1.0)
+            # A tooth is the inside's wherever it is drawn: between lips hardly parted (the
+            # inside's share low, INSIDE_OPENING) a grimace's teeth took the lips' match.
+            m = max(inside[y, x] / 255.0, tooth)
+            g = 1.0 + (light + m * (light_in - light) - 1.0) * (1.0 - grey)
+            fade = 1.0 - tooth  # the tint's share
             for c in range(3):
                 t = tint[c] + m * (tint_in[c] - tint[c])
                 v = patch[y, x, c] * g * (1.0 + (t - 1.0) * fade)
