@@ -809,6 +809,34 @@ def test_the_driving_lips_take_the_clones_lip_colour():
     assert np.abs(drawn(source_lips, 255) - source_lips * tint).max() <= 1
 
 
+def test_a_mouth_of_teeth_keeps_the_colour_of_its_teeth_below_its_median_grey():
+    """A grimace shows a mouth of teeth (lp_d3's, cream in her orange light): the teeth are the
+    brighter half of the mouth, its dark gaps the rest, so a tooth a little brighter than the
+    mouth's median keeps its colour under the inside's tint (from the median up, half of such a
+    mouth's teeth took the tint of the lips' colours and turned mint green)."""
+    from aamclone.render._texture import _blend_faded, _saturation, _teeth_greys
+
+    rng = np.random.default_rng(3)
+    cream = np.array([200.0, 180.0, 150.0])
+    # 70% teeth (cream at 45-100% brightness), 30% dark gaps.
+    scale = np.where(rng.random((20, 20)) < 0.7, rng.uniform(0.45, 1.0, (20, 20)),
+                     rng.uniform(0.05, 0.2, (20, 20)))
+    patch = (cream * scale[..., None]).astype(np.uint8)
+    inner = np.full((20, 20), 255, np.uint8)
+    lo, hi = _teeth_greys(patch, inner)
+    grey = patch.astype(float).mean(axis=2) / 255
+    assert lo < np.median(grey) <= hi + 1e-9
+    # The tooth just above the median, tinted as the inside of lp_d3's mouth onto a pink one.
+    tooth = np.tile(cream * (np.median(grey) * 255 / cream.mean() + 0.02), (4, 4, 1))
+    tooth = tooth.astype(np.uint8)
+    tint = np.array([0.76, 1.16, 1.33])
+    dst = np.zeros_like(tooth)
+    _blend_faded(dst, tooth, np.full((4, 4), 255, np.uint8), np.zeros((4, 4), np.int32), 1.0,
+                 tint, 1.0, (lo, hi), np.full((4, 4), 255, np.uint8), 1.0, tint,
+                 _saturation(np.array([101.0, 47, 35])))
+    assert np.abs(dst[0, 0].astype(float) - tooth[0, 0]).max() <= 2, (dst[0, 0], tooth[0, 0])
+
+
 def test_the_driving_mouth_is_sharpened_as_far_as_its_lips_are_softer():
     """A driving mouth softer than the clone's lips is sharpened towards them (their
     Laplacians' spread), at most by MOUTH_SHARPEN's gain; one as sharp, or sharper, is left."""
