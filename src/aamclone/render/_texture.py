@@ -383,10 +383,18 @@ def eye_whites(image: np.ndarray, points: np.ndarray) -> np.ndarray | None:
     return np.concatenate(found).mean(axis=0) if found else None
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _saturation_of(r, g, b):
+    """``(max - min) / max`` of one colour's channels (max at least 1)."""
+    hi = max(np.float64(r), np.float64(g), np.float64(b))
+    lo = min(np.float64(r), np.float64(g), np.float64(b))
+    return (hi - lo) / max(hi, 1.0)
+
+
 def _saturation(rgb: np.ndarray) -> float:
-    """``(max - min) / max`` of a colour ``(3,)``."""
+    """``(max - min) / max`` of a colour ``(3,)`` (:func:`_saturation_of`)."""
     c = np.asarray(rgb, dtype=np.float64)
-    return float((c.max() - c.min()) / max(c.max(), 1.0))
+    return float(_saturation_of(c[0], c[1], c[2]))
 
 
 def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray,
@@ -427,9 +435,7 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
                 continue
             grey = (np.float64(patch[y, x, 0]) + patch[y, x, 1] + patch[y, x, 2]) / 765.0
             # The teeth's share: bright, and paler than the lips (a lip as bright is no tooth).
-            hi_c = max(patch[y, x, 0], patch[y, x, 1], patch[y, x, 2])
-            lo_c = min(patch[y, x, 0], patch[y, x, 1], patch[y, x, 2])
-            sat = (np.float64(hi_c) - lo_c) / max(np.float64(hi_c), 1.0)
+            sat = _saturation_of(patch[y, x, 0], patch[y, x, 1], patch[y, x, 2])
             pale = min(max((lips_sat - sat) / (0.5 * lips_sat + 1e-6), 0.0), 1.0)
             tooth = pale * min(max((grey - lo) / (hi - lo), 0.0), 1.0)
             # A tooth is the inside's wherever it is drawn: between lips hardly parted (the
