@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..landmarks import eye_openings, mouth_opening
+from ..landmarks import eye_openings
 
 #: Softness of the choice. A candidate's squared distance to the clone, per region, is its
 #: shape distance (RMS point distance, inter-ocular distances) over SHAPE_SCALE plus its
@@ -382,11 +382,12 @@ class ExemplarChoice:
         nz = np.flatnonzero(w)
         return nz, w[nz]
 
-    def update_source_mouth(self, shape: np.ndarray) -> float:
-        """The driving mouth's weight (smoothed over frames) for the clone's ``shape``: how far
-        its mouth is from the nearest of the base's and the exemplars' (SOURCE_MOUTH), or how
-        much wider it opens than the mouth drawn (the mouth region's weights of the candidates'
-        openings; OPEN_DEFICIT), whichever asks more. Returns it."""
+    def update_source_mouth(self, shape: np.ndarray, opening: float) -> float:
+        """The driving mouth's weight (smoothed over frames) for the clone's ``shape``, whose
+        mouth opens ``opening`` (:func:`~aamclone.landmarks.mouth_opening`): how far its mouth
+        is from the nearest of the base's and the exemplars' (SOURCE_MOUTH), or how much wider
+        it opens than the mouth drawn (the mouth region's weights of the candidates' openings;
+        OPEN_DEFICIT), whichever asks more. Returns it."""
         # The mouth drawn: the base's, or the mouth region's choice (smoothed weights).
         mouth = next((r.weights for r in self.regions if r.name == "mouth"), None)
         drawn = float(self.openings[0] if mouth is None else mouth @ self.openings)
@@ -396,7 +397,7 @@ class ExemplarChoice:
         # (min/max: np.clip on a scalar costs 40 us)
         target = min(max((float(d2.min()) ** 0.5 - lo) / (hi - lo), 0.0), 1.0)
         lo, hi = OPEN_DEFICIT
-        deficit = mouth_opening(shape) - drawn
+        deficit = opening - drawn
         target = max(target, min(max((deficit - lo) / (hi - lo), 0.0), 1.0))
         prev = self.source_mouth
         self.source_mouth = target if prev is None else (

@@ -938,10 +938,11 @@ class RealTexture:
                 total += base_w
             _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, total)
         if self._has_mouth:
-            self._choice.update_source_mouth(shape)
+            opening = mouth_opening(shape)  # the clone's (IODs: the same on ``face``)
+            self._choice.update_source_mouth(shape, opening)
         weight = self._choice.source_mouth
         if source is not None and self._has_mouth and (weight or 0.0) > 0.02:
-            self._draw_source_mouth(face, pose, tri, x0, y0, out, source, weight)
+            self._draw_source_mouth(face, pose, tri, x0, y0, out, source, weight, opening)
         if drawn_open is not None:
             ratios = eye_openings(face) / np.maximum(drawn_open, 1e-6)
             if not self.regions:  # a photo's eyes, its portrait's (UNCOVERED_EYE)
@@ -951,10 +952,11 @@ class RealTexture:
                                  self._base_fine.image, self._base_fine_points, x0, y0, out)
             _close_lid_gaps(face, ratios, x0, y0, out)
 
-    def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight) -> None:
+    def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight,
+                           opening) -> None:
         """The driving frame's mouth (inside the clone's inner lips and over the inner part of
         its lips, see LIP_REACH), colour-matched to the clone's lips, blended in with
-        ``weight``."""
+        ``weight``; ``opening`` is the clone's mouth opening (INSIDE_OPENING)."""
         image, points = source.image, source.points
         h, w = tri.shape
         poly = face[_INNER_LIPS]
@@ -1007,7 +1009,7 @@ class RealTexture:
         inside = cv2.dilate(inner, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
         _soften(inside, sigma)
         lo, hi = INSIDE_OPENING
-        opened = min(max((mouth_opening(face) - lo) / (hi - lo), 0.0), 1.0)
+        opened = min(max((opening - lo) / (hi - lo), 0.0), 1.0)
         if opened < 1.0:
             inside = (inside * opened + 0.5).astype(np.uint8)
         _blend_faded(region, patch, paste, sub, lips_light, lips_tint, float(weight), teeth,
