@@ -14,6 +14,7 @@ from aamclone.warp import (
     _kernels,
     delaunay_triangles,
     render_from_frame,
+    through_mesh,
     triangle_areas,
     warp_to_frame,
 )
@@ -282,3 +283,29 @@ def test_fine_image_keeps_the_pixels_and_resamples_closer_to_the_truth(data_dir)
     bilinear = rmse(cv2.remap(lo, mx, my, cv2.INTER_LINEAR))
     fine_bilinear = rmse(cv2.remap(whole3.image, fx, fy, cv2.INTER_LINEAR))
     assert fine_bilinear < bicubic < bilinear
+
+
+def test_through_mesh_maps_points_as_the_warp_samples_them():
+    """A point inside the mesh goes where its triangle's affine map takes it (a mesh moved by
+    one affine map takes every point by it, outside points too, extrapolated); a mesh bent at
+    one vertex moves only the points of the triangles around it."""
+    rng = np.random.default_rng(3)
+    dst = np.array([[0.0, 0.0], [40.0, 0.0], [0.0, 30.0], [40.0, 30.0], [20.0, 15.0]])
+    triangles = np.array([[0, 1, 4], [1, 3, 4], [3, 2, 4], [2, 0, 4]], np.int32)
+    affine = np.array([[1.1, 0.2, 5.0], [-0.1, 0.9, -3.0]])
+    src = dst @ affine[:, :2].T + affine[:, 2]
+    queries = np.vstack([rng.uniform([0, 0], [40, 30], (50, 2)), [[-10.0, 5.0], [55.0, 40.0]]])
+    out = np.empty_like(queries)
+    through_mesh(queries, dst, src, triangles, out)
+    np.testing.assert_allclose(out, queries @ affine[:, :2].T + affine[:, 2], atol=1e-9)
+    bent = dst.copy()
+    bent[4] += (3.0, -2.0)
+    through_mesh(queries[:50], dst, bent, triangles, out[:50])
+    moved = np.linalg.norm(out[:50] - queries[:50], axis=1)
+    centre = np.linalg.norm(queries[:50] - dst[4], axis=1)
+    assert moved.max() <= np.hypot(3.0, 2.0) + 1e-9
+    np.testing.assert_allclose(moved[centre < 1e-9], np.hypot(3.0, 2.0))
+    # At a corner of the rectangle nothing moves; the displacement falls off linearly.
+    corner = np.array([[0.0, 0.0]])
+    through_mesh(corner, dst, bent, triangles, out[:1])
+    np.testing.assert_allclose(out[:1], corner, atol=1e-12)

@@ -12,7 +12,13 @@ from ._frame import (
     triangle_areas,
 )
 from ._impl import render_from_frame, warp_to_frame
-from ._kernels import affine_map, scan_triangles, triangle_affines_into
+from ._kernels import (
+    affine_map,
+    copy_covered,
+    scan_triangles,
+    through_mesh,
+    triangle_affines_into,
+)
 from ._mesh import FineImage, GridWarp, LazyFineImage, rasterise, row_extents, sample_mesh
 
 __all__ = [
@@ -21,6 +27,7 @@ __all__ = [
     "GridWarp",
     "ReferenceFrame",
     "affine_map",
+    "copy_covered",
     "delaunay_triangles",
     "orient_triangles",
     "rasterise",
@@ -28,6 +35,7 @@ __all__ = [
     "row_extents",
     "sample_mesh",
     "scan_triangles",
+    "through_mesh",
     "triangle_affines",
     "triangle_affines_into",
     "triangle_areas",

@@ -213,3 +213,35 @@ def triangle_affines_into(src, dst, triangles, out):
         out[t, 1, 0], out[t, 1, 1] = l10, l11
         out[t, 0, 2] = dst[a, 0] - l00 * src[a, 0] - l01 * src[a, 1]
         out[t, 1, 2] = dst[a, 1] - l10 * src[a, 0] - l11 * src[a, 1]
+
+
+@njit(cache=True, nogil=True)
+def through_mesh(queries, dst, src, triangles, out):
+    """Where the piecewise affine warp from the mesh at ``dst`` to the mesh at ``src`` (both
+    (n, 2), triangles ``triangles`` (t, 3)) takes each of ``queries`` (m, 2): into ``out``
+    (m, 2), by its barycentric coordinates in the triangle of ``dst`` that holds it (the
+    least outside, extrapolated, for a point outside the mesh)."""
+    for q in range(queries.shape[0]):
+        x, y = queries[q, 0], queries[q, 1]
+        best, bw0, bw1, bw2 = -1, 0.0, 0.0, 0.0
+        best_min = -np.inf
+        for t in range(triangles.shape[0]):
+            a, b, c = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+            x0, y0 = dst[a, 0], dst[a, 1]
+            d = (dst[b, 0] - x0) * (dst[c, 1] - y0) - (dst[c, 0] - x0) * (dst[b, 1] - y0)
+            if abs(d) < _EPS:
+                continue
+            w1 = ((x - x0) * (dst[c, 1] - y0) - (dst[c, 0] - x0) * (y - y0)) / d
+            w2 = ((dst[b, 0] - x0) * (y - y0) - (x - x0) * (dst[b, 1] - y0)) / d
+            w0 = 1.0 - w1 - w2
+            low = min(w0, w1, w2)
+            if low > best_min:
+                best_min, best, bw0, bw1, bw2 = low, t, w0, w1, w2
+                if low >= 0.0:
+                    break
+        if best < 0:
+            out[q, 0], out[q, 1] = x, y
+            continue
+        a, b, c = triangles[best, 0], triangles[best, 1], triangles[best, 2]
+        out[q, 0] = bw0 * src[a, 0] + bw1 * src[b, 0] + bw2 * src[c, 0]
+        out[q, 1] = bw0 * src[a, 1] + bw1 * src[b, 1] + bw2 * src[c, 1]
