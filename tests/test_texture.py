@@ -46,6 +46,16 @@ def london_137(data_dir):
     return photo, build_one_shot(photo, name="137_03")
 
 
+@pytest.fixture(scope="module")
+def london_135(data_dir):
+    """London 135_03 (dark eyeliner along her upper lids) and her one-photo model."""
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
+    photo = read_image(data_dir / "london" / "neutral" / "135_03.jpg")
+    return photo, build_one_shot(photo, name="135_03")
+
+
 def own_shape(model, points):
     """The landmarks ``points`` aligned into the model's reference frame."""
     return apply_transform(fit_similarity(points, model.frame.points), points)
@@ -498,6 +508,43 @@ def test_a_photos_lids_cover_its_eyes_without_squashing_them(london_137, monkeyp
     moved = iris_y(out, face) - iris_y(photo, points)
     print(f"upper lids {lid:.2f} px lower: the iris {moved:.2f} px")
     assert lid > 2 and 0.6 * lid < moved < 1.3 * lid
+
+
+def test_a_photos_lowered_lid_carries_its_eyeliner_without_stretching_it(london_135,
+                                                                          monkeypatch):
+    """A one-photo target's upper lids lowered most of the way (a look down, a blink): the
+    eyeliner along them comes down with them as it was (LID_MARGIN), the grey above each of
+    the lid's points as in the photo. Warped with the mesh alone (the lid's skin stretched from
+    the lid to the brow) the liner's soft upper edge was drawn out into a grey band: a smear
+    above a second dark line."""
+    from aamclone.render import _texture
+
+    photo, target = london_135
+    points = target.portrait[1]
+    shape = target.shape_model.mean.copy()
+    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        shape[upper, 1] += 0.6 * (shape[lower, 1] - shape[upper, 1])
+    lam = np.zeros(target.appearance_model.n_params)
+
+    def above_the_lids(image, at) -> np.ndarray:
+        """The grey above each upper lid point (37, 38, 43, 44), 0.3 eye widths up."""
+        grey = image.astype(float).mean(axis=2)
+        reach = np.arange(int(0.3 * np.hypot(*(points[39] - points[36]))))
+        return np.array([grey[np.round(at[k, 1] - reach).astype(int),
+                              int(round(at[k, 0])) - 1:int(round(at[k, 0])) + 2].mean(axis=1)
+                         for k in (37, 38, 43, 44)])
+
+    def from_the_photo() -> float:
+        scene = TargetScene.from_image(target, photo, points)
+        clone = above_the_lids(scene.render(shape, lam), apply_transform(scene.pose, shape))
+        return float(np.abs(clone - above_the_lids(photo, points)).mean())
+
+    carried = from_the_photo()
+    monkeypatch.setattr(_texture, "_slide_upper_lid", lambda *args: None)
+    stretched = from_the_photo()
+    print(f"above the lids, against the photo: carried {carried:.1f} grey levels, stretched "
+          f"{stretched:.1f}")
+    assert carried < 8.0 and stretched > 2 * carried
 
 
 def test_the_driving_mouth_is_drawn_into_the_inner_half_of_the_lips():

@@ -585,6 +585,7 @@ class TargetScene:
                 dst = work.fading[y0:y0 + h, x0:x0 + w]
             sample_mesh(image, points, face, frame.triangles, tri, x0, y0, dst, work.affines,
                         map_x, map_y, cv2.INTER_LINEAR)
+            self._texture.slide_lids(face, image, points, x0, y0, dst)
             if i > 0:  # out = the bases so far, and this one, by their weights
                 cv2.addWeighted(out, done / (done + wt), dst, wt / (done + wt), 0.0, dst=out)
             done += float(wt)

@@ -60,7 +60,16 @@ from ..landmarks import (
     mouth_opening,
 )
 from ..model import Exemplars, apply_transform, fit_similarity, prepare_image, similarity_scale
-from ..warp import FineImage, LazyFineImage, ReferenceFrame, sample_mesh, warp_to_frame
+from ..warp import (
+    FineImage,
+    LazyFineImage,
+    ReferenceFrame,
+    copy_covered,
+    rasterise,
+    sample_mesh,
+    through_mesh,
+    warp_to_frame,
+)
 from ._choice import (
     _PORTRAIT,
     ExemplarChoice,
@@ -161,6 +170,21 @@ MOUTH_SHARPEN = (1.0, 0.8)
 #: target's eyes, real eyes of its exemplars nearly as open, are left so (drawn so too, 56
 #: video pairs: eye amplitude 34 -> 35, every goal 6 -> 4 at the sharpness and brows goals).
 UNCOVERED_EYE = (1.0, 1.15)
+#: A clone's upper lid carries its margin with it (drawn from a photo, a base or an eye's
+#: exemplar): what lies within the first of these (eye widths) above the lid's points (lashes,
+#: eyeliner, the lid's rim) moves as the lid moves, and the lid's skin above it stretches up to
+#: the second (the fraction of the way from the lid to the brow), where the strips meet the
+#: mesh's own warp; the lid's line is smooth (Catmull-Rom through its points) and reaches the
+#: third (eye widths) past its corners. Warped with the mesh alone, whose triangles run from
+#: the lid's points to the brow's, the margin's band above the points stretched with the lid's
+#: skin: London 135_03's eyeliner under lp_d3's downward looks and shut eyes was a tall grey
+#: smear above a second dark line (a doubled lid). 90 photo pairs: sharpness unchanged (0.00
+#: median; blended into the mesh's warp over the skin instead, the two warps a little apart
+#: blurred it: -0.01 in 89 of 90 pairs).
+LID_MARGIN = (0.16, 0.6, 0.25)
+#: ... where the lid has moved by at least this much (eye widths) from where it is in the
+#: frame it is drawn from: less, the mesh stretches the margin by a few percent.
+LID_MARGIN_STILL = 0.02
 #: A region's box reaches this many feather sigmas past its outline (the feather's tail).
 FEATHER_REACH = 2.5
 
@@ -503,6 +527,122 @@ def _uncover_eye(face: np.ndarray, eye: int, ratio: float, lower_by: float,
     alpha = mask.astype(np.float32)[..., None] * (weight / 255.0)
     roi = out[by0:by1, bx0:bx1]
     roi[:] = (roi * (1.0 - alpha) + drawn * alpha + 0.5).astype(np.uint8)
+
+
+#: Per eye (0 the right, 1 the left): its upper lid's points from the image's left corner to
+#: its right one, and its brow's.
+_UPPER_LIDS = (np.array([36, 37, 38, 39]), np.array([42, 43, 44, 45]))
+_BROWS = (IBUG68_REGIONS["right_brow"], IBUG68_REGIONS["left_brow"])
+#: Samples of each segment of the lid's smooth line.
+_LID_SAMPLES = 4
+
+
+def _catmull_rom(q: np.ndarray, k: int) -> np.ndarray:
+    """The Catmull-Rom curve through the points ``q`` (m, d), ``k`` samples a segment:
+    ``((m - 1) k + 1, d)``, the ends reflected for their tangents."""
+    p = np.vstack([2.0 * q[0] - q[1], q, 2.0 * q[-1] - q[-2]])
+    t = (np.arange(k) / k)[:, None]
+    t2, t3 = t * t, t * t * t
+    out = [0.5 * (2.0 * p[i] + (p[i + 1] - p[i - 1]) * t
+                  + (2.0 * p[i - 1] - 5.0 * p[i] + 4.0 * p[i + 1] - p[i + 2]) * t2
+                  + (3.0 * (p[i] - p[i + 1]) + p[i + 2] - p[i - 1]) * t3)
+           for i in range(1, len(p) - 2)]
+    return np.vstack([*out, q[-1:]])
+
+
+#: The lid's smooth line is linear in its four points: this matrix (13, 4) of them.
+_LID_CURVE = _catmull_rom(np.eye(4), _LID_SAMPLES)
+
+
+def _lid_margin_lines(points: np.ndarray, eye: int) -> tuple[np.ndarray, float, float]:
+    """Eye ``eye``'s three lines of :data:`LID_MARGIN` (3, m, 2): its upper lid (smooth, and
+    extended past its corners along their line), the margin's band above it and the line
+    where the lid's skin returns to the mesh's warp; the eye's width; and its upper lid's
+    height above its corner line (eye widths, the mean of its two middle points)."""
+    band, skin, end = LID_MARGIN
+    return _margin_lines(np.asarray(points, dtype=np.float64), _UPPER_LIDS[eye],
+                         _BROWS[eye], _LID_CURVE, band, skin, end)
+
+
+@njit(cache=True, nogil=True)
+def _margin_lines(points, lid_idx, brow_idx, curve, band, skin, end):
+    """:func:`_lid_margin_lines` compiled (a dozen small numpy operations cost 60 us)."""
+    lid = points[lid_idx]
+    ax, ay = lid[-1, 0] - lid[0, 0], lid[-1, 1] - lid[0, 1]
+    width = np.hypot(ax, ay)
+    ux, uy = ax / max(width, 1e-6), ay / max(width, 1e-6)
+    height = 0.0
+    for k in range(1, lid.shape[0] - 1):
+        height += (uy * (lid[k, 0] - lid[0, 0]) - ux * (lid[k, 1] - lid[0, 1])) / max(width, 1e-6)
+    height /= lid.shape[0] - 2
+    m = curve.shape[0] + 2
+    lines = np.empty((3, m, 2))
+    lines[0, 0, 0], lines[0, 0, 1] = lid[0, 0] - ux * end * width, lid[0, 1] - uy * end * width
+    lines[0, 1:m - 1] = curve @ lid
+    lines[0, m - 1, 0] = lid[-1, 0] + ux * end * width
+    lines[0, m - 1, 1] = lid[-1, 1] + uy * end * width
+    brow = points[brow_idx]
+    order = np.argsort(brow[:, 0])
+    brow_x, brow_y = brow[order, 0].copy(), brow[order, 1].copy()
+    for i in range(m):
+        x, y = lines[0, i, 0], lines[0, i, 1]
+        back_y = y + skin * (np.interp(x, brow_x, brow_y) - y)
+        lines[2, i, 0], lines[2, i, 1] = x, back_y
+        # The band above, no more than half way to that line (a lid close under its brow).
+        lines[1, i, 0] = x + uy * band * width
+        lines[1, i, 1] = max(y - ux * band * width, 0.5 * (y + back_y))
+    return lines, width, height
+
+
+def _strip_triangles(m: int) -> np.ndarray:
+    """Triangles (4 (m - 1), 3) of two strips between three lines of ``m`` points each,
+    stacked (line 0: indices 0..m-1, and so on)."""
+    tris = []
+    for a in (0, m):
+        b = a + m
+        for i in range(m - 1):
+            tris += [(a + i, a + i + 1, b + i + 1), (a + i, b + i + 1, b + i)]
+    return np.array(tris, dtype=np.int32)
+
+
+_LID_STRIPS = _strip_triangles(3 * _LID_SAMPLES + 3)
+
+
+def _slide_upper_lid(face: np.ndarray, eye: int, image: np.ndarray, points: np.ndarray,
+                     triangles: np.ndarray, x0: int, y0: int, out: np.ndarray) -> None:
+    """Redraw eye ``eye``'s upper lid (0 the right eye, 1 the left) of ``face`` (68 points,
+    frame pixels) from ``image`` (an upsampled copy of the frame it is drawn from, landmarks
+    ``points`` there; the mesh's ``triangles``) with its margin moved as the lid moved
+    (:data:`LID_MARGIN`), into ``out`` (the face's box at ``(x0, y0)``).
+
+    The lid's strips are drawn whole: along their outline, but for the lid's line between its
+    corners, they sample where the mesh's own warp does (so they meet it without a seam, and
+    nothing is blended from two warps a little apart: a blur on the lid's skin)."""
+    dst, width, height = _lid_margin_lines(face, eye)
+    if width < 8.0:  # too small to show a margin
+        return
+    src, _, drawn = _lid_margin_lines(points, eye)
+    if abs(height - drawn) < LID_MARGIN_STILL:  # the mesh's warp carries it as well
+        return
+    # The outline's points that the mesh's warp draws: the skin's line and the line's ends.
+    m = dst.shape[1]
+    edge = np.concatenate([dst[2], dst[:2, [0, m - 1]].reshape(-1, 2)])
+    mapped = np.empty_like(edge)
+    through_mesh(edge, face, points, triangles, mapped)
+    src[2] = mapped[:m]
+    src[:2, [0, m - 1]] = mapped[m:].reshape(2, 2, 2)
+    dst, src = dst.reshape(-1, 2), src.reshape(-1, 2)
+    h, w = out.shape[:2]
+    by0, by1, bx0, bx1 = _bounds(dst[:, 0], dst[:, 1], 1, x0, y0, h, w)
+    if bx1 - bx0 < 4 or by1 - by0 < 4:
+        return
+    bh, bw = by1 - by0, bx1 - bx0
+    tri = rasterise(dst, _LID_STRIPS, x0 + bx0, y0 + by0, np.empty((bh, bw), np.int32))
+    patch = np.empty((bh, bw, 3), dtype=np.uint8)
+    sample_mesh(image, src, dst, _LID_STRIPS, tri, x0 + bx0, y0 + by0, patch,
+                np.empty((len(_LID_STRIPS), 2, 3)), np.empty((bh, bw), np.float32),
+                np.empty((bh, bw), np.float32), cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
+    copy_covered(patch, tri, out[by0:by1, bx0:bx1], np.empty((bh, bw), np.uint8), False)
 
 
 def _upper_lids(points: np.ndarray) -> np.ndarray:
@@ -881,6 +1021,25 @@ class RealTexture:
         return self._fine[index - 1].image, self._fine_points[index - 1], lam
 
     # -- drawing -----------------------------------------------------------------------------
+    def _margins_carried(self) -> bool:
+        """Whether the lids carry their margins (LID_MARGIN): for iBUG 68 models, between two
+        people. With :attr:`base_choice` (the driver's own person) the face comes from the
+        real frame nearest the clone, its eyes about as open: self-reenactment lost with
+        them (gap closed, lp_d0 0.86 -> 0.82, lp_d19 0.65 -> 0.62)."""
+        return self._base_upper_lids is not None and not self.base_choice
+
+    def slide_lids(self, face: np.ndarray, image: np.ndarray, points: np.ndarray, x0: int,
+                   y0: int, out: np.ndarray) -> None:
+        """Redraw both upper lids of a face just drawn from ``image`` (a base's upsampled
+        copy, landmarks ``points`` there) at ``face`` (frame pixels) into ``out`` (the face's
+        box at ``(x0, y0)``), their margins carried with them (:data:`LID_MARGIN`; iBUG 68
+        models only; not with :attr:`base_choice`, see :meth:`_margins_carried`). Where the
+        eyes have regions (a video's exemplars) they are drawn in them (:meth:`draw`), always
+        from real pixels and over the margin's band: not here (half the cost)."""
+        if self._margins_carried() and not self.uses_gaze:
+            for eye in (0, 1):
+                _slide_upper_lid(face, eye, image, points, self.frame.triangles, x0, y0, out)
+
     def draw(self, face: np.ndarray, shape: np.ndarray, lam: np.ndarray | None,
              pose: np.ndarray, tri: np.ndarray, x0: int, y0: int, out: np.ndarray,
              source: DrivingFrame | None = None) -> None:
@@ -910,6 +1069,7 @@ class RealTexture:
                                    / max(float(wts.sum()) + base_w, 1e-9))
             sigma = r.feather * self._unit * scale
             shifted = np.empty((len(r.outline), 2), np.int32)
+            carried = self._margins_carried()
             by0, by1, bx0, bx1 = _region_outline(shape, r.outline, r.growth[0], r.growth[1],
                                                  pose, FEATHER_REACH * sigma + 2, x0, y0, h, w,
                                                  shifted)
@@ -924,16 +1084,23 @@ class RealTexture:
             mx = np.empty((bh, bw), dtype=np.float32)
             my = np.empty((bh, bw), dtype=np.float32)
             patch = np.empty((bh, bw, 3), dtype=np.uint8)
+            slide = eye is not None and carried
             for j, wt in zip(idx, wts, strict=True):
                 sample_mesh(self._fine[j].image, self._fine_points[j], face,
                             self.frame.triangles, sub, x0 + bx0, y0 + by0, patch, self._affines,
                             mx, my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
+                if slide:  # (as the base's, see slide_lids)
+                    _slide_upper_lid(face, eye, self._fine[j].image, self._fine_points[j],
+                                     self.frame.triangles, x0 + bx0, y0 + by0, patch)
                 _accumulate(acc, patch, sub, (wt * r.gains[j]).astype(np.float32))
             total = float(wts.sum())
             if real_base:
                 sample_mesh(self._base_fine.image, self._base_fine_points, face,
                             self.frame.triangles, sub, x0 + bx0, y0 + by0, patch, self._affines,
                             mx, my, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
+                if slide:
+                    _slide_upper_lid(face, eye, self._base_fine.image, self._base_fine_points,
+                                     self.frame.triangles, x0 + bx0, y0 + by0, patch)
                 _accumulate(acc, patch, sub, np.full(3, base_w, np.float32))
                 total += base_w
             _finish(out[by0:by1, bx0:bx1], acc, alpha, sub, total)
