@@ -547,6 +547,45 @@ def test_a_photos_lowered_lid_carries_its_eyeliner_without_stretching_it(london_
     assert carried < 8.0 and stretched > 2 * carried
 
 
+def test_a_shut_eye_is_drawn_from_its_exemplar_over_the_bases_lids(target, monkeypatch):
+    """The clone's eyes shut further than any exemplar's: just above and below the shut lids
+    the eye region still draws the exemplar it chose (its lids' skin, EYE_MASK_REACH). Grown
+    about the shut eye's thin outline alone, the region left there the base's open lids and
+    lashes stretched shut (lp_d6's mascara a fuzzy band over her shut eyes)."""
+    from aamclone.landmarks import eye_openings
+    from aamclone.render import _texture
+
+    image, points = target.portrait
+    ex = target.exemplars
+    lam = np.zeros(target.appearance_model.n_params)
+    shape = ex.shapes[int(np.argmin([eye_openings(s).mean() for s in ex.shapes]))].copy()
+    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        middle = (shape[upper, 1] + shape[lower, 1]) / 2
+        shape[upper, 1], shape[lower, 1] = middle - 0.2, middle + 0.2
+
+    def render(reach: float) -> tuple[np.ndarray, np.ndarray]:
+        monkeypatch.setattr(_texture, "EYE_MASK_REACH", reach)
+        scene = TargetScene.from_image(target, image, points)
+        scene.texture.reset()
+        return scene.render(shape, lam).astype(float), apply_transform(scene.pose, shape)
+
+    def beside_the_lids(out, face) -> np.ndarray:
+        """The pixels 0.05-0.2 eye widths above and below each eye's two middle lid points."""
+        width = np.hypot(*(face[39] - face[36]))
+        offsets = np.arange(round(0.05 * width), round(0.2 * width) + 1)
+        return np.concatenate([
+            out[np.round(face[k, 1] + sign * offsets).astype(int), int(round(face[k, 0]))]
+            for k in (37, 38, 43, 44) for sign in (-1, 1)])
+
+    wide, face = render(100.0)  # the exemplar well beyond the lids
+    exemplar = beside_the_lids(wide, face)
+    reached = np.abs(beside_the_lids(*render(_texture.EYE_MASK_REACH)) - exemplar).mean()
+    outline_only = np.abs(beside_the_lids(*render(1.0)) - exemplar).mean()
+    print(f"beside the shut lids, against the exemplar: {reached:.1f} grey levels, grown about "
+          f"the shut outline alone {outline_only:.1f}")
+    assert outline_only > 3.0 and reached < 0.3 * outline_only
+
+
 def test_the_driving_mouth_is_drawn_into_the_inner_half_of_the_lips():
     rng = np.random.default_rng(3)
     face = rng.normal(size=(68, 2)) * 3 + 100

@@ -185,6 +185,12 @@ LID_MARGIN = (0.16, 0.6, 0.25)
 #: ... where the lid has moved by at least this much (eye widths) from where it is in the
 #: frame it is drawn from: less, the mesh stretches the margin by a few percent.
 LID_MARGIN_STILL = 0.02
+#: An eye region's mask, grown about the eye's outline, is no shorter than it would be about
+#: the base's eye (its vertical growth times the base's opening over the clone's, up to this
+#: many times): shut, the eye's outline is a thin lens, and the base's open lids and lashes
+#: above and below it, stretched shut by the mesh, showed around the shut exemplar drawn in
+#: it (lp_d6's mascara a fuzzy band over her shut eyes as a target of lp_d3's blinks).
+EYE_MASK_REACH = 6.0
 #: A region's box reaches this many feather sigmas past its outline (the feather's tail).
 FEATHER_REACH = 2.5
 
@@ -1022,7 +1028,8 @@ class RealTexture:
 
     # -- drawing -----------------------------------------------------------------------------
     def _margins_carried(self) -> bool:
-        """Whether the lids carry their margins (LID_MARGIN): for iBUG 68 models, between two
+        """Whether the lids carry their margins (LID_MARGIN) and a shut eye's region reaches
+        as far as the base's open eye (EYE_MASK_REACH): for iBUG 68 models, between two
         people. With :attr:`base_choice` (the driver's own person) the face comes from the
         real frame nearest the clone, its eyes about as open: self-reenactment lost with
         them (gap closed, lp_d0 0.86 -> 0.82, lp_d19 0.65 -> 0.62)."""
@@ -1070,7 +1077,11 @@ class RealTexture:
             sigma = r.feather * self._unit * scale
             shifted = np.empty((len(r.outline), 2), np.int32)
             carried = self._margins_carried()
-            by0, by1, bx0, bx1 = _region_outline(shape, r.outline, r.growth[0], r.growth[1],
+            grow_y = r.growth[1]
+            if eye is not None and opens is not None and carried:  # as over the base's eye
+                shut = float(eye_openings(shape)[eye])
+                grow_y *= min(max(opens[0, eye] / max(shut, 1e-3), 1.0), EYE_MASK_REACH)
+            by0, by1, bx0, bx1 = _region_outline(shape, r.outline, r.growth[0], grow_y,
                                                  pose, FEATHER_REACH * sigma + 2, x0, y0, h, w,
                                                  shifted)
             if bx1 <= bx0 or by1 <= by0:
