@@ -1064,6 +1064,9 @@ class RealTexture:
         opens = self._choice.eye_openings
         # The openings of the eyes the clone's are drawn from (the base's unless an exemplar's).
         drawn_open = None if opens is None else opens[0].copy()
+        carried = self._margins_carried()
+        # (The clone's eyes, for EYE_MASK_REACH.)
+        clone_open = eye_openings(shape) if carried and opens is not None else None
         for k, r in enumerate(self.regions):
             idx, wts, base_w = self.choose(k, d2)
             self.last_choice[r.name] = [(int(i), float(v)) for i, v in zip(idx, wts, strict=True)]
@@ -1076,11 +1079,10 @@ class RealTexture:
                                    / max(float(wts.sum()) + base_w, 1e-9))
             sigma = r.feather * self._unit * scale
             shifted = np.empty((len(r.outline), 2), np.int32)
-            carried = self._margins_carried()
             grow_y = r.growth[1]
-            if eye is not None and opens is not None and carried:  # as over the base's eye
-                shut = float(eye_openings(shape)[eye])
-                grow_y *= min(max(opens[0, eye] / max(shut, 1e-3), 1.0), EYE_MASK_REACH)
+            if eye is not None and clone_open is not None:  # as over the base's eye
+                shut = max(float(clone_open[eye]), 1e-3)
+                grow_y *= min(max(opens[0, eye] / shut, 1.0), EYE_MASK_REACH)
             by0, by1, bx0, bx1 = _region_outline(shape, r.outline, r.growth[0], grow_y,
                                                  pose, FEATHER_REACH * sigma + 2, x0, y0, h, w,
                                                  shifted)
