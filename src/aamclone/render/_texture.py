@@ -178,9 +178,11 @@ UNCOVERED_EYE = (1.0, 1.15)
 #: third (eye widths) past its corners. Warped with the mesh alone, whose triangles run from
 #: the lid's points to the brow's, the margin's band above the points stretched with the lid's
 #: skin: London 135_03's eyeliner under lp_d3's downward looks and shut eyes was a tall grey
-#: smear above a second dark line (a doubled lid). 90 photo pairs: sharpness unchanged (0.00
-#: median; blended into the mesh's warp over the skin instead, the two warps a little apart
-#: blurred it: -0.01 in 89 of 90 pairs).
+#: smear above a second dark line (a doubled lid). 90 photo pairs: sharpness ratio -0.001
+#: (median; blended into the mesh's warp over the skin instead, the two warps a little apart
+#: blurred it: -0.01, lower in 89 of 90 pairs); eye amplitude nearer the driver's onto photos
+#: from lp_d18 (median 0.91 -> 0.99) and lp_d6, further over it from lp_d3 (1.11 -> 1.22):
+#: dlib follows a lid that carries its dark margin.
 LID_MARGIN = (0.16, 0.6, 0.25)
 #: ... where the lid has moved by at least this much (eye widths) from where it is in the
 #: frame it is drawn from: less, the mesh stretches the margin by a few percent.
