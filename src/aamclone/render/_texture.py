@@ -52,6 +52,7 @@ from numba import njit
 
 from ..clone import lid_heights
 from ..landmarks import (
+    IBUG68_EYE_LIDS,
     IBUG68_REGIONS,
     eye_openings,
     interocular_distance,
@@ -538,8 +539,9 @@ def _uncover_eye(face: np.ndarray, eye: int, ratio: float, lower_by: float,
 
 
 #: Per eye (0 the right, 1 the left): its upper lid's points from the image's left corner to
-#: its right one, and its brow's.
-_UPPER_LIDS = (np.array([36, 37, 38, 39]), np.array([42, 43, 44, 45]))
+#: its right one (the landmarks' eye table), and its brow's.
+_UPPER_LIDS = tuple(np.array([left, *(upper for upper, _ in lids), right])
+                    for left, right, lids in IBUG68_EYE_LIDS)
 _BROWS = (IBUG68_REGIONS["right_brow"], IBUG68_REGIONS["left_brow"])
 #: Samples of each segment of the lid's smooth line.
 _LID_SAMPLES = 4
@@ -562,11 +564,10 @@ def _catmull_rom(q: np.ndarray, k: int) -> np.ndarray:
 _LID_CURVE = _catmull_rom(np.eye(4), _LID_SAMPLES)
 
 
-def _lid_margin_lines(points: np.ndarray, eye: int) -> tuple[np.ndarray, float, float]:
+def _lid_margin_lines(points: np.ndarray, eye: int) -> tuple[np.ndarray, float]:
     """Eye ``eye``'s three lines of :data:`LID_MARGIN` (3, m, 2): its upper lid (smooth, and
     extended past its corners along their line), the margin's band above it and the line
-    where the lid's skin returns to the mesh's warp; the eye's width; and its upper lid's
-    height above its corner line (eye widths, the mean of its two middle points)."""
+    where the lid's skin returns to the mesh's warp; and the eye's width."""
     band, skin, end = LID_MARGIN
     return _margin_lines(np.asarray(points, dtype=np.float64), _UPPER_LIDS[eye],
                          _BROWS[eye], _LID_CURVE, band, skin, end)
@@ -579,10 +580,6 @@ def _margin_lines(points, lid_idx, brow_idx, curve, band, skin, end):
     ax, ay = lid[-1, 0] - lid[0, 0], lid[-1, 1] - lid[0, 1]
     width = np.hypot(ax, ay)
     ux, uy = ax / max(width, 1e-6), ay / max(width, 1e-6)
-    height = 0.0
-    for k in range(1, lid.shape[0] - 1):
-        height += (uy * (lid[k, 0] - lid[0, 0]) - ux * (lid[k, 1] - lid[0, 1])) / max(width, 1e-6)
-    height /= lid.shape[0] - 2
     m = curve.shape[0] + 2
     lines = np.empty((3, m, 2))
     lines[0, 0, 0], lines[0, 0, 1] = lid[0, 0] - ux * end * width, lid[0, 1] - uy * end * width
@@ -599,7 +596,7 @@ def _margin_lines(points, lid_idx, brow_idx, curve, band, skin, end):
         # The band above, no more than half way to that line (a lid close under its brow).
         lines[1, i, 0] = x + uy * band * width
         lines[1, i, 1] = max(y - ux * band * width, 0.5 * (y + back_y))
-    return lines, width, height
+    return lines, width
 
 
 def _strip_triangles(m: int) -> np.ndarray:
@@ -626,12 +623,12 @@ def _slide_upper_lid(face: np.ndarray, eye: int, image: np.ndarray, points: np.n
     The lid's strips are drawn whole: along their outline, but for the lid's line between its
     corners, they sample where the mesh's own warp does (so they meet it without a seam, and
     nothing is blended from two warps a little apart: a blur on the lid's skin)."""
-    dst, width, height = _lid_margin_lines(face, eye)
+    dst, width = _lid_margin_lines(face, eye)
     if width < 8.0:  # too small to show a margin
         return
-    src, _, drawn = _lid_margin_lines(points, eye)
-    if abs(height - drawn) < LID_MARGIN_STILL:  # the mesh's warp carries it as well
-        return
+    if abs(_upper_lids(face)[eye] - _upper_lids(points)[eye]) < LID_MARGIN_STILL:
+        return  # the mesh's warp carries it as well
+    src, _ = _lid_margin_lines(points, eye)
     # The outline's points that the mesh's warp draws: the skin's line and the line's ends.
     m = dst.shape[1]
     edge = np.concatenate([dst[2], dst[:2, [0, m - 1]].reshape(-1, 2)])
