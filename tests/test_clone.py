@@ -707,10 +707,11 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
     np.testing.assert_allclose(middle(wider), middle(base) - 0.01, atol=1e-6)
     np.testing.assert_allclose(opening(wider), opening(base) + 0.04, atol=1e-6)
     # Closing, the opening goes over to the driver's in proportion, counted from its shut eye
-    # (its narrowest training eye, at most half its mean opening), as far as the eye closes:
-    # the driver's blink shuts the target's eye, however much wider it is.
+    # (its narrowest training eye, at most half its mean opening; one for all four column
+    # pairs), as far as the eye closes: the driver's blink shuts the target's eye, however
+    # much wider it is.
     shut = np.minimum(0.5 * opening(s_mean), np.min(
-        [opening(lid_heights(q)) for q in src.exemplars.shapes], axis=0))
+        [opening(lid_heights(q)) for q in src.exemplars.shapes], axis=0)).mean()
     span = opening(s_mean) - shut
 
     def closed_by(share):
@@ -738,6 +739,38 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
                  Mapping.between(src, tgt, "map-residual", reference="mean")):
         out = same.apply_shape(src.shape_model.param_mean)
         assert same.apply_landmarks(out, apply_transform(pose, mean)) is out
+
+
+def test_both_eyes_shut_together_unless_the_driver_winks(data):
+    from aamclone.clone import lid_heights, with_lid_heights
+    from aamclone.clone._lids import EYES_APART
+
+    src = data["source"]
+    tgt = data["targets"]["lp_d10"][0]
+    m = Mapping.between(src, tgt, "map-residual")
+    shape = m.apply_shape(src.shape_model.param_mean)
+    mean = src.shape_model.mean
+    s_mean = lid_heights(mean)
+    s_open = (s_mean[:, 2:] - s_mean[:, :2]).mean()
+
+    def clone_openings(closed):
+        """The clone's two eyes' openings when the driver's eyes close by ``closed`` (2,)
+        (eye widths, each eye's upper and lower lids meeting halfway)."""
+        change = np.concatenate([np.repeat(closed[:, None], 2, 1) / 2,
+                                 -np.repeat(closed[:, None], 2, 1) / 2], axis=1)
+        h = lid_heights(m.apply_landmarks(shape, with_lid_heights(mean, s_mean + change)))
+        return (h[:, 2:] - h[:, :2]).mean(axis=1)
+
+    # Nearly shut, one eye read a little wider than the other (dlib's noise): shut alike.
+    nearly = 0.8 * s_open
+    even = clone_openings(np.array([nearly, nearly]))
+    uneven = clone_openings(np.array([nearly + 0.5 * EYES_APART[0], nearly - 0.5 * EYES_APART[0]]))
+    np.testing.assert_allclose(uneven, even, atol=1e-9)
+    # A wink (the eyes' change apart by more than the noise): one eye shut, the other open.
+    wink = clone_openings(np.array([s_open, 0.0]))
+    base = lid_heights(tgt.shape_model.mean)
+    assert wink[0] < 0.05 * (base[0, 2:] - base[0, :2]).mean()
+    np.testing.assert_allclose(wink[1], (base[1, 2:] - base[1, :2]).mean(), rtol=1e-6)
 
 
 # -- brows from the driver's landmarks ------------------------------------------------------------

@@ -17,7 +17,9 @@ the driver's blink shuts a wider eye too (the driver's change added to the targe
 lp_d3's and lp_d18's blinks a slit on London photos whose eyes are wider: eye-opening amplitude
 0.59-0.90, 0.83-1.07 in proportion). It is held to what the target's eye can do (never crossed,
 never opened wider than the target's widest training eye, or for one photo a little over the
-photo's own). The corners, and where along the eye each lid point sits, stay the mapped shape's.
+photo's own). The two eyes shut together unless the driver's differ by more than its reading's
+noise (EYES_APART): a wink is kept, a blink read a little unevenly is not made one. The corners,
+and where along the eye each lid point sits, stay the mapped shape's.
 
 Convention: points are iBUG 68 ``(68, 2)`` ``(x, y)``, y down; heights are positive downwards.
 """
@@ -56,6 +58,14 @@ SHUT_AT_MOST = 0.5
 #: lp_d3's lids lowered looking down, at 0.2-0.5, closed further too: brows r on her 14 video
 #: pairs, median, 0.56 -> 0.53.)
 SHUT_MARGIN = (0.12, 0.3)
+#: The two eyes close together where the driver's differ from each other by less
+#: than the first of these (eye widths, each eye's change from its mean opening), apart in
+#: full from the second: dlib reads two eyes that shut together up to 0.03 apart (lp_d3's 90
+#: narrowest frames: median 0.014, 90th percentile 0.028, most 0.044), and closing in
+#: proportion (SHUT_MARGIN's ramp) magnified that into one shut eye beside one a quarter open
+#: on London 135_03 (0.02 and 0.17 eye widths, lp_d3's frame 59, her readings 0.151 and 0.180);
+#: her winks differ by 0.05-0.09.
+EYES_APART = (0.03, 0.06)
 
 
 @njit(cache=True, nogil=True)
@@ -177,6 +187,11 @@ class LidTransfer:
         if source_shapes is not None and len(source_shapes):
             narrowest = np.min([_openings(lid_heights(s)) for s in source_shapes], axis=0)
             shut = np.minimum(shut, np.maximum(narrowest, 0.0))
+        # One shut opening for all four column pairs: each one's narrowest training eye is a
+        # single reading, up to 0.03 eye widths from the others' (lp_d3's: 0.111-0.140), and
+        # closing in proportion near shut turned that into lids that sank unevenly (one eye's
+        # inner half shut beside the other's outer half a third open).
+        shut = np.full_like(shut, shut.mean())
         t_mean = lid_heights(target_mean)
         widest = _openings(t_mean)
         factor = PHOTO_EYE_OPENING if one_shot else VIDEO_EYE_OPENING
@@ -198,7 +213,7 @@ class LidTransfer:
         shut, t_open = self.source_shut, _openings(self.target_mean)
         s_open, s_mean = _openings(src), _openings(self.source_mean)
         span = np.maximum(s_mean - shut, 1e-6)
-        ratio = np.maximum(s_open - shut, 0.0) / span
+        ratio = together(np.maximum(s_open - shut, 0.0) / span, s_open - s_mean)
         lo, hi = SHUT_MARGIN
         ratio = ratio * np.clip((ratio - lo) / (hi - lo), 0.0, 1.0)
         closing = np.clip(1.0 - ratio, 0.0, 1.0)
@@ -212,6 +227,18 @@ class LidTransfer:
         without them, or at weight 0)."""
         return transferred(shape, source_points, self.weight, self.heights, lid_heights,
                            with_lid_heights)
+
+
+def together(ratio: np.ndarray, change: np.ndarray) -> np.ndarray:
+    """How far open each of the driver's eyes is, ``ratio`` (2, 2) (per eye, its column
+    pairs'), with the two eyes' difference (in their columns' mean) taken out where their
+    ``change`` (2, 2) from their mean openings, in eye widths, differs by less than
+    EYES_APART (a reading's noise, not a wink), in part up to its second value; each eye's
+    own shape along it (its columns' difference) kept."""
+    c, r = change.mean(axis=1), ratio.mean(axis=1)
+    lo, hi = EYES_APART
+    apart = np.clip((abs(c[0] - c[1]) - lo) / (hi - lo), 0.0, 1.0)
+    return ratio - ((1.0 - apart) * (r - r.mean()))[:, None]
 
 
 def transferred(shape: np.ndarray, source_points: np.ndarray | None, weight: float,
