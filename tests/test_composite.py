@@ -186,6 +186,36 @@ def test_the_frame_does_not_tear_when_the_head_moves_towards_its_border(setup):
     assert out.shape == (h, w, 3)
 
 
+def test_the_hair_beside_the_temples_moves_with_the_side_of_a_turned_face(setup):
+    """A turned face's outline shifts sideways against its brows: the frame's mesh has a point
+    at each temple (beside the brow's end, at its height) that moves as the jaw's top point
+    below it, so the hair there follows the side of the head instead of stepping out at the
+    ear's height; the brows alone leave it where it is."""
+    scene = setup["scene"]
+    n, p = len(scene.points), scene.points
+    width = float(np.ptp(p[:, 0]))
+    ring = slice(n + 16, n + 18)  # after the ring's 16 points (from_image's n_ring)
+    temples = scene.mesh.points[ring]
+    # At the brows' ends' heights (the face is upright here), beside them.
+    np.testing.assert_allclose(temples[:, 1], p[[17, 26], 1], atol=0.05 * width)
+    assert temples[0, 0] < p[17, 0] and temples[1, 0] > p[26, 0]
+    assert np.all(np.abs(temples[:, 0] - p[[0, 16], 0]) < 0.05 * width)
+
+    def moved_temples(face):
+        return scene.extended_points(face, scene.pose)[ring].copy()
+
+    still = moved_temples(p.copy())
+    np.testing.assert_allclose(still, temples, atol=1e-9)
+    turned = p.copy()
+    turned[0:17, 0] += 0.1 * width  # the outline shifted sideways, the brows not
+    shift = moved_temples(turned) - temples
+    np.testing.assert_allclose(shift[:, 0], scene.ring_follow * 0.1 * width, rtol=1e-9)
+    np.testing.assert_allclose(shift[:, 1], 0, atol=1e-9)
+    raised = p.copy()
+    raised[17:27, 1] -= 0.1 * width
+    np.testing.assert_allclose(moved_temples(raised), temples, atol=1e-9)
+
+
 def test_substitute_appearance_and_checks(setup):
     scene, aam, expr = setup["scene"], setup["aam"], setup["expr"]
     scene = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],

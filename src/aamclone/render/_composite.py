@@ -4,9 +4,10 @@ A :class:`TargetScene` is prepared once per target from one real frame (image + 
 
 * the target AAM is fitted to that frame (``AAM.project``), giving the frame's pose;
 * an *extended mesh* is laid over the frame: the ``n`` face points, a ring of points around the
-  face (its convex hull pushed outward), an outer ring and the image border. Every frame, the
-  face points go to the new (cloned) shape, the ring follows the pose change fully and the face
-  outline's deformation partly, and the outer ring and the border stay put. The whole frame is
+  face (its convex hull pushed outward, and the temples beside the brows), an outer ring and the
+  image border. Every frame, the face points go to the new (cloned) shape, the ring follows the
+  pose change fully and the face outline's deformation partly, and the outer ring and the
+  border stay put. The whole frame is
   warped piecewise-affinely from the original to the new mesh, so jaw, neck and hair follow the
   face (an opening mouth moves the chin) while the far background stays still. Only triangles
   with a moving vertex are drawn; everything else is the original frame, unchanged.
@@ -894,12 +895,12 @@ def _tear_free_fraction(shape, pose0, pose1, centre, to_model, points, ring, wei
 
 def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int, int],
                    ring: float, outer: float, n_ring: int):
-    """The frame's mesh: the face ``points``, a ring ``ring`` face widths beyond their hull (it
-    moves with the face), an outer ring at ``outer`` widths and the frame's border (both
-    fixed). Each ring point lies no farther out than RING_ROOM of the way to the border.
-    Triangulated with the face points at ``model_points`` (the model's mesh in the frame), so
-    that the face triangles are the model's own. Returns the mesh, the ring's points and
-    their outline interpolation weights (K, n).
+    """The frame's mesh: the face ``points``, a ring ``ring`` face widths beyond their hull and
+    the temples (:func:`_temples`; both move with the face), an outer ring at ``outer`` widths
+    and the frame's border (both fixed). Each ring point lies no farther out than RING_ROOM of
+    the way to the border. Triangulated with the face points at ``model_points`` (the model's
+    mesh in the frame), so that the face triangles are the model's own. Returns the mesh, the
+    ring's points and their outline interpolation weights (K, n).
 
     (A ring at or beyond the border of a tight frame folded its triangles as soon as the face
     moved towards it, and tore the hair beside the face. A second ring, close to the face and
@@ -918,6 +919,9 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
     room = _room(along, out_dir, w, h)
     ring_pts = along + np.minimum(ring * width, RING_ROOM * room)[:, None] * out_dir
+    temples, temple_weights = _temples(points)
+    ring_pts = np.vstack([ring_pts, temples])
+    weights = np.vstack([weights, temple_weights])
     outer_pts = along + outer * width * out_dir
     inside = (
         (outer_pts[:, 0] > 1) & (outer_pts[:, 0] < w - 2)
@@ -941,6 +945,33 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     mesh_pts = np.vstack([original[: n + k], original[used_fixed]])
     mesh = ReferenceFrame(mesh_pts, remap[tri].astype(np.int32), (h, w))
     return mesh, ring_pts, weights
+
+
+def _temples(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The sides of the head at the brows' height, which the frame's mesh moves as the jaw's
+    top points below them (ring points close to the face): ``(k, 2)`` points, one a side of a
+    68-point face (none for other schemes, or where that point would not lie beside the brow's
+    end), and their weights ``(k, n)`` (see :func:`_resample_outline`).
+
+    A turned face's outline shifts sideways against its brows and eyes (lp_d3 turned: the jaw's
+    top 0.10-0.13 face widths, the brows' ends 0.01); without these points the hair beside the
+    temple moved as the outline's hull between the jaw's top and the brow's end, and stepped
+    out sideways at the ear's height (lp_d6 as lp_d3's target).
+    """
+    n = len(points)
+    out, rows = [], []
+    if is_ibug68(n):
+        p = np.asarray(points, dtype=np.float64)
+        across = p[42:48].mean(axis=0) - p[36:42].mean(axis=0)
+        across /= max(float(np.linalg.norm(across)), 1e-9)
+        down = np.array([-across[1], across[0]])
+        width = float(np.ptp(p[:, 0]))
+        for jaw, brow, outward in ((0, 17, -1.0), (16, 26, 1.0)):
+            temple = p[jaw] + float((p[brow] - p[jaw]) @ down) * down
+            if outward * float((temple - p[brow]) @ across) > 0.02 * width:
+                out.append(temple)
+                rows.append(np.eye(n)[jaw])
+    return np.reshape(out, (-1, 2)), np.reshape(rows, (-1, n))
 
 
 def _person_layer(image: np.ndarray, points: np.ndarray,
