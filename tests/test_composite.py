@@ -216,6 +216,40 @@ def test_the_hair_beside_the_temples_moves_with_the_side_of_a_turned_face(setup)
     np.testing.assert_allclose(moved_temples(raised), temples, atol=1e-9)
 
 
+def test_strands_of_hair_beside_the_head_go_with_the_person(data_dir, monkeypatch):
+    """London 135_03's strands of hair beside her cheek and above her ear, a pixel or two wide,
+    are left out of the matte at GrabCut's size: they join it (they move with her head) and
+    leave the plate (which the moving head uncovers); the matte grows nowhere else."""
+    import aamclone.render._person as person
+    from aamclone.render import background_plate, beside_and_above_head, person_matte
+    from aamclone.video import read_image
+
+    photo = read_image(data_dir / "london" / "neutral" / "135_03.jpg")
+    points = DlibLandmarker()(photo).points
+    matte = person_matte(photo, points)
+    with monkeypatch.context() as m:
+        m.setattr(person, "_strands", lambda image, matte, points: np.zeros_like(matte))
+        m.setattr(person, "_holes_filled", lambda matte, face_w: matte)
+        without = person_matte(photo, points)
+    grey = cv2.cvtColor(photo, cv2.COLOR_RGB2GRAY)
+    beside = beside_and_above_head(points, photo.shape[:2], 1.0) & (without == 0)
+    wall = float(np.median(grey[beside]))
+
+    def dark_in_plate(m):
+        plate = cv2.cvtColor(background_plate(photo, m), cv2.COLOR_RGB2GRAY)
+        return int(np.count_nonzero(beside & (plate < wall - 40)))
+
+    assert dark_in_plate(without) > 100  # her strands, left in the plate (144)
+    assert dark_in_plate(matte) < 0.1 * dark_in_plate(without)  # (1)
+    # Grown only near her head, above her mouth.
+    grown = matte.astype(int) > without
+    reach = person.STRAND_REACH * float(np.ptp(points[:, 0]))
+    distance = cv2.distanceTransform((without < 128).astype(np.uint8), cv2.DIST_L2, 5)
+    assert grown.any() and np.all(distance[grown] <= reach + 1)
+    width = float(np.ptp(points[:, 0]))  # (above the mouth across her face, a little tilted)
+    assert np.all(np.nonzero(grown)[0] < points[48:68, 1].mean() + 0.02 * width)
+
+
 def test_substitute_appearance_and_checks(setup):
     scene, aam, expr = setup["scene"], setup["aam"], setup["expr"]
     scene = TargetScene.from_image(aam, scene.image, setup["points"][setup["closed"]],

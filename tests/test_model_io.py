@@ -160,9 +160,20 @@ def test_portrait_cache_is_saved_checked_and_renders_the_same(tmp_path, data_dir
         load_aam(path)
     # Cloned with the cache and without it: the same frames.
     frames = read_frames(data_dir / "videos" / "lp_d18.mp4", list(range(0, 40, 8)))
+    # ... and with a cache that another version of the segmentation made (here: one that
+    # would keep the whole portrait still), made again: the same frames too.
+    from aamclone.render import MATTE_VERSION
+
+    assert loaded.info["matte_version"] == MATTE_VERSION
+    still = {**loaded.portrait_cache, "matte": np.zeros_like(cache["matte"])}
+    stale = dataclasses.replace(loaded, portrait_cache=still, info={
+        k: v for k, v in loaded.info.items() if k != "matte_version"})
     outs = []
-    for target in (loaded, bare):
+    for target in (loaded, bare, stale, dataclasses.replace(stale, info=loaded.info)):
         with CloneSession(target, [("t", target)], default_tracker(target), workers=0) as s:
             outs.append([s.process(f.image, f.time_s).outputs[0].copy() for f in frames])
-    for a, b in zip(*outs, strict=True):
+    for a, b, c in zip(*outs[:3], strict=True):
         np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+    # (A cache of this version is taken as it is.)
+    assert any(not np.array_equal(a, d) for a, d in zip(outs[0], outs[3], strict=True))

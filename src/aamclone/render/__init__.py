@@ -7,7 +7,13 @@ the top-left pixel.
 from ._blend import alpha_blend, feather_mask
 from ._choice import SOURCE_MOUTH, SWITCH_MARGIN, ExemplarChoice, RegionCandidates
 from ._composite import RENDERERS, TargetScene
-from ._person import background_plate, beside_and_above_head, head_outline, person_matte
+from ._person import (
+    MATTE_VERSION,
+    background_plate,
+    beside_and_above_head,
+    head_outline,
+    person_matte,
+)
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
 from ._texture import (
     LIP_REACH,
@@ -20,6 +26,7 @@ from ._texture import (
 
 __all__ = [
     "LIP_REACH",
+    "MATTE_VERSION",
     "RENDERERS",
     "SOURCE_MOUTH",
     "SWITCH_MARGIN",

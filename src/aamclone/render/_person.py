@@ -21,10 +21,28 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["background_plate", "beside_and_above_head", "head_outline", "person_matte"]
+from ..landmarks import is_ibug68
+
+__all__ = ["MATTE_VERSION", "background_plate", "beside_and_above_head", "head_outline",
+           "person_matte"]
 
 #: GrabCut and inpainting run on a copy at most this many pixels on its long side.
 WORK_SIDE = 360
+#: Strands of hair that GrabCut leaves out at that size (a wisp a pixel or two wide, a curl's
+#: tip, a scrunchie) join the matte at full size: pixels this many face widths at most beyond
+#: it, above the mouth (hair and ears, not a chair's back beside the shoulders), joined to it,
+#: and unlike the background there. Left in the plate, they stayed behind as the head moved
+#: (London 135_03's strands beside her cheek torn from her hair, a grey smudge inpainted from
+#: them), and the plate showed them again where the head uncovered it.
+STRAND_REACH = 0.12
+#: ... unlike the background by this RGB distance at least, and this many times the
+#: background's own variation beyond them (a textured background gives no strands).
+STRAND_CONTRAST = (18.0, 4.0)
+#: Holes in the matte smaller than this many face widths squared are filled.
+HOLE_AREA = 0.02
+#: The version of what :func:`person_matte` and :func:`background_plate` make: a model's
+#: portrait cache made by another is made again (see ``aamclone.training.with_portrait_cache``).
+MATTE_VERSION = 2
 
 
 def _shrink(image: np.ndarray, side: int) -> tuple[np.ndarray, float]:
@@ -123,7 +141,81 @@ def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.004) 
     person = cv2.resize(person, (w, h), interpolation=cv2.INTER_LINEAR)
     sigma = max(0.8, feather * face_w / s)
     person = cv2.GaussianBlur(person, (0, 0), sigma)
-    return person
+    return _holes_filled(np.maximum(person, _strands(image, person, points)), face_w / s)
+
+
+def _holes_filled(matte: np.ndarray, face_w: float) -> np.ndarray:
+    """``matte`` with its small holes (under HOLE_AREA face widths squared, apart from the
+    frame's border) filled: the wall seen through a scrunchie's fold that its strands closed
+    around showed the plate as a pale fleck."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((matte < 128).astype(np.uint8),
+                                                           connectivity=4)
+    h, w = matte.shape
+    x, y, bw, bh, area = (stats[:, i] for i in range(5))
+    small = (area < HOLE_AREA * face_w**2) & (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h)
+    small[0] = False  # (label 0: the matte itself)
+    if not small[1:].any():
+        return matte
+    out = matte.copy()
+    out[small[labels]] = 255
+    return out
+
+
+def _strands(image: np.ndarray, matte: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The strands of hair beside the matte (see STRAND_REACH) as a uint8 matte of their own:
+    each pixel's opacity grows with its colour's distance from the background's there (a
+    smooth estimate from the pixels beyond the matte) from half the threshold to the whole."""
+    p = np.asarray(points, dtype=np.float64)
+    face_w = float(np.ptp(p[:, 0]))
+    reach, sigma = STRAND_REACH * face_w, max(1.0, 0.06 * face_w)
+    # "Above the mouth" across the face (a tilted head's too); other schemes: image rows.
+    ibug = is_ibug68(len(p))
+    across = p[42:48].mean(axis=0) - p[36:42].mean(axis=0) if ibug else np.array([1.0, 0.0])
+    down = np.array([-across[1], across[0]]) / max(float(np.linalg.norm(across)), 1e-9)
+    mouth = p[48:68].mean(axis=0) if ibug else p.mean(axis=0)
+    h, w = matte.shape
+    below = ((np.arange(w, dtype=np.float32)[None, :] - mouth[0]) * down[0]
+             + (np.arange(h, dtype=np.float32)[:, None] - mouth[1]) * down[1])
+    above = below < 0
+    person = matte >= 128
+    # All of it within the box of the person above the mouth, and as far beyond as it reaches
+    # and the background's estimate looks.
+    ys, xs = np.nonzero(person & above)
+    if len(ys) == 0:
+        return np.zeros_like(matte)
+    pad = int(np.ceil(2 * reach + 3 * sigma))
+    y0, y1 = max(int(ys.min()) - pad, 0), min(int(ys.max()) + pad + 1, h)
+    x0, x1 = max(int(xs.min()) - pad, 0), min(int(xs.max()) + pad + 1, w)
+    box = (slice(y0, y1), slice(x0, x1))
+    rgb = np.ascontiguousarray(image[box][:, :, :3]).astype(np.float32)
+    person, above = person[box], above[box]
+    beyond = (cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) == 0)
+    # The background where the person is: its pixels around, averaged (a normalised blur of
+    # 0.06 face widths, on a copy small enough that it is 3 pixels there: it is smooth).
+    bh, bw = person.shape
+    shrink = min(1.0, 3.0 / sigma)
+    size = (max(2, round(bw * shrink)), max(2, round(bh * shrink)))
+    sums = [cv2.GaussianBlur(cv2.resize(a, size, interpolation=cv2.INTER_AREA), (0, 0),
+                             sigma * shrink)
+            for a in (rgb * beyond[:, :, None], beyond.astype(np.float32))]
+    background = sums[0] / np.maximum(sums[1], 1e-3)[:, :, None]
+    background = cv2.resize(background, (bw, bh), interpolation=cv2.INTER_LINEAR)
+    unlike = np.sqrt(((rgb - background) ** 2).sum(axis=2))
+    distance = cv2.distanceTransform((~person).astype(np.uint8), cv2.DIST_L2, 5)
+    near = (distance > 0) & (distance <= reach) & above
+    farther = (distance > reach) & (distance <= 2 * reach) & above
+    floor, times = STRAND_CONTRAST
+    noise = 1.4826 * float(np.median(unlike[farther])) if farther.any() else 0.0
+    threshold = max(floor, times * noise)
+    found = near & (unlike > threshold)
+    # Only what hangs from the person (a speck of the wall apart from it is no strand).
+    _, labels = cv2.connectedComponents((found | person).astype(np.uint8), connectivity=8)
+    own = np.unique(labels[person])
+    found &= np.isin(labels, own[own > 0])
+    alpha = np.clip((unlike - 0.5 * threshold) / (0.5 * threshold), 0.0, 1.0) * found
+    out = np.zeros_like(matte)
+    out[box] = np.round(255 * alpha).astype(np.uint8)
+    return out
 
 
 def background_plate(image: np.ndarray, matte: np.ndarray) -> np.ndarray:

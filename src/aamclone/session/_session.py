@@ -20,7 +20,7 @@ from ..errors import AamcloneError
 from ..fit import LOST, OneEuroFilter, Tracker, Tracking, TrackResult
 from ..landmarks import iris_positions, is_ibug68
 from ..model import AAM, apply_transform, fit_similarity
-from ..render import DrivingFrame, TargetScene
+from ..render import MATTE_VERSION, DrivingFrame, TargetScene
 from ._settings import CloneSettings
 from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
@@ -218,8 +218,10 @@ class CloneSession:
         mapping = Mapping.between(self.source, model, **settings.mapping_options())
         image, points = model.portrait
         cache = model.portrait_cache or {}
+        # (A cache made by another version of the segmentation is made again.)
         person = ((cache["matte"], cache["plate"])
-                  if "matte" in cache and "plate" in cache else None)
+                  if "matte" in cache and "plate" in cache
+                  and model.info.get("matte_version") == MATTE_VERSION else None)
         scene = TargetScene.from_image(
             model, image, points, appearance_model=mapping.appearance_model,
             renderer=settings.renderer, appearance_detail=settings.appearance_detail,

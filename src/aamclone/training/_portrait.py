@@ -9,7 +9,7 @@ import numpy as np
 
 from ..landmarks import DEFAULT_LANDMARKER, default_embedder, is_ibug68
 from ..model import AAM, save_aam
-from ..render import background_plate, person_matte
+from ..render import MATTE_VERSION, background_plate, person_matte
 
 __all__ = ["save_model", "with_portrait_cache"]
 
@@ -26,6 +26,7 @@ def with_portrait_cache(model: AAM) -> AAM:
     matte = person_matte(image, points)
     cache = {"matte": matte, "plate": np.ascontiguousarray(background_plate(image, matte))}
     info = dict(model.info)
+    info["matte_version"] = MATTE_VERSION
     if is_ibug68(model.n_points):
         cache["embedding"] = np.asarray(default_embedder().embedding(image, points),
                                         dtype=np.float64)
