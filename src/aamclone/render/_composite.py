@@ -7,9 +7,9 @@ A :class:`TargetScene` is prepared once per target from one real frame (image + 
   face (its convex hull pushed outward, and the temples beside the brows), an outer ring and the
   image border. Every frame, the face points go to the new (cloned) shape, the ring follows the
   pose change fully and the face outline's deformation partly, and the outer ring and the
-  border stay put. The whole frame is
-  warped piecewise-affinely from the original to the new mesh, so jaw, neck and hair follow the
-  face (an opening mouth moves the chin) while the far background stays still. Only triangles
+  border stay put. The whole frame is warped piecewise-affinely from the original to the new
+  mesh, so jaw, neck and hair follow the face (an opening mouth moves the chin) while the far
+  background stays still. Only triangles
   with a moving vertex are drawn; everything else is the original frame, unchanged.
 * the target AAM's face (``A0 + A lam``) is rendered at the new shape and alpha-blended over the
   warped frame with a feathered mask, its colour matched once to the real face at the seam.

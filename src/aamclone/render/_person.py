@@ -6,7 +6,8 @@ its frame once into
 
 * a **matte**: the person, segmented by GrabCut from the face's landmarks (the face for sure;
   hair above, neck and shoulders below as probable; the frame's border as background), feathered
-  by a few pixels;
+  by a few pixels, with the strands of hair beside the head that GrabCut's small copy misses
+  (STRAND_REACH) and its small holes filled;
 * a **background plate**: the frame with the person filled in from the surrounding background
   (inpainting at reduced resolution), shown where the moving person uncovers it; everywhere
   else the plate is the frame itself, pixel for pixel.
@@ -148,7 +149,7 @@ def _holes_filled(matte: np.ndarray, face_w: float) -> np.ndarray:
     """``matte`` with its small holes (under HOLE_AREA face widths squared, apart from the
     frame's border) filled: the wall seen through a scrunchie's fold that its strands closed
     around showed the plate as a pale fleck."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats((matte < 128).astype(np.uint8),
+    _, labels, stats, _ = cv2.connectedComponentsWithStats((matte < 128).astype(np.uint8),
                                                            connectivity=4)
     h, w = matte.shape
     x, y, bw, bh, area = (stats[:, i] for i in range(5))
