@@ -42,7 +42,13 @@ import cv2
 import numpy as np
 from numba import njit
 
-from ..landmarks import IBUG68_REGIONS, eye_openings, interocular_distance, is_ibug68
+from ..landmarks import (
+    IBUG68_REGIONS,
+    eye_centres,
+    eye_openings,
+    interocular_distance,
+    is_ibug68,
+)
 from ..model import (
     AAM,
     AAMParams,
@@ -962,7 +968,7 @@ def _temples(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     out, rows = [], []
     if is_ibug68(n):
         p = np.asarray(points, dtype=np.float64)
-        across = p[42:48].mean(axis=0) - p[36:42].mean(axis=0)
+        across = np.diff(eye_centres(p), axis=0)[0]
         across /= max(float(np.linalg.norm(across)), 1e-9)
         down = np.array([-across[1], across[0]])
         width = float(np.ptp(p[:, 0]))

@@ -22,7 +22,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..landmarks import is_ibug68
+from ..landmarks import eye_centres, is_ibug68
 
 __all__ = ["MATTE_VERSION", "background_plate", "beside_and_above_head", "head_outline",
            "person_matte"]
@@ -171,7 +171,7 @@ def _strands(image: np.ndarray, matte: np.ndarray, points: np.ndarray) -> np.nda
     reach, sigma = STRAND_REACH * face_w, max(1.0, 0.06 * face_w)
     # "Above the mouth" across the face (a tilted head's too); other schemes: image rows.
     ibug = is_ibug68(len(p))
-    across = p[42:48].mean(axis=0) - p[36:42].mean(axis=0) if ibug else np.array([1.0, 0.0])
+    across = np.diff(eye_centres(p), axis=0)[0] if ibug else np.array([1.0, 0.0])
     down = np.array([-across[1], across[0]]) / max(float(np.linalg.norm(across)), 1e-9)
     mouth = p[48:68].mean(axis=0) if ibug else p.mean(axis=0)
     h, w = matte.shape
