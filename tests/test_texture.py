@@ -237,10 +237,11 @@ def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(vide
 
 def test_a_barely_parted_driving_mouth_takes_the_lips_colour_throughout(videos, london_137,
                                                                        monkeypatch):
-    """A driving mouth parted by a line (the clone's inner lips 0.02 IODs apart) in orange
-    light (its blue halved) onto a photo: what is drawn of it is the photo's lips' colour, the
-    line between the lips too (INSIDE_OPENING); with the inside's gains there, the lips along
-    it counted as teeth and kept the orange."""
+    """A driving mouth parted by a line (the clone's inner lips 0.05 IODs apart, where
+    SHUT_MOUTH has let the driving mouth in) in orange light (its blue halved) onto a photo:
+    what is drawn of it is the photo's lips' colour, the line between the lips too
+    (INSIDE_OPENING); with the inside's gains there, the lips along it counted as teeth and
+    kept the orange."""
     import cv2
 
     from aamclone.landmarks import interocular_distance
@@ -253,7 +254,9 @@ def test_a_barely_parted_driving_mouth_takes_the_lips_colour_throughout(videos, 
     orange[..., 2] //= 2
     source = DrivingFrame(orange, source.points)
     shape = target.shape_model.mean.copy()
-    gap = 0.02 * interocular_distance(shape)
+    from aamclone.render._texture import SHUT_MOUTH
+
+    gap = SHUT_MOUTH[1] * interocular_distance(shape)
     middle = 0.5 * (shape[61:64, 1] + shape[[67, 66, 65], 1])
     shape[61:64, 1], shape[[67, 66, 65], 1] = middle - gap / 2, middle + gap / 2
     lam = np.zeros(target.appearance_model.n_params)
@@ -278,6 +281,42 @@ def test_a_barely_parted_driving_mouth_takes_the_lips_colour_throughout(videos, 
           f"the photo's lips {want[2] / want[0]:.3f}")
     assert abs(gated - want[2] / want[0]) < abs(ungated - want[2] / want[0])
     assert abs(gated - want[2] / want[0]) < 0.1
+
+
+def test_a_shut_mouth_keeps_the_photos_own_lips(videos, london_137):
+    """Lips shut (0.01 IODs apart), but thinner than the photo's (a driver's pressed lips):
+    far in shape from the photo's mouth, yet with no inside to show; the lips are the photo's
+    own, stretched, not the driving frame's inner lips (SHUT_MOUTH), and so the same frame as
+    with no driving frame at all. Parted, the driving mouth comes in."""
+    from aamclone.landmarks import interocular_distance
+    from aamclone.render._texture import SHUT_MOUTH
+
+    photo, target = london_137
+    points = target.portrait[1]
+    source = open_driving_mouth(videos)
+    lam = np.zeros(target.appearance_model.n_params)
+
+    def lips(gap):
+        shape = target.shape_model.mean.copy()
+        middle = 0.5 * (shape[61:64, 1] + shape[[67, 66, 65], 1])
+        iod = interocular_distance(shape)
+        shape[61:64, 1], shape[[67, 66, 65], 1] = middle - gap * iod / 2, middle + gap * iod / 2
+        # thinner lips: the outer lips halfway to the inner ones
+        shape[49:54, 1] = 0.5 * (shape[49:54, 1] + shape[[61, 61, 62, 63, 63], 1])
+        shape[55:60, 1] = 0.5 * (shape[55:60, 1] + shape[[65, 65, 66, 67, 67], 1])
+        return shape
+
+    def render(shape, with_source):
+        scene = TargetScene.from_image(target, photo, points)
+        for _ in range(4):
+            out = scene.render(shape, lam, source=source if with_source else None)
+        return out, scene.texture.source_mouth_weight
+
+    shut = lips(0.01)
+    out, weight = render(shut, True)
+    assert weight == 0.0
+    np.testing.assert_array_equal(out, render(shut, False)[0])
+    assert render(lips(SHUT_MOUTH[1]), True)[1] > 0.9
 
 
 def test_a_photos_appearance_detail_is_shading_in_its_own_colour(clone_models, london_137,

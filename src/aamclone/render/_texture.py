@@ -332,6 +332,13 @@ WHITES_MIN_OPENING = 0.2
 #: lips along that line, brighter than its dark middle, counted as teeth and kept the driver's
 #: colour (a red-orange line between the lips of London photos under lp_d3's parted lips).
 INSIDE_OPENING = (0.05, 0.15)
+#: ... and a mouth shut under the first of these (inner-lip gaps, inter-ocular distances)
+#: takes nothing from the driving mouth, which comes in up to the second: shut lips unlike the
+#: target's (a driver's thin lips pressed, onto a photo's full ones) were the driver's inner
+#: lips, colour-matched (LIP_REACH), softer than a photo's and without its own lips' sheen
+#: (London 126_03 under lp_d18's shut mouth, her first 150 frames: sharpness ratio, median,
+#: 0.63 -> 0.71; the closed third 0.62 -> 0.74).
+SHUT_MOUTH = (0.02, 0.05)
 
 
 def _teeth_greys(patch: np.ndarray, inner: np.ndarray) -> tuple[float, float]:
@@ -851,6 +858,7 @@ class RealTexture:
         # for the driving mouth's light (see WHITES_MIN_OPENING).
         self._whites = eye_whites(image, points)
         self._source_whites: np.ndarray | None = None
+        self._source_mouth_drawn = 0.0  # (source_mouth_weight)
         if exemplars.n_points != n:
             raise ValueError(f"exemplars have {exemplars.n_points} points, the frame {n}")
         if regions is None:
@@ -949,6 +957,7 @@ class RealTexture:
         other._affines = np.zeros_like(self._affines)
         other.last_choice = {}
         other._source_whites = None
+        other._source_mouth_drawn = 0.0
         other._choice = self._choice.copy(other.regions)
         if appearance is not None:
             other.set_appearance(appearance)
@@ -957,13 +966,15 @@ class RealTexture:
     @property
     def source_mouth_weight(self) -> float:
         """How much of the last drawn mouth's inside came from the driving frame (0 to 1;
-        smoothed over frames, see SOURCE_MOUTH and OPEN_DEFICIT)."""
-        return float(self._choice.source_mouth or 0.0)
+        smoothed over frames, see SOURCE_MOUTH and OPEN_DEFICIT; none for a shut mouth,
+        SHUT_MOUTH)."""
+        return self._source_mouth_drawn
 
     def reset(self) -> None:
         """Forget the smoothing over frames (an unrelated stream of frames follows)."""
         self._choice.reset()
         self._source_whites = None
+        self._source_mouth_drawn = 0.0
 
     # -- choosing ----------------------------------------------------------------------------
     def shape_distances(self, k: int, shape: np.ndarray) -> np.ndarray:
@@ -1120,7 +1131,12 @@ class RealTexture:
             opening = mouth_opening(shape)  # the clone's (IODs: the same on ``face``)
             self._choice.update_source_mouth(shape, opening)
         weight = self._choice.source_mouth
+        if weight and self._has_mouth:
+            lo, hi = SHUT_MOUTH
+            weight *= min(max((opening - lo) / (hi - lo), 0.0), 1.0)
+        self._source_mouth_drawn = 0.0
         if source is not None and self._has_mouth and (weight or 0.0) > 0.02:
+            self._source_mouth_drawn = float(weight)
             self._draw_source_mouth(face, pose, tri, x0, y0, out, source, weight, opening)
         if drawn_open is not None:
             ratios = eye_openings(face) / np.maximum(drawn_open, 1e-6)
