@@ -25,6 +25,7 @@ import json
 from importlib import resources
 
 import numpy as np
+from numba import njit
 
 from ..warp import triangle_areas
 
@@ -158,15 +159,33 @@ def mouth_opening(points: np.ndarray) -> float:
     return float(np.sqrt((gaps * gaps).sum(axis=1)).mean() / iod)
 
 
+#: IBUG68_EYE_LIDS as index arrays: per eye its corners (2, 2) and its lid pairs (2, 2, 2).
+_EYE_CORNERS = np.array([(outer, inner) for outer, inner, _ in IBUG68_EYE_LIDS])
+_EYE_LID_PAIRS = np.array([lids for _, _, lids in IBUG68_EYE_LIDS])
+
+
 def eye_openings(points: np.ndarray) -> np.ndarray:
     """Each eye's lid gap over its width, ``(2,)`` (right eye, points 36-41, first)."""
-    p = np.asarray(points, dtype=np.float64)
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    if p.shape != (68, 2):
+        raise ValueError(f"expected (68, 2) points, got {p.shape}")
     out = np.empty(2)
-    for e, (outer, inner, lids) in enumerate(IBUG68_EYE_LIDS):
-        width = float(np.hypot(*(p[outer] - p[inner])))
-        gap = np.mean([np.hypot(*(p[a] - p[b])) for a, b in lids])
-        out[e] = gap / width if width > 0 else np.nan
+    # (Compiled: it runs several times a frame and target; 45 us in numpy, 80 as a loop.)
+    _eye_openings(p, _EYE_CORNERS, _EYE_LID_PAIRS, out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _eye_openings(p, corners, pairs, out):
+    for e in range(corners.shape[0]):
+        a, b = corners[e, 0], corners[e, 1]
+        width = np.hypot(p[a, 0] - p[b, 0], p[a, 1] - p[b, 1])
+        gap = 0.0
+        for k in range(pairs.shape[1]):
+            a, b = pairs[e, k, 0], pairs[e, k, 1]
+            gap += np.hypot(p[a, 0] - p[b, 0], p[a, 1] - p[b, 1])
+        gap /= pairs.shape[1]
+        out[e] = gap / width if width > 0 else np.nan
 
 
 def eye_opening(points: np.ndarray) -> float:
