@@ -170,7 +170,7 @@ def eye_openings(points: np.ndarray) -> np.ndarray:
     if p.shape != (68, 2):
         raise ValueError(f"expected (68, 2) points, got {p.shape}")
     out = np.empty(2)
-    # (Compiled: it runs several times a frame and target; 45 us in numpy, 80 as a loop.)
+    # (Compiled: it runs several times a frame and target; 30 us a call as a numpy loop.)
     _eye_openings(p, _EYE_CORNERS, _EYE_LID_PAIRS, out)
     return out
 
