@@ -36,6 +36,7 @@ __all__ = [
     "IBUG68_REGIONS",
     "eye_centres",
     "eye_opening",
+    "face_axes",
     "ibug68_reference",
     "interocular_distance",
     "is_ibug68",
@@ -157,6 +158,15 @@ def mouth_opening(points: np.ndarray) -> float:
     # (In array operations, not a loop over the pairs: it runs per frame and per target.)
     gaps = p[_UPPER_INNER_LIPS] - p[_LOWER_INNER_LIPS]
     return float(np.sqrt((gaps * gaps).sum(axis=1)).mean() / iod)
+
+
+def face_axes(points: np.ndarray) -> np.ndarray:
+    """The face's own directions ``(2, 2)``: across it (from the right eye's centre to the
+    left's, a unit vector) and down it (perpendicular: y down for an upright face), for
+    ``points`` (68, 2) iBUG landmarks (a tilted head's too)."""
+    across = np.diff(eye_centres(points), axis=0)[0]
+    across /= max(float(np.linalg.norm(across)), 1e-9)
+    return np.array([across, [-across[1], across[0]]])
 
 
 #: IBUG68_EYE_LIDS as index arrays: per eye its corners (2, 2) and its lid pairs (2, 2, 2).

@@ -44,8 +44,8 @@ from numba import njit
 
 from ..landmarks import (
     IBUG68_REGIONS,
-    eye_centres,
     eye_openings,
+    face_axes,
     interocular_distance,
     is_ibug68,
 )
@@ -968,9 +968,7 @@ def _temples(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     out, rows = [], []
     if is_ibug68(n):
         p = np.asarray(points, dtype=np.float64)
-        across = np.diff(eye_centres(p), axis=0)[0]
-        across /= max(float(np.linalg.norm(across)), 1e-9)
-        down = np.array([-across[1], across[0]])
+        across, down = face_axes(p)
         width = float(np.ptp(p[:, 0]))
         for jaw, brow, outward in ((0, 17, -1.0), (16, 26, 1.0)):
             temple = p[jaw] + float((p[brow] - p[jaw]) @ down) * down

@@ -22,7 +22,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..landmarks import eye_centres, is_ibug68
+from ..landmarks import face_axes, is_ibug68
 
 __all__ = ["MATTE_VERSION", "background_plate", "beside_and_above_head", "head_outline",
            "person_matte"]
@@ -171,8 +171,7 @@ def _strands(image: np.ndarray, matte: np.ndarray, points: np.ndarray) -> np.nda
     reach, sigma = STRAND_REACH * face_w, max(1.0, 0.06 * face_w)
     # "Above the mouth" across the face (a tilted head's too); other schemes: image rows.
     ibug = is_ibug68(len(p))
-    across = np.diff(eye_centres(p), axis=0)[0] if ibug else np.array([1.0, 0.0])
-    down = np.array([-across[1], across[0]]) / max(float(np.linalg.norm(across)), 1e-9)
+    down = face_axes(p)[1] if ibug else np.array([0.0, 1.0])
     mouth = p[48:68].mean(axis=0) if ibug else p.mean(axis=0)
     h, w = matte.shape
     below = ((np.arange(w, dtype=np.float32)[None, :] - mouth[0]) * down[0]
