@@ -15,7 +15,7 @@ import pytest
 
 from aamclone.cli import main
 from aamclone.evaluate import face_hull_sharpness, face_ssim, format_reenactment, self_reenactment
-from aamclone.landmarks import get_landmarker, mouth_opening
+from aamclone.landmarks import IBUG68_EYE_LIDS, get_landmarker, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
 from aamclone.render import (
     LIP_REACH,
@@ -28,6 +28,9 @@ from aamclone.render import (
     eye_whites,
     mouth_gain,
 )
+
+#: Each eye's lid points, upper and lower paired across the eye (the landmarks' eye table).
+LID_PAIRS = tuple(pair for _, _, lids in IBUG68_EYE_LIDS for pair in lids)
 
 
 @pytest.fixture(scope="module")
@@ -423,7 +426,7 @@ def test_eye_whites_are_measured_on_open_eyes_only(target):
     whites = eye_whites(image, points)
     assert whites is not None and whites.shape == (3,) and np.all((whites > 30) & (whites < 256))
     shut = points.copy()
-    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+    for upper, lower in LID_PAIRS:
         shut[[upper, lower], 1] = (points[upper, 1] + points[lower, 1]) / 2
     assert eye_whites(image, shut) is None
     assert eye_whites(image, points[:60]) is None
@@ -442,7 +445,7 @@ def test_a_photos_shut_eye_shows_no_slit_of_white_between_its_lids(london_137, m
     photo, target = london_137
     points = target.portrait[1]
     shape = target.shape_model.mean.copy()
-    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+    for upper, lower in LID_PAIRS:
         middle = (shape[upper, 1] + shape[lower, 1]) / 2
         shape[upper, 1], shape[lower, 1] = middle - 0.4, middle + 0.4
     lam = np.zeros(target.appearance_model.n_params)
@@ -506,7 +509,7 @@ def test_a_photos_lids_cover_its_eyes_without_squashing_them(london_137, monkeyp
     photo, target = london_137
     points = target.portrait[1]
     shape = target.shape_model.mean.copy()
-    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+    for upper, lower in LID_PAIRS:
         shape[lower, 1] -= 0.45 * (shape[lower, 1] - shape[upper, 1])
     lam = np.zeros(target.appearance_model.n_params)
 
@@ -531,7 +534,7 @@ def test_a_photos_lids_cover_its_eyes_without_squashing_them(london_137, monkeyp
     # The upper lids lowered instead (a look down): the eye turns down with them, its iris
     # (the darkest quarter between the lids) as far as the lids came down (3.5 of 3.9 px).
     shape = target.shape_model.mean.copy()
-    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+    for upper, lower in LID_PAIRS:
         shape[upper, 1] += 0.3 * (shape[lower, 1] - shape[upper, 1])
     scene = TargetScene.from_image(target, photo, points)
     out = scene.render(shape, lam)
@@ -561,7 +564,7 @@ def test_a_photos_lowered_lid_carries_its_eyeliner_without_stretching_it(london_
     photo, target = london_135
     points = target.portrait[1]
     shape = target.shape_model.mean.copy()
-    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+    for upper, lower in LID_PAIRS:
         shape[upper, 1] += 0.6 * (shape[lower, 1] - shape[upper, 1])
     lam = np.zeros(target.appearance_model.n_params)
 
@@ -598,7 +601,7 @@ def test_a_shut_eye_is_drawn_from_its_exemplar_over_the_bases_lids(target, monke
     ex = target.exemplars
     lam = np.zeros(target.appearance_model.n_params)
     shape = ex.shapes[int(np.argmin([eye_openings(s).mean() for s in ex.shapes]))].copy()
-    for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+    for upper, lower in LID_PAIRS:
         middle = (shape[upper, 1] + shape[lower, 1]) / 2
         shape[upper, 1], shape[lower, 1] = middle - 0.2, middle + 0.2
 
