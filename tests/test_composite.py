@@ -226,6 +226,8 @@ def test_strands_of_hair_beside_the_head_go_with_the_person(data_dir, monkeypatc
 
     photo = read_image(data_dir / "london" / "neutral" / "135_03.jpg")
     points = DlibLandmarker()(photo).points
+    # (the strands alone: the edge's opacity, measured after them, is another test's)
+    monkeypatch.setattr(person, "_edge_alpha", lambda image, matte, face_w: matte)
     matte = person_matte(photo, points)
     with monkeypatch.context() as m:
         m.setattr(person, "_strands", lambda image, matte, points: np.zeros_like(matte))
@@ -248,6 +250,40 @@ def test_strands_of_hair_beside_the_head_go_with_the_person(data_dir, monkeypatc
     assert grown.any() and np.all(distance[grown] <= reach + 1)
     width = float(np.ptp(points[:, 0]))  # (above the mouth across her face, a little tilted)
     assert np.all(np.nonzero(grown)[0] < points[48:68, 1].mean() + 0.02 * width)
+
+
+def test_a_hair_edge_is_as_opaque_as_its_pixels_are_the_persons():
+    """Wisps at the edge of dark hair over a smooth wall (their pixels part wall, part hair)
+    get the opacity their colour says, where the segmentation gave them all or nothing; a
+    strand inside the hair lit as bright as the wall stays opaque; over a textured wall the
+    edge is left as it was."""
+    from aamclone.render._person import EDGE_REACH, _edge_alpha
+
+    rng = np.random.default_rng(0)
+    h, w, face_w = 240, 320, 200.0
+    xs = np.arange(w, dtype=np.float64)[None, :].repeat(h, axis=0)
+    # Hair from x = 160 on, fading out over 12 pixels to its left (the wisps).
+    truth = np.clip((xs - 148.0) / 12.0, 0.0, 1.0)
+    wall = np.dstack([150 + 0.1 * xs, 160 + 0.05 * xs, 175 + 0 * xs])  # a smooth gradient
+    hair = np.array([45.0, 38.0, 40.0])
+    image = truth[:, :, None] * hair + (1 - truth[:, :, None]) * wall
+    image[100:104, 163:166] = wall[100:104, 163:166]  # a strand lit like the wall, inside
+    image = np.clip(np.round(image + rng.normal(0, 1.5, image.shape)), 0, 255).astype(np.uint8)
+    matte = np.where(truth > 0.5, 255, 0).astype(np.uint8)  # the segmentation's hard edge
+    got = _edge_alpha(image, matte, face_w).astype(np.float64) / 255
+    wisps = (truth > 0.1) & (truth < 0.9)
+    assert np.abs(got[wisps] - truth[wisps]).mean() < 0.06
+    assert np.abs(got[wisps] - truth[wisps]).max() < 0.25
+    reach = EDGE_REACH * face_w
+    far = (xs < 154 - reach) | (xs > 154 + reach)
+    np.testing.assert_array_equal(got[far], matte[far] / 255)  # only the edge's band changes
+    assert got[100:104, 163:166].min() > 0.5  # (the lit strand, 9-12 px inside the edge)
+    # A textured wall: its variation says nothing of what is hair.
+    texture = rng.normal(0, 45, (h, w, 1)).repeat(3, axis=2)
+    busy = np.clip(np.round(truth[:, :, None] * hair + (1 - truth[:, :, None])
+                            * (wall + texture)), 0, 255).astype(np.uint8)
+    kept = _edge_alpha(busy, matte, face_w).astype(int)
+    assert np.abs(kept - matte).max() <= 30
 
 
 def test_substitute_appearance_and_checks(setup):

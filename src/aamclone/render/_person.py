@@ -41,9 +41,18 @@ STRAND_REACH = 0.12
 STRAND_CONTRAST = (18.0, 4.0)
 #: Holes in the matte smaller than this many face widths squared are filled.
 HOLE_AREA = 0.02
+#: The matte's edge is as opaque as the pixels there are the person's: within this many face
+#: widths of the segmentation's edge (made at WORK_SIDE, then a hard edge at full size), a
+#: pixel's opacity is where its colour lies between the background's and the person's nearby.
+#: Opaque, the wisps at a hair's edge (their pixels half the wall's colour) moved with the
+#: head as a grey band with a jagged outline over the plate (lp_d10 as lp_d3's target).
+EDGE_REACH = 0.04
+#: ... where those two colours differ by this RGB distance at least, and this many times the
+#: background's own variation there (fully from twice that): otherwise the edge is kept.
+EDGE_CONTRAST = (30.0, 4.0)
 #: The version of what :func:`person_matte` and :func:`background_plate` make: a model's
 #: portrait cache made by another is made again (see ``aamclone.training.with_portrait_cache``).
-MATTE_VERSION = 2
+MATTE_VERSION = 3
 
 
 def _shrink(image: np.ndarray, side: int) -> tuple[np.ndarray, float]:
@@ -142,7 +151,8 @@ def person_matte(image: np.ndarray, points: np.ndarray, feather: float = 0.004) 
     person = cv2.resize(person, (w, h), interpolation=cv2.INTER_LINEAR)
     sigma = max(0.8, feather * face_w / s)
     person = cv2.GaussianBlur(person, (0, 0), sigma)
-    return _holes_filled(np.maximum(person, _strands(image, person, points)), face_w / s)
+    matte = _holes_filled(np.maximum(person, _strands(image, person, points)), face_w / s)
+    return _edge_alpha(image, matte, face_w / s)
 
 
 def _holes_filled(matte: np.ndarray, face_w: float) -> np.ndarray:
@@ -191,15 +201,8 @@ def _strands(image: np.ndarray, matte: np.ndarray, points: np.ndarray) -> np.nda
     person, above = person[box], above[box]
     beyond = (cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) == 0)
     # The background where the person is: its pixels around, averaged (a normalised blur of
-    # 0.06 face widths, on a copy small enough that it is 3 pixels there: it is smooth).
-    bh, bw = person.shape
-    shrink = min(1.0, 3.0 / sigma)
-    size = (max(2, round(bw * shrink)), max(2, round(bh * shrink)))
-    sums = [cv2.GaussianBlur(cv2.resize(a, size, interpolation=cv2.INTER_AREA), (0, 0),
-                             sigma * shrink)
-            for a in (rgb * beyond[:, :, None], beyond.astype(np.float32))]
-    background = sums[0] / np.maximum(sums[1], 1e-3)[:, :, None]
-    background = cv2.resize(background, (bw, bh), interpolation=cv2.INTER_LINEAR)
+    # 0.06 face widths: it is smooth).
+    background = _spread(rgb, beyond, sigma)
     unlike = np.sqrt(((rgb - background) ** 2).sum(axis=2))
     distance = cv2.distanceTransform((~person).astype(np.uint8), cv2.DIST_L2, 5)
     near = (distance > 0) & (distance <= reach) & above
@@ -215,6 +218,76 @@ def _strands(image: np.ndarray, matte: np.ndarray, points: np.ndarray) -> np.nda
     alpha = np.clip((unlike - 0.5 * threshold) / (0.5 * threshold), 0.0, 1.0) * found
     out = np.zeros_like(matte)
     out[box] = np.round(255 * alpha).astype(np.uint8)
+    return out
+
+
+def _spread(values: np.ndarray, known: np.ndarray, sigma: float) -> np.ndarray:
+    """``values`` (h, w) or (h, w, 3) float32 where ``known`` (h, w) bool, averaged around
+    every pixel (a normalised Gaussian blur of ``sigma`` pixels, on a copy small enough that
+    ``sigma`` is 3 pixels there): a smooth estimate of them where they are not known."""
+    h, w = known.shape
+    shrink = min(1.0, 3.0 / sigma)
+    size = (max(2, round(w * shrink)), max(2, round(h * shrink)))
+    weight = known.astype(np.float32)
+    sums = [cv2.GaussianBlur(cv2.resize(a, size, interpolation=cv2.INTER_AREA), (0, 0),
+                             sigma * shrink)
+            for a in (values * (weight if values.ndim == 2 else weight[:, :, None]), weight)]
+    norm = np.maximum(sums[1], 1e-3)
+    out = sums[0] / (norm if values.ndim == 2 else norm[:, :, None])
+    return cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _edge_alpha(image: np.ndarray, matte: np.ndarray, face_w: float) -> np.ndarray:
+    """``matte`` with its edge's opacity measured (see EDGE_REACH): within EDGE_REACH face
+    widths of the edge, how far each pixel's colour lies from the background's towards the
+    person's there (smooth estimates from the pixels beyond the band on either side), where
+    the two differ by EDGE_CONTRAST (fully from twice the first value) and the background is
+    smooth there."""
+    reach = max(2.0, EDGE_REACH * face_w)
+    person = matte >= 128
+    outside = cv2.distanceTransform((~person).astype(np.uint8), cv2.DIST_L2, 5)
+    inside = cv2.distanceTransform(person.astype(np.uint8), cv2.DIST_L2, 5)
+    band = ((outside > 0) & (outside <= reach)) | ((inside > 0) & (inside <= reach))
+    ys, xs = np.nonzero(band)
+    if len(ys) == 0:
+        return matte
+    h, w = matte.shape
+    pad = int(np.ceil(4 * reach))
+    y0, y1 = max(int(ys.min()) - pad, 0), min(int(ys.max()) + pad + 1, h)
+    x0, x1 = max(int(xs.min()) - pad, 0), min(int(xs.max()) + pad + 1, w)
+    box = (slice(y0, y1), slice(x0, x1))
+    rgb = np.ascontiguousarray(image[box][:, :, :3]).astype(np.float32)
+    band, outside, inside = band[box], outside[box], inside[box]
+    sigma = 1.5 * reach
+    back = outside > reach
+    b = _spread(rgb, back, sigma)
+    f = _spread(rgb, inside > reach, sigma)
+    # The background's own variation there (its pixels against their estimate): a textured
+    # wall does not say what of a pixel is the person's.
+    diff = rgb - b
+    sq = cv2.transform(diff * diff, np.ones((1, 3), np.float32))
+    noise = np.sqrt(_spread(sq, back, sigma)[band])
+    # The rest only in the band, pixel by pixel: (N, 3) colours.
+    x, b, d = diff[band], b[band], (f - b)[band]
+    dd = np.maximum((d * d).sum(axis=1), 1e-6)
+    alpha = (x * d).sum(axis=1) / dd
+    # Only a colour between the two is a mix of them (one off that line, or beyond the
+    # background's, is something else: a lit strand, a picture's frame).
+    off = np.sqrt(((x - alpha[:, None] * d) ** 2).sum(axis=1) / dd)
+    mix = np.clip((0.35 - off) / 0.1, 0.0, 1.0) * np.clip((alpha + 0.25) / 0.1, 0.0, 1.0)
+    floor, times = EDGE_CONTRAST
+    threshold = np.maximum(floor, times * noise)
+    sure = np.clip((np.sqrt(dd) - threshold) / threshold, 0.0, 1.0) * mix
+    # (a measured opacity under 5% or over 95% is the background's or the person's noise)
+    alpha = np.clip((alpha - 0.05) / 0.9, 0.0, 1.0)
+    # Inside, the person grows opaque over the band whatever a pixel's colour: a strand lit as
+    # bright as the wall within the hair is no hole in it.
+    alpha = np.maximum(alpha, np.clip(inside[band] / reach, 0.0, 1.0))
+    sub = matte[box].copy()
+    old = sub[band].astype(np.float32) / 255.0
+    sub[band] = np.round(255.0 * (old + sure * (alpha - old))).astype(np.uint8)
+    out = matte.copy()
+    out[box] = sub
     return out
 
 
