@@ -190,7 +190,11 @@ def test_the_hair_beside_the_temples_moves_with_the_side_of_a_turned_face(setup)
     """A turned face's outline shifts sideways against its brows: the frame's mesh has a point
     at each temple (beside the brow's end, at its height) that moves as the jaw's top point
     below it, so the hair there follows the side of the head instead of stepping out at the
-    ear's height; the brows alone leave it where it is."""
+    ear's height; the brows alone leave it where it is. It stays outside the brow's end and
+    the jaw's top, however far they move out (a triangle between them folded: a notch in the
+    hair beside the eye)."""
+    from aamclone.render._composite import TEMPLE_GAP, TEMPLE_OUT
+
     scene = setup["scene"]
     n, p = len(scene.points), scene.points
     width = float(np.ptp(p[:, 0]))
@@ -207,13 +211,24 @@ def test_the_hair_beside_the_temples_moves_with_the_side_of_a_turned_face(setup)
     still = moved_temples(p.copy())
     np.testing.assert_allclose(still, temples, atol=1e-9)
     turned = p.copy()
-    turned[0:17, 0] += 0.1 * width  # the outline shifted sideways, the brows not
+    turned[0:17, 0] += 0.03 * width  # the outline shifted sideways, the brows not
     shift = moved_temples(turned) - temples
-    np.testing.assert_allclose(shift[:, 0], scene.ring_follow * 0.1 * width, rtol=1e-9)
+    np.testing.assert_allclose(shift[:, 0], scene.ring_follow * 0.03 * width, rtol=1e-9)
     np.testing.assert_allclose(shift[:, 1], 0, atol=1e-9)
     raised = p.copy()
     raised[17:27, 1] -= 0.1 * width
     np.testing.assert_allclose(moved_temples(raised), temples, atol=1e-9)
+    # Turned further, the jaw's top passes where the ring would put the temple: it keeps
+    # outside the jaw's top (the left temple) ...
+    far = p.copy()
+    far[0:17, 0] += 0.1 * width
+    left = moved_temples(far)[0]
+    assert left[0] <= far[0, 0] - TEMPLE_GAP * TEMPLE_OUT * width + 0.002 * width
+    # ... and outside a brow's end carried outwards past it.
+    out = p.copy()
+    out[17, 0] = temples[0, 0] - 0.05 * width
+    gap0 = p[17, 0] - temples[0, 0]
+    assert moved_temples(out)[0, 0] <= out[17, 0] - TEMPLE_GAP * gap0 + 0.002 * width
 
 
 def test_strands_of_hair_beside_the_head_go_with_the_person(data_dir, monkeypatch):

@@ -93,6 +93,13 @@ RING_ROOM = 0.6
 #: pose until none does. Folded, the hair beside the face was torn into streaks (lp_d3's head
 #: moving 70 px towards the border of her 512 px frame).
 MIN_AREA = 0.3
+#: A temple's ring point lies this many face widths outside the jaw's top point, and stays at
+#: least TEMPLE_GAP of its first gap outside its brow's end and the jaw's top, across the
+#: face. Moved as the jaw's top below it alone, it was passed by a brow's end that the mapping
+#: carried outwards (lp_d3's frame 18 onto lp_d10: the brow's end 21 px beyond it), and the
+#: triangle between them folded: a jagged dark notch in the hair beside the eye.
+TEMPLE_OUT = 0.03
+TEMPLE_GAP = 0.5
 
 __all__ = ["TargetScene"]
 
@@ -229,6 +236,7 @@ class TargetScene:
     _image_f32: np.ndarray | None = field(init=False, repr=False)
     _to_model: np.ndarray = field(init=False, repr=False)  # image -> frame (the pose inverted)
     _ring: np.ndarray = field(init=False, repr=False)  # (K, 2) original ring points
+    _temple_guard: np.ndarray = field(init=False, repr=False)  # (k, 4), see _temples
     # The mesh's triangles beyond the face, and their signed areas in the frame (MIN_AREA).
     _outer_triangles: np.ndarray = field(init=False, repr=False)
     _outer_areas: np.ndarray = field(init=False, repr=False)
@@ -308,7 +316,7 @@ class TargetScene:
                                        background)
         params = aam.project(image, points)
         # -- the extended mesh: the face, a moving ring around it, a fixed outer ring --------
-        mesh, ring_pts, weights = _extended_mesh(
+        mesh, ring_pts, weights, temple_guard = _extended_mesh(
             points, apply_transform(params.pose, aam.frame.points), image.shape[:2], ring, outer,
             n_ring)
         # -- colour match at the seam ---------------------------------------------------------
@@ -321,7 +329,7 @@ class TargetScene:
                     appearance_detail=float(appearance_detail))
         _set_private(scene, **_appearance_state(scene, eye_detail_fade, base_choice),
                      **_person_state(scene, background, warp_step, person),
-                     **_ring_state(scene, ring_pts, weights))
+                     **_ring_state(scene, ring_pts, weights, temple_guard))
         return scene
 
     def with_appearance(self, appearance_model: AppearanceModel) -> TargetScene:
@@ -384,6 +392,15 @@ class TargetScene:
         if self.ring_follow > 0:
             weights = self._ring_weights_still if still else self._ring_weights
             out[n : n + k] += weights @ (face - rigid)
+        if len(self._temple_guard):
+            # A temple stays outside its brow's end and jaw's top (TEMPLE_GAP).
+            across = face_axes(face)[0]
+            least = similarity_scale(motion)
+            for row, brow, side, gap in self._temple_guard:
+                i = n + int(row)
+                short = side * float((out[i] - face[int(brow)]) @ across) - least * gap
+                if short < 0.0:
+                    out[i] -= (side * short) * across
         return out
 
     def tear_free_pose(self, shape: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -750,14 +767,17 @@ def _person_state(scene: TargetScene, background: str, warp_step: int,
     }
 
 
-def _ring_state(scene: TargetScene, ring_pts: np.ndarray, weights: np.ndarray) -> dict:
+def _ring_state(scene: TargetScene, ring_pts: np.ndarray, weights: np.ndarray,
+                temple_guard: np.ndarray) -> dict:
     """The scene's precomputed state for moving the extended mesh: the ring's points
     ``ring_pts`` and how they follow the face outline (``weights``, see
-    :func:`_extended_mesh`), the triangles beyond the face and the inverted pose."""
+    :func:`_extended_mesh`), the temples' guard, the triangles beyond the face and the
+    inverted pose."""
     points = scene.points
     return {
         "_to_model": invert_similarity(scene.pose),
         "_ring": ring_pts,
+        "_temple_guard": temple_guard,
         **_outer_triangles(scene.mesh, len(points)),
         # Ring point i follows ring_follow x the outline's (non-rigid) displacement. (Not
         # following it above the nose kept hair above the face still when the brows rise,
@@ -906,7 +926,8 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     and the frame's border (both fixed). Each ring point lies no farther out than RING_ROOM of
     the way to the border. Triangulated with the face points at ``model_points`` (the model's
     mesh in the frame), so that the face triangles are the model's own. Returns the mesh, the
-    ring's points and their outline interpolation weights (K, n).
+    ring's points, their outline interpolation weights (K, n) and the temples' guard
+    (:func:`_temples`).
 
     (A ring at or beyond the border of a tight frame folded its triangles as soon as the face
     moved towards it, and tore the hair beside the face. A second ring, close to the face and
@@ -925,7 +946,8 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
     room = _room(along, out_dir, w, h)
     ring_pts = along + np.minimum(ring * width, RING_ROOM * room)[:, None] * out_dir
-    temples, temple_weights = _temples(points)
+    temples, temple_weights, guard = _temples(points)
+    guard[:, 0] += len(ring_pts)  # (rows of the whole ring)
     ring_pts = np.vstack([ring_pts, temples])
     weights = np.vstack([weights, temple_weights])
     outer_pts = along + outer * width * out_dir
@@ -950,14 +972,16 @@ def _extended_mesh(points: np.ndarray, model_points: np.ndarray, size: tuple[int
     remap[used_fixed] = n + k + np.arange(len(used_fixed))
     mesh_pts = np.vstack([original[: n + k], original[used_fixed]])
     mesh = ReferenceFrame(mesh_pts, remap[tri].astype(np.int32), (h, w))
-    return mesh, ring_pts, weights
+    return mesh, ring_pts, weights, guard
 
 
 def _temples(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The sides of the head at the brows' height, which the frame's mesh moves as the jaw's
     top points below them (ring points close to the face): ``(k, 2)`` points, one a side of a
     68-point face (none for other schemes, or where that point would not lie beside the brow's
-    end), and their weights ``(k, n)`` (see :func:`_resample_outline`).
+    end, or not above the jaw's top), their weights ``(k, n)`` (see :func:`_resample_outline`),
+    and rows ``(2 k, 4)`` of (temple, its brow's end or its jaw's top, the outward side: -1
+    or 1, the least gap between the two across the face, frame pixels; see TEMPLE_GAP).
 
     A turned face's outline shifts sideways against its brows and eyes (lp_d3 turned: the jaw's
     top 0.10-0.13 face widths, the brows' ends 0.01); without these points the hair beside the
@@ -965,17 +989,26 @@ def _temples(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     out sideways at the ear's height (lp_d6 as lp_d3's target).
     """
     n = len(points)
-    out, rows = [], []
+    out, rows, guard = [], [], []
     if is_ibug68(n):
         p = np.asarray(points, dtype=np.float64)
         across, down = face_axes(p)
         width = float(np.ptp(p[:, 0]))
         for jaw, brow, outward in ((0, 17, -1.0), (16, 26, 1.0)):
-            temple = p[jaw] + float((p[brow] - p[jaw]) @ down) * down
-            if outward * float((temple - p[brow]) @ across) > 0.02 * width:
+            above = -float((p[brow] - p[jaw]) @ down)
+            # (a little outside the jaw's top: straight above it, the triangle down to the
+            # next point of the jaw was a sliver that folded as the jaw moved out, lp_d20's)
+            temple = p[jaw] - above * down + outward * TEMPLE_OUT * width * across
+            gap = outward * float((temple - p[brow]) @ across)
+            # (none on the jaw's top point, where the brow's end is as low as it: lp_d19's
+            # was 0.6 px above it)
+            if gap > 0.02 * width and above > 0.05 * width:
                 out.append(temple)
                 rows.append(np.eye(n)[jaw])
-    return np.reshape(out, (-1, 2)), np.reshape(rows, (-1, n))
+                guard.append((len(out) - 1, brow, outward, TEMPLE_GAP * gap))
+                guard.append((len(out) - 1, jaw, outward, TEMPLE_GAP * TEMPLE_OUT * width))
+    return (np.reshape(out, (-1, 2)), np.reshape(rows, (-1, n)),
+            np.reshape(np.asarray(guard, dtype=np.float64), (-1, 4)))
 
 
 def _person_layer(image: np.ndarray, points: np.ndarray,
