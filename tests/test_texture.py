@@ -937,34 +937,6 @@ def test_the_driving_lips_take_the_clones_lip_colour():
     assert np.abs(drawn(source_lips, 255) - source_lips * tint).max() <= 1
 
 
-def test_the_driving_teeth_take_the_light_on_the_eyes_whites():
-    """lp_d3's teeth in her orange light (her whites 76, 49, 37) onto a photo in neutral light
-    (London 117_03's whites 154, 136, 132): inside the mouth they take the whites' light and
-    half their tint, paler and less orange than her own (they were brown); a pale highlight in
-    the lips' band keeps its colour (it turned white); without the whites, as before."""
-    from aamclone.render._texture import _NO_TINT, _blend_faded, _saturation
-
-    source_lips, tooth = np.array([101.0, 47, 35]), np.array([116.0, 75, 55])
-    light_w, tint_w = mouth_gain([154, 136, 132], [76, 49, 37])
-    tri = np.zeros((6, 8), np.int32)
-    alpha = np.full((6, 8), 255, np.uint8)
-
-    def drawn(inside, light_t, tint_t):
-        patch = np.tile(tooth.astype(np.uint8), (6, 8, 1))
-        dst = np.zeros_like(patch)
-        _blend_faded(dst, patch, alpha, tri, 1.0, np.ones(3), 1.0, (0.1, 0.2),
-                     np.full((6, 8), inside, np.uint8), 1.0, np.ones(3),
-                     _saturation(source_lips), light_t, tint_t)
-        return dst[0, 0].astype(float)
-
-    # (a tooth this saturated is a third of a tooth, by the lips' saturation: see _blend_faded)
-    lit = drawn(255, light_w, np.sqrt(tint_w))
-    assert lit.mean() > 1.15 * tooth.mean()
-    assert lit[2] / lit[0] > 1.1 * tooth[2] / tooth[0]  # less orange
-    assert np.abs(drawn(0, light_w, np.sqrt(tint_w)) - tooth).max() <= 1  # the lips' band
-    assert np.abs(drawn(255, -1.0, _NO_TINT) - tooth).max() <= 1  # no whites: as it was
-
-
 def test_a_mouth_of_teeth_keeps_the_colour_of_its_teeth_below_its_median_grey():
     """A grimace shows a mouth of teeth (lp_d3's, cream in her orange light): the teeth are the
     brighter half of the mouth, its dark gaps the rest, so a tooth a little brighter than the

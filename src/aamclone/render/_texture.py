@@ -326,13 +326,6 @@ _LUMA = np.array([0.299, 0.587, 0.114])
 #: whose lids part less than this much of its width has no whites to measure (a blink: the
 #: last open frame's whites hold).
 WHITES_MIN_OPENING = 0.2
-#: The driving mouth's teeth take the light on the eyes' whites (both white, both lit as the
-#: face is: the whites' ratio, clone over driver, within MOUTH_LIGHT, not faded towards white,
-#: and half its tint: the square root), where the whites of both are known. Keeping their own
-#: colour, lp_d3's teeth (116, 75, 55 in her orange light, her whites 76, 49, 37) were brown
-#: on the London photos' neutral light (117_03's whites: 154, 136, 132); with all of the
-#: whites' tint (0.80, 1.10, 1.33 held) mint grey.
-TEETH_BY_WHITES = True
 #: A mouth opened under the first of these inner-lip gaps (inter-ocular distances) has no
 #: inside to show, only the line where its lips meet: it is drawn with the lips' colour match
 #: throughout, the inside's light and teeth coming in up to the second. With the inside's, the
@@ -458,12 +451,9 @@ def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray,
     return min(max(light, light_range[0]), light_range[1]), tint
 
 
-_NO_TINT = np.ones(3)
-
-
 @njit(cache=True, nogil=True)
 def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, light_in,
-                 tint_in, lips_sat, light_teeth=-1.0, tint_teeth=_NO_TINT):
+                 tint_in, lips_sat):
     """Blend ``patch`` into ``dst`` with ``alpha / 255 * weight`` where covered, its colour
     multiplied by ``light`` faded out towards white, ``1 + (light - 1) (1 - grey)`` (grey in
     [0, 1]), and by ``tint`` (3,). Where ``inside`` (uint8) is 255 the gains are ``light_in``
@@ -476,8 +466,7 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
     than a shut mouth's dark inside, they had counted as its teeth and kept the driver's colour
     (lp_d3's orange lower lip on London photos, and the lower lip's inner edge below her
     teeth). A tooth drawn in the lips' band, or between lips hardly parted, is the inside's all
-    the same. With ``light_teeth`` (> 0) and ``tint_teeth`` (3,), the teeth inside take those
-    instead (the light on the eyes' whites, see TEETH_BY_WHITES), not faded towards white."""
+    the same."""
     lo, hi = teeth
     for y in range(tri.shape[0]):
         for x in range(tri.shape[1]):
@@ -493,14 +482,10 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
             # inside's share low, INSIDE_OPENING) a grimace's teeth took the lips' match.
             m = max(inside[y, x] / 255.0, tooth)
             g = 1.0 + (light + m * (light_in - light) - 1.0) * (1.0 - grey)
-            # (the teeth's own light inside only: a lower lip's wet highlight, pale and
-            # bright in the lips' band, turned white)
-            lit = tooth * inside[y, x] / 255.0 if light_teeth > 0.0 else 0.0
-            g += lit * (light_teeth - g)
             fade = 1.0 - tooth  # the tint's share
             for c in range(3):
                 t = tint[c] + m * (tint_in[c] - tint[c])
-                v = patch[y, x, c] * g * (t * fade + tooth + lit * (tint_teeth[c] - 1.0))
+                v = patch[y, x, c] * g * (1.0 + (t - 1.0) * fade)
                 v = min(max(v + 0.5, 0.0), 255.0)
                 v = np.floor(v)  # the colour is a uint8 image, then blended
                 d = dst[y, x, c] * (1.0 - a) + a * v
@@ -1204,7 +1189,6 @@ class RealTexture:
             lips_light, lips_tint = mouth_gain(lips_clone, lips_source, LIPS_LIGHT, LIPS_TINT)
         # The inside no darker than the light on the eyes' whites says (WHITES_MIN_OPENING).
         light_in, tint_in = light, tint
-        light_t, tint_t = -1.0, _NO_TINT
         whites = source.whites
         if whites is not None:
             self._source_whites = whites
@@ -1212,8 +1196,6 @@ class RealTexture:
             light_w, tint_w = mouth_gain(self._whites, self._source_whites)
             if min(light_w, 1.0) > light:
                 light_in, tint_in = min(light_w, 1.0), tint_w
-            if TEETH_BY_WHITES:
-                light_t, tint_t = light_w, np.sqrt(tint_w)
         teeth = _teeth_greys(patch, inner)
         _soften(paste, sigma)
         # The inside's light reaches the inner lips' line (the teeth along it are the
@@ -1226,5 +1208,4 @@ class RealTexture:
         if opened < 1.0:
             inside = (inside * opened + 0.5).astype(np.uint8)
         _blend_faded(region, patch, paste, sub, lips_light, lips_tint, float(weight), teeth,
-                     inside, light_in, tint_in, _saturation(lips_source) if n > 8 else 1.0,
-                     light_t, tint_t)
+                     inside, light_in, tint_in, _saturation(lips_source) if n > 8 else 1.0)
