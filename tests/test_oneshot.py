@@ -245,7 +245,10 @@ def test_a_drivers_wide_eyes_leave_a_photos_lids_its_own(data_dir):
     # Only the frames whose eyes are about as open as the photo's: at frame 123 dlib read her
     # lids lower and the clone's came down (0.89 of the photo's opening), the band is the
     # lid's own skin, 10-12 grey levels brighter (as dlib's points on the clone move by a
-    # pixel when the hair beside the face changes: its eyes drawn the same).
+    # pixel when the hair beside the face changes: its eyes drawn the same). Which frames
+    # count moves with it: with the matte's edge measured (EDGE_REACH) the face was the same
+    # pixels and dlib read frames 114 and 126 at 1.16 and 1.12 of the photo's (1.08, 1.11
+    # before): 3 of 6 frames.
     alike = np.all(np.abs(np.array(opens) - 1.0) < 0.1, axis=1)  # (frames)
-    assert alike.sum() >= 4
+    assert alike.sum() >= 3
     assert np.abs(np.array(changes)[alike]).max() < 12
