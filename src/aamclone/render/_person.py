@@ -190,13 +190,9 @@ def _strands(image: np.ndarray, matte: np.ndarray, points: np.ndarray) -> np.nda
     person = matte >= 128
     # All of it within the box of the person above the mouth, and as far beyond as it reaches
     # and the background's estimate looks.
-    ys, xs = np.nonzero(person & above)
-    if len(ys) == 0:
+    box = _padded_box(person & above, int(np.ceil(2 * reach + 3 * sigma)))
+    if box is None:
         return np.zeros_like(matte)
-    pad = int(np.ceil(2 * reach + 3 * sigma))
-    y0, y1 = max(int(ys.min()) - pad, 0), min(int(ys.max()) + pad + 1, h)
-    x0, x1 = max(int(xs.min()) - pad, 0), min(int(xs.max()) + pad + 1, w)
-    box = (slice(y0, y1), slice(x0, x1))
     rgb = np.ascontiguousarray(image[box][:, :, :3]).astype(np.float32)
     person, above = person[box], above[box]
     beyond = (cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) == 0)
@@ -219,6 +215,17 @@ def _strands(image: np.ndarray, matte: np.ndarray, points: np.ndarray) -> np.nda
     out = np.zeros_like(matte)
     out[box] = np.round(255 * alpha).astype(np.uint8)
     return out
+
+
+def _padded_box(mask: np.ndarray, pad: int) -> tuple[slice, slice] | None:
+    """The box (rows, columns) of ``mask``'s (h, w) set pixels grown by ``pad`` pixels and
+    clipped to it; None where none is set."""
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return None
+    h, w = mask.shape
+    return (slice(max(int(ys.min()) - pad, 0), min(int(ys.max()) + pad + 1, h)),
+            slice(max(int(xs.min()) - pad, 0), min(int(xs.max()) + pad + 1, w)))
 
 
 def _spread(values: np.ndarray, known: np.ndarray, sigma: float) -> np.ndarray:
@@ -248,14 +255,9 @@ def _edge_alpha(image: np.ndarray, matte: np.ndarray, face_w: float) -> np.ndarr
     outside = cv2.distanceTransform((~person).astype(np.uint8), cv2.DIST_L2, 5)
     inside = cv2.distanceTransform(person.astype(np.uint8), cv2.DIST_L2, 5)
     band = ((outside > 0) & (outside <= reach)) | ((inside > 0) & (inside <= reach))
-    ys, xs = np.nonzero(band)
-    if len(ys) == 0:
+    box = _padded_box(band, int(np.ceil(4 * reach)))
+    if box is None:
         return matte
-    h, w = matte.shape
-    pad = int(np.ceil(4 * reach))
-    y0, y1 = max(int(ys.min()) - pad, 0), min(int(ys.max()) + pad + 1, h)
-    x0, x1 = max(int(xs.min()) - pad, 0), min(int(xs.max()) + pad + 1, w)
-    box = (slice(y0, y1), slice(x0, x1))
     rgb = np.ascontiguousarray(image[box][:, :, :3]).astype(np.float32)
     band, outside, inside = band[box], outside[box], inside[box]
     sigma = 1.5 * reach
