@@ -26,6 +26,7 @@ from aamclone.clone import (
     portrait_distance,
     shut_mouth_width,
 )
+from aamclone.clone._mapping import _mouth_widths_at
 from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
     IBUG68_INNER_LIP_PAIRS,
@@ -33,6 +34,7 @@ from aamclone.landmarks import (
     ibug68_reference,
     interocular_distance,
     mouth_opening,
+    mouth_width,
 )
 from aamclone.model import AAM, apply_transform, build_aam, fit_similarity
 from aamclone.render import TargetScene
@@ -256,7 +258,10 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
     rest = np.setdiff1d(np.arange(68), mouth)
     for name, (tgt, _, _) in data["targets"].items():
         m = Mapping.between(src, tgt, "map-residual", k=None)
-        ratio = shut_mouth_width(tgt) / shut_mouth_width(src)
+        # In inter-ocular distances, on faces mapped at their size (the means' similarity).
+        sizes = (m.scale * interocular_distance(tgt.shape_model.mean)
+                 / interocular_distance(src.shape_model.mean))
+        ratio = shut_mouth_width(tgt) / shut_mouth_width(src) * sizes
         assert m.mouth_size_gain == pytest.approx(np.clip(ratio, *MOUTH_SIZE_GAIN))
         print(f"{name}: shut mouth {shut_mouth_width(tgt):.3f} IOD wide against the source's "
               f"{shut_mouth_width(src):.3f}, gain {m.mouth_size_gain:.3f}")
@@ -279,6 +284,35 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
     shut = [s for s in shapes if mouth_opening(s) <= 0.05]
     assert shut and shut_mouth_width(src) == pytest.approx(np.median(
         [np.linalg.norm(s[54] - s[48]) / interocular_distance(s) for s in shut]))
+
+
+def test_two_peoples_mouths_are_measured_from_the_sources_own_width(data):
+    """Between two people the reference's mouth is as wide as the source's own mouths are at
+    its opening (its exemplars'), whatever the source's modes did to the corners in parting
+    its lips as the target's: the reference maps onto a mouth narrower (or wider) than the
+    target's by what it lacks of that width, mapped (the gain, at the faces' sizes), and
+    the correction moves the mouth's points only, along the line of its corners."""
+    src = data["source"]
+    ss = src.shape_model
+    for tgt, _, _ in data["targets"].values():
+        m = Mapping.between(src, tgt, "map-residual", k=None)
+        ref = ss.instance(m.reference_p)
+        own = _mouth_widths_at(src, mouth_opening(apply_transform(
+            fit_similarity(tgt.shape_model.mean, ss.mean), tgt.shape_model.mean)))
+        sizes = (m.scale * interocular_distance(tgt.shape_model.mean)
+                 / interocular_distance(ss.mean))
+        lacks = own[0] - mouth_width(ref)
+        mapped = mouth_width(m.apply_shape(m.reference_p)) - mouth_width(tgt.shape_model.mean)
+        assert mapped == pytest.approx(-m.mouth_size_gain * sizes * lacks, abs=2e-3), lacks
+        base = m._mean.reshape(-1, 2) - tgt.shape_model.mean
+        moved = np.flatnonzero(np.abs(base).max(axis=1) > 1e-9)
+        assert len(moved) and np.all(np.isin(moved, GAIN_REGIONS_68["mouth"]))
+        # Along the corners' line (the target's base is upright: mostly x).
+        assert np.abs(base[moved, 1]).max() < 0.2 * np.abs(base[moved, 0]).max()
+    # The source's width at an opening: its exemplars' near that opening.
+    widest = max(src.exemplars.shapes, key=mouth_opening)
+    at = _mouth_widths_at(src, mouth_opening(widest) + 1.0)  # beyond all: the widest's
+    assert at[0] == pytest.approx(mouth_width(widest))
 
 
 def test_two_peoples_appearance_is_measured_from_their_portraits(data, again):
@@ -432,9 +466,11 @@ def test_clamping_holds(data, ellipsoid):
     free = Mapping.between(src, tgt, "map", k=None)
     free = free.replace(region_gains={"mouth": 1.0 / free.mouth_size_gain})
     shape, lam_t = m.apply(p, lam)
-    q = tgt.shape_model.project(shape)
-    q_free = tgt.shape_model.project(free.apply(p, lam)[0])
     sm, am = tgt.shape_model, tgt.appearance_model
+    # ... and the base's own move (the mouth's width, see
+    # test_two_peoples_mouths_are_measured_from_the_sources_own_width), not a parameter.
+    q = sm.project(shape - (m._mean.reshape(-1, 2) - sm.mean))
+    q_free = sm.project(free.apply(p, lam)[0] - (free._mean.reshape(-1, 2) - sm.mean))
     # Exactly the models' own clamp of the unclamped mapping.
     np.testing.assert_allclose(q, sm.clamp(q_free, k, ellipsoid), atol=1e-9)
     np.testing.assert_allclose(lam_t, am.clamp(free.apply(p, lam)[1], k, ellipsoid), atol=1e-9)

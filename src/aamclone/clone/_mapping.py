@@ -355,23 +355,26 @@ class Mapping:
             appearance_residual=None if appearance_residual is None else float(appearance_residual),
             k=None if k is None else float(k), ellipsoid=bool(ellipsoid), region_gains=region_gains,
             mouth_size_gain=mouth_gain, appearance_offset=app_offset)
-        mapping._set_operators(ops, rel, *_driver_transfers(source, target, rel, reference, g[::2]),
+        mapping._set_operators(ops, rel, g,
+                               *_driver_transfers(source, target, rel, reference, g[::2]),
                                app_centre, _philtrum_hold(source, target, rel, reference))
         return mapping
 
-    def _set_operators(self, ops: _Operators, rel: _ShapeRelation,
+    def _set_operators(self, ops: _Operators, rel: _ShapeRelation, gains: np.ndarray,
                        lids: LidTransfer | None, brows: BrowTransfer | None,
                        app_centre: np.ndarray | None, philtrum: PhiltrumHold | None) -> None:
         """Set the per-frame operators (see :meth:`apply`) of a mapping :meth:`between` is
-        making: ``ops``, the target's base moved by ``rel``, the eyelids' and the brows'
-        transfers ``lids`` and ``brows``, what the source's portrait maps onto ``app_centre``
-        (with an appearance offset), the upper lip's hold below the nose ``philtrum``."""
+        making: ``ops``, the target's base moved by ``rel`` (``gains`` (2n,) the gains on the
+        displacement), the eyelids' and the brows' transfers ``lids`` and ``brows``, what the
+        source's portrait maps onto ``app_centre`` (with an appearance offset), the upper
+        lip's hold below the nose ``philtrum``."""
         st = self.target.shape_model
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
             "_basis": np.ascontiguousarray(ops.basis),
             "_res": None if ops.res is None else np.ascontiguousarray(ops.res),
-            "_mean": np.ascontiguousarray(st.mean.ravel() + rel.base_offset, dtype=np.float64),
+            "_mean": np.ascontiguousarray(st.mean.ravel() + rel.base_offset
+                                          - rel.mouth_widen * gains, dtype=np.float64),
             "_a_op": None if ops.a_op is None else np.ascontiguousarray(ops.a_op),
             "_src_shape_limits": ops.src_shape,
             "_tgt_shape_limits": ops.tgt_shape,
@@ -576,6 +579,9 @@ class _ShapeRelation:
     shape_residual: np.ndarray
     base_offset: np.ndarray  # (2n,) added to the target's mean (target coordinates)
     one_person: float  # "auto": the weight of the whole rendition (NaN otherwise)
+    # (2n,) What the reference's mouth lacks of the source's own width at its opening
+    # (:func:`_mouth_widened`, in target coordinates): taken off the target's base, mapped.
+    mouth_widen: np.ndarray
 
     @classmethod
     def of(cls, source: AAM, target: AAM, reference: str) -> _ShapeRelation:
@@ -589,6 +595,7 @@ class _ShapeRelation:
         s_t = st.components.astype(np.float64)  # (q, 2n)
         p_ref = np.zeros(ss.n_params)
         offset = np.zeros(2 * ss.n_points)
+        widen = np.zeros(2 * ss.n_points)
         same = float("nan")
         # A one-shot source's mean is its own neutral photo: displacements from it are already
         # the expression (projecting another face onto its borrowed modes would add identity).
@@ -608,6 +615,9 @@ class _ShapeRelation:
                 p_ref = w * p_ref + (1.0 - w) * openings
             lim = 2.0 * ss.param_std
             p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
+            if w < 1 and is_ibug68(source.n_points):
+                widths = _mouth_widths_at(source, mouth_opening(aligned))
+                widen = (1.0 - w) * _mouth_widened(ss.instance(p_ref), widths)
             if reference == "auto" and same > 0:
                 # One person: what the rendition cannot express of the target's mean (a mouth
                 # that one model's data shows open and the other's never) is expression too;
@@ -622,7 +632,8 @@ class _ShapeRelation:
         # back would remove the missing component twice over. We add back the part missing.
         res_src = s_s - shape_R.T @ s_t_rot  # (r, 2n), source orientation
         shape_residual = _rotate_rows(res_src, rot) / scale  # into target coordinates
-        return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset, same)
+        return cls(scale, rot, s_s, s_t, p_ref, shape_R, shape_residual, offset, same,
+                   _rotate_rows(widen.reshape(1, -1), rot)[0] / scale)
 
 
 def _two_people_weight(rel: _ShapeRelation, reference: str) -> float:
@@ -726,8 +737,63 @@ def _mouth_size_gain(source: AAM, target: AAM, rel: _ShapeRelation, reference: s
     if not is_ibug68(target.n_points) or weight <= 0:
         return 1.0
     ratio = shut_mouth_width(target) / shut_mouth_width(source)
+    # The displacements are mapped at the faces' size (the similarity between the means), and
+    # the widths are in inter-ocular distances: a driver whose eyes sit closer than the
+    # target's for her face's size (lp_d6 onto London 135_03: 0.89 of the target's IODs a
+    # face-size pixel) gave mouths opened that much less for their width.
+    ratio *= rel.scale * interocular_distance(target.shape_model.mean) \
+        / interocular_distance(source.shape_model.mean)
     ratio = min(max(ratio, MOUTH_SIZE_GAIN[0]), MOUTH_SIZE_GAIN[1])
     return float(1.0 + weight * (ratio - 1.0))
+
+
+#: The inner-lip gaps (inter-ocular distances) over which a model's frames count as opened
+#: as far as a given gap (:func:`_mouth_widths_at`: a Gaussian's sigma).
+WIDTH_AT_OPENING = 0.04
+
+
+def _mouth_widths_at(model: AAM, opening: float) -> np.ndarray:
+    """How wide ``model``'s person holds the mouth when its lips part ``opening`` (IODs):
+    the outer corners' (48, 54) and inner corners' (60, 64) distances over the IOD ``(2,)``,
+    the medians of its exemplars weighted by how near their opening is (WIDTH_AT_OPENING),
+    its mean shape's without exemplars."""
+    shapes = [model.shape_model.mean]
+    if model.exemplars is not None and len(model.exemplars.shapes):
+        shapes = list(model.exemplars.shapes)
+    widths = np.array([_corner_widths(q) for q in shapes])  # (m, 2)
+    z2 = ((np.array([mouth_opening(q) for q in shapes]) - opening) / WIDTH_AT_OPENING) ** 2
+    near = np.exp(-0.5 * (z2 - z2.min()))  # the nearest weighs 1, however far
+    out = np.empty(2)
+    for j in range(2):
+        order = np.argsort(widths[:, j])
+        cum = np.cumsum(near[order])
+        out[j] = widths[order[np.searchsorted(cum, 0.5 * cum[-1])], j]
+    return out
+
+
+def _corner_widths(points: np.ndarray) -> np.ndarray:
+    """The outer (48-54) and inner (60-64) mouth corners' distances over the IOD ``(2,)``."""
+    p = np.asarray(points, dtype=np.float64)
+    iod = interocular_distance(p)
+    return np.array([np.hypot(*(p[54] - p[48])), np.hypot(*(p[64] - p[60]))]) / iod
+
+
+def _mouth_widened(shape: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """The displacement ``(2n,)`` that makes ``shape``'s (68, 2) mouth ``widths`` wide (outer
+    and inner corners, IODs; :func:`_corner_widths`): its outer and its inner lips each
+    stretched along their corners' line about their centre, nothing else moved."""
+    out = np.zeros_like(shape, dtype=np.float64)
+    have = _corner_widths(shape)
+    iod = interocular_distance(shape)
+    for idx, (a, b), want, now in ((np.arange(48, 60), (48, 54), widths[0], have[0]),
+                                   (np.arange(60, 68), (60, 64), widths[1], have[1])):
+        if not (now > 0 and np.isfinite(want)):
+            continue
+        axis = (shape[b] - shape[a]) / (now * iod)
+        centre = 0.5 * (shape[a] + shape[b])
+        along = (shape[idx] - centre) @ axis
+        out[idx] = np.outer(along * (want / now - 1.0), axis)
+    return out.ravel()
 
 
 def _with_mouth_gap(ss, p: np.ndarray, aligned: np.ndarray) -> np.ndarray:
