@@ -252,3 +252,32 @@ def test_a_drivers_wide_eyes_leave_a_photos_lids_its_own(data_dir):
     alike = np.all(np.abs(np.array(opens) - 1.0) < 0.1, axis=1)  # (frames)
     assert alike.sum() >= 3
     assert np.abs(np.array(changes)[alike]).max() < 12
+
+
+def test_a_drivers_rest_gaze_is_its_own_typical_one(clone_models):
+    """Where a photo's irises turn from (GazeRest): the median of the driver's recent iris
+    positions, drawn towards its model's own (its exemplars' median) over the first frames;
+    a look aside of a few seconds stays one; an eye not found keeps its rest."""
+    from aamclone.landmarks import iris_positions
+    from aamclone.session import GazeRest, rest_irises
+
+    model = clone_models["d18"][1]
+    prior = rest_irises(model)
+    ex = model.exemplars
+    found = np.array([iris_positions(im, p) for im, p in zip(ex.images, ex.points, strict=True)])
+    np.testing.assert_allclose(prior, np.nanmedian(found, axis=0))
+    assert np.isfinite(prior[:, 0]).all()
+    rest = GazeRest(prior, frames=300, weight=30)
+    at = np.array([[0.05, 0.0], [-0.05, 0.0]])
+    first = rest.update(at)  # one frame against the prior's 30
+    np.testing.assert_allclose(first[:, 0], (at[:, 0] + 30 * prior[:, 0]) / 31)
+    for _ in range(299):
+        now = rest.update(at)
+    np.testing.assert_allclose(now[:, 0], (300 * at[:, 0] + 30 * prior[:, 0]) / 330)
+    aside = at + (0.15, 0.0)
+    for _ in range(90):  # three seconds looking aside: the rest hardly moves
+        now = rest.update(aside)
+    np.testing.assert_allclose(now[:, 0], (300 * at[:, 0] + 30 * prior[:, 0]) / 330)
+    lost = rest.update(np.full((2, 2), np.nan))
+    np.testing.assert_allclose(lost, now)
+    assert GazeRest(None).update(None) is None

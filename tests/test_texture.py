@@ -15,7 +15,7 @@ import pytest
 
 from aamclone.cli import main
 from aamclone.evaluate import face_hull_sharpness, face_ssim, format_reenactment, self_reenactment
-from aamclone.landmarks import IBUG68_EYE_LIDS, get_landmarker, mouth_opening
+from aamclone.landmarks import IBUG68_EYE_LIDS, get_landmarker, iris_positions, mouth_opening
 from aamclone.model import apply_transform, fit_similarity, load_aam, save_aam
 from aamclone.render import (
     LIP_REACH,
@@ -90,7 +90,9 @@ def open_driving_mouth(videos):
     frames = read_frames(videos / "lp_d18.mp4", list(range(60, 160, 8)))
     found = [(f.image, lm(f.image)) for f in frames]
     image, landmarks = max(found, key=lambda x: mouth_opening(x[1].points))
-    return DrivingFrame(image, landmarks.points)
+    # Looking where it looks at rest: a photo's irises stay as they are (IRIS_TURN).
+    irises = iris_positions(image, landmarks.points)
+    return DrivingFrame(image, landmarks.points, irises=irises, rest_irises=irises)
 
 
 def test_exemplars_are_the_training_frames_at_native_resolution(target, tmp_path):
@@ -489,6 +491,85 @@ def test_a_shut_eyes_catchlight_is_filled_in_and_its_lashes_kept():
     _close_lid_gaps(face, np.array([0.05, 1.0]), 0, 0, out)
     assert out[20, 22:24].mean() < 120  # no brighter than the lashes around it and the lids
     assert out[20, 13:19].mean() < 60 and out[20, 28:32].mean() < 60  # the lashes are kept
+
+
+def test_a_turned_iris_moves_whole_and_the_eyes_corners_stay():
+    """An iris turned along its eye (IRIS_TURN) moves by the turn, whole (its width kept);
+    the white between it and the corners is stretched or squeezed, the corners, the lids'
+    line and everything outside the eye stay."""
+    import cv2
+
+    from aamclone.render._texture import _turn_iris
+
+    out = np.full((60, 100, 3), 170, np.uint8)
+    face = np.zeros((68, 2))
+    face[36:42] = [(20, 30), (35, 22), (65, 22), (80, 30), (65, 38), (35, 38)]
+    face[42:48] = face[36:42] + (200, 0)  # the other eye outside the box
+    eye = np.zeros((60, 100), np.uint8)
+    cv2.fillPoly(eye, [np.round(face[36:42]).astype(np.int32)], 1)
+    out[eye > 0] = 235  # the white
+    cv2.circle(out, (50, 30), 7, (40, 40, 40), -1)  # the iris, at the eye's middle
+    before = out.copy()
+
+    def iris(image):
+        dark = image[..., 0] < 100
+        xs = np.nonzero(dark)[1]
+        return xs.mean(), np.ptp(xs)
+
+    _turn_iris(face, 0, 0.1, 0.0, 0, 0, out)  # a tenth of the eye's 60 px to the right
+    (x_before, w_before), (x_after, w_after) = iris(before), iris(out)
+    assert x_after - x_before == pytest.approx(6.0, abs=0.6)
+    assert abs(w_after - w_before) <= 1
+    outside = cv2.dilate(eye, np.ones((3, 3), np.uint8)) == 0
+    np.testing.assert_array_equal(out[outside], before[outside])
+    for x in (22, 78):  # by the corners, nothing moves (no skin drawn into the white)
+        np.testing.assert_array_equal(out[27:34, x - 2:x + 3], before[27:34, x - 2:x + 3])
+    # No turn beyond what the white can take: an iris already by the corner stays put.
+    out = before.copy()
+    _turn_iris(face, 0, 0.1, 0.3, 0, 0, out)
+    np.testing.assert_array_equal(out, before)
+    out = before.copy()
+    _turn_iris(face, 0, 0.3, 0.0, 0, 0, out)  # as far as it can: 0.6 (0.42 - 0.22) = 0.12
+    assert iris(out)[0] - x_before == pytest.approx(7.2, abs=0.6)
+
+
+def test_a_photos_irises_turn_with_the_drivers_from_its_rest(london_135):
+    """A one-photo target's irises follow where the driving eyes turn from their rest
+    (DrivingFrame.rest_irises), smoothed over frames, at most IRIS_TURN's first value; without
+    a turn, its eyes are the photo's."""
+    from aamclone.landmarks import iris_positions
+    from aamclone.render import IRIS_TURN
+
+    photo, target = london_135
+    points = target.portrait[1]
+    scene = TargetScene.from_image(target, photo, points)
+    shape = target.shape_model.mean
+    lam = np.zeros(target.appearance_model.n_params)
+    face = apply_transform(scene.pose, shape)
+    own = iris_positions(photo, points)
+    assert scene.turns_irises and np.isfinite(own[:, 0]).all()
+
+    def driven(turn: float, frames: int = 8) -> np.ndarray:
+        rest = np.zeros((2, 2))
+        looks = rest + (turn, 0.0)
+        scene.texture.reset()
+        for _ in range(frames):
+            out = scene.render(shape, lam, source=DrivingFrame(
+                photo, points, irises=looks, rest_irises=rest))
+        return out
+
+    still = driven(0.0)
+    inside = between_the_lids(photo.shape[:2], face[36:42])
+    plain = scene.render(shape, lam)  # no driving frame: nothing turns
+    np.testing.assert_array_equal(still, plain)
+    left = iris_positions(driven(-0.08), face)[:, 0] - iris_positions(still, face)[:, 0]
+    right = iris_positions(driven(0.08), face)[:, 0] - iris_positions(still, face)[:, 0]
+    far = iris_positions(driven(0.5), face)[:, 0] - iris_positions(still, face)[:, 0]
+    print(f"irises moved {left.round(3)} for a turn of -0.08, {right.round(3)} for +0.08, "
+          f"{far.round(3)} for 0.5 (held to {IRIS_TURN[0]})")
+    assert np.all((left < -0.05) & (left > -0.11)) and np.all((right > 0.05) & (right < 0.11))
+    assert np.all((far > 0.05) & (far < IRIS_TURN[0] + 0.03))
+    assert inside.sum() > 30
 
 
 def between_the_lids(size: tuple[int, int], eye: np.ndarray) -> np.ndarray:

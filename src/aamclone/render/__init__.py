@@ -16,6 +16,7 @@ from ._person import (
 )
 from ._sheet import contact_sheet, draw_mesh, grid, label_tile, model_sheet
 from ._texture import (
+    IRIS_TURN,
     LIP_REACH,
     DrivingFrame,
     RealTexture,
@@ -25,6 +26,7 @@ from ._texture import (
 )
 
 __all__ = [
+    "IRIS_TURN",
     "LIP_REACH",
     "MATTE_VERSION",
     "RENDERERS",

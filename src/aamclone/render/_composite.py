@@ -628,9 +628,17 @@ class TargetScene:
 
     @property
     def uses_gaze(self) -> bool:
-        """Whether where the driving eyes look chooses anything in this scene's renders (its
-        texture has eye regions): worth finding for :class:`DrivingFrame`."""
-        return self._texture is not None and self._texture.uses_gaze
+        """Whether where the driving eyes look matters to this scene's renders (its texture
+        chooses eye regions by it, or turns a photo's irises): worth finding for
+        :class:`DrivingFrame`."""
+        return self._texture is not None and (self._texture.uses_gaze
+                                              or self._texture.turns_irises)
+
+    @property
+    def turns_irises(self) -> bool:
+        """Whether this scene turns a photo's irises as the driving eyes turn (see
+        :data:`~aamclone.render.IRIS_TURN`): the driver's rest gaze is worth keeping."""
+        return self._texture is not None and self._texture.turns_irises
 
     @property
     def person_matte(self) -> np.ndarray | None:

@@ -71,6 +71,7 @@ from ..warp import (
     through_mesh,
     warp_to_frame,
 )
+from ._blend import alpha_blend
 from ._choice import (
     _PORTRAIT,
     ExemplarChoice,
@@ -94,6 +95,10 @@ class DrivingFrame:
     points: np.ndarray
     irises: np.ndarray | None = None
     find_irises: Callable[[], np.ndarray | None] | None = None
+    #: Where the driving eyes look at rest (``(2, 2)``, as ``irises``; a session follows it,
+    #: :class:`~aamclone.session.GazeRest`), the origin of a one-photo clone's iris motion
+    #: (:data:`IRIS_TURN`); None: where the photo's own eyes look.
+    rest_irises: np.ndarray | None = None
 
     def gaze(self) -> np.ndarray:
         """Where the driving eyes look, ``(2, 2)`` (NaN for an eye not found)."""
@@ -171,6 +176,20 @@ MOUTH_SHARPEN = (1.0, 0.8)
 #: target's eyes, real eyes of its exemplars nearly as open, are left so (drawn so too, 56
 #: video pairs: eye amplitude 34 -> 35, every goal 6 -> 4 at the sharpness and brows goals).
 UNCOVERED_EYE = (1.0, 1.15)
+#: A photo has one gaze, and a one-photo clone stared ahead while its driver looked aside or
+#: crossed her eyes (gaze amplitude, clone over driver, median 0.14 under lp_d6, 0.29 under
+#: lp_d3 onto 30 London photos). So its irises turn with the driver's: each iris moves along
+#: its eye's corner line by as much as the driver's has from where it looks at rest (its
+#: recent median, :class:`~aamclone.session.GazeRest`), in eye widths, at most the first of
+#: these; within the second (eye widths
+#: either side of the iris's centre) the eye moves whole, and from there to the fourth (eye
+#: widths from the corners' midpoint) the white is stretched or squeezed; beyond it, by the
+#: corners, nothing moves (pulled from beyond a corner, the skin came into the white). The
+#: third: the share of the way to the driver's position it goes each frame (iris positions
+#: jitter by about 0.01 eye widths from frame to frame).
+IRIS_TURN = (0.18, 0.22, 0.5, 0.42)
+#: Eyes whose lids part less than this (eye widths) are not turned: no iris to see.
+IRIS_TURN_OPENING = 0.12
 #: A clone's upper lid carries its margin with it (drawn from a photo, a base or an eye's
 #: exemplar): what lies within the first of these (eye widths) above the lid's points (lashes,
 #: eyeliner, the lid's rim) moves as the lid moves, and the lid's skin above it stretches up to
@@ -510,18 +529,27 @@ def _sharpen_to(patch: np.ndarray, region: np.ndarray, lips: np.ndarray) -> None
     cv2.addWeighted(patch, 1.0 + gain, blurred, -gain, 0.0, dst=patch)
 
 
+def _uncover_weight(ratio: float) -> float:
+    """How much of an eye :func:`_uncover_eye` draws, for the clone's eye opening over the
+    photo's ``ratio`` (UNCOVERED_EYE)."""
+    full, none = UNCOVERED_EYE
+    return min(max((none - ratio) / (none - full), 0.0), 1.0)
+
+
 def _uncover_eye(face: np.ndarray, eye: int, ratio: float, lower_by: float,
                  image: np.ndarray, points: np.ndarray, x0: int, y0: int,
-                 out: np.ndarray) -> None:
+                 out: np.ndarray, turn: tuple[float, float] = (0.0, 0.0)) -> None:
     """Draw eye ``eye``'s inside (0 the right eye, points 36-41, 1 the left; between the lids
     of ``face``, 68 points in frame pixels) as the eye of ``image`` (an upsampled copy of the
     frame it is drawn from, landmarks ``points`` there) moved by the similarity of its
     corners, and down by ``lower_by`` eye widths (how much lower the clone's upper lid is than
-    its, :func:`~aamclone.clone.lid_heights`), where the clone's eye opens no wider than it
-    (its opening over that eye's, ``ratio``; see UNCOVERED_EYE), into ``out`` (the face's box
-    at ``(x0, y0)``)."""
-    full, none = UNCOVERED_EYE
-    weight = min(max((none - ratio) / (none - full), 0.0), 1.0)
+    its, :func:`~aamclone.clone.lid_heights`), its iris turned by ``turn`` = (shift, where the
+    iris is; see :func:`_turn_field`), where the clone's eye opens no wider than it (its
+    opening over that eye's, ``ratio``; see UNCOVERED_EYE), into ``out`` (the face's box at
+    ``(x0, y0)``). One resampling of the upsampled copy: turned in the frame drawn, by a
+    second bilinear resampling, the eyes lost their lashes' detail (face sharpness against the
+    photos' own, median over 90 photo pairs, 0.834 -> 0.782)."""
+    weight = _uncover_weight(ratio)
     h, w = out.shape[:2]
     idx = IBUG68_REGIONS[("right_eye", "left_eye")[eye]]
     poly = face[idx]
@@ -537,12 +565,81 @@ def _uncover_eye(face: np.ndarray, eye: int, ratio: float, lower_by: float,
     if lower_by > 0:
         across = face[corners[1]] - face[corners[0]]  # an eye width long
         to_source[:, 2] -= to_source[:, :2] @ (lower_by * np.array([-across[1], across[0]]))
-    drawn = cv2.warpAffine(image, to_source, size, flags=cv2.INTER_LINEAR
-                           | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    field = _turn_field(face, eye, *turn, box, size)
+    if field is None:
+        drawn = cv2.warpAffine(image, to_source, size, flags=cv2.INTER_LINEAR
+                               | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    else:  # pulled from behind along the corner line, then into the upsampled copy
+        px, py = field
+        a = to_source.astype(np.float32)
+        drawn = cv2.remap(image, a[0, 0] * px + a[0, 1] * py + a[0, 2],
+                          a[1, 0] * px + a[1, 1] * py + a[1, 2], cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
     mask = _polygon_mask(poly, box[0], box[1], (size[1], size[0]))
     alpha = mask.astype(np.float32)[..., None] * (weight / 255.0)
     roi = out[by0:by1, bx0:bx1]
     roi[:] = (roi * (1.0 - alpha) + drawn * alpha + 0.5).astype(np.uint8)
+
+
+def _turn_field(face: np.ndarray, eye: int, shift: float, iris_x: float, box: np.ndarray,
+                size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Where each pixel of a box (top-left ``box`` (2,) frame pixels, ``size`` (w, h)) over
+    eye ``eye`` of ``face`` (68 points, frame pixels) is drawn from, ``(x, y)`` (h, w) float32
+    box pixels, for its iris, at ``iris_x`` along its corner line (eye widths from the
+    corners' midpoint, towards the image's right corner, as
+    :func:`~aamclone.landmarks.iris_positions` gives it), to move ``shift`` eye widths along
+    that line: within IRIS_TURN's reach of the iris's new centre the eye moves whole, the
+    white between it and each corner stretches or squeezes, by the corners nothing moves
+    (None: nothing moves at all)."""
+    idx = IBUG68_REGIONS[("right_eye", "left_eye")[eye]]
+    left, right = face[idx[0]], face[idx[3]]
+    width = float(np.hypot(*(right - left)))
+    if not width >= 4.0 or not np.isfinite(iris_x):
+        return None
+    reach, end = IRIS_TURN[1], IRIS_TURN[3]
+    # The white ahead of the iris is squeezed at most to 40% (a warp that does not fold):
+    # |shift| <= 1.5 (end - reach - |iris_x + shift|).
+    ahead = np.sign(shift) * iris_x  # how far the iris is already that way
+    if abs(shift) > 1.5 * (end - reach - abs(iris_x + shift)):
+        shift = np.sign(shift) * max(0.6 * (end - reach - ahead), 0.0)
+    if abs(shift) < 1e-3:
+        return None
+    centre = iris_x + shift  # where the iris goes
+    u = (right - left) / width
+    mid = 0.5 * (left + right) - box  # in the box's pixels
+    xs = np.arange(size[0], dtype=np.float32)[None, :]
+    ys = np.arange(size[1], dtype=np.float32)[:, None]
+    # Eye widths along the corner line, and how much of the shift each pixel takes.
+    t = (xs - np.float32(mid[0])) * np.float32(u[0] / width) \
+        + (ys - np.float32(mid[1])) * np.float32(u[1] / width)
+    lo, hi = centre - reach, centre + reach
+    whole = np.minimum((t + np.float32(end)) * np.float32(1 / max(lo + end, 1e-6)),
+                       (np.float32(end) - t) * np.float32(1 / max(end - hi, 1e-6)))
+    np.clip(whole, 0.0, 1.0, out=whole)
+    d = whole * np.float32(shift * width)  # pixels along the line, pulled from behind
+    return xs - d * np.float32(u[0]), ys - d * np.float32(u[1])
+
+
+def _turn_iris(face: np.ndarray, eye: int, shift: float, iris_x: float, x0: int, y0: int,
+               out: np.ndarray) -> None:
+    """Move eye ``eye``'s iris, drawn in ``out`` (the face's box at ``(x0, y0)``), by
+    ``shift`` eye widths along its corner line, between its lids (:func:`_turn_field`): for an
+    eye drawn from the mesh, not (only) by :func:`_uncover_eye`, which turns it as it draws.
+    Resampled again, with Lanczos: bilinear, the lashes of the eyes opened wider than the
+    photo's blurred (8 photo pairs under lp_d18 and lp_d6: face sharpness, median, 0.821 ->
+    0.796; with Lanczos 0.821, as unturned)."""
+    h, w = out.shape[:2]
+    poly = face[IBUG68_REGIONS[("right_eye", "left_eye")[eye]]]
+    by0, by1, bx0, bx1 = _bounds(poly[:, 0], poly[:, 1], 2, x0, y0, h, w)
+    if bx1 - bx0 < 3 or by1 - by0 < 2:
+        return
+    box = np.array([x0 + bx0, y0 + by0], dtype=np.float64)
+    field = _turn_field(face, eye, shift, iris_x, box, (bx1 - bx0, by1 - by0))
+    if field is None:
+        return
+    roi = out[by0:by1, bx0:bx1]
+    moved = cv2.remap(roi, *field, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REPLICATE)
+    alpha_blend(roi, moved, _polygon_mask(poly, box[0], box[1], roi.shape[:2]))
 
 
 #: Per eye (0 the right, 1 the left): its upper lid's points from the image's left corner to
@@ -887,6 +984,11 @@ class RealTexture:
         self.regions: list[_Region] = [
             _exemplar_region(frame, name, spec, low, base_shape, shapes, self._unit)
             for name, spec in regions.items()] if keep else []
+        # Where the eyes of a face without eye regions (a photo) look (IRIS_TURN; a video
+        # target's eyes are its exemplars'), and how far its irises are turned now.
+        self._rest_irises = (iris_positions(image, points)
+                             if len(points) == 68 and not self.regions else None)
+        self._iris_shift = np.zeros(2)
         # (K + 1, 2, 2) where the base's and the exemplars' eyes look (NaN: not found).
         irises = np.stack([iris_positions(image, points)]
                           + [iris_positions(exemplars.images[k], exemplars.points[k])
@@ -934,6 +1036,11 @@ class RealTexture:
         """Whether the driving face's irises choose anything here (the scene has eye regions)."""
         return self._choice.uses_gaze
 
+    @property
+    def turns_irises(self) -> bool:
+        """Whether the driving face's irises turn the clone's (a photo's eyes, IRIS_TURN)."""
+        return self._rest_irises is not None and bool(np.isfinite(self._rest_irises[:, 0]).any())
+
     def set_appearance(self, appearance: tuple[np.ndarray, np.ndarray] | None) -> None:
         """Use this appearance basis ``(mean, components)`` for the parameters of :meth:`draw`."""
         parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
@@ -958,6 +1065,7 @@ class RealTexture:
         other.last_choice = {}
         other._source_whites = None
         other._source_mouth_drawn = 0.0
+        other._iris_shift = np.zeros(2)
         other._choice = self._choice.copy(other.regions)
         if appearance is not None:
             other.set_appearance(appearance)
@@ -975,6 +1083,7 @@ class RealTexture:
         self._choice.reset()
         self._source_whites = None
         self._source_mouth_drawn = 0.0
+        self._iris_shift = np.zeros(2)
 
     # -- choosing ----------------------------------------------------------------------------
     def shape_distances(self, k: int, shape: np.ndarray) -> np.ndarray:
@@ -1142,10 +1251,35 @@ class RealTexture:
             ratios = eye_openings(face) / np.maximum(drawn_open, 1e-6)
             if not self.regions:  # a photo's eyes, its portrait's (UNCOVERED_EYE)
                 lowered = _upper_lids(face) - self._base_upper_lids
+                turns = self._iris_turns(face, source)
                 for eye, ratio in enumerate(ratios):
+                    turn = (float(turns[eye]), float(self._rest_irises[eye, 0])) \
+                        if turns[eye] else (0.0, 0.0)
+                    if turn[0] and _uncover_weight(float(ratio)) < 1.0:
+                        _turn_iris(face, eye, *turn, x0, y0, out)  # the mesh's eye, wider
                     _uncover_eye(face, eye, float(ratio), float(lowered[eye]),
-                                 self._base_fine.image, self._base_fine_points, x0, y0, out)
+                                 self._base_fine.image, self._base_fine_points, x0, y0, out,
+                                 turn)
             _close_lid_gaps(face, ratios, x0, y0, out)
+
+    def _iris_turns(self, face: np.ndarray, source: DrivingFrame | None) -> np.ndarray:
+        """How far to turn each of a photo's irises (2,) (eye widths; 0: not at all), as the
+        driving eyes turn from rest (IRIS_TURN), smoothed over frames."""
+        if source is None or not self.turns_irises:
+            return np.zeros(2)
+        gaze = source.gaze()
+        rest = self._rest_irises if source.rest_irises is None else source.rest_irises
+        turn = gaze[:, 0] - rest[:, 0]
+        # An eye not found (shut, or no iris seen) turns as the other; neither: as before.
+        for eye in (0, 1):
+            if not np.isfinite(turn[eye]):
+                turn[eye] = turn[1 - eye]
+        limit, _, rate, _ = IRIS_TURN
+        turn = np.where(np.isfinite(turn), np.clip(turn, -limit, limit), self._iris_shift)
+        self._iris_shift += rate * (turn - self._iris_shift)
+        shown = (np.isfinite(self._rest_irises[:, 0]) & (eye_openings(face) >= IRIS_TURN_OPENING)
+                 & (np.abs(self._iris_shift) > 0.005))
+        return np.where(shown, self._iris_shift, 0.0)
 
     def _draw_source_mouth(self, face, pose, tri, x0, y0, out, source, weight,
                            opening) -> None:

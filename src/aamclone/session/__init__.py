@@ -27,7 +27,14 @@ from ._pipeline import (
     encode_jpeg,
     output_paths,
 )
-from ._session import CloneFrame, CloneSession, Target, single_threaded_libraries
+from ._session import (
+    CloneFrame,
+    CloneSession,
+    GazeRest,
+    Target,
+    rest_irises,
+    single_threaded_libraries,
+)
 from ._settings import BACKGROUNDS, GAIN_RANGE, POSE_SMOOTHING, CloneSettings
 from ._tracking_process import TrackingProcess, TrackingProcessError, can_fork
 
@@ -40,6 +47,7 @@ __all__ = [
     "CloneSession",
     "CloneSettings",
     "FrameHub",
+    "GazeRest",
     "HelpingPool",
     "PipelineStats",
     "Sink",
@@ -53,5 +61,6 @@ __all__ = [
     "decode_jpeg",
     "encode_jpeg",
     "output_paths",
+    "rest_irises",
     "single_threaded_libraries",
 ]

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import threading
 import warnings
+from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -169,6 +170,9 @@ class CloneSession:
         self._pose_filter = (None if settings.pose_smoothing is None else OneEuroFilter(
             min_cutoff=settings.pose_smoothing, beta=POSE_SMOOTHING_BETA))
         self._lid_filter = OneEuroFilter(min_cutoff=LID_SMOOTHING, beta=LID_SMOOTHING_BETA)
+        # Where the source's eyes look at rest: a photo's irises turn from it (made when first
+        # a target does).
+        self._gaze_rest: GazeRest | None = None
         self._analysed = 0
         self.targets: list[Target] = []
         self._lock = threading.Lock()
@@ -410,10 +414,18 @@ class CloneSession:
                 if t.spare is None:
                     t.spare = np.empty_like(t.last)
         previous = after if overlap else [None] * len(self.targets)
+        # Where the driver looks at rest, followed frame by frame where a photo turns with it.
+        rest = None
+        if frame.image is not None and frame.p is not None and any(
+                t.active and t.scene.turns_irises for t in self.targets):
+            if self._gaze_rest is None:
+                self._gaze_rest = GazeRest(rest_irises(self.source))
+            rest = self._gaze_rest.update(frame.source_irises)
         # One driving frame for every target: its eyes' whites measured once, where they look
         # found once (by the frame) and only if a target uses the gaze.
         driving = None if frame.image is None else DrivingFrame(
-            frame.image, frame.source_points, find_irises=lambda: frame.source_irises)
+            frame.image, frame.source_points, find_irises=lambda: frame.source_irises,
+            rest_irises=rest)
 
         def job(index: int, t: Target):
             if t.active and frame.p is not None:
@@ -508,6 +520,66 @@ class CloneSession:
         self._analysed += 1
         return CloneFrame(track, p, lam, [], pose, image, source_lids=self._lids_of(track, t),
                           found_irises=irises)
+
+
+class GazeRest:
+    """Where a driver's eyes look at rest: per eye, the median of its iris positions
+    (:func:`~aamclone.landmarks.iris_positions`, along the corner line) over the last
+    ``frames`` frames where it was found, drawn towards ``prior`` (2, 2) (its model's, see
+    :func:`rest_irises`) as if it were ``weight`` frames more, so that the first frames are
+    not their own rest (lp_d3 looks aside in her first second).
+
+    The origin a photo's irises turn from (see :data:`~aamclone.render.IRIS_TURN`): a
+    driver's own typical gaze, not an absolute one (the iris finder reads a frontal gaze up to
+    0.1 eye widths apart between people); over a long window, so that a look aside of a few
+    seconds stays one."""
+
+    def __init__(self, prior: np.ndarray | None = None, frames: int = 300,
+                 weight: int = 30) -> None:
+        self._seen = [deque(maxlen=frames), deque(maxlen=frames)]
+        self._prior = None if prior is None else np.asarray(prior, dtype=np.float64)[:, 0]
+        self._weight = float(weight)
+
+    def update(self, irises: np.ndarray | None) -> np.ndarray | None:
+        """Add a frame's ``irises`` (2, 2) (None or NaN: not found); the rest ``(2, 2)`` (its
+        y NaN; an eye neither found nor with a prior NaN), None when neither eye has one."""
+        if irises is not None:
+            for eye in (0, 1):
+                if np.isfinite(irises[eye, 0]):
+                    self._seen[eye].append(float(irises[eye, 0]))
+        rest = np.full((2, 2), np.nan)
+        for eye in (0, 1):
+            seen = self._seen[eye]
+            prior = np.nan if self._prior is None else self._prior[eye]
+            if seen and np.isfinite(prior):
+                n = len(seen)
+                rest[eye, 0] = (n * float(np.median(seen)) + self._weight * prior) \
+                    / (n + self._weight)
+            elif seen:
+                rest[eye, 0] = float(np.median(seen))
+            else:
+                rest[eye, 0] = prior
+        return rest if np.isfinite(rest[:, 0]).any() else None
+
+
+def rest_irises(model: AAM) -> np.ndarray | None:
+    """Where ``model``'s person looks at rest, ``(2, 2)`` as
+    :func:`~aamclone.landmarks.iris_positions` gives it: the median over its exemplars (its
+    portrait's without them; NaN for an eye never found), None for a model that is not iBUG
+    68 or has neither."""
+    if not is_ibug68(model.n_points):
+        return None
+    if model.exemplars is not None and len(model.exemplars):
+        ex = model.exemplars
+        found = np.array([iris_positions(im, p) for im, p in zip(ex.images, ex.points,
+                                                                   strict=True)])
+    elif model.portrait is not None:
+        found = iris_positions(*model.portrait)[None]
+    else:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an eye never found: NaN
+        return np.nanmedian(found, axis=0)
 
 
 def _done(value) -> Future:
