@@ -26,7 +26,7 @@ from aamclone.clone import (
     portrait_distance,
     shut_mouth_width,
 )
-from aamclone.clone._mapping import _mouth_widths_at
+from aamclone.clone._mapping import SHUT_REFERENCE, _mouth_widths_at
 from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
     IBUG68_INNER_LIP_PAIRS,
@@ -286,27 +286,42 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
         [np.linalg.norm(s[54] - s[48]) / interocular_distance(s) for s in shut]))
 
 
-def test_two_peoples_mouths_are_measured_from_the_sources_own_width(data):
-    """Between two people the reference's mouth is as wide as the source's own mouths are at
-    its opening (its exemplars'), whatever the source's modes did to the corners in parting
-    its lips as the target's: the reference maps onto a mouth narrower (or wider) than the
-    target's by what it lacks of that width, mapped (the gain, at the faces' sizes), and
-    the correction moves the mouth's points only, along the line of its corners."""
+def test_two_peoples_mouths_are_measured_from_the_sources_own_width(data, data_dir):
+    """Between two people, onto a target whose mean mouth is shut (a photo), the reference's
+    mouth is as wide as the source's own mouths are at that opening (its exemplars'), whatever
+    the source's modes did to the corners in shutting its lips: the reference maps onto a mouth
+    narrower (or wider) than the target's by what it lacks of that width, mapped (the gain, at
+    the faces' sizes), and the correction moves the mouth's points only, along the line of its
+    corners. Onto a talking target's open mean (SHUT_REFERENCE) nothing is corrected."""
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
     src = data["source"]
     ss = src.shape_model
-    for tgt, _, _ in data["targets"].values():
+    photo = build_one_shot(read_image(data_dir / "london" / "neutral" / "135_03.jpg"),
+                           frame=src.frame)
+    targets = [tgt for tgt, _, _ in data["targets"].values()]
+    assert all(mouth_opening(t.shape_model.mean) > SHUT_REFERENCE[1] for t in targets)
+    assert mouth_opening(photo.shape_model.mean) < SHUT_REFERENCE[0]
+    for tgt in [photo, *targets]:
         m = Mapping.between(src, tgt, "map-residual", k=None)
         ref = ss.instance(m.reference_p)
-        own = _mouth_widths_at(src, mouth_opening(apply_transform(
-            fit_similarity(tgt.shape_model.mean, ss.mean), tgt.shape_model.mean)))
+        aligned = apply_transform(fit_similarity(tgt.shape_model.mean, ss.mean),
+                                  tgt.shape_model.mean)
+        own = _mouth_widths_at(src, mouth_opening(aligned))
         sizes = (m.scale * interocular_distance(tgt.shape_model.mean)
                  / interocular_distance(ss.mean))
-        lacks = own[0] - mouth_width(ref)
+        lacks = own[0] - mouth_width(ref) if tgt is photo else 0.0
         mapped = mouth_width(m.apply_shape(m.reference_p)) - mouth_width(tgt.shape_model.mean)
-        assert mapped == pytest.approx(-m.mouth_size_gain * sizes * lacks, abs=2e-3), lacks
+        # (In inter-ocular distances: the gain over the faces' sizes, the widths' ratio.)
+        assert mapped == pytest.approx(-m.mouth_size_gain / sizes * lacks, abs=1e-3), lacks
         base = m._mean.reshape(-1, 2) - tgt.shape_model.mean
         moved = np.flatnonzero(np.abs(base).max(axis=1) > 1e-9)
-        assert len(moved) and np.all(np.isin(moved, GAIN_REGIONS_68["mouth"]))
+        if tgt is not photo:
+            assert len(moved) == 0
+            continue
+        assert abs(lacks) > 0.005  # (lp_d18's mean, shut by his modes: this much narrower)
+        assert np.all(np.isin(moved, GAIN_REGIONS_68["mouth"]))
         # Along the corners' line (the target's base is upright: mostly x).
         assert np.abs(base[moved, 1]).max() < 0.2 * np.abs(base[moved, 0]).max()
     # The source's width at an opening: its exemplars' near that opening.

@@ -616,8 +616,7 @@ class _ShapeRelation:
             lim = 2.0 * ss.param_std
             p_ref = np.clip(p_ref, ss.param_mean - lim, ss.param_mean + lim)
             if w < 1 and is_ibug68(source.n_points):
-                widths = _mouth_widths_at(source, mouth_opening(aligned))
-                widen = (1.0 - w) * _mouth_widened(ss.instance(p_ref), widths)
+                widen = (1.0 - w) * _reference_widened(source, ss.instance(p_ref), aligned)
             if reference == "auto" and same > 0:
                 # One person: what the rendition cannot express of the target's mean (a mouth
                 # that one model's data shows open and the other's never) is expression too;
@@ -750,6 +749,25 @@ def _mouth_size_gain(source: AAM, target: AAM, rel: _ShapeRelation, reference: s
 #: The inner-lip gaps (inter-ocular distances) over which a model's frames count as opened
 #: as far as a given gap (:func:`_mouth_widths_at`: a Gaussian's sigma).
 WIDTH_AT_OPENING = 0.04
+#: The reference's mouth is made as wide as the driver's own at its opening where the target's
+#: mean mouth is shut (its gap, IODs, at most the first of these; not at all from the second):
+#: a photo's, or a quiet video's. A talking target's mean opens as no one frame does, and the
+#: driver's frames opened as far were other expressions: lp_d3's near lp_d10's 0.18 IOD
+#: were grins, and her clones onto lp_d10 were drawn with pursed mouths (shape ratio 1.19 ->
+#: 1.45).
+SHUT_REFERENCE = (0.05, 0.1)
+
+
+def _reference_widened(source: AAM, reference: np.ndarray, aligned: np.ndarray) -> np.ndarray:
+    """What the driver's ``reference`` (68, 2) lacks of its own mouth width at the opening of
+    the target's ``aligned`` mean (:func:`_mouth_widened`, (2n,) source coordinates), in
+    proportion to how shut that mean's mouth is (SHUT_REFERENCE)."""
+    gap = mouth_opening(aligned)
+    lo, hi = SHUT_REFERENCE
+    shut = min(max((hi - gap) / (hi - lo), 0.0), 1.0)
+    if shut <= 0.0:
+        return np.zeros(2 * len(reference))
+    return shut * _mouth_widened(reference, _mouth_widths_at(source, gap))
 
 
 def _mouth_widths_at(model: AAM, opening: float) -> np.ndarray:
