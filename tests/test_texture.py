@@ -201,7 +201,8 @@ def test_the_driving_mouths_inside_takes_the_light_of_the_eyes_not_the_lips(vide
     the inner half of the lips darkens with them, the inside of the driving mouth (teeth,
     tongue) keeps the light measured on the eyes' whites, as bright as onto the photo as it
     is. Measured (mean grey inside): matched to the lips 95.5 on the photo, 84.3 with its
-    lips darker; by the eyes' whites 128.1 both."""
+    lips darker; by the eyes' whites 128.1 both (111.6 and 111.7 with the teeth in the whites'
+    tint too, WHITES_OVER_LIPS)."""
     import cv2
 
     from aamclone.training import build_one_shot
@@ -1003,7 +1004,8 @@ def test_the_driving_lips_take_the_clones_lip_colour():
         patch = np.tile(colour.astype(np.uint8), (6, 8, 1))
         dst = np.zeros_like(patch)
         _blend_faded(dst, patch, alpha, tri, light, tint, 1.0, dark_inside,
-                     np.full((6, 8), inside, np.uint8), 1.0, tint, _saturation(source_lips))
+                     np.full((6, 8), inside, np.uint8), 1.0, tint, _saturation(source_lips),
+                     False)
         return dst[0, 0].astype(float)
 
     # The lips: the clone's colour, within the fade of the light towards white.
@@ -1042,8 +1044,34 @@ def test_a_mouth_of_teeth_keeps_the_colour_of_its_teeth_below_its_median_grey():
     dst = np.zeros_like(tooth)
     _blend_faded(dst, tooth, np.full((4, 4), 255, np.uint8), np.zeros((4, 4), np.int32), 1.0,
                  tint, 1.0, (lo, hi), np.full((4, 4), 255, np.uint8), 1.0, tint,
-                 _saturation(np.array([101.0, 47, 35])))
+                 _saturation(np.array([101.0, 47, 35])), False)
     assert np.abs(dst[0, 0].astype(float) - tooth[0, 0]).max() <= 2, (dst[0, 0], tooth[0, 0])
+
+
+def test_teeth_take_the_whites_tint_to_white_and_not_past_it():
+    """Where both faces' whites are known (WHITES_OVER_LIPS), the inside's tint is the whites' and
+    teeth take it too: cream-orange teeth in orange light onto neutral whites come out paler
+    and less orange (cap13_edit2's were yellow-green on vr1 with the lips' tint); a tint past
+    neutral (a cold photo's whites) takes warm teeth to a grey-white, not to mint or lavender;
+    the lips' band keeps the lips' tint."""
+    from aamclone.render._texture import _blend_faded
+
+    def drawn(colour, tint_in, inside=255, teeth=True):
+        patch = np.tile(np.array(colour, np.uint8), (4, 4, 1))
+        dst = np.zeros_like(patch)
+        _blend_faded(dst, patch, np.full((4, 4), 255, np.uint8), np.zeros((4, 4), np.int32),
+                     1.0, np.array([0.8, 1.1, 1.2]), 1.0, (0.2, 0.3),
+                     np.full((4, 4), inside, np.uint8), 1.0, np.array(tint_in), 0.6, teeth)
+        return dst[0, 0].astype(float)
+
+    orange_tooth = (190, 140, 110)
+    warm = drawn(orange_tooth, (0.85, 1.05, 1.2))
+    assert warm[0] > warm[1] > warm[2]  # still a warm white
+    assert warm[0] / warm[2] < 0.8 * orange_tooth[0] / orange_tooth[2]  # less orange
+    cold = drawn(orange_tooth, (0.75, 1.33, 1.33))  # would be (142, 186, 146): mint
+    assert cold[1] <= cold[0] + 1 and cold[2] <= cold[1] + 1
+    assert np.abs(drawn((120, 60, 50), (0.75, 1.33, 1.33), inside=0)
+                  - np.array([120, 60, 50]) * (0.8, 1.1, 1.2)).max() <= 1  # a lip in the band
 
 
 def test_the_driving_mouth_is_sharpened_as_far_as_its_lips_are_softer():

@@ -345,6 +345,15 @@ _LUMA = np.array([0.299, 0.587, 0.114])
 #: whose lids part less than this much of its width has no whites to measure (a blink: the
 #: last open frame's whites hold).
 WHITES_MIN_OPENING = 0.2
+#: Where both faces' whites are known, the inside's tint is the whites' (the light's, where the
+#: lips' is their pigment as much), and the teeth take it too, to white and not past it: a
+#: channel the driving pixel has under another stays under it. With the lips' tint, faded
+#: out on teeth, cap13_edit2's cream-orange teeth were yellow-green on vr1 (his lips 133, 57,
+#: 41 in warm light, vr1's 110, 81, 76); with the whites', ivory. Whites darker than this
+#: much of their face's lips (luma) are no whites: lp_d3's deep-set eyes in her orange light
+#: read 55, 32, 23 (her lips 101, 47, 35), and took her teeth to mint green on London 117_03
+#: (lp_d18's shadowed whites are 0.98 of his lips).
+WHITES_OVER_LIPS = 0.75
 #: A mouth opened under the first of these inner-lip gaps (inter-ocular distances) has no
 #: inside to show, only the line where its lips meet: it is drawn with the lips' colour match
 #: throughout, the inside's light and teeth coming in up to the second. With the inside's, the
@@ -472,7 +481,7 @@ def mouth_gain(lips_clone: np.ndarray, lips_source: np.ndarray,
 
 @njit(cache=True, nogil=True)
 def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, light_in,
-                 tint_in, lips_sat):
+                 tint_in, lips_sat, tint_teeth):
     """Blend ``patch`` into ``dst`` with ``alpha / 255 * weight`` where covered, its colour
     multiplied by ``light`` faded out towards white, ``1 + (light - 1) (1 - grey)`` (grey in
     [0, 1]), and by ``tint`` (3,). Where ``inside`` (uint8) is 255 the gains are ``light_in``
@@ -501,10 +510,27 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
             # inside's share low, INSIDE_OPENING) a grimace's teeth took the lips' match.
             m = max(inside[y, x] / 255.0, tooth)
             g = 1.0 + (light + m * (light_in - light) - 1.0) * (1.0 - grey)
-            fade = 1.0 - tooth  # the tint's share
+            fade = 1.0 if tint_teeth else 1.0 - tooth  # the tint's share
+            r = g_ = b = 0.0
             for c in range(3):
                 t = tint[c] + m * (tint_in[c] - tint[c])
                 v = patch[y, x, c] * g * (1.0 + (t - 1.0) * fade)
+                if c == 0:
+                    r = v
+                elif c == 1:
+                    g_ = v
+                else:
+                    b = v
+            if tint_teeth and m > 0.0:
+                # The whites' tint takes warm teeth to white, not past it (WHITES_OVER_LIPS).
+                p0, p1, p2 = patch[y, x, 0], patch[y, x, 1], patch[y, x, 2]
+                g2 = min(g_, r) if p0 >= p1 else g_
+                b2 = min(b, g2) if p1 >= p2 else b
+                b2 = min(b2, r) if p0 >= p2 else b2
+                g_ += m * (g2 - g_)
+                b += m * (b2 - b)
+            for c in range(3):
+                v = r if c == 0 else (g_ if c == 1 else b)
                 v = min(max(v + 0.5, 0.0), 255.0)
                 v = np.floor(v)  # the colour is a uint8 image, then blended
                 d = dst[y, x, c] * (1.0 - a) + a * v
@@ -1326,10 +1352,13 @@ class RealTexture:
         whites = source.whites
         if whites is not None:
             self._source_whites = whites
-        if self._whites is not None and self._source_whites is not None:
+        by_whites = (self._whites is not None and self._source_whites is not None and n > 8
+                     and _LUMA @ self._source_whites > WHITES_OVER_LIPS * (_LUMA @ lips_source)
+                     and _LUMA @ self._whites > WHITES_OVER_LIPS * (_LUMA @ lips_clone))
+        if by_whites:
+            # ... and in the whites' colour, teeth too (WHITES_OVER_LIPS).
             light_w, tint_w = mouth_gain(self._whites, self._source_whites)
-            if min(light_w, 1.0) > light:
-                light_in, tint_in = min(light_w, 1.0), tint_w
+            light_in, tint_in = max(light, min(light_w, 1.0)), tint_w
         teeth = _teeth_greys(patch, inner)
         _soften(paste, sigma)
         # The inside's light reaches the inner lips' line (the teeth along it are the
@@ -1342,4 +1371,5 @@ class RealTexture:
         if opened < 1.0:
             inside = (inside * opened + 0.5).astype(np.uint8)
         _blend_faded(region, patch, paste, sub, lips_light, lips_tint, float(weight), teeth,
-                     inside, light_in, tint_in, _saturation(lips_source) if n > 8 else 1.0)
+                     inside, light_in, tint_in, _saturation(lips_source) if n > 8 else 1.0,
+                     by_whites)
