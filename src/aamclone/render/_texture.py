@@ -511,30 +511,28 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
             m = max(inside[y, x] / 255.0, tooth)
             g = 1.0 + (light + m * (light_in - light) - 1.0) * (1.0 - grey)
             fade = 1.0 if tint_teeth else 1.0 - tooth  # the tint's share
-            r = g_ = b = 0.0
-            for c in range(3):
-                t = tint[c] + m * (tint_in[c] - tint[c])
-                v = patch[y, x, c] * g * (1.0 + (t - 1.0) * fade)
-                if c == 0:
-                    r = v
-                elif c == 1:
-                    g_ = v
-                else:
-                    b = v
+            p0, p1, p2 = patch[y, x, 0], patch[y, x, 1], patch[y, x, 2]
+            r = _tinted(p0, g, tint[0] + m * (tint_in[0] - tint[0]), fade)
+            gr = _tinted(p1, g, tint[1] + m * (tint_in[1] - tint[1]), fade)
+            b = _tinted(p2, g, tint[2] + m * (tint_in[2] - tint[2]), fade)
             if tint_teeth and m > 0.0:
                 # The whites' tint takes warm teeth to white, not past it (WHITES_OVER_LIPS).
-                p0, p1, p2 = patch[y, x, 0], patch[y, x, 1], patch[y, x, 2]
-                g2 = min(g_, r) if p0 >= p1 else g_
+                g2 = min(gr, r) if p0 >= p1 else gr
                 b2 = min(b, g2) if p1 >= p2 else b
                 b2 = min(b2, r) if p0 >= p2 else b2
-                g_ += m * (g2 - g_)
+                gr += m * (g2 - gr)
                 b += m * (b2 - b)
-            for c in range(3):
-                v = r if c == 0 else (g_ if c == 1 else b)
-                v = min(max(v + 0.5, 0.0), 255.0)
-                v = np.floor(v)  # the colour is a uint8 image, then blended
+            for c, v in ((0, r), (1, gr), (2, b)):
+                v = np.floor(min(max(v + 0.5, 0.0), 255.0))  # a uint8 colour, then blended
                 d = dst[y, x, c] * (1.0 - a) + a * v
                 dst[y, x, c] = np.uint8(min(max(d + 0.5, 0.0), 255.0))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _tinted(value, gain, tint, fade):
+    """One channel ``value`` of the driving mouth times ``gain`` and ``tint`` (its share
+    ``fade``), see ``_blend_faded``."""
+    return value * gain * (1.0 + (tint - 1.0) * fade)
 
 
 def _sharpen_to(patch: np.ndarray, region: np.ndarray, lips: np.ndarray) -> None:
