@@ -354,6 +354,22 @@ WHITES_MIN_OPENING = 0.2
 #: read 55, 32, 23 (her lips 101, 47, 35), and took her teeth to mint green on London 117_03
 #: (lp_d18's shadowed whites are 0.98 of his lips).
 WHITES_OVER_LIPS = 0.75
+#: ... and, so tinted, no pixel of the inside is bluer than it is green, or greener than it is
+#: red, whatever the driving pixel was: a video's dark mouth is often bluer
+#: than green (vr2's shadows: 52% of the lower half of his mouth onto lp_d9), and in the
+#: whites' tint it drew a lavender-grey mouth on lp_d9 (still a dusky grey-red, 65, 44, 44).
+#: Where the driving face has no whites to go by (dark, or not yet seen open), its teeth stand
+#: in for them: the mean colour of the inside's pixels between its 75th and 95th percentiles of
+#: grey that are paler than the first of these shares of the lips' saturation (a tongue is as
+#: saturated as lips), at least the second of these pixels and the third share of the inside,
+#: each channel over the fourth (teeth read redder than whites in one light: their mean
+#: colour's red over green is 1.21, 1.11 and 1.16 times the whites' in cap13_edit2's, lp_d6's
+#: and lp_d18's open mouths, blue over green 0.92-1.02), followed over frames a fifth of the
+#: way each (a mouth shows its teeth a few frames at a time). Kept to the driver's colour,
+#: lp_d3's teeth in her orange lamplight (121, 79, 58) were olive-yellow in vr1's white light
+#: and on the London photos; with her teeth's, ivory (30 photos: mouth amplitude 28 -> 29 of
+#: her pairs in the goal, mouth shape 20 -> 22; her 14 video pairs unchanged).
+TEETH_AS_WHITES = (0.85, 24, 0.1, np.array([1.16, 1.0, 1.0]), 0.2)
 #: A mouth opened under the first of these inner-lip gaps (inter-ocular distances) has no
 #: inside to show, only the line where its lips meet: it is drawn with the lips' colour match
 #: throughout, the inside's light and teeth coming in up to the second. With the inside's, the
@@ -422,6 +438,23 @@ def _percentile_of(hist, n, q):
         seen += c
     d = b - a
     return b - d * (1.0 - t) if t >= 0.5 else a + d * t
+
+
+def _teeth_colour(patch: np.ndarray, inner: np.ndarray, lips_sat: float) -> np.ndarray | None:
+    """The colour ``(3,)`` the whites of the eyes would have in the driving mouth's light, from
+    its teeth (``patch`` (h, w, 3) uint8 where ``inner`` > 128, see TEETH_AS_WHITES), or None
+    where too few pixels are teeth."""
+    pale, least, share, over_whites, _ = TEETH_AS_WHITES
+    lo, hi = _grey_percentiles(patch, inner, 0.75, 0.95)
+    pixels = patch[inner > 128].astype(np.float64)
+    grey = pixels.sum(axis=1) / 765.0
+    top, bottom = pixels.max(axis=1), pixels.min(axis=1)
+    teeth = ((grey >= lo) & (grey <= hi)
+             & ((top - bottom) < pale * lips_sat * np.maximum(top, 1.0)))
+    n = int(teeth.sum())
+    if n < least or n < share * len(pixels):
+        return None
+    return pixels[teeth].mean(axis=0) / over_whites
 
 
 def eye_whites(image: np.ndarray, points: np.ndarray) -> np.ndarray | None:
@@ -516,10 +549,10 @@ def _blend_faded(dst, patch, alpha, tri, light, tint, weight, teeth, inside, lig
             gr = _tinted(p1, g, tint[1] + m * (tint_in[1] - tint[1]), fade)
             b = _tinted(p2, g, tint[2] + m * (tint_in[2] - tint[2]), fade)
             if tint_teeth and m > 0.0:
-                # The whites' tint takes warm teeth to white, not past it (WHITES_OVER_LIPS).
-                g2 = min(gr, r) if p0 >= p1 else gr
-                b2 = min(b, g2) if p1 >= p2 else b
-                b2 = min(b2, r) if p0 >= p2 else b2
+                # The whites' tint takes warm teeth to white, not past it, and the inside
+                # no bluer than it is green, nor greener than red (see WHITES_OVER_LIPS).
+                g2 = min(gr, r)
+                b2 = min(b, g2)
                 gr += m * (g2 - gr)
                 b += m * (b2 - b)
             for c, v in ((0, r), (1, gr), (2, b)):
@@ -979,6 +1012,7 @@ class RealTexture:
         # for the driving mouth's light (see WHITES_MIN_OPENING).
         self._whites = eye_whites(image, points)
         self._source_whites: np.ndarray | None = None
+        self._source_teeth: np.ndarray | None = None  # (TEETH_AS_WHITES)
         self._source_mouth_drawn = 0.0  # (source_mouth_weight)
         if exemplars.n_points != n:
             raise ValueError(f"exemplars have {exemplars.n_points} points, the frame {n}")
@@ -1088,6 +1122,7 @@ class RealTexture:
         other._affines = np.zeros_like(self._affines)
         other.last_choice = {}
         other._source_whites = None
+        other._source_teeth = None
         other._source_mouth_drawn = 0.0
         other._iris_shift = np.zeros(2)
         other._choice = self._choice.copy(other.regions)
@@ -1106,6 +1141,7 @@ class RealTexture:
         """Forget the smoothing over frames (an unrelated stream of frames follows)."""
         self._choice.reset()
         self._source_whites = None
+        self._source_teeth = None
         self._source_mouth_drawn = 0.0
         self._iris_shift = np.zeros(2)
 
@@ -1350,12 +1386,22 @@ class RealTexture:
         whites = source.whites
         if whites is not None:
             self._source_whites = whites
-        by_whites = (self._whites is not None and self._source_whites is not None and n > 8
-                     and _LUMA @ self._source_whites > WHITES_OVER_LIPS * (_LUMA @ lips_source)
+        source_whites = self._source_whites
+        if n > 8 and (source_whites is None
+                      or _LUMA @ source_whites <= WHITES_OVER_LIPS * (_LUMA @ lips_source)):
+            # No whites to go by: the teeth stand in (TEETH_AS_WHITES).
+            found = _teeth_colour(patch, inner, _saturation(lips_source))
+            if found is not None:
+                rate = TEETH_AS_WHITES[4]
+                self._source_teeth = (found if self._source_teeth is None
+                                      else self._source_teeth + rate * (found - self._source_teeth))
+            source_whites = self._source_teeth
+        by_whites = (self._whites is not None and source_whites is not None and n > 8
+                     and _LUMA @ source_whites > WHITES_OVER_LIPS * (_LUMA @ lips_source)
                      and _LUMA @ self._whites > WHITES_OVER_LIPS * (_LUMA @ lips_clone))
         if by_whites:
             # ... and in the whites' colour, teeth too (WHITES_OVER_LIPS).
-            light_w, tint_w = mouth_gain(self._whites, self._source_whites)
+            light_w, tint_w = mouth_gain(self._whites, source_whites)
             light_in, tint_in = max(light, min(light_w, 1.0)), tint_w
         teeth = _teeth_greys(patch, inner)
         _soften(paste, sigma)
