@@ -1070,6 +1070,11 @@ def test_teeth_take_the_whites_tint_to_white_and_not_past_it():
     assert warm[0] / warm[2] < 0.8 * orange_tooth[0] / orange_tooth[2]  # less orange
     cold = drawn(orange_tooth, (0.75, 1.33, 1.33))  # would be (142, 186, 146): mint
     assert cold[1] <= cold[0] + 1 and cold[2] <= cold[1] + 1
+    # A video's dark mouth bluer than green (vr2's shadows) is no bluer than green, nor
+    # greener than red, in the whites' tint: not lavender on a warm face.
+    for dark in ((40, 25, 28), (30, 34, 30)):
+        r, g, b = drawn(dark, (0.9, 1.06, 1.1))
+        assert b <= g + 0.5 and g <= r + 0.5
     assert np.abs(drawn((120, 60, 50), (0.75, 1.33, 1.33), inside=0)
                   - np.array([120, 60, 50]) * (0.8, 1.1, 1.2)).max() <= 1  # a lip in the band
 
@@ -1126,3 +1131,69 @@ def test_exemplar_choice_keeps_its_winner_until_another_is_nearer_by_the_margin(
     assert chosen([9.0, 9.0, 0.5, 1.0]) == [2]
     choice.reset()
     assert chosen([9.0, 9.0, 0.5, 1.0]) == [1]
+
+
+def test_a_photos_detail_keeps_the_drivers_creases_and_not_her_light(clone_models, london_137,
+                                                                      monkeypatch):
+    """A one-photo target's detail is the driver's modes, which carry her light as much as her
+    face (lp_d3's sneer, her cheek lifted into her lamp, drew a pale patch on London 135_03's
+    cheek). Away from the eyes and the mouth the photo's detail loses its broad part
+    (PHOTO_DETAIL_SHADING) and keeps its fine part (creases). Measured on the scene's detail
+    modes (London 137_03 under lp_d18) over the cheeks: each mode's blur over 0.15 IODs (a patch
+    of light), and what is left of it less its blur over 0.03 (the creases), with and without."""
+    import cv2
+
+    from aamclone.clone import Mapping
+    from aamclone.landmarks import interocular_distance
+    from aamclone.render import _composite
+
+    driver = clone_models["d18"][1]
+    photo, target = london_137
+    mapping = Mapping.between(driver, target)
+    frame = target.frame
+    fp = frame.points
+    iod = interocular_distance(fp)
+    cheeks = np.zeros(frame.shape, np.uint8)
+    for eye, corner in ((36, 48), (45, 54)):  # below each eye, beside the mouth
+        centre = 0.5 * (fp[eye] + fp[corner])
+        cv2.circle(cheeks, tuple(np.round(centre).astype(int)), int(0.12 * iod), 1, -1)
+    cheeks = cheeks.astype(bool) & frame.mask
+
+    def measured() -> tuple[np.ndarray, np.ndarray]:
+        scene = TargetScene.from_image(target, photo, target.portrait[1],
+                                       appearance_model=mapping.appearance_model)
+        comps = scene._detail_components.astype(np.float64).reshape(
+            len(scene._detail_components), *frame.shape, 3).mean(axis=3)
+        fine = np.array([c - cv2.GaussianBlur(c, (0, 0), 0.03 * iod) for c in comps])
+        broad = np.array([cv2.GaussianBlur(c, (0, 0), 0.15 * iod) for c in comps])
+        return np.abs(broad[:, cheeks]).mean(axis=1), np.abs(fine[:, cheeks]).mean(axis=1)
+
+    light, creases = measured()
+    monkeypatch.setattr(_composite, "_without_shading", lambda comps, frame, c: comps)
+    light_before, creases_before = measured()
+    print(f"over the cheeks, the modes' light {light.mean():.3f} against {light_before.mean():.3f}"
+          f" before; their creases {creases.mean():.3f} against {creases_before.mean():.3f}")
+    assert light.mean() < 0.3 * light_before.mean()
+    np.testing.assert_allclose(creases.mean(), creases_before.mean(), rtol=0.15)
+
+
+def test_teeth_stand_in_for_whites_the_driver_has_none_of():
+    """Where the driving face has no whites to go by (lp_d3's deep-set eyes in her orange
+    lamplight), its teeth's colour stands in (TEETH_AS_WHITES): the inside's bright pixels paler
+    than its lips, their red over its share; a mouth of tongue and darkness has no teeth."""
+    from aamclone.render._texture import TEETH_AS_WHITES, _saturation, _teeth_colour
+
+    inner = np.full((20, 30), 255, np.uint8)
+    patch = np.empty((20, 30, 3), np.uint8)
+    patch[:] = (40, 20, 15)  # the dark inside
+    patch[:8] = (121, 79, 58)  # her teeth
+    patch[8:12] = (150, 60, 60)  # a tongue as saturated as lips
+    lips_sat = _saturation(np.array([104.0, 50.0, 34.0]))  # her lips
+    np.testing.assert_allclose(_teeth_colour(patch, inner, lips_sat),
+                               np.array([121, 79, 58]) / TEETH_AS_WHITES[3], atol=0.5)
+    tongue = patch.copy()
+    tongue[:8] = (150, 60, 60)
+    assert _teeth_colour(tongue, inner, lips_sat) is None
+    few = patch.copy()
+    few[1:8] = (40, 20, 15)  # a row of teeth, 30 pixels of 600: under a tenth of the inside
+    assert _teeth_colour(few, inner, lips_sat) is None

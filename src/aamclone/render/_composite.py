@@ -726,6 +726,7 @@ def _appearance_state(scene: TargetScene, eye_detail_fade: bool, base_choice: bo
             if c == 3:
                 detail_comps = _in_own_colour(detail_comps, texture.base_faces[0])
             detail_comps = _faded_at_outline(detail_comps, aam.frame, c)
+            detail_comps = _without_shading(detail_comps, aam.frame, c)
     return {
         "_lam_frame": (scene.params.lam.astype(np.float32) if app is aam.appearance_model
                        else _project(app, aam, image, points)),
@@ -1149,6 +1150,15 @@ PHOTO_EYE_DETAIL_GROWTH = (2.6, 4.0)
 #: out of her mesh as her head turns (lp_d6's dark hair at her temples drew dark marks on the
 #: temples of London 126_03 and 137_03 on her turns), not a change of the face.
 PHOTO_DETAIL_OUTLINE = 0.3
+#: ... and away from its eyes and mouth (each outline grown the second and third of these
+#: times about its centre, feathered) its detail loses its broad part (a blur of the first,
+#: IODs): the driver's modes carry her light as much as her face, and lp_d3's sneer, her cheek
+#: lifted into her lamp, drew a pale patch on London 135_03's cheek; the creases stay. Taken
+#: everywhere, the shading of a mouth opening and a lid closing went too (90 photo pairs,
+#: eyes grown 1.3 and the mouth 1.2: mouth amplitude 76 -> 71 pairs in the goal, every goal
+#: 32 -> 28; as here, and with the driving mouth's inside held warm, see render._texture's
+#: WHITES_OVER_LIPS: 75 and 30).
+PHOTO_DETAIL_SHADING = (0.08, 1.6, 1.8)
 
 
 @njit(cache=True, nogil=True)
@@ -1180,6 +1190,40 @@ def _faded_at_outline(components: np.ndarray, frame: ReferenceFrame, channels: i
     t = np.clip(dist / (PHOTO_DETAIL_OUTLINE * interocular_distance(frame.points)), 0.0, 1.0)
     fade = (t * t * (3.0 - 2.0 * t)).astype(np.float32).reshape(1, -1, 1)
     return (components.reshape(k, -1, channels) * fade).reshape(k, -1).astype(components.dtype)
+
+
+def _without_shading(components: np.ndarray, frame: ReferenceFrame, channels: int
+                     ) -> np.ndarray:
+    """Detail ``components`` (k, P * channels, laid out on ``frame``) less their broad part
+    (their blur within the mesh, normalised, over PHOTO_DETAIL_SHADING's inter-ocular
+    distances), but about the eyes and the mouth (68 points; see PHOTO_DETAIL_SHADING)."""
+    k = len(components)
+    sigma_iod, eye_growth, mouth_growth = PHOTO_DETAIL_SHADING
+    if k == 0 or sigma_iod <= 0:
+        return components
+    h, w = frame.shape
+    fp = frame.points
+    iod = float(interocular_distance(fp))
+    mask = frame.mask.astype(np.float32)
+    sigma = sigma_iod * iod
+    norm = cv2.GaussianBlur(mask, (0, 0), sigma)
+    norm = np.where(norm > 1e-3, norm, 1.0)[:, :, None]
+    kept = np.zeros((h, w), np.float32)  # where the broad part stays
+    if is_ibug68(len(fp)):
+        for region, growth in (("right_eye", eye_growth), ("left_eye", eye_growth),
+                               ("outer_lips", mouth_growth)):
+            q = fp[IBUG68_REGIONS[region]]
+            centre = q.mean(axis=0)
+            hull = cv2.convexHull((centre + (q - centre) * growth).astype(np.float32))
+            cv2.fillConvexPoly(kept, hull.astype(np.int32), 1.0)
+        kept = cv2.GaussianBlur(kept, (0, 0), 0.05 * iod)
+    taken = ((1.0 - kept) * mask)[:, :, None]
+    out = np.empty_like(components)
+    for i, comp in enumerate(components):
+        image = comp.reshape(h, w, channels)
+        broad = cv2.GaussianBlur(image * mask[:, :, None], (0, 0), sigma)
+        out[i] = (image - taken * broad.reshape(h, w, channels) / norm).ravel()
+    return out
 
 
 def _eye_detail(aam: AAM, p: np.ndarray, enabled: bool) -> dict:
