@@ -26,7 +26,12 @@ from aamclone.clone import (
     portrait_distance,
     shut_mouth_width,
 )
-from aamclone.clone._mapping import SHUT_REFERENCE, _mouth_widths_at
+from aamclone.clone._mapping import (
+    CORNERS_AT_REST,
+    SHUT_REFERENCE,
+    _mouth_widths_at,
+    corner_drop,
+)
 from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
     IBUG68_INNER_LIP_PAIRS,
@@ -266,8 +271,9 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
         print(f"{name}: shut mouth {shut_mouth_width(tgt):.3f} IOD wide against the source's "
               f"{shut_mouth_width(src):.3f}, gain {m.mouth_size_gain:.3f}")
         unscaled = m.replace(region_gains={"mouth": 1.0 / m.mouth_size_gain})
-        d = m.apply(params.p, params.lam)[0] - tgt.shape_model.mean
-        d0 = unscaled.apply(params.p, params.lam)[0] - tgt.shape_model.mean
+        # (Each with its own corners' offset: test_two_peoples_mouths_rest_as_their_portraits.)
+        d = m.apply(params.p, params.lam)[0] - tgt.shape_model.mean - _rest(m)
+        d0 = unscaled.apply(params.p, params.lam)[0] - tgt.shape_model.mean - _rest(unscaled)
         np.testing.assert_allclose(d[mouth, 0], m.mouth_size_gain * d0[mouth, 0], atol=1e-9)
         # Down the face, besides the philtrum's hold (test_philtrum): each lowers the mouth
         # rigidly (its corners half as far) and the chin with it, by what its lip lacks.
@@ -284,6 +290,50 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
     shut = [s for s in shapes if mouth_opening(s) <= 0.05]
     assert shut and shut_mouth_width(src) == pytest.approx(np.median(
         [np.linalg.norm(s[54] - s[48]) / interocular_distance(s) for s in shut]))
+
+
+def _rest(m: Mapping) -> np.ndarray | float:
+    """A mapping's corners' offset (CORNERS_AT_REST), 0 without one."""
+    return 0.0 if m.corner_offset is None else m.corner_offset
+
+
+def test_two_peoples_mouths_rest_as_their_portraits(data, again):
+    """Between two people the target's base mouth has its corners moved so that the source's
+    portrait maps onto the corners of the target's portrait (a model's mean is its training
+    frames', which cover its smiles) to within CORNERS_AT_REST's first value (a portrait's
+    reading), the corners in full and the mouth's middle not at all, nothing outside the
+    mouth; not for one person, nor with the paper's reference."""
+    src = data["source"]
+    least, most = CORNERS_AT_REST
+    _, p_rest = src.shape_model.fit(src.portrait[1])
+    assert Mapping.between(src, again).corner_offset is None
+    assert Mapping.between(src, src).corner_offset is None
+    moved_any = False
+    for tgt, _, _ in data["targets"].values():
+        assert Mapping.between(src, tgt, reference="mean").corner_offset is None
+        m = Mapping.between(src, tgt, "map-residual", k=None)
+        offset = m.corner_offset
+        rest = m.apply_shape(p_rest)
+        want = corner_drop(tgt.portrait[1])
+        before = corner_drop(rest if offset is None else rest - offset)
+        print(f"the portrait's corners {before:+.3f} IOD, the target portrait's {want:+.3f}")
+        if abs(want - before) <= least:
+            assert offset is None
+            continue
+        moved_any = True
+        mouth = GAIN_REGIONS_68["mouth"]
+        assert np.abs(np.delete(offset, mouth, axis=0)).max() == 0.0
+        moved = corner_drop(rest) - before
+        assert abs(moved) == pytest.approx(min(abs(want - before) - least, most), abs=2e-3)
+        assert np.sign(moved) == np.sign(want - before)
+        if abs(want - before) < least + most:
+            assert abs(corner_drop(rest) - want) == pytest.approx(least, abs=2e-3)
+        iod = interocular_distance(tgt.shape_model.mean)
+        assert np.linalg.norm(offset[[48, 54]], axis=1) == pytest.approx(abs(moved) * iod,
+                                                                         rel=0.05, abs=1e-6)
+        middle = np.linalg.norm(offset[[51, 57, 62, 66]], axis=1).max()
+        assert middle < 0.05 * abs(moved) * iod + 1e-9
+    assert moved_any
 
 
 def test_two_peoples_mouths_are_measured_from_the_sources_own_width(data, data_dir):
@@ -316,6 +366,9 @@ def test_two_peoples_mouths_are_measured_from_the_sources_own_width(data, data_d
         # (In inter-ocular distances: the gain over the faces' sizes, the widths' ratio.)
         assert mapped == pytest.approx(-m.mouth_size_gain / sizes * lacks, abs=1e-3), lacks
         base = m._mean.reshape(-1, 2) - tgt.shape_model.mean
+        if m.corner_offset is not None:  # (test_two_peoples_mouths_rest_as_their_portraits)
+            assert tgt is not photo
+            base = base - m.corner_offset
         moved = np.flatnonzero(np.abs(base).max(axis=1) > 1e-9)
         if tgt is not photo:
             assert len(moved) == 0
@@ -398,10 +451,16 @@ def test_residual_weight_interpolates(data):
     tgt = data["targets"]["lp_d0"][0]
     p = src.project(data["best_image"], data["best_points"]).p
     lam = np.zeros(src.appearance_model.n_params)
-    s0 = Mapping.between(src, tgt, "map-residual", residual_weight=0.0, k=None).apply(p, lam)[0]
-    s1 = Mapping.between(src, tgt, "map-residual", residual_weight=1.0, k=None).apply(p, lam)[0]
-    sh = Mapping.between(src, tgt, "map-residual", residual_weight=0.5, k=None).apply(p, lam)[0]
-    eq3 = Mapping.between(src, tgt, "map", k=None).apply(p, lam)[0]
+
+    def mapped(method, **options):
+        # Less the corners' offset, measured on each mapping (CORNERS_AT_REST).
+        m = Mapping.between(src, tgt, method, k=None, **options)
+        return m.apply(p, lam)[0] - _rest(m)
+
+    s0 = mapped("map-residual", residual_weight=0.0)
+    s1 = mapped("map-residual", residual_weight=1.0)
+    sh = mapped("map-residual", residual_weight=0.5)
+    eq3 = mapped("map")
     np.testing.assert_allclose(s0, eq3, atol=1e-12)
     assert_alike_but_the_hold(sh, 0.5 * (s0 + s1))
 
@@ -525,10 +584,11 @@ def test_region_and_global_gains(data):
     params = src.project(data["best_image"], data["best_points"])
     base = Mapping.between(src, tgt, "map-residual")
     s1, lam1 = base.apply(params.p, params.lam)
-    d1 = s1 - tgt.shape_model.mean
+    # (Less the corners' offset, measured on each mapping: CORNERS_AT_REST.)
+    d1 = s1 - tgt.shape_model.mean - _rest(base)
     gained = base.replace(gain=0.5, region_gains={"mouth": 3.0}, appearance_gain=2.0)
     s2, lam2 = gained.apply(params.p, params.lam)
-    d2 = s2 - tgt.shape_model.mean
+    d2 = s2 - tgt.shape_model.mean - _rest(gained)
     mouth = GAIN_REGIONS_68["mouth"]
     rest = np.setdiff1d(np.arange(68), mouth)
     gained_d1 = d1.copy()

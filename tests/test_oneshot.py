@@ -187,7 +187,9 @@ def test_a_photos_shape_limits_are_wider_than_the_basis_three_sigma(london, clon
     source = clone_models["d18"][1]
     _, neutral, _ = london[80]
     photo = build_one_shot(read_image(neutral), name=str(neutral), frame=source.frame)
-    plain = dataclasses.replace(photo, info={**photo.info, "one_shot": False})
+    # (No portrait: as a video's model, its mouth's corners would rest as its portrait's,
+    # CORNERS_AT_REST.)
+    plain = dataclasses.replace(photo, info={**photo.info, "one_shot": False}, portrait=None)
     onto_photo, onto_plain = Mapping.between(source, photo), Mapping.between(source, plain)
     sm = source.shape_model
     near = sm.param_mean + 0.5 * sm.param_std

@@ -233,6 +233,12 @@ class Mapping:
         (:func:`shut_mouth_width`, held to MOUTH_SIZE_GAIN), so that a round mouth stays
         round on a wider one; 1 for one person and for the ``"target"`` and ``"mean"``
         references.
+    corner_offset : (n, 2) float64 or None
+        Added to the target's base shape (target coordinates, the mouth's points only):
+        between two people (in proportion to their weight) what puts the target's mouth
+        corners where its portrait has them when the source's face is its portrait's, see
+        CORNERS_AT_REST. None where :attr:`appearance_offset` is, and for models without
+        68 points.
     """
 
     source: AAM
@@ -273,6 +279,7 @@ class Mapping:
     # centre).
     _a_centre: np.ndarray | None = field(init=False, repr=False)
     _philtrum: PhiltrumHold | None = field(init=False, repr=False)
+    corner_offset: np.ndarray | None = field(init=False, repr=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -358,6 +365,13 @@ class Mapping:
         mapping._set_operators(ops, rel, g,
                                *_driver_transfers(source, target, rel, reference, g[::2]),
                                app_centre, _philtrum_hold(source, target, rel, reference))
+        # (Measured on the mapping itself: the driver's corners map through the modes at
+        # their own gain.)
+        rest = None if method == "substitute" else _corners_at_rest(
+            mapping, _two_people_weight(rel, reference))
+        object.__setattr__(mapping, "corner_offset", rest)
+        if rest is not None:
+            object.__setattr__(mapping, "_mean", mapping._mean + rest.ravel())
         return mapping
 
     def _set_operators(self, ops: _Operators, rel: _ShapeRelation, gains: np.ndarray,
@@ -756,6 +770,67 @@ WIDTH_AT_OPENING = 0.04
 #: were grins, and her clones onto lp_d10 were drawn with pursed mouths (shape ratio 1.19 ->
 #: 1.45).
 SHUT_REFERENCE = (0.05, 0.1)
+#: Between two people the target's base mouth (its mean's) has its corners moved up or down
+#: so that the driver's portrait (the most neutral of its frames) maps to within the first of
+#: these (IODs; one frame's reading of the corners) of the corners of the target's portrait,
+#: by at most the second. A model's mean is that of its training
+#: frames, chosen to cover the person's expressions: lp_d19's smiles put his mean's corners
+#: 0.109 IOD above the middle of his lips, his portrait's 0.059 (the median of his clip's
+#: frames 0.054), and every clone of lp_d3's pout onto him smiled; the driver's reference
+#: (:class:`_ShapeRelation`) carries the target mean's openings, not its corners (lp_d3's
+#: rendition of lp_d19's: 0.014 below, her own mean's 0.020). 56 video pairs (lp_d6,
+#: cap13_edit2, vr2, lp_d3 onto the other shared clips), with no least move: mouth shape 47 ->
+#: 45 pairs in the goal, mouth amplitude 52 -> 50 (dlib read cap13_edit2's openings on lp_d18
+#: 0.87 -> 0.79 of his with corners moved 0.013); with 0.02: 48 and 51, brows 47 -> 49, every
+#: goal 6 -> 5 (lp_d3 onto lp_d9: one frame of 50 whose upper lip dlib put under the nose).
+CORNERS_AT_REST = (0.02, 0.08)
+
+
+def corner_drop(points: np.ndarray) -> float:
+    """How far a face's (68, 2) mouth corners (48, 54) sit below the middle of its lips (the
+    inner lips' 62 and 66), across the line between its eyes, in inter-ocular distances
+    (negative: above it, a smile)."""
+    p = np.asarray(points, dtype=np.float64)
+    iod, _, down = _eye_axes(p)
+    return float((0.5 * (p[48] + p[54]) - 0.5 * (p[62] + p[66])) @ down) / iod
+
+
+def _eye_axes(points: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """A face's (68, 2) inter-ocular distance (between the eyes' centres) and the unit
+    vectors along the line between its eyes (to the image's right) and across it (down)."""
+    along = points[42:48].mean(axis=0) - points[36:42].mean(axis=0)
+    iod = max(float(np.hypot(*along)), 1e-9)
+    along = along / iod
+    return iod, along, np.array([-along[1], along[0]])
+
+
+def _corners_at_rest(mapping: Mapping, weight: float) -> np.ndarray | None:
+    """The offset (n, 2) of ``mapping``'s target base mouth (target coordinates) that puts
+    the target's mouth corners where its portrait has them when the driver's face is its
+    portrait's (CORNERS_AT_REST), times ``weight`` (two people's); None for one person,
+    without both portraits, or onto one photo (its mean is its photo)."""
+    source, target = mapping.source, mapping.target
+    if (weight <= 0.0 or target.info.get("one_shot") or source.info.get("one_shot")
+            or source.portrait is None or target.portrait is None
+            or not is_ibug68(target.n_points)):
+        return None
+    _, p_rest = source.shape_model.fit(np.asarray(source.portrait[1], dtype=np.float64))
+    want = corner_drop(target.portrait[1]) - corner_drop(mapping.apply_shape(p_rest))
+    least, most = CORNERS_AT_REST
+    want = weight * float(np.sign(want) * np.clip(abs(want) - least, 0.0, most))
+    if want == 0.0:
+        return None
+    mean = np.asarray(target.shape_model.mean, dtype=np.float64)
+    iod, along, down = _eye_axes(mean)
+    mouth = GAIN_REGIONS_68["mouth"]
+    centre = 0.5 * (mean[48] + mean[54])
+    half = 0.5 * float(np.hypot(*(mean[54] - mean[48])))
+    # Down (or up) as the square of the distance from the mouth's middle along it: the
+    # corners in full, the middle not at all, as a smile lifts them.
+    t = np.clip(((mean[mouth] - centre) @ along) / half, -1.0, 1.0)
+    out = np.zeros_like(mean, dtype=np.float64)
+    out[mouth] = np.outer(want * iod * t * t, down)
+    return out
 
 
 def _reference_widened(source: AAM, reference: np.ndarray, aligned: np.ndarray) -> np.ndarray:
