@@ -446,15 +446,36 @@ def _teeth_colour(patch: np.ndarray, inner: np.ndarray, lips_sat: float) -> np.n
     where too few pixels are teeth."""
     pale, least, share, over_whites, _ = TEETH_AS_WHITES
     lo, hi = _grey_percentiles(patch, inner, 0.75, 0.95)
-    pixels = patch[inner > 128].astype(np.float64)
-    grey = pixels.sum(axis=1) / 765.0
-    top, bottom = pixels.max(axis=1), pixels.min(axis=1)
-    teeth = ((grey >= lo) & (grey <= hi)
-             & ((top - bottom) < pale * lips_sat * np.maximum(top, 1.0)))
-    n = int(teeth.sum())
-    if n < least or n < share * len(pixels):
+    n, total, found = _pale_mean(patch, inner, lo, hi, pale * lips_sat)
+    if n < least or n < share * total:
         return None
-    return pixels[teeth].mean(axis=0) / over_whites
+    return found / over_whites
+
+
+@njit(cache=True, nogil=True)
+def _pale_mean(patch, inner, lo, hi, most_sat):
+    """Over ``patch`` where ``inner`` > 128: how many pixels have a grey ``(r + g + b) / 765``
+    in ``[lo, hi]`` and a saturation (:func:`_saturation_of`) under ``most_sat``, how many
+    pixels there are, and those pixels' mean colour (3,) (one pass: numpy's masks cost 0.5 ms
+    a mouth)."""
+    acc = np.zeros(3)
+    n = 0
+    total = 0
+    for y in range(inner.shape[0]):
+        for x in range(inner.shape[1]):
+            if inner[y, x] <= 128:
+                continue
+            total += 1
+            r, g, b = patch[y, x, 0], patch[y, x, 1], patch[y, x, 2]
+            grey = (np.float64(r) + g + b) / 765.0
+            if lo <= grey <= hi and _saturation_of(r, g, b) < most_sat:
+                n += 1
+                acc[0] += r
+                acc[1] += g
+                acc[2] += b
+    if n > 0:
+        acc /= n
+    return n, total, acc
 
 
 def eye_whites(image: np.ndarray, points: np.ndarray) -> np.ndarray | None:
