@@ -237,8 +237,9 @@ class Mapping:
         Added to the target's base shape (target coordinates, the mouth's points only):
         between two people (in proportion to their weight) what puts the target's mouth
         corners where its portrait has them when the source's face is its portrait's, see
-        CORNERS_AT_REST. None where :attr:`appearance_offset` is, and for models without
-        68 points.
+        CORNERS_AT_REST. None for one person, ``"substitute"``, the ``"target"`` and
+        ``"mean"`` references, a one-photo target or source, models without portraits or 68
+        points, and where the corners are already within CORNERS_AT_REST's least move.
     """
 
     source: AAM
