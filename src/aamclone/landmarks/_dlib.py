@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import importlib.util
 import math
 from pathlib import Path
 
@@ -71,17 +72,23 @@ def _detector_file() -> Path:
     return user_cache() / "dlib" / f"frontal_face_detector-{dlib.__version__}.svm"
 
 
+#: The files of ``face_recognition_models`` that are used, by kind.
+_MODEL_FILES = {"shape": "shape_predictor_68_face_landmarks.dat",
+                "recognition": "dlib_face_recognition_resnet_model_v1.dat"}
+
+
 def _model_file(kind: str) -> str:
-    try:
-        import face_recognition_models as frm
-    except ImportError:
+    """The path of one of ``face_recognition_models``' files, found without importing the
+    package: its ``__init__`` imports ``pkg_resources`` (0.15 s of every clone's start-up,
+    in the tracking process's loading)."""
+    spec = importlib.util.find_spec("face_recognition_models")
+    if spec is None or not spec.submodule_search_locations:
         raise MediaError("dlib models not found: install the face_recognition_models "
-                         "package") from None
-    path = (frm.pose_predictor_model_location() if kind == "shape"
-            else frm.face_recognition_model_location())
-    if not Path(path).is_file():
+                         "package")
+    path = Path(next(iter(spec.submodule_search_locations))) / "models" / _MODEL_FILES[kind]
+    if not path.is_file():
         raise MediaError(f"dlib model file {path} is missing")
-    return path
+    return str(path)
 
 
 @functools.cache
