@@ -36,6 +36,7 @@ from aamclone.errors import IncompatibleModelsError
 from aamclone.landmarks import (
     IBUG68_INNER_LIP_PAIRS,
     DlibLandmarker,
+    eye_opening,
     ibug68_reference,
     interocular_distance,
     mouth_opening,
@@ -812,11 +813,15 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
     # At the driver's mean, the target's mean lids.
     np.testing.assert_allclose(lid_heights(driven(0.0)), base, atol=1e-6)
     # A little wider: where the lids meet moves as the driver's does, and the opening grows as
-    # the driver's, in eye widths.
+    # the driver's, in eye widths, up its range (to its widest training eye); the target's
+    # goes up its own in that proportion where its own range is the smaller, never further.
+    widest = np.max([opening(lid_heights(s)) for s in tgt.exemplars.shapes], axis=0)
+    s_room = np.max([opening(lid_heights(s)) for s in src.exemplars.shapes], axis=0)
+    share = min(1.0, np.mean(widest - opening(base)) / np.mean(s_room - opening(s_mean)))
     step = np.array([-0.03, -0.03, 0.01, 0.01])
     wider = lid_heights(driven(step))
     np.testing.assert_allclose(middle(wider), middle(base) - 0.01, atol=1e-6)
-    np.testing.assert_allclose(opening(wider), opening(base) + 0.04, atol=1e-6)
+    np.testing.assert_allclose(opening(wider), opening(base) + 0.04 * share, atol=1e-6)
     # Closing, the opening goes over to the driver's in proportion, counted from its shut eye
     # (its narrowest training eye, at most half its mean opening; one for all four column
     # pairs), as far as the eye closes: the driver's blink shuts the target's eye, however
@@ -841,8 +846,6 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
     harder = lid_heights(driven(np.array([0.5, 0.5, -0.2, -0.2])))
     np.testing.assert_allclose(harder[:, 2:] - harder[:, :2], 0, atol=1e-9)
     # Opened far: no wider than the target's widest training eye (and a tenth).
-    widest = np.max([lid_heights(s)[:, 2:] - lid_heights(s)[:, :2]
-                     for s in tgt.exemplars.shapes], axis=0)
     wide = lid_heights(driven(np.array([-0.6, -0.6, 0.3, 0.3])))
     assert np.all(wide[:, 2:] - wide[:, :2] <= 1.1 * widest + 1e-9)
     # One person, or the paper's own reference: the mapped lids as they are.
@@ -850,6 +853,70 @@ def test_lids_follow_the_driver_within_what_the_targets_eyes_can_do(data):
                  Mapping.between(src, tgt, "map-residual", reference="mean")):
         out = same.apply_shape(src.shape_model.param_mean)
         assert same.apply_landmarks(out, apply_transform(pose, mean)) is out
+
+
+def test_a_target_with_less_room_above_its_rest_widens_its_lids_in_proportion(data, data_dir):
+    """Opening wider than its mean, the driver's eye goes up its own range (to its widest
+    training eye) and a video target's up its own in that proportion where that is the smaller
+    (lp_d3's widest eyes opened lp_d9's wider than his widest); never further than the
+    driver's change, and a photo (whose range is not its person's) takes the change."""
+    from aamclone.clone import lid_heights, with_lid_heights
+    from aamclone.training import build_one_shot
+    from aamclone.video import read_image
+
+    def opening(h):
+        return h[:, 2:] - h[:, :2]
+
+    def room(model, rest):
+        widest = np.max([opening(lid_heights(s)) for s in model.exemplars.shapes], axis=0)
+        return np.mean(widest - opening(lid_heights(rest)))
+
+    src = data["source"]
+    lp_d10, lp_d0 = data["targets"]["lp_d10"][0], data["targets"]["lp_d0"][0]
+    photo = build_one_shot(read_image(data_dir / "london" / "neutral" / "135_03.jpg"),
+                           frame=src.frame)
+    step = np.array([-0.02, -0.02, 0.01, 0.01])  # 0.03 eye widths wider
+    shares = []
+    for driver, target in ((lp_d10, src), (lp_d0, src), (lp_d0, lp_d10), (lp_d10, photo)):
+        m = Mapping.between(driver, target, "map-residual")
+        shape = m.apply_shape(driver.shape_model.param_mean)
+        mean = driver.shape_model.mean
+        wide = with_lid_heights(mean, lid_heights(mean) + step)
+        grown = (opening(lid_heights(m.apply_landmarks(shape, wide)))
+                 - opening(lid_heights(m.apply_landmarks(shape, mean))))
+        share = 1.0
+        if target is not photo:
+            rest, portrait = target.shape_model.mean, target.portrait[1]
+            if eye_opening(portrait) > eye_opening(rest):
+                rest = portrait
+            share = min(1.0, room(target, rest) / room(driver, mean))
+        np.testing.assert_allclose(grown, 0.03 * share, atol=1e-6)
+        shares.append(share)
+    assert shares[0] < 0.8 and shares[1] < 0.8 and shares[2] == 1.0 and shares[3] == 1.0
+
+
+def test_lids_rest_as_the_more_open_of_the_targets_mean_and_portrait(data):
+    """Between two people, at the driver's mean lids a video target's lids are those of its
+    mean or of its portrait (its most neutral frame), whichever has the eyes more open: a
+    mean of frames chosen to cover expressions has lowered lids where the person often looks
+    down (franck's: 0.23 eye widths, his portrait's 0.35), and a portrait can be a squint."""
+    from aamclone.clone import lid_heights
+
+    src = data["source"]
+    lp_d10, lp_d0 = data["targets"]["lp_d10"][0], data["targets"]["lp_d0"][0]
+    pose = np.array([[1.2, 0.1, 60.0], [-0.1, 1.2, 40.0]])
+    opened_any = kept_any = False
+    for driver, target in ((lp_d10, src), (src, lp_d10), (src, lp_d0), (lp_d0, src)):
+        m = Mapping.between(driver, target, "map-residual")
+        shape = m.apply_shape(driver.shape_model.param_mean)
+        lids = lid_heights(m.apply_landmarks(
+            shape, apply_transform(pose, driver.shape_model.mean)))
+        mean, portrait = target.shape_model.mean, target.portrait[1]
+        opened = eye_opening(portrait) > eye_opening(mean)
+        np.testing.assert_allclose(lids, lid_heights(portrait if opened else mean), atol=1e-6)
+        opened_any |= opened
+        kept_any |= not opened
+    assert opened_any and kept_any
 
 
 def test_both_eyes_shut_together_unless_the_driver_winks(data):

@@ -12,7 +12,8 @@ their heights across the eye's corner line, in eye widths) moves as the driver's
 target's mean; how far apart they are is the target's mean opening in the proportion of the
 driver's, counted from the driver's shut eye (:attr:`LidTransfer.source_shut`: dlib reads a shut
 eye as 0.08-0.16 eye widths open; just above it the eye is still shut, see SHUT_MARGIN), as far
-as the eye closes (opening wider, and a still eye's jitter, go as the driver's change), so that
+as the eye closes (opening wider, and a still eye's jitter, go as the driver's change, in
+proportion to the two eyes' ranges where the target's is the smaller), so that
 the driver's blink shuts a wider eye too (the driver's change added to the target's mean left
 lp_d3's and lp_d18's blinks a slit on London photos whose eyes are wider: eye-opening amplitude
 0.59-0.90, 0.83-1.07 in proportion). It is held to what the target's eye can do (never crossed,
@@ -166,6 +167,10 @@ class LidTransfer:
         The expression gain at each lid point (the mapping's gain and its eyes' region gain).
     weight : float
         How much of the transferred heights replace the mapped shape's (1 between two people).
+    widening : (2, 2)
+        The share of the driver's widening (beyond its mean opening) that the target's lids
+        take, the same for every column pair: at most 1, less where the target's eye has less
+        room above its rest than the driver's above its mean (see :meth:`of`).
     """
 
     source_mean: np.ndarray
@@ -174,6 +179,7 @@ class LidTransfer:
     gains: np.ndarray
     weight: float
     source_shut: np.ndarray
+    widening: np.ndarray
 
     @classmethod
     def of(cls, source_mean: np.ndarray, target_mean: np.ndarray,
@@ -181,7 +187,16 @@ class LidTransfer:
            weight: float, source_shapes: np.ndarray | None = None) -> LidTransfer:
         """``source_mean``, ``target_mean`` (68, 2); ``target_shapes`` and ``source_shapes``
         (k, 68, 2) the two models' real training shapes (None: their means only); ``gains``
-        (68,) per-vertex gains."""
+        (68,) per-vertex gains.
+
+        Opening wider than its mean, the driver's eye goes up its own range (to its widest
+        training eye); a video target's goes up its own in that proportion where that range,
+        from the target's rest, is the smaller (never more than the driver's change: a driver
+        whose eyes hardly move in its clip, vr2's 0.03 eye widths, would have its reading's
+        noise scaled up). lp_d3's widest eyes, 0.39 eye widths (her mean 0.28, widest 0.42),
+        the change added, opened lp_d9's from his portrait's 0.28 to 0.38 (his widest 0.36): a
+        stare, white above both irises. A photo's range is not its person's (one eye's
+        opening), and keeps the driver's change."""
         s_mean = lid_heights(source_mean)
         shut = SHUT_AT_MOST * _openings(s_mean)
         if source_shapes is not None and len(source_shapes):
@@ -199,7 +214,16 @@ class LidTransfer:
             widest = np.max([_openings(lid_heights(s)) for s in target_shapes], axis=0)
             widest = np.maximum(widest, _openings(t_mean))
         g = np.asarray(gains, dtype=np.float64)[LID_POINTS].reshape(2, 4)
-        return cls(s_mean, t_mean, widest * factor, g, float(weight), shut)
+        widening = np.ones_like(widest)
+        if (source_shapes is not None and len(source_shapes) and target_shapes is not None
+                and len(target_shapes) and not one_shot):
+            # One share for all four column pairs, as the shut opening (each one's widest
+            # training eye is a single reading: shares apart would widen the eyes unevenly).
+            s_room = np.max([_openings(lid_heights(s)) for s in source_shapes], axis=0)
+            s_room = float(np.mean(s_room - _openings(s_mean)))
+            t_room = float(np.mean(np.maximum(widest - _openings(t_mean), 0.0)))
+            widening[:] = min(1.0, t_room / s_room) if s_room > 0 else 1.0
+        return cls(s_mean, t_mean, widest * factor, g, float(weight), shut, widening)
 
     def heights(self, source_points: np.ndarray) -> np.ndarray:
         """The target's lid heights for the driver's landmarks ``source_points`` (68, 2)."""
@@ -218,7 +242,9 @@ class LidTransfer:
         ratio = ratio * np.clip((ratio - lo) / (hi - lo), 0.0, 1.0)
         closing = np.clip(1.0 - ratio, 0.0, 1.0)
         g = 0.5 * (self.gains[:, :2] + self.gains[:, 2:])
-        change = (1.0 - closing) * (s_open - s_mean) + closing * (ratio - 1.0) * t_open
+        wider = s_open - s_mean
+        wider = np.where(wider > 0.0, self.widening * wider, wider)
+        change = (1.0 - closing) * wider + closing * (ratio - 1.0) * t_open
         half = 0.5 * np.clip(t_open + g * change, 0.0, self.max_opening)
         return np.concatenate([centre - half, centre + half], axis=1)
 

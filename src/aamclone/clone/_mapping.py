@@ -77,6 +77,7 @@ import numpy as np
 from ..errors import IncompatibleModelsError
 from ..landmarks import (
     IBUG68_INNER_LIP_PAIRS,
+    eye_opening,
     interocular_distance,
     is_ibug68,
     mouth_opening,
@@ -671,10 +672,28 @@ def _driver_transfers(source: AAM, target: AAM, rel: _ShapeRelation, reference: 
     base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
     shapes = None if target.exemplars is None else target.exemplars.shapes
     source_shapes = None if source.exemplars is None else source.exemplars.shapes
-    lids = LidTransfer.of(source.shape_model.mean, base, shapes,
-                          bool(target.info.get("one_shot")), gains, weight, source_shapes)
+    lids = LidTransfer.of(source.shape_model.mean, _lids_at_rest(target, base),
+                          shapes, bool(target.info.get("one_shot")), gains, weight,
+                          source_shapes)
     brows = BrowTransfer.of(source.shape_model.mean, base, gains, weight, source_shapes)
     return lids, brows
+
+
+def _lids_at_rest(target: AAM, base: np.ndarray) -> np.ndarray:
+    """The face (68, 2) whose lids a video target's rest at, between two people: its mapped
+    ``base`` (its mean's) or its portrait (the most neutral of its frames), whichever has its
+    eyes the more open; ``base`` for a one-photo target (its mean is its photo).
+
+    A model's mean is that of frames chosen to cover the person's expressions: franck's clip
+    looks down at his notes, and his mean's eyes are 0.23 eye widths open where his portrait's
+    are 0.35 (his widest 0.36), so lp_d6's wide-open eyes drove his to 0.26 on average: lids
+    that look shut on every frame of her sheet. A portrait is one frame, and can be a squint
+    (lp_d3's: 0.20, her mean 0.28); a neutral face's eyes are open.
+    """
+    if target.info.get("one_shot") or target.portrait is None:
+        return base
+    portrait = np.asarray(target.portrait[1], dtype=np.float64)
+    return portrait if eye_opening(portrait) > eye_opening(base) else base
 
 
 def _philtrum_hold(source: AAM, target: AAM, rel: _ShapeRelation,
