@@ -7,6 +7,7 @@ other people, lp_d10 (a woman) and lp_d0 (a man), on the source's reference fram
 
 from __future__ import annotations
 
+import copy
 import warnings
 from pathlib import Path
 
@@ -263,7 +264,7 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
     mouth = GAIN_REGIONS_68["mouth"]
     rest = np.setdiff1d(np.arange(68), mouth)
     for name, (tgt, _, _) in data["targets"].items():
-        m = Mapping.between(src, tgt, "map-residual", k=None)
+        m = _linear(Mapping.between(src, tgt, "map-residual", k=None))
         # In inter-ocular distances, on faces mapped at their size (the means' similarity).
         sizes = (m.scale * interocular_distance(tgt.shape_model.mean)
                  / interocular_distance(src.shape_model.mean))
@@ -271,7 +272,7 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
         assert m.mouth_size_gain == pytest.approx(np.clip(ratio, *MOUTH_SIZE_GAIN))
         print(f"{name}: shut mouth {shut_mouth_width(tgt):.3f} IOD wide against the source's "
               f"{shut_mouth_width(src):.3f}, gain {m.mouth_size_gain:.3f}")
-        unscaled = m.replace(region_gains={"mouth": 1.0 / m.mouth_size_gain})
+        unscaled = _linear(m.replace(region_gains={"mouth": 1.0 / m.mouth_size_gain}))
         # (Each with its own corners' offset: test_two_peoples_mouths_rest_as_their_portraits.)
         d = m.apply(params.p, params.lam)[0] - tgt.shape_model.mean - _rest(m)
         d0 = unscaled.apply(params.p, params.lam)[0] - tgt.shape_model.mean - _rest(unscaled)
@@ -296,6 +297,14 @@ def test_two_peoples_mouths_are_mapped_in_proportion_to_their_widths(data, again
 def _rest(m: Mapping) -> np.ndarray | float:
     """A mapping's corners' offset (CORNERS_AT_REST), 0 without one."""
     return 0.0 if m.corner_offset is None else m.corner_offset
+
+
+def _linear(m: Mapping) -> Mapping:
+    """``m`` without its open mouth's aspect (test_aspect: the width of an open mouth moved to
+    the driver's opening over width): the mapping's displacement algebra alone."""
+    out = copy.copy(m)
+    object.__setattr__(out, "_aspect", None)
+    return out
 
 
 def test_two_peoples_mouths_rest_as_their_portraits(data, again):
@@ -355,7 +364,7 @@ def test_two_peoples_mouths_are_measured_from_the_sources_own_width(data, data_d
     assert all(mouth_opening(t.shape_model.mean) > SHUT_REFERENCE[1] for t in targets)
     assert mouth_opening(photo.shape_model.mean) < SHUT_REFERENCE[0]
     for tgt in [photo, *targets]:
-        m = Mapping.between(src, tgt, "map-residual", k=None)
+        m = _linear(Mapping.between(src, tgt, "map-residual", k=None))
         ref = ss.instance(m.reference_p)
         aligned = apply_transform(fit_similarity(tgt.shape_model.mean, ss.mean),
                                   tgt.shape_model.mean)
@@ -455,7 +464,7 @@ def test_residual_weight_interpolates(data):
 
     def mapped(method, **options):
         # Less the corners' offset, measured on each mapping (CORNERS_AT_REST).
-        m = Mapping.between(src, tgt, method, k=None, **options)
+        m = _linear(Mapping.between(src, tgt, method, k=None, **options))
         return m.apply(p, lam)[0] - _rest(m)
 
     s0 = mapped("map-residual", residual_weight=0.0)
@@ -537,9 +546,9 @@ def test_clamping_holds(data, ellipsoid):
     k = 2.0
     m = Mapping.between(src, tgt, "map", k=k, ellipsoid=ellipsoid)
     # Gains apply after the clamp: undo the mouth's (two people's mouth widths) to compare.
-    m = m.replace(region_gains={"mouth": 1.0 / m.mouth_size_gain})
+    m = _linear(m.replace(region_gains={"mouth": 1.0 / m.mouth_size_gain}))
     free = Mapping.between(src, tgt, "map", k=None)
-    free = free.replace(region_gains={"mouth": 1.0 / free.mouth_size_gain})
+    free = _linear(free.replace(region_gains={"mouth": 1.0 / free.mouth_size_gain}))
     shape, lam_t = m.apply(p, lam)
     sm, am = tgt.shape_model, tgt.appearance_model
     # ... and the base's own move (the mouth's width, see
@@ -584,11 +593,11 @@ def test_region_and_global_gains(data):
     tgt = data["targets"]["lp_d10"][0]
     params = src.project(data["best_image"], data["best_points"])
     base = Mapping.between(src, tgt, "map-residual")
-    s1, lam1 = base.apply(params.p, params.lam)
+    s1, lam1 = _linear(base).apply(params.p, params.lam)
     # (Less the corners' offset, measured on each mapping: CORNERS_AT_REST.)
     d1 = s1 - tgt.shape_model.mean - _rest(base)
     gained = base.replace(gain=0.5, region_gains={"mouth": 3.0}, appearance_gain=2.0)
-    s2, lam2 = gained.apply(params.p, params.lam)
+    s2, lam2 = _linear(gained).apply(params.p, params.lam)
     d2 = s2 - tgt.shape_model.mean - _rest(gained)
     mouth = GAIN_REGIONS_68["mouth"]
     rest = np.setdiff1d(np.arange(68), mouth)

@@ -9,6 +9,7 @@ Convention: model shapes are ``(n, 2)`` float ``(x, y)`` in reference-frame pixe
 """
 
 from ..model import similarity_about  # re-exported: the head-motion helpers' own
+from ._aspect import MOUTH_ASPECT, MouthAspect
 from ._brows import BrowTransfer, brow_heights, with_brow_heights
 from ._identity import DLIB_SAME_PERSON, ONE_PERSON, one_person, portrait_distance
 from ._lids import LidTransfer, lid_heights, with_lid_heights
@@ -30,11 +31,13 @@ __all__ = [
     "ONE_PERSON",
     "OPENING_REGIONS_68",
     "METHODS",
+    "MOUTH_ASPECT",
     "MOUTH_SIZE_GAIN",
     "REFERENCES",
     "BrowTransfer",
     "HeadMotion",
     "Mapping",
+    "MouthAspect",
     "LidTransfer",
     "PhiltrumHold",
     "philtrum_height",

@@ -84,6 +84,7 @@ from ..landmarks import (
     mouth_width,
 )
 from ..model import AAM, AppearanceModel, apply_transform, fit_similarity
+from ._aspect import MouthAspect
 from ._brows import BrowTransfer
 from ._identity import one_person
 from ._lids import LidTransfer
@@ -281,6 +282,7 @@ class Mapping:
     # centre).
     _a_centre: np.ndarray | None = field(init=False, repr=False)
     _philtrum: PhiltrumHold | None = field(init=False, repr=False)
+    _aspect: MouthAspect | None = field(init=False, repr=False)
     corner_offset: np.ndarray | None = field(init=False, repr=False)
 
     # -- construction ------------------------------------------------------------------------
@@ -366,7 +368,8 @@ class Mapping:
             mouth_size_gain=mouth_gain, appearance_offset=app_offset)
         mapping._set_operators(ops, rel, g,
                                *_driver_transfers(source, target, rel, reference, g[::2]),
-                               app_centre, _philtrum_hold(source, target, rel, reference))
+                               app_centre, _philtrum_hold(source, target, rel, reference),
+                               _mouth_aspect(source, rel, reference))
         # (Measured on the mapping itself: the driver's corners map through the modes at
         # their own gain.)
         rest = None if method == "substitute" else _corners_at_rest(
@@ -378,12 +381,13 @@ class Mapping:
 
     def _set_operators(self, ops: _Operators, rel: _ShapeRelation, gains: np.ndarray,
                        lids: LidTransfer | None, brows: BrowTransfer | None,
-                       app_centre: np.ndarray | None, philtrum: PhiltrumHold | None) -> None:
+                       app_centre: np.ndarray | None, philtrum: PhiltrumHold | None,
+                       aspect: MouthAspect | None) -> None:
         """Set the per-frame operators (see :meth:`apply`) of a mapping :meth:`between` is
         making: ``ops``, the target's base moved by ``rel`` (``gains`` (2n,) the gains on the
         displacement), the eyelids' and the brows' transfers ``lids`` and ``brows``, what the
         source's portrait maps onto ``app_centre`` (with an appearance offset), the upper
-        lip's hold below the nose ``philtrum``."""
+        lip's hold below the nose ``philtrum``, the open mouth's shape ``aspect``."""
         st = self.target.shape_model
         operators = {
             "_p_op": None if ops.p_op is None else np.ascontiguousarray(ops.p_op),
@@ -400,6 +404,7 @@ class Mapping:
             "_brows": brows,
             "_a_centre": app_centre,
             "_philtrum": philtrum,
+            "_aspect": aspect,
         }
         for name, value in operators.items():
             object.__setattr__(self, name, value)  # frozen: set once, here
@@ -452,7 +457,8 @@ class Mapping:
     # -- per frame ---------------------------------------------------------------------------
     def apply_shape(self, p_s: np.ndarray) -> np.ndarray:
         """The target shape ``(n, 2)`` in target reference-frame coordinates for source ``p_s``
-        (between two people with its upper lip held below the nose, see :mod:`._philtrum`)."""
+        (between two people with its upper lip held below the nose, see :mod:`._philtrum`, and
+        its open mouth in the driver's opening over width, see :mod:`._aspect`)."""
         p = np.array(p_s, dtype=np.float64)  # a copy: the limits clamp in place
         if self._src_shape_limits is not None:
             p = self._src_shape_limits(p)
@@ -468,7 +474,9 @@ class Mapping:
                 d += p @ self._res
         d += self._mean
         shape = d.reshape(-1, 2)
-        return shape if self._philtrum is None else self._philtrum.apply(shape, p)
+        if self._philtrum is not None:
+            shape = self._philtrum.apply(shape, p)
+        return shape if self._aspect is None else self._aspect.apply(shape, p)
 
     def apply_landmarks(self, shape: np.ndarray, source_points: np.ndarray | None
                         ) -> np.ndarray:
@@ -706,6 +714,16 @@ def _philtrum_hold(source: AAM, target: AAM, rel: _ShapeRelation,
     ss = source.shape_model
     base = target.shape_model.mean + rel.base_offset.reshape(-1, 2)
     return PhiltrumHold.of(ss.mean, ss.components, rel.reference_p, base, weight)
+
+
+def _mouth_aspect(source: AAM, rel: _ShapeRelation, reference: str) -> MouthAspect | None:
+    """The open mouth's opening over width from the driver's (two people, 68 points; see
+    :mod:`._aspect`), or None."""
+    weight = _two_people_weight(rel, reference)
+    if not is_ibug68(source.n_points) or weight <= 0:
+        return None
+    ss = source.shape_model
+    return MouthAspect.of(ss.mean, ss.components, rel.reference_p, weight)
 
 
 def _appearance_offset(source: AAM, target: AAM, rel: _ShapeRelation, reference: str,
