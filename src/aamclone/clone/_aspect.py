@@ -46,8 +46,9 @@ _LOWER = np.array([b for _, b in IBUG68_INNER_LIP_PAIRS])
 @njit(cache=True, nogil=True)
 def _opening_and_width(points: np.ndarray) -> tuple[float, float]:
     """:func:`~aamclone.landmarks.mouth_opening` and :func:`~aamclone.landmarks.mouth_width`
-    of ``points`` (68, 2) float64, compiled (per frame and target: the two functions took 0.3
-    ms a mapped shape, where the mapping itself takes 0.04)."""
+    of ``points`` (68, 2) float64, compiled: per frame and target, with the two functions (as
+    first written) a mapped shape took 0.33 ms more, where the mapping itself takes 0.04;
+    compiled, 0.03 more."""
     ex = ey = fx = fy = 0.0
     for i in range(6):
         ex += points[36 + i, 0]
@@ -107,7 +108,10 @@ class MouthAspect:
         over to the driver's opening over width (at the mapped opening) as it opens, where
         that is narrower."""
         shape = np.asarray(shape, dtype=np.float64)
-        c_open, c_width = _opening_and_width(shape)
+        return self._width_wanted(*_opening_and_width(shape), dp)
+
+    def _width_wanted(self, c_open: float, c_width: float, dp: np.ndarray) -> float:
+        """:meth:`width_wanted` of a mapped mouth ``c_open`` open and ``c_width`` wide."""
         lo, hi, most = MOUTH_ASPECT
         if not c_open > lo:
             return c_width  # (the source's shape is not needed)
@@ -125,8 +129,8 @@ class MouthAspect:
         the line of its corners, about their middle, to :meth:`width_wanted` (a copy), or
         ``shape`` itself where that is its width."""
         shape = np.asarray(shape, dtype=np.float64)
-        c_width = _opening_and_width(shape)[1]
-        want = self.width_wanted(shape, dp)
+        c_open, c_width = _opening_and_width(shape)
+        want = self._width_wanted(c_open, c_width, dp)
         if not (c_width > 0) or abs(want - c_width) < 1e-9:
             return shape
         out = np.array(shape, dtype=np.float64)

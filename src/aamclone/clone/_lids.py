@@ -167,10 +167,10 @@ class LidTransfer:
         The expression gain at each lid point (the mapping's gain and its eyes' region gain).
     weight : float
         How much of the transferred heights replace the mapped shape's (1 between two people).
-    widening : (2, 2)
+    widening : float
         The share of the driver's widening (beyond its mean opening) that the target's lids
-        take, the same for every column pair: at most 1, less where the target's eye has less
-        room above its rest than the driver's above its mean (see :meth:`of`).
+        take, one for every column pair: at most 1, less where the target's eye has less room
+        above its rest than the driver's above its mean (see :meth:`of`).
     """
 
     source_mean: np.ndarray
@@ -179,7 +179,7 @@ class LidTransfer:
     gains: np.ndarray
     weight: float
     source_shut: np.ndarray
-    widening: np.ndarray
+    widening: float
 
     @classmethod
     def of(cls, source_mean: np.ndarray, target_mean: np.ndarray,
@@ -199,9 +199,10 @@ class LidTransfer:
         opening), and keeps the driver's change."""
         s_mean = lid_heights(source_mean)
         shut = SHUT_AT_MOST * _openings(s_mean)
+        s_openings = None
         if source_shapes is not None and len(source_shapes):
-            narrowest = np.min([_openings(lid_heights(s)) for s in source_shapes], axis=0)
-            shut = np.minimum(shut, np.maximum(narrowest, 0.0))
+            s_openings = np.array([_openings(lid_heights(s)) for s in source_shapes])
+            shut = np.minimum(shut, np.maximum(s_openings.min(axis=0), 0.0))
         # One shut opening for all four column pairs: each one's narrowest training eye is a
         # single reading, up to 0.03 eye widths from the others' (lp_d3's: 0.111-0.140), and
         # closing in proportion near shut turned that into lids that sank unevenly (one eye's
@@ -214,15 +215,14 @@ class LidTransfer:
             widest = np.max([_openings(lid_heights(s)) for s in target_shapes], axis=0)
             widest = np.maximum(widest, _openings(t_mean))
         g = np.asarray(gains, dtype=np.float64)[LID_POINTS].reshape(2, 4)
-        widening = np.ones_like(widest)
-        if (source_shapes is not None and len(source_shapes) and target_shapes is not None
-                and len(target_shapes) and not one_shot):
+        widening = 1.0
+        if s_openings is not None and target_shapes is not None and len(target_shapes) \
+                and not one_shot:
             # One share for all four column pairs, as the shut opening (each one's widest
             # training eye is a single reading: shares apart would widen the eyes unevenly).
-            s_room = np.max([_openings(lid_heights(s)) for s in source_shapes], axis=0)
-            s_room = float(np.mean(s_room - _openings(s_mean)))
+            s_room = float(np.mean(s_openings.max(axis=0) - _openings(s_mean)))
             t_room = float(np.mean(np.maximum(widest - _openings(t_mean), 0.0)))
-            widening[:] = min(1.0, t_room / s_room) if s_room > 0 else 1.0
+            widening = min(1.0, t_room / s_room) if s_room > 0 else 1.0
         return cls(s_mean, t_mean, widest * factor, g, float(weight), shut, widening)
 
     def heights(self, source_points: np.ndarray) -> np.ndarray:

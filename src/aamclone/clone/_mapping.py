@@ -78,6 +78,7 @@ from ..errors import IncompatibleModelsError
 from ..landmarks import (
     IBUG68_INNER_LIP_PAIRS,
     eye_opening,
+    face_axes,
     interocular_distance,
     is_ibug68,
     mouth_opening,
@@ -829,17 +830,9 @@ def corner_drop(points: np.ndarray) -> float:
     inner lips' 62 and 66), across the line between its eyes, in inter-ocular distances
     (negative: above it, a smile)."""
     p = np.asarray(points, dtype=np.float64)
-    iod, _, down = _eye_axes(p)
-    return float((0.5 * (p[48] + p[54]) - 0.5 * (p[62] + p[66])) @ down) / iod
-
-
-def _eye_axes(points: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """A face's (68, 2) inter-ocular distance (between the eyes' centres) and the unit
-    vectors along the line between its eyes (to the image's right) and across it (down)."""
-    along = points[42:48].mean(axis=0) - points[36:42].mean(axis=0)
-    iod = max(float(np.hypot(*along)), 1e-9)
-    along = along / iod
-    return iod, along, np.array([-along[1], along[0]])
+    down = face_axes(p)[1]
+    return float((0.5 * (p[48] + p[54]) - 0.5 * (p[62] + p[66])) @ down) / max(
+        interocular_distance(p), 1e-9)
 
 
 def _corners_at_rest(mapping: Mapping, weight: float) -> np.ndarray | None:
@@ -859,7 +852,8 @@ def _corners_at_rest(mapping: Mapping, weight: float) -> np.ndarray | None:
     if want == 0.0:
         return None
     mean = np.asarray(target.shape_model.mean, dtype=np.float64)
-    iod, along, down = _eye_axes(mean)
+    iod = max(interocular_distance(mean), 1e-9)
+    along, down = face_axes(mean)
     mouth = GAIN_REGIONS_68["mouth"]
     centre = 0.5 * (mean[48] + mean[54])
     half = 0.5 * float(np.hypot(*(mean[54] - mean[48])))
