@@ -1399,9 +1399,11 @@ class RealTexture:
         _sharpen_to(patch, region, (lip_mask > 128) & (inner < 128))
         light, tint = lips_light, lips_tint = 1.0, np.ones(3)
         n, lips_clone, lips_source = _lip_means(region, patch, lip_mask, inner, sub)
+        lips_sat = 1.0
         if n > 8:
             light, tint = mouth_gain(lips_clone, lips_source)
             lips_light, lips_tint = mouth_gain(lips_clone, lips_source, LIPS_LIGHT, LIPS_TINT)
+            lips_sat = _saturation(lips_source)
         # The inside no darker than the light on the eyes' whites says (WHITES_MIN_OPENING).
         light_in, tint_in = light, tint
         whites = source.whites
@@ -1411,7 +1413,7 @@ class RealTexture:
         if n > 8 and (source_whites is None
                       or _LUMA @ source_whites <= WHITES_OVER_LIPS * (_LUMA @ lips_source)):
             # No whites to go by: the teeth stand in (TEETH_AS_WHITES).
-            found = _teeth_colour(patch, inner, _saturation(lips_source))
+            found = _teeth_colour(patch, inner, lips_sat)
             if found is not None:
                 rate = TEETH_AS_WHITES[4]
                 self._source_teeth = (found if self._source_teeth is None
@@ -1436,5 +1438,4 @@ class RealTexture:
         if opened < 1.0:
             inside = (inside * opened + 0.5).astype(np.uint8)
         _blend_faded(region, patch, paste, sub, lips_light, lips_tint, float(weight), teeth,
-                     inside, light_in, tint_in, _saturation(lips_source) if n > 8 else 1.0,
-                     by_whites)
+                     inside, light_in, tint_in, lips_sat, by_whites)
