@@ -22,13 +22,11 @@ Convention: shapes are iBUG 68 ``(68, 2)`` ``(x, y)`` in their model's reference
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
-from ..landmarks import IBUG68_INNER_LIP_PAIRS
+from ..landmarks import mouth_opening_and_width
 
 __all__ = ["MOUTH_ASPECT", "MouthAspect"]
 
@@ -39,31 +37,6 @@ __all__ = ["MOUTH_ASPECT", "MouthAspect"]
 MOUTH_ASPECT = (0.08, 0.2, 0.25)
 #: The mouth's points: outer and inner lips.
 _MOUTH = np.arange(48, 68)
-_UPPER = np.array([a for a, _ in IBUG68_INNER_LIP_PAIRS])
-_LOWER = np.array([b for _, b in IBUG68_INNER_LIP_PAIRS])
-
-
-@njit(cache=True, nogil=True)
-def _opening_and_width(points: np.ndarray) -> tuple[float, float]:
-    """:func:`~aamclone.landmarks.mouth_opening` and :func:`~aamclone.landmarks.mouth_width`
-    of ``points`` (68, 2) float64, compiled: per frame and target, with the two functions (as
-    first written) a mapped shape took 0.33 ms more, where the mapping itself takes 0.04;
-    compiled, 0.03 more."""
-    ex = ey = fx = fy = 0.0
-    for i in range(6):
-        ex += points[36 + i, 0]
-        ey += points[36 + i, 1]
-        fx += points[42 + i, 0]
-        fy += points[42 + i, 1]
-    iod = math.hypot((fx - ex) / 6.0, (fy - ey) / 6.0)
-    if not iod > 0:
-        return math.nan, math.nan
-    gap = 0.0
-    for k in range(3):
-        a, b = _UPPER[k], _LOWER[k]
-        gap += math.hypot(points[a, 0] - points[b, 0], points[a, 1] - points[b, 1])
-    width = math.hypot(points[54, 0] - points[48, 0], points[54, 1] - points[48, 1])
-    return gap / (3.0 * iod), width / iod
 
 
 @dataclass(frozen=True)
@@ -108,7 +81,7 @@ class MouthAspect:
         over to the driver's opening over width (at the mapped opening) as it opens, where
         that is narrower."""
         shape = np.asarray(shape, dtype=np.float64)
-        return self._width_wanted(*_opening_and_width(shape), dp)
+        return self._width_wanted(*mouth_opening_and_width(shape), dp)
 
     def _width_wanted(self, c_open: float, c_width: float, dp: np.ndarray) -> float:
         """:meth:`width_wanted` of a mapped mouth ``c_open`` open and ``c_width`` wide."""
@@ -117,7 +90,7 @@ class MouthAspect:
             return c_width  # (the source's shape is not needed)
         source = self.source_mean + ((self.reference_p + dp) @ self.source_components
                                      ).reshape(-1, 2)
-        s_open, s_width = _opening_and_width(source)
+        s_open, s_width = mouth_opening_and_width(source)
         share = min(max((c_open - lo) / (hi - lo), 0.0), 1.0) * self.weight
         if not (share > 0 and s_open > 0 and c_width > 0 and s_width > 0):
             return c_width
@@ -129,7 +102,7 @@ class MouthAspect:
         the line of its corners, about their middle, to :meth:`width_wanted` (a copy), or
         ``shape`` itself where that is its width."""
         shape = np.asarray(shape, dtype=np.float64)
-        c_open, c_width = _opening_and_width(shape)
+        c_open, c_width = mouth_opening_and_width(shape)
         want = self._width_wanted(c_open, c_width, dp)
         if not (c_width > 0) or abs(want - c_width) < 1e-9:
             return shape

@@ -45,8 +45,7 @@ from ..landmarks import (
     gaze,
     interocular_distance,
     is_ibug68,
-    mouth_opening,
-    mouth_width,
+    mouth_opening_and_width,
 )
 
 __all__ = [
@@ -86,7 +85,7 @@ def face_features(points: np.ndarray) -> np.ndarray:
         np.hypot(*(p[17:22].mean(axis=0) - p[36:42].mean(axis=0))),
         np.hypot(*(p[22:27].mean(axis=0) - p[42:48].mean(axis=0))),
     ]
-    return np.array([mouth_opening(p), mouth_width(p), eye_opening(p), np.mean(brows) / iod])
+    return np.array([*mouth_opening_and_width(p), eye_opening(p), np.mean(brows) / iod])
 
 
 #: The feature measured in the images, not the landmarks: where the eyes look (the mean of

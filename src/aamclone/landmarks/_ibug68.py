@@ -141,9 +141,7 @@ IBUG68_EYE_LIDS = ((36, 39, ((37, 41), (38, 40))), (42, 45, ((43, 47), (44, 46))
 def mouth_width(points: np.ndarray) -> float:
     """The distance between the mouth's outer corners (points 48 and 54) over the IOD (NaN
     where the IOD is not positive); ``points`` (68, 2) iBUG landmarks, scale-free."""
-    p = np.asarray(points, dtype=np.float64)
-    iod = interocular_distance(p)
-    return float(np.hypot(*(p[48] - p[54]))) / iod if iod > 0 else float("nan")
+    return mouth_opening_and_width(points)[1]
 
 
 def mouth_opening(points: np.ndarray) -> float:
@@ -151,13 +149,36 @@ def mouth_opening(points: np.ndarray) -> float:
 
     ``points`` (68, 2) iBUG landmarks; scale-free (any position, size and in-plane rotation).
     """
-    p = np.asarray(points, dtype=np.float64)
-    iod = interocular_distance(p)
+    return mouth_opening_and_width(points)[0]
+
+
+def mouth_opening_and_width(points: np.ndarray) -> tuple[float, float]:
+    """:func:`mouth_opening` and :func:`mouth_width` of ``points`` (68, 2) at once (NaN where
+    the IOD is not positive). Compiled: they run per frame and target (a mapped mouth's shape,
+    :class:`~aamclone.clone.MouthAspect`), where as numpy expressions the two took 0.33 ms."""
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    if p.shape != (68, 2):
+        raise ValueError(f"expected (68, 2) points, got {p.shape}")
+    return _opening_and_width(p, _UPPER_INNER_LIPS, _LOWER_INNER_LIPS)
+
+
+@njit(cache=True, nogil=True)
+def _opening_and_width(p, upper, lower):
+    ex = ey = fx = fy = 0.0
+    for i in range(6):
+        ex += p[36 + i, 0]
+        ey += p[36 + i, 1]
+        fx += p[42 + i, 0]
+        fy += p[42 + i, 1]
+    iod = np.hypot((fx - ex) / 6.0, (fy - ey) / 6.0)
     if not iod > 0:
-        return float("nan")
-    # (In array operations, not a loop over the pairs: it runs per frame and per target.)
-    gaps = p[_UPPER_INNER_LIPS] - p[_LOWER_INNER_LIPS]
-    return float(np.sqrt((gaps * gaps).sum(axis=1)).mean() / iod)
+        return np.nan, np.nan
+    gap = 0.0
+    for k in range(upper.shape[0]):
+        a, b = upper[k], lower[k]
+        gap += np.hypot(p[a, 0] - p[b, 0], p[a, 1] - p[b, 1])
+    width = np.hypot(p[54, 0] - p[48, 0], p[54, 1] - p[48, 1])
+    return gap / upper.shape[0] / iod, width / iod
 
 
 def face_axes(points: np.ndarray) -> np.ndarray:
