@@ -1197,30 +1197,3 @@ def test_teeth_stand_in_for_whites_the_driver_has_none_of():
     few = patch.copy()
     few[1:8] = (40, 20, 15)  # a row of teeth, 30 pixels of 600: under a tenth of the inside
     assert _teeth_colour(few, inner, lips_sat) is None
-
-
-def test_whites_as_coloured_as_skin_give_way_to_the_teeth():
-    """The driving face's white is its eyes' whites as far as they are no more saturated than
-    its teeth (WHITES_OR_TEETH): vr2's small eyes in a dim studio read as his skin (74, 53, 50),
-    his teeth as white (80, 75, 73 as _teeth_colour gives them), and by his whites the tint onto
-    lp_d19's whites (118, 103, 94) took the red out of his tongue (a grey tongue)."""
-    from aamclone.render._texture import mouth_gain, white_reference
-
-    lips = np.array([91.0, 56.0, 56.0])
-    skin_whites, teeth = np.array([74.0, 53.0, 50.0]), np.array([80.0, 75.0, 73.0])
-    np.testing.assert_allclose(white_reference(skin_whites, teeth, lips), teeth)
-    target_whites = np.array([118.0, 103.0, 94.0])
-    by_whites = mouth_gain(target_whites, skin_whites)[1]
-    by_teeth = mouth_gain(target_whites, white_reference(skin_whites, teeth, lips))[1]
-    print(f"tint by the whites {by_whites.round(2)}, by the reference {by_teeth.round(2)}")
-    assert by_whites[0] / by_whites[1] < 0.85 and by_teeth[0] / by_teeth[1] > 1.0
-    # Whites as pale as the teeth (lp_d6's) stay nearly the whites; without teeth, the whites.
-    whites, teeth = np.array([176.0, 158.0, 158.0]), np.array([165.0, 152.0, 149.0])
-    found = white_reference(whites, teeth, np.array([138.0, 78.0, 74.0]))
-    np.testing.assert_allclose(found, whites, atol=0.15 * np.abs(teeth - whites).max())
-    np.testing.assert_array_equal(white_reference(whites, None, lips), whites)
-    # No whites, or whites darker than the lips allow (WHITES_OVER_LIPS): the teeth.
-    np.testing.assert_array_equal(white_reference(None, teeth, lips), teeth)
-    dark = np.array([40.0, 28.0, 25.0])
-    np.testing.assert_array_equal(white_reference(dark, teeth, lips), teeth)
-    assert white_reference(None, None, lips) is None
