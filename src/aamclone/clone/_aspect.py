@@ -75,16 +75,11 @@ class MouthAspect:
             a.setflags(write=False)
         return cls(mean, comps, ref, float(weight))
 
-    def width_wanted(self, shape: np.ndarray, dp: np.ndarray) -> float:
-        """The width (inter-ocular distances) the mapped ``shape``'s mouth takes, for source
-        parameters ``reference_p + dp``: the mapped width where the mouth hardly parts, going
-        over to the driver's opening over width (at the mapped opening) as it opens, where
-        that is narrower."""
-        shape = np.asarray(shape, dtype=np.float64)
-        return self._width_wanted(*mouth_opening_and_width(shape), dp)
-
     def _width_wanted(self, c_open: float, c_width: float, dp: np.ndarray) -> float:
-        """:meth:`width_wanted` of a mapped mouth ``c_open`` open and ``c_width`` wide."""
+        """The width (inter-ocular distances) a mapped mouth ``c_open`` open and ``c_width``
+        wide takes, for source parameters ``reference_p + dp``: the mapped width where the
+        mouth hardly parts, going over to the driver's opening over width (at the mapped
+        opening) as it opens, where that is narrower."""
         lo, hi, most = MOUTH_ASPECT
         if not c_open > lo:
             return c_width  # (the source's shape is not needed)
@@ -99,8 +94,8 @@ class MouthAspect:
 
     def apply(self, shape: np.ndarray, dp: np.ndarray) -> np.ndarray:
         """``shape`` (the mapped target shape ``(68, 2)``) with its mouth's points moved along
-        the line of its corners, about their middle, to :meth:`width_wanted` (a copy), or
-        ``shape`` itself where that is its width."""
+        the line of its corners, about their middle, to the width it takes
+        (``_width_wanted``; a copy), or ``shape`` itself where that is its width."""
         shape = np.asarray(shape, dtype=np.float64)
         c_open, c_width = mouth_opening_and_width(shape)
         want = self._width_wanted(c_open, c_width, dp)
