@@ -1197,3 +1197,73 @@ def test_teeth_stand_in_for_whites_the_driver_has_none_of():
     few = patch.copy()
     few[1:8] = (40, 20, 15)  # a row of teeth, 30 pixels of 600: under a tenth of the inside
     assert _teeth_colour(few, inner, lips_sat) is None
+
+
+def test_whites_as_coloured_as_skin_give_way_to_the_teeth():
+    """The driving face's white is its eyes' whites as far as they are no more saturated than
+    its teeth (WHITES_OR_TEETH): vr2's small eyes in a dim studio read as his skin (74, 53, 50),
+    his teeth as white (80, 75, 73 as _teeth_colour gives them), and by his whites the tint onto
+    lp_d19's whites (118, 103, 94) took the red out of his tongue (a grey tongue)."""
+    from aamclone.render._texture import mouth_gain, white_reference
+
+    lips = np.array([91.0, 56.0, 56.0])
+    skin_whites, teeth = np.array([74.0, 53.0, 50.0]), np.array([80.0, 75.0, 73.0])
+    np.testing.assert_allclose(white_reference(skin_whites, teeth, lips), teeth)
+    target_whites = np.array([118.0, 103.0, 94.0])
+    by_whites = mouth_gain(target_whites, skin_whites)[1]
+    by_teeth = mouth_gain(target_whites, white_reference(skin_whites, teeth, lips))[1]
+    print(f"tint by the whites {by_whites.round(2)}, by the reference {by_teeth.round(2)}")
+    assert by_whites[0] / by_whites[1] < 0.85 and by_teeth[0] / by_teeth[1] > 1.0
+    # Whites as pale as the teeth (lp_d6's) stay nearly the whites; without teeth, the whites.
+    whites, teeth = np.array([176.0, 158.0, 158.0]), np.array([165.0, 152.0, 149.0])
+    found = white_reference(whites, teeth, np.array([138.0, 78.0, 74.0]))
+    np.testing.assert_allclose(found, whites, atol=0.15 * np.abs(teeth - whites).max())
+    np.testing.assert_array_equal(white_reference(whites, None, lips), whites)
+    # No whites, or whites darker than the lips allow (WHITES_OVER_LIPS): the teeth.
+    np.testing.assert_array_equal(white_reference(None, teeth, lips), teeth)
+    dark = np.array([40.0, 28.0, 25.0])
+    np.testing.assert_array_equal(white_reference(dark, teeth, lips), teeth)
+    assert white_reference(None, None, lips) is None
+
+
+def test_between_two_people_the_teeth_stand_in_for_whites_coloured_as_skin(videos, london_137):
+    """The driver's eyes' whites tinted as the skin about them (as vr2's small eyes read in a
+    dim studio): between two people the inside of the clone's mouth keeps the red it has by
+    the driver's real whites, its teeth standing in (WHITES_OR_TEETH); for the driver's own
+    person (base_choice) the whites are the light's colour as they are, and take the red out
+    of the inside. Measured (red over green inside): by the real whites 1.55; by whites as
+    skin, two people 1.62, one person 1.12."""
+    import cv2
+
+    photo, target = london_137
+    source = open_driving_mouth(videos)
+    shape = target.shape_model.mean.copy()
+    own = own_shape(target, source.points)
+    shape[48:68] = own[48:68] - own[48:68].mean(axis=0) + shape[48:68].mean(axis=0)
+    lam = np.zeros(target.appearance_model.n_params)
+    skin = source.image.copy()
+    for eye in (source.points[36:42], source.points[42:48]):
+        mask = np.zeros(skin.shape[:2], np.uint8)
+        cv2.fillPoly(mask, [np.round(eye).astype(np.int32)], 1)
+        skin[mask > 0] = np.clip(skin[mask > 0] * (1.2, 0.9, 0.85), 0, 255).astype(np.uint8)
+    tinted = DrivingFrame(skin, source.points, irises=source.irises,
+                          rest_irises=source.rest_irises)
+    scene = TargetScene.from_image(target, photo, target.portrait[1])
+    face = apply_transform(scene.pose, shape)
+    inner = np.zeros(photo.shape[:2], np.uint8)
+    cv2.fillPoly(inner, [np.round(face[60:68]).astype(np.int32)], 1)
+    core = cv2.erode(inner, np.ones((7, 7), np.uint8)) > 0
+
+    def red_over_green(driving, one_person):
+        scene.texture.reset()
+        scene.texture.base_choice = one_person
+        for _ in range(4):
+            out = scene.render(shape, lam, source=driving).astype(float)
+        return out[core, 0].mean() / out[core, 1].mean()
+
+    real, two, one = (red_over_green(source, False), red_over_green(tinted, False),
+                      red_over_green(tinted, True))
+    print(f"inside red over green: by the real whites {real:.3f}; whites as skin, two people "
+          f"{two:.3f}, one person {one:.3f}")
+    assert abs(two - real) < 0.5 * abs(one - real)
+    assert one < two

@@ -370,6 +370,18 @@ WHITES_OVER_LIPS = 0.75
 #: and on the London photos; with her teeth's, ivory (30 photos: mouth amplitude 28 -> 29 of
 #: her pairs in the goal, mouth shape 20 -> 22; her 14 video pairs unchanged).
 TEETH_AS_WHITES = (0.85, 24, 0.1, np.array([1.16, 1.0, 1.0]), 0.2)
+#: Where the driving face shows both, its teeth (as TEETH_AS_WHITES reads them) take over from
+#: its whites as far as the whites are the more saturated, fully at this much more: both are
+#: white things in the same light, and what colours one more than the other is what is
+#: mixed into it (lids, lashes and skin about a small or half-shut eye). vr2's eyes, small in a
+#: dim studio, read 74, 53, 50 (saturation 0.32, red over green 1.41) and his teeth 80, 75, 73
+#: (0.09): his whites' tint took the red out of his tongue, grey on lp_d19 (0.88, 1.08, 1.04;
+#: by his teeth 1.05, 0.99, 0.92). Whites over teeth, saturation: franck looking down 0.40 /
+#: 0.26, lp_d18 0.22 / 0.17, vr1 0.15 / 0.09, lp_d6 0.11 / 0.10, lp_d0 0.09 / 0.09.
+#: Between two people only (``base_choice`` off): within one person the target's whites are
+#: the same eyes read the same way, their error cancels, and the teeth on the driver's side
+#: alone lost self-reenactment (median gap closed 0.69 -> 0.68; lp_d19 0.65 -> 0.62).
+WHITES_OR_TEETH = 0.1
 #: A mouth opened under the first of these inner-lip gaps (inter-ocular distances) has no
 #: inside to show, only the line where its lips meet: it is drawn with the lips' colour match
 #: throughout, the inside's light and teeth coming in up to the second. With the inside's, the
@@ -476,6 +488,21 @@ def _pale_mean(patch, inner, lo, hi, most_sat):
     if n > 0:
         acc /= n
     return n, total, acc
+
+
+def white_reference(whites: np.ndarray | None, teeth: np.ndarray | None,
+                    lips: np.ndarray) -> np.ndarray | None:
+    """The colour ``(3,)`` of white in a driving face's light, from the mean RGB colours
+    ``(3,)`` of its eyes' whites (:func:`eye_whites`, or None), of its teeth (as
+    :func:`_teeth_colour` reads them, or None) and of its lips: the whites, as far as they are
+    no more saturated than the teeth (WHITES_OR_TEETH); the teeth where the whites are missing
+    or darker than WHITES_OVER_LIPS of the lips (TEETH_AS_WHITES); None without either."""
+    if whites is None or _LUMA @ whites <= WHITES_OVER_LIPS * (_LUMA @ lips):
+        return teeth
+    if teeth is None:
+        return whites
+    share = min(max((_saturation(whites) - _saturation(teeth)) / WHITES_OR_TEETH, 0.0), 1.0)
+    return whites + share * (teeth - whites)
 
 
 def eye_whites(image: np.ndarray, points: np.ndarray) -> np.ndarray | None:
@@ -1023,6 +1050,8 @@ class RealTexture:
         where ``Mapping.one_person`` is at least 0.5). Off by default: between two people the
         measures went both ways (lp_d6 onto six others: eye-opening r lp_d10 0.69 -> 0.59,
         lp_d19 0.29 -> 0.53; lp_d19's sharpness ratio 0.78 -> 0.69, under the 0.7 goal).
+        Off, the driver's teeth also stand in for whites more saturated than they are
+        (WHITES_OR_TEETH, between two people only).
     """
 
     def __init__(self, frame: ReferenceFrame, exemplars: Exemplars, image: np.ndarray,
@@ -1410,15 +1439,16 @@ class RealTexture:
         if whites is not None:
             self._source_whites = whites
         source_whites = self._source_whites
-        if n > 8 and (source_whites is None
+        # The teeth stand in for whites the driver has none of (TEETH_AS_WHITES) and, between
+        # two people, for whites more saturated than they are (WHITES_OR_TEETH).
+        if n > 8 and (not self.base_choice or source_whites is None
                       or _LUMA @ source_whites <= WHITES_OVER_LIPS * (_LUMA @ lips_source)):
-            # No whites to go by: the teeth stand in (TEETH_AS_WHITES).
             found = _teeth_colour(patch, inner, lips_sat)
             if found is not None:
                 rate = TEETH_AS_WHITES[4]
                 self._source_teeth = (found if self._source_teeth is None
                                       else self._source_teeth + rate * (found - self._source_teeth))
-            source_whites = self._source_teeth
+            source_whites = white_reference(source_whites, self._source_teeth, lips_source)
         by_whites = (self._whites is not None and source_whites is not None and n > 8
                      and _LUMA @ source_whites > WHITES_OVER_LIPS * (_LUMA @ lips_source)
                      and _LUMA @ self._whites > WHITES_OVER_LIPS * (_LUMA @ lips_clone))
