@@ -158,17 +158,21 @@ def test_mouth_held_to_the_landmarker(setup):
             Tracker(aam, lm, anchor=bad)
 
 
-def test_exactly_known_faces_a_labelled_model_is_not_held_to_the_landmarker(setup):
+def test_exactly_known_faces_are_not_held_to_the_landmarker(setup, monkeypatch):
     """The model's own renderings (exactly known points, real motion and surroundings). A
-    model of hand-placed points is fitted by the image alone and lands on the truth; one
-    built from the landmarker is held to it and takes on part of its error (the price of
-    holding mouths the model cannot explain), still nearer the truth than the landmarker.
+    model of hand-placed points is fitted by the image alone and lands on the truth. One
+    built from the landmarker is held to the landmarker only where it does not explain the
+    image (``ANCHOR_FREE``): it explains its own renderings, so it lands on the truth
+    too; held on every frame (as before the residual decided) it took on part of the
+    landmarker's error. Real frames, which the model explains less well, stay held (see
+    ``test_mouth_held_to_the_landmarker``).
 
-    Measured when written (NME over the outer eye corners, 40 frames): unheld 0.0006, held
-    0.0060, dlib 0.0128 (benchmarks/bench_fit.py --truth, 150 frames: 0.0007, 0.0070,
-    0.0139)."""
+    Measured when written (NME over the outer eye corners, 40 frames): unheld 0.0007, held
+    on every frame 0.0059, as now 0.0007, dlib 0.0128 (benchmarks/bench_fit.py --truth, 150
+    frames: 0.0007, 0.0071, 0.0007, 0.0139)."""
     import dataclasses
 
+    import aamclone.fit._tracker as tracker_module
     from aamclone.model import AAMParams
 
     aam, lm, frames, truth, iod = setup
@@ -187,9 +191,16 @@ def test_exactly_known_faces_a_labelled_model_is_not_held_to_the_landmarker(setu
     def nme(points):
         return float(np.median(np.linalg.norm(points - exact, axis=2).mean(axis=1) / corners))
 
+    def tracked(model):
+        return nme(np.stack([r.points for r in run(Tracker(model, lm), rendered)]))
+
     labelled = dataclasses.replace(aam, info={})  # as if its points were hand-placed
-    unheld = nme(np.stack([r.points for r in run(Tracker(labelled, lm), rendered)]))
-    held = nme(np.stack([r.points for r in run(Tracker(aam, lm), rendered)]))
+    unheld = tracked(labelled)
+    free = tracked(aam)
+    monkeypatch.setattr(tracker_module, "ANCHOR_FREE", (0.0, 1))  # never free
+    held = tracked(aam)
     dlib = nme(np.stack([lm(im).points for im in rendered]))
-    print(f"rendered faces: NME unheld {unheld:.4f}, held {held:.4f}, dlib {dlib:.4f}")
+    print(f"rendered faces: NME unheld {unheld:.4f}, held {held:.4f}, as now {free:.4f}, "
+          f"dlib {dlib:.4f}")
     assert unheld < 0.002 and unheld < 0.5 * held and held < dlib
+    assert free < 0.002 and free < 0.3 * held

@@ -10,6 +10,7 @@ centre of the top-left pixel; images are RGB uint8 ``(H, W, 3)`` or grey ``(H, W
 
 from ._lk import FitResult, LucasKanadeFitter, ProjectOutFitter, SimultaneousFitter, to_grey
 from ._tracker import (
+    ANCHOR_FREE,
     IBUG68_ANCHOR,
     LOST,
     REDETECTED,
@@ -25,6 +26,7 @@ from ._tracker import (
 )
 
 __all__ = [
+    "ANCHOR_FREE",
     "IBUG68_ANCHOR",
     "LOST",
     "REDETECTED",

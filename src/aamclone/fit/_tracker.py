@@ -53,6 +53,24 @@ _FITTERS = {"project-out": ProjectOutFitter, "simultaneous": SimultaneousFitter}
 #: 0.0036 unheld, 0.0060 like this, 0.0100 with the landmarker's points projected onto the
 #: model unrefined, 0.0232 the landmarker's own.
 IBUG68_ANCHOR = np.r_[np.full(48, 0.1), np.full(20, 1.0)]
+#: The anchor holds a fit only where the model does not explain the image better free of it
+#: (issue 33): every this many frames (the second value) the fit is made both held and free,
+#: and it is left free from then on where the free fit's residual
+#: (:attr:`~aamclone.fit.FitResult.residual`) is at most the first value times the held
+#: one's, held where it is not, either way on two frames running (a comparison that goes the
+#: other way is made again on the next frame); a free fit whose residual grows past its last
+#: compared one over that share is compared again at once. The ratio, not the residual: the
+#: residual's level is the clip's (on the 15 shared clips' own models, medians 1.7-7.9 grey
+#: levels) while the ratio tells the cases apart. On real frames the free fit explains the
+#: image hardly better (free over held residual, per clip median 0.97-1.00, 10th percentile
+#: 0.90-0.97; at most 0.75 on 0-3% of frames, never on two frames running); on lp_d6's model
+#: rendering itself (``bench_fit.py --truth``, exact points known) far better (median 0.53; at
+#: most 0.75 on 89% of frames, on two running 83%), and held there the fit took on the
+#: landmarker's error (NME 0.0071; free 0.0007). Left free on one frame's ratio under 0.8,
+#: lp_d19's first frame (0.79) went free and its model's fit shut the mouth (opening 0.011
+#: IODs, held 0.025, dlib 0.030) for the seven frames to the next comparison:
+#: self-reenactment's gap 0.65 -> 0.61.
+ANCHOR_FREE = (0.75, 8)
 
 
 def built_from_landmarker(aam: AAM) -> bool:
@@ -61,7 +79,8 @@ def built_from_landmarker(aam: AAM) -> bool:
 
     Such a model is no more accurate than its landmarker where it cannot explain the face (on
     lp_d6's tongue-out mouths its unheld fit opened shut lips), so the tracker holds it to the
-    landmarker (:data:`IBUG68_ANCHOR`). Pass ``info={"landmarker": name}`` to
+    landmarker (:data:`IBUG68_ANCHOR`) where it does not explain the face better free
+    (:data:`ANCHOR_FREE`). Pass ``info={"landmarker": name}`` to
     :func:`~aamclone.model.build_aam` when building from a landmarker's points yourself.
     """
     return bool(aam.info.get("landmarker") or aam.info.get("one_shot"))
@@ -244,7 +263,8 @@ class Tracker:
         :meth:`LucasKanadeFitter.fit`). Default :data:`IBUG68_ANCHOR` for a 68-point model
         built from a landmarker's points (:func:`built_from_landmarker`), else 0: a model of
         hand-placed points explains its person's face better than the landmarker places it,
-        and held to the landmarker its fit takes on the landmarker's error.
+        and held to the landmarker its fit takes on the landmarker's error. Even so, a fit
+        is held only where the model does not explain the image better free (ANCHOR_FREE).
     """
 
     def __init__(
@@ -305,6 +325,10 @@ class Tracker:
         self._previous: FitResult | None = None
         self._since_detection = 0
         self._frame = 0
+        self._free = False  # whether fits are left free of the anchor (ANCHOR_FREE)
+        self._free_residual = 0.0  # the free fit's residual when last compared
+        self._against = 0  # comparisons running that found the other way better
+        self._since_compared = ANCHOR_FREE[1]  # (the first frame compares)
         if self.smoothing is not None:
             self.smoothing.reset()
 
@@ -332,8 +356,44 @@ class Tracker:
             return None
         return points
 
+    def _fit(self, image: np.ndarray, start: np.ndarray, anchor: np.ndarray | None,
+             max_iters: int, grey: np.ndarray) -> tuple[FitResult, int]:
+        """The fit from ``start``, held to ``anchor`` (the landmarker's points, or None) unless
+        the model explains the image better free of it (ANCHOR_FREE), and the iterations it
+        took."""
+        def fit(from_points, held):
+            return self.fitter.fit(image, from_points, max_iters=max_iters, tol=self.tol,
+                                   grey=grey, anchor=anchor if held else None,
+                                   anchor_weight=self.anchor)
+
+        if anchor is None or not np.any(self.anchor > 0):
+            result = fit(start, anchor is not None)
+            return result, result.n_iterations
+        share, every = ANCHOR_FREE
+        self._since_compared += 1
+        result = fit(start, not self._free)
+        n = result.n_iterations
+        if self._since_compared >= every or (
+                self._free and not result.residual * share <= self._free_residual):
+            if self._free:
+                free, held = result, fit(start, True)
+                n += held.n_iterations
+            else:
+                held, free = result, fit(result.points, False)
+                n += free.n_iterations
+            better = bool(free.residual <= share * held.residual)
+            # The other way on two frames running (confirmed on the next frame) changes it.
+            self._against = 0 if better == self._free else self._against + 1
+            if self._against >= 2:
+                self._free, self._against = better, 0
+            self._free_residual = free.residual
+            self._since_compared = every - 1 if self._against else 0
+            result = free if self._free else held
+        return result, n
+
     def _lost(self, t0: float, called: bool) -> TrackResult:
         self._previous = None
+        self._free, self._against, self._since_compared = False, 0, ANCHOR_FREE[1]
         if self.smoothing is not None:
             self.smoothing.reset()
         nan = np.full((self.aam.n_points, 2), np.nan)
@@ -371,11 +431,8 @@ class Tracker:
                 found = self._landmarks(image, self._box(prev.points))
                 if found is not None:
                     start = anchor = landmarks = found
-            result = self.fitter.fit(
-                image, start, max_iters=self.max_iters, tol=self.tol, grey=grey,
-                anchor=anchor, anchor_weight=self.anchor,
-            )
-            iterations += result.n_iterations
+            result, n = self._fit(image, start, anchor, self.max_iters, grey)
+            iterations += n
             self._since_detection += 1
         if result is None or result.quality < self.quality_threshold:
             called = True
@@ -383,11 +440,9 @@ class Tracker:
             if found is None:
                 return self._lost(t0, called)
             landmarks = found
-            result = self.fitter.fit(
-                image, found, max_iters=2 * self.max_iters, tol=self.tol, grey=grey,
-                anchor=found if self.init == "landmarker" else None, anchor_weight=self.anchor,
-            )
-            iterations += result.n_iterations
+            result, n = self._fit(image, found, found if self.init == "landmarker" else None,
+                                  2 * self.max_iters, grey)
+            iterations += n
             status = REDETECTED
             self._since_detection = 0
             if not np.all(np.isfinite(result.points)):
