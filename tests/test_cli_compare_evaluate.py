@@ -277,6 +277,9 @@ def test_evaluate_matrix_of_sources_onto_videos_and_photos(videos, models, data_
         # lp_d18 opens its mouth wide around frame 64-84: the shape is measured there, and
         # the clones follow its opening (measured: r 0.9 and more).
         assert 0.2 < p["mouth_shape_source"] < 1.0 and 0.3 < p["mouth_shape_ratio"] < 2.0
+        # The mapping itself keeps the driver's shape (MouthAspect; measured 0.97-1.06 for
+        # vr2 and lp_d6 onto ten London photos, where dlib read the clones 0.37-0.92).
+        assert 0.8 < p["mouth_shape_mapped_ratio"] < 1.25
         assert p["features"]["mouth_opening"]["correlation"] > 0.7
         assert p["recognised_as_target"] > 0.8
         assert 0.2 < p["flicker_ratio"] < 5

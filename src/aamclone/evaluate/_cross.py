@@ -10,7 +10,9 @@ frame and each clone's alike. Per pair:
   source over time and the amplitude ratio (:func:`~aamclone.evaluate.evaluate_clone`);
 - the *mouth shape*: mouth opening over mouth width at the source's ``shape_frames`` widest-open
   frames, the clone's mean over the source's (1: the driver's round "oh" stays round; under 1:
-  stretched into a wide gape);
+  stretched into a wide gape); and the same of the shapes the mapping asked for (the *mesh
+  shape*, 68-point models): where it is near 1 and the clone's is not, the shape was lost
+  between the mesh and what the landmarker reads on the rendered frame;
 - identity and sharpness against the target's real frames;
 - flicker: the clone's mean absolute second difference over time inside its face, over the
   source video's inside the source's face (1: as steady as the driving video);
@@ -37,7 +39,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..landmarks import iris_positions
+from ..landmarks import iris_positions, is_ibug68, mouth_opening_and_width
 from ._evaluate import (
     FEATURES,
     GAZE,
@@ -149,6 +151,9 @@ class PairEvaluation:
         The video frame of each evaluated frame.
     source_retest : dict
         Per feature, :func:`source_retest` of the source's frames (empty: not measured).
+    mouth_shape_mapped : float
+        Opening over width of the mapped shapes (the mesh drawn) at the source's widest-open
+        frames (NaN: not recorded, or not a 68-point model).
     """
 
     source: str
@@ -161,12 +166,19 @@ class PairEvaluation:
     flicker_clone: float
     frames: list[int] = field(default_factory=list)
     source_retest: dict[str, float] = field(default_factory=dict)
+    mouth_shape_mapped: float = float("nan")
 
     @property
     def mouth_shape_ratio(self) -> float:
         """Clone's mouth shape over the source's (1: the same shape)."""
         s, c = self.mouth_shape_source, self.mouth_shape_clone
         return c / s if s > 0 and math.isfinite(c) else float("nan")
+
+    @property
+    def mouth_shape_mapped_ratio(self) -> float:
+        """The mapped shapes' mouth shape over the source's."""
+        s, m = self.mouth_shape_source, self.mouth_shape_mapped
+        return m / s if s > 0 and math.isfinite(m) else float("nan")
 
     @property
     def flicker_ratio(self) -> float:
@@ -180,6 +192,8 @@ class PairEvaluation:
                 "mouth_shape_source": self.mouth_shape_source,
                 "mouth_shape_clone": self.mouth_shape_clone,
                 "mouth_shape_ratio": self.mouth_shape_ratio,
+                "mouth_shape_mapped": self.mouth_shape_mapped,
+                "mouth_shape_mapped_ratio": self.mouth_shape_mapped_ratio,
                 "flicker_source": self.flicker_source, "flicker_clone": self.flicker_clone,
                 "flicker_ratio": self.flicker_ratio, "frames": list(self.frames),
                 "source_retest": dict(self.source_retest), **self.evaluation.as_dict()}
@@ -193,6 +207,8 @@ class ClonedFrames:
     indices: list[int]
     source: list[np.ndarray]
     clones: list[list[np.ndarray]]  # [target][k]
+    #: Each target's mapped shape at each kept frame ([target][k], None where not rendered).
+    mapped: list[list[np.ndarray | None]]
     source_around: list[tuple[np.ndarray | None, np.ndarray | None]]
     clones_around: list[list[tuple[np.ndarray | None, np.ndarray | None]]]
     counts: dict
@@ -208,11 +224,12 @@ def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, ever
     """Run ``session`` (a :class:`~aamclone.session.CloneSession` driven by ``tracker``, a
     :class:`~aamclone.fit.ReplayTracker`) over the first ``max_frames`` of ``frames`` and keep
     every ``every``-th frame with its neighbours."""
-    from ..fit import TrackStatus
+    from ..fit import LOST, TrackStatus
 
     keep: list[int] = []
     src: list[np.ndarray] = []
     clones: list[list[np.ndarray]] = [[] for _ in range(n_targets)]
+    mapped: list[list[np.ndarray | None]] = [[] for _ in range(n_targets)]
     greys: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
     counts = TrackStatus.counts()
     for n, frame in enumerate(frames):
@@ -226,6 +243,8 @@ def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, ever
             src.append(np.array(frame.image))
             for k, o in enumerate(outputs):
                 clones[k].append(o.copy())  # sessions reuse their buffers
+                shape = session.targets[k].shape if tracker.result.status != LOST else None
+                mapped[k].append(None if shape is None else np.array(shape))
         if (n - 1) % every == 0 or (n + 1) % every == 0:  # beside a kept frame
             greys[n] = (_grey(frame.image), [_grey(o) for o in outputs])
         if on_frame is not None:
@@ -235,7 +254,7 @@ def clone_frames(frames, tracker, session, n_targets: int, max_frames: int, ever
     cln_around = [[((greys[i - 1][1][k] if i - 1 in greys else None),
                     (greys[i + 1][1][k] if i + 1 in greys else None)) for i in keep]
                   for k in range(n_targets)]
-    return ClonedFrames(keep, src, clones, src_around, cln_around, counts)
+    return ClonedFrames(keep, src, clones, mapped, src_around, cln_around, counts)
 
 
 def _flicker(frames: Sequence[np.ndarray], around, points: Sequence[np.ndarray | None]
@@ -289,6 +308,11 @@ def evaluate_pair(source: str, target: str, kind: str, cloned: ClonedFrames, k: 
     cln_f = ev.per_frame["clone_features"]
     s_shape, widest = mouth_shape(src_f, shape_frames)
     c_shape, _ = mouth_shape(cln_f, order=widest)
+    mapped = [cloned.mapped[k][i] for i in widest]
+    m_shape = mouth_shape(np.array([[*mouth_opening_and_width(m), np.nan, np.nan]
+                                    if m is not None and is_ibug68(m) else [np.nan] * 4
+                                    for m in mapped]).reshape(-1, 4),
+                         order=np.arange(len(mapped)))[0]
     if cloned.source_flicker is None:
         cloned.source_flicker = _flicker(cloned.source, cloned.source_around,
                                          [memo.points(f) for f in cloned.source])
@@ -300,7 +324,8 @@ def evaluate_pair(source: str, target: str, kind: str, cloned: ClonedFrames, k: 
         mouth_shape_source=s_shape, mouth_shape_clone=c_shape,
         flicker_source=cloned.source_flicker,
         flicker_clone=_flicker(cloned.clones[k], cloned.clones_around[k], cln_pts),
-        frames=list(cloned.indices), source_retest=dict(cloned.source_retest))
+        frames=list(cloned.indices), source_retest=dict(cloned.source_retest),
+        mouth_shape_mapped=m_shape)
 
 
 def _face_crop(image: np.ndarray, points: np.ndarray, size: int) -> np.ndarray:
@@ -370,6 +395,7 @@ _COLUMNS = (
     ("width r", lambda p: p.evaluation.features["mouth_width"].correlation, 2),
     ("width amp", lambda p: p.evaluation.features["mouth_width"].amplitude_ratio, 2),
     ("shape", lambda p: p.mouth_shape_ratio, 2),
+    ("mesh shape", lambda p: p.mouth_shape_mapped_ratio, 2),
     ("eyes r", lambda p: p.evaluation.features["eye_opening"].correlation, 2),
     ("eyes amp", lambda p: p.evaluation.features["eye_opening"].amplitude_ratio, 2),
     ("brows r", lambda p: p.evaluation.features["brow_height"].correlation, 2),

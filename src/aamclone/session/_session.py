@@ -37,6 +37,9 @@ class Target:
     motion: HeadMotion
     last: np.ndarray = field(repr=False)  # the last composite (held while the source is lost)
     active: bool = True  # rendered (an inactive target keeps its last output)
+    #: The last rendered shape as mapped (target reference frame, (n, 2); None before the
+    #: first): what the mapping asked for, beside what the output shows.
+    shape: np.ndarray | None = field(default=None, repr=False)
     # The buffer the next composite goes to when frames overlap (``CloneSession.stream``):
     # ``last`` may still be read by the consumer of the previous frame.
     spare: np.ndarray | None = field(default=None, repr=False)
@@ -355,6 +358,7 @@ class CloneSession:
                 driving: DrivingFrame | None) -> np.ndarray:
         shape, lam_t = t.mapping.apply(frame.p, frame.lam)
         shape = t.mapping.apply_landmarks(shape, frame.source_lids)
+        t.shape = shape
         # The motion is followed (follow 0: the pose it gives is the portrait's) so that its
         # reference stays the first tracked frame whatever the setting.
         moved = t.motion.target_pose(frame.pose, t.scene.pose)
