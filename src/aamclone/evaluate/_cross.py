@@ -74,7 +74,8 @@ def mouth_shape(features: np.ndarray, widest: int = 20,
     Parameters
     ----------
     features : (T, 4)
-        Per-frame :data:`~aamclone.evaluate.FEATURES` (NaN rows where no face).
+        Per-frame :data:`~aamclone.evaluate.FEATURES` (NaN rows where no face); only the
+        first two columns (mouth opening and width) are read.
     widest : int
         How many of the widest-open frames count.
     order : (T,) int, optional
@@ -309,10 +310,9 @@ def evaluate_pair(source: str, target: str, kind: str, cloned: ClonedFrames, k: 
     s_shape, widest = mouth_shape(src_f, shape_frames)
     c_shape, _ = mouth_shape(cln_f, order=widest)
     mapped = [cloned.mapped[k][i] for i in widest]
-    m_shape = mouth_shape(np.array([[*mouth_opening_and_width(m), np.nan, np.nan]
-                                    if m is not None and is_ibug68(m) else [np.nan] * 4
-                                    for m in mapped]).reshape(-1, 4),
-                         order=np.arange(len(mapped)))[0]
+    m_features = np.array([mouth_opening_and_width(m) if m is not None and is_ibug68(m)
+                           else (np.nan, np.nan) for m in mapped]).reshape(-1, 2)
+    m_shape = mouth_shape(m_features, order=np.arange(len(mapped)))[0]
     if cloned.source_flicker is None:
         cloned.source_flicker = _flicker(cloned.source, cloned.source_around,
                                          [memo.points(f) for f in cloned.source])

@@ -325,12 +325,16 @@ class Tracker:
         self._previous: FitResult | None = None
         self._since_detection = 0
         self._frame = 0
-        self._free = False  # whether fits are left free of the anchor (ANCHOR_FREE)
-        self._free_residual = 0.0  # the free fit's residual when last compared
-        self._against = 0  # comparisons running that found the other way better
-        self._since_compared = ANCHOR_FREE[1]  # (the first frame compares)
+        self._hold()
         if self.smoothing is not None:
             self.smoothing.reset()
+
+    def _hold(self) -> None:
+        """Start over held to the landmarker, comparing on the next fit (ANCHOR_FREE)."""
+        self._free = False  # whether fits are left free of the anchor
+        self._free_residual = 0.0  # the free fit's residual when last compared
+        self._against = 0  # comparisons running that found the other way better
+        self._since_compared = ANCHOR_FREE[1]
 
     def load(self) -> None:
         """Load the landmarker's model files now (its ``load()``, if it has one)."""
@@ -393,7 +397,7 @@ class Tracker:
 
     def _lost(self, t0: float, called: bool) -> TrackResult:
         self._previous = None
-        self._free, self._against, self._since_compared = False, 0, ANCHOR_FREE[1]
+        self._hold()
         if self.smoothing is not None:
             self.smoothing.reset()
         nan = np.full((self.aam.n_points, 2), np.nan)
