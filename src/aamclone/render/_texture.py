@@ -133,11 +133,6 @@ BASE_REAL = ("right_eye", "left_eye")
 #: this many times (:class:`~aamclone.warp.FineImage`): more faithful than bicubic resampling
 #: of the originals, at the same sharpness, and a quarter of its cost per frame.
 SUPERSAMPLE = 3
-#: ... and sharpened this much (FineImage's ``sharpen``), as far as keeps its error against the
-#: truth no larger: bilinear sampling between the copy's pixels left a moved face 0.83 as
-#: sharp as the truth (Laplacian variance), the one-photo clones 0.73-0.80 as sharp as their
-#: photos on 21 of 60 pairs (a half-pixel shift of London 129_03 alone: 0.76).
-FINE_SHARPEN = 0.15
 #: A face's width in inter-ocular distances: the unit of a model without iBUG 68 eyes.
 FACE_WIDTH_IODS = 2.5
 #: Each region's ring (where an exemplar's colour is matched to the base's, and its
@@ -1082,14 +1077,12 @@ class RealTexture:
                                         self._unit)
         # The exemplars kept are resampled bilinearly from upsampled copies (see FineImage),
         # each cropped to its face, made when first drawn.
-        self._fine = [LazyFineImage(exemplars.images[k], SUPERSAMPLE, exemplars.points[k],
-                                    sharpen=FINE_SHARPEN)
+        self._fine = [LazyFineImage(exemplars.images[k], SUPERSAMPLE, exemplars.points[k])
                       for k in keep]
         self._fine_points = [f.points(exemplars.points[k]) for f, k in zip(self._fine, keep,
                                                                             strict=True)]
         shapes = exemplars.shapes[keep]
-        self._base_fine = base if base is not None else FineImage.of(
-            image, SUPERSAMPLE, points, sharpen=FINE_SHARPEN)
+        self._base_fine = base if base is not None else FineImage.of(image, SUPERSAMPLE, points)
         self._base_fine_points = self._base_fine.points(points)
         # (The portrait's upper lids, for UNCOVERED_EYE's look down: measured once.)
         self._base_upper_lids = (_upper_lids(self._base_fine_points) if len(points) == 68
