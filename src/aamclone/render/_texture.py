@@ -490,6 +490,12 @@ def _pale_mean(patch, inner, lo, hi, most_sat):
     return n, total, acc
 
 
+def _whites_usable(whites: np.ndarray | None, lips: np.ndarray) -> bool:
+    """Whether a face's eyes' whites (mean RGB ``(3,)``, or None) are whites to go by: brighter
+    than WHITES_OVER_LIPS of its lips' (``(3,)``) luma."""
+    return whites is not None and bool(_LUMA @ whites > WHITES_OVER_LIPS * (_LUMA @ lips))
+
+
 def white_reference(whites: np.ndarray | None, teeth: np.ndarray | None,
                     lips: np.ndarray) -> np.ndarray | None:
     """The colour ``(3,)`` of white in a driving face's light, from the mean RGB colours
@@ -497,7 +503,7 @@ def white_reference(whites: np.ndarray | None, teeth: np.ndarray | None,
     :func:`_teeth_colour` reads them, or None) and of its lips: the whites, as far as they are
     no more saturated than the teeth (WHITES_OR_TEETH); the teeth where the whites are missing
     or darker than WHITES_OVER_LIPS of the lips (TEETH_AS_WHITES); None without either."""
-    if whites is None or _LUMA @ whites <= WHITES_OVER_LIPS * (_LUMA @ lips):
+    if not _whites_usable(whites, lips):
         return teeth
     if teeth is None:
         return whites
@@ -1441,17 +1447,15 @@ class RealTexture:
         source_whites = self._source_whites
         # The teeth stand in for whites the driver has none of (TEETH_AS_WHITES) and, between
         # two people, for whites more saturated than they are (WHITES_OR_TEETH).
-        if n > 8 and (not self.base_choice or source_whites is None
-                      or _LUMA @ source_whites <= WHITES_OVER_LIPS * (_LUMA @ lips_source)):
+        if n > 8 and (not self.base_choice or not _whites_usable(source_whites, lips_source)):
             found = _teeth_colour(patch, inner, lips_sat)
             if found is not None:
                 rate = TEETH_AS_WHITES[4]
                 self._source_teeth = (found if self._source_teeth is None
                                       else self._source_teeth + rate * (found - self._source_teeth))
             source_whites = white_reference(source_whites, self._source_teeth, lips_source)
-        by_whites = (self._whites is not None and source_whites is not None and n > 8
-                     and _LUMA @ source_whites > WHITES_OVER_LIPS * (_LUMA @ lips_source)
-                     and _LUMA @ self._whites > WHITES_OVER_LIPS * (_LUMA @ lips_clone))
+        by_whites = (n > 8 and _whites_usable(source_whites, lips_source)
+                     and _whites_usable(self._whites, lips_clone))
         if by_whites:
             # ... and in the whites' colour, teeth too (WHITES_OVER_LIPS).
             light_w, tint_w = mouth_gain(self._whites, source_whites)
