@@ -151,18 +151,20 @@ def test_wide_open_mouth_on_a_photo_shows_the_drivers_inner_mouth(london, clone_
 
 
 def test_photo_ground_truth_on_held_out_people(london):
-    """Sixteen held-out people, each driven by another's smile: the clones' mouths are nearer
+    """Fifty-one held-out people, each driven by another's smile: the clones' mouths are nearer
     the real smiles than the neutral photos' are, in the median (all 68 points are not:
-    measured on 51 people, median ratio 0.96, mouth only 0.83); each clone is recognised as its
-    person and stays nearly as sharp as the photo.
+    median ratio 0.96, mouth only 0.83-0.88); each clone is recognised as its person and stays
+    nearly as sharp as the photo.
 
-    The median of sixteen is noisy: a sub-pixel change of the background warp's map (its exact
-    coarse-grid convention on these 675-pixel photos) moved it from 0.89 to 0.95, while the
-    51-person mouth median stayed 0.83."""
+    Over fewer people the median is noise: dlib's mouth points on a clone move with small
+    changes of its pixels (the one-photo texture's sharpening changed the error by over 10%
+    for 27 of all 102 people, either way: per person new over old, median 1.000), and the median
+    of the last sixteen went 0.94 -> 1.03 while the 102 people's went 0.864 -> 0.857 (and a
+    sub-pixel change of the background warp's map had moved it 0.89 -> 0.95 before)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # one neutral photo has its mouth open: it says so
-        results, images = photo_ground_truth(london[-16:], keep_images=2)
-    assert len(results) == 16 and len(images) == 2
+        results, images = photo_ground_truth(london[-51:], keep_images=2)
+    assert len(results) == 51 and len(images) == 2
     assert all(r.driver != r.person for r in results)
     mouth = np.array([r.mouth_ratio for r in results])
     print("mouth ratios", np.round(mouth, 2))

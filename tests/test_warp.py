@@ -285,6 +285,50 @@ def test_fine_image_keeps_the_pixels_and_resamples_closer_to_the_truth(data_dir)
     assert fine_bilinear < bicubic < bilinear
 
 
+
+def test_a_sharpened_fine_image_moves_a_face_as_sharp_and_as_near_the_truth(data_dir):
+    """Bilinear sampling between a FineImage's pixels softens a moved face (at a half-pixel
+    shift it averages two); ``sharpen`` makes up for it without moving further from the
+    truth: a real face 2x downsampled, moved by small similarities, against the same moves of
+    the 2x original (Lanczos), area-downsampled (what the camera's pixels would have been)."""
+    import cv2
+
+    photo = cv2.imread(str(sorted((data_dir / "london" / "neutral").glob("*.jpg"))[3]))
+    hi = np.ascontiguousarray(photo[120:600, 100:580, ::-1])  # 480 px of a real face
+    lo = cv2.resize(hi, (240, 240), interpolation=cv2.INTER_AREA)
+    inner = (slice(40, 200), slice(40, 200))
+    to_hi = np.array([[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])  # lo -> hi pixels
+
+    def sharpness(img):
+        grey = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+        return float(cv2.Laplacian(grey, cv2.CV_32F)[inner].var())
+
+    fines = {k: FineImage.of(lo, 3, sharpen=k).image for k in (0.0, 0.15)}
+    rng = np.random.default_rng(5)
+    ratios, errors = {k: [] for k in fines}, {k: [] for k in fines}
+    ys, xs = np.mgrid[0:240, 0:240].astype(np.float64)
+    for _ in range(6):
+        m = cv2.getRotationMatrix2D((120, 120), rng.uniform(-3, 3), rng.uniform(0.97, 1.03))
+        m[:, 2] += rng.uniform(0, 1, 2)
+        m_hi = (to_hi @ np.vstack([m, [0, 0, 1]]) @ np.linalg.inv(to_hi))[:2]
+        truth = cv2.resize(cv2.warpAffine(hi, m_hi, (480, 480), flags=cv2.INTER_LANCZOS4,
+                                          borderMode=cv2.BORDER_REFLECT),
+                           (240, 240), interpolation=cv2.INTER_AREA)
+        back = cv2.invertAffineTransform(m)
+        fx = ((back[0, 0] * xs + back[0, 1] * ys + back[0, 2]) * 3 + 1).astype(np.float32)
+        fy = ((back[1, 0] * xs + back[1, 1] * ys + back[1, 2]) * 3 + 1).astype(np.float32)
+        for k, fine in fines.items():
+            moved = cv2.remap(fine, fx, fy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            ratios[k].append(sharpness(moved) / sharpness(truth))
+            errors[k].append(np.sqrt(((moved[inner].astype(float) - truth[inner]) ** 2).mean()))
+    plain, sharp = np.median(ratios[0.0]), np.median(ratios[0.15])
+    assert plain < 0.92 and abs(sharp - 1.0) < abs(plain - 1.0)
+    assert np.mean(errors[0.15]) <= 1.01 * np.mean(errors[0.0])
+    # Sampled at its own pixels, the sharpened copy is a little sharper than the original.
+    at_rest = fines[0.15][1::3, 1::3]
+    assert 1.0 < sharpness(at_rest) / sharpness(lo) < 1.25
+
+
 def test_through_mesh_maps_points_as_the_warp_samples_them():
     """A point inside the mesh goes where its triangle's affine map takes it (a mesh moved by
     one affine map takes every point by it, outside points too, extrapolated); a mesh bent at

@@ -70,7 +70,7 @@ from ..warp import (
 )
 from ._blend import alpha_blend, feather_mask
 from ._person import background_plate, beside_and_above_head, person_matte
-from ._texture import DrivingFrame, RealTexture
+from ._texture import FINE_SHARPEN, DrivingFrame, RealTexture
 
 #: How a scene can draw the face, by name, with what each does (the command line's choices
 #: and help come from here): the first is the default.
@@ -716,7 +716,8 @@ def _appearance_state(scene: TargetScene, eye_detail_fade: bool, base_choice: bo
     if scene.renderer == "texture":
         # (It resamples the frame's face from its own upsampled copy, see FineImage.)
         texture = RealTexture(aam.frame, aam.exemplars, image, points,
-                              (app.mean, app.components))
+                              (app.mean, app.components),
+                              sharpen=FINE_SHARPEN if _borrows_modes(aam) else 0.0)
         texture.base_choice = bool(base_choice)
     detail = texture is not None and scene.appearance_detail > 0
     detail_comps = None

@@ -133,6 +133,16 @@ BASE_REAL = ("right_eye", "left_eye")
 #: this many times (:class:`~aamclone.warp.FineImage`): more faithful than bicubic resampling
 #: of the originals, at the same sharpness, and a quarter of its cost per frame.
 SUPERSAMPLE = 3
+#: ... and, for a one-photo target, sharpened this much (FineImage's ``sharpen``), as far as
+#: keeps its error against the truth no larger: bilinear sampling between the copy's pixels
+#: left a moved face 0.83 as sharp as the truth (Laplacian variance), and one-photo clones
+#: 0.73-0.80 as sharp as their photos on 21 of 60 pairs (a half-pixel shift of London 129_03
+#: alone: 0.76); sharpened, 3 of 60. The clones' mouths against the 102 London people's real
+#: smiles (photo_ground_truth) alike: error over the neutral photo's, median 0.864 -> 0.857,
+#: per person new over old median 1.000 (better on 51), sharpness median 0.92 -> 0.98. Not a
+#: video target's: its frames' compression noise sharpened too, self-reenactment's SSIM fell
+#: on 4 of 15 clips (gap closed, lp_d0 0.84 -> 0.81, lp_d19 0.65 -> 0.63; the median 0.69).
+FINE_SHARPEN = 0.15
 #: A face's width in inter-ocular distances: the unit of a model without iBUG 68 eyes.
 FACE_WIDTH_IODS = 2.5
 #: Each region's ring (where an exemplar's colour is matched to the base's, and its
@@ -1047,6 +1057,9 @@ class RealTexture:
     base : FineImage, optional
         The scene's upsampled copy of ``image`` (made here if not given), drawn where the base
         is chosen in the regions :data:`BASE_REAL`.
+    sharpen : float
+        How much the upsampled copies are sharpened (:class:`~aamclone.warp.FineImage`; a
+        one-photo target's :data:`FINE_SHARPEN`).
 
     Attributes
     ----------
@@ -1062,7 +1075,8 @@ class RealTexture:
 
     def __init__(self, frame: ReferenceFrame, exemplars: Exemplars, image: np.ndarray,
                  points: np.ndarray, appearance: tuple[np.ndarray, np.ndarray] | None = None,
-                 regions: dict | None = None, base: FineImage | None = None) -> None:
+                 regions: dict | None = None, base: FineImage | None = None,
+                 sharpen: float = 0.0) -> None:
         n = len(frame.points)
         # The eyes' whites of the scene's frame and (the last found) of the driving frames,
         # for the driving mouth's light (see WHITES_MIN_OPENING).
@@ -1083,12 +1097,14 @@ class RealTexture:
                                         self._unit)
         # The exemplars kept are resampled bilinearly from upsampled copies (see FineImage),
         # each cropped to its face, made when first drawn.
-        self._fine = [LazyFineImage(exemplars.images[k], SUPERSAMPLE, exemplars.points[k])
+        self._fine = [LazyFineImage(exemplars.images[k], SUPERSAMPLE, exemplars.points[k],
+                                    sharpen=sharpen)
                       for k in keep]
         self._fine_points = [f.points(exemplars.points[k]) for f, k in zip(self._fine, keep,
                                                                             strict=True)]
         shapes = exemplars.shapes[keep]
-        self._base_fine = base if base is not None else FineImage.of(image, SUPERSAMPLE, points)
+        self._base_fine = base if base is not None else FineImage.of(
+            image, SUPERSAMPLE, points, sharpen=sharpen)
         self._base_fine_points = self._base_fine.points(points)
         # (The portrait's upper lids, for UNCOVERED_EYE's look down: measured once.)
         self._base_upper_lids = (_upper_lids(self._base_fine_points) if len(points) == 68

@@ -104,6 +104,15 @@ class FineImage:
     (bicubic 0.91, 2x 0.83). It is also several times cheaper per frame than bicubic
     resampling: the upsampling is paid once.
 
+    Bilinear sampling between its pixels still softens a little: at a half-pixel shift it
+    averages two neighbours. ``sharpen`` (an unsharp mask of the fine copy, over half an
+    original pixel) makes up for it, at the cost of a copy a little sharper than the
+    original where it is sampled exactly at its pixels. On the same six photos' faces, 2x
+    downsampled and moved by random similarities (up to 3 degrees, 3%, any sub-pixel shift)
+    against the truth from the 2x originals, the Laplacian variance over the truth's, median,
+    is 0.83 unsharpened, 0.91 at ``sharpen`` 0.15 and 0.95 at 0.2, with the RMS error 1.43,
+    1.43 and 1.44 grey levels; the copy sampled at its own pixels reads 1.00, 1.12 and 1.17.
+
     Build it with :meth:`of`; :meth:`points` maps points of the original image into it.
     """
 
@@ -114,13 +123,19 @@ class FineImage:
 
     @classmethod
     def of(cls, image: np.ndarray, factor: int = 3, points: np.ndarray | None = None,
-           margin: int = 4) -> FineImage:
+           margin: int = 4, sharpen: float = 0.0) -> FineImage:
         """``image`` upsampled, only the box around ``points`` (n, 2) grown by ``margin``
-        pixels when given (a mesh over the image samples only inside its points' hull)."""
+        pixels when given (a mesh over the image samples only inside its points' hull),
+        and sharpened by ``sharpen`` (0: the original pixels kept exactly, see above)."""
         x0, y0, x1, y1 = _fine_box(image.shape, factor, points, margin)
         box = np.ascontiguousarray(image[y0:y1, x0:x1])
         fine = box if factor == 1 else cv2.resize(
             box, ((x1 - x0) * factor, (y1 - y0) * factor), interpolation=cv2.INTER_LANCZOS4)
+        if sharpen > 0:
+            if fine is box:
+                fine = box.copy()
+            blurred = cv2.GaussianBlur(fine, (0, 0), 0.5 * factor)
+            cv2.addWeighted(fine, 1.0 + sharpen, blurred, -sharpen, 0.0, dst=fine)
         fine.setflags(write=False)
         return cls(fine, int(factor), x0, y0)
 
@@ -160,10 +175,10 @@ class LazyFineImage:
     """
 
     def __init__(self, image: np.ndarray, factor: int = 3, points: np.ndarray | None = None,
-                 margin: int = 4) -> None:
+                 margin: int = 4, sharpen: float = 0.0) -> None:
         self.x0, self.y0, _, _ = _fine_box(image.shape, factor, points, margin)
         self.factor = int(factor)
-        self._args: tuple | None = (image, factor, points, margin)
+        self._args: tuple | None = (image, factor, points, margin, sharpen)
         self._fine: FineImage | None = None
 
     @property
