@@ -1267,3 +1267,50 @@ def test_between_two_people_the_teeth_stand_in_for_whites_coloured_as_skin(video
           f"{two:.3f}, one person {one:.3f}")
     assert abs(two - real) < 0.5 * abs(one - real)
     assert one < two
+
+
+def test_between_two_people_the_targets_whites_coloured_as_skin_do_not_tint_the_teeth(
+        videos, london_137):
+    """The target's eyes' whites tinted as the skin about them (as lp_d20's half-shut eyes
+    read in warm shade, saturation 0.44): between two people the driver's teeth are not tinted
+    by them (WHITES_MOST_SATURATED: the lips' match, faded out on teeth), and stay as white as
+    by the photo's real whites; matched to those whites (one person, base_choice), they are
+    tinted orange."""
+    import cv2
+
+    from aamclone.render._texture import _saturation, eye_whites
+
+    photo, target = london_137
+    source = open_driving_mouth(videos)
+    shape = target.shape_model.mean.copy()
+    own = own_shape(target, source.points)
+    shape[48:68] = own[48:68] - own[48:68].mean(axis=0) + shape[48:68].mean(axis=0)
+    lam = np.zeros(target.appearance_model.n_params)
+    points = target.portrait[1]
+    skin = photo.copy()
+    for eye in (points[36:42], points[42:48]):
+        mask = np.zeros(skin.shape[:2], np.uint8)
+        cv2.fillPoly(mask, [np.round(eye).astype(np.int32)], 1)
+        skin[mask > 0] = np.clip(skin[mask > 0] * (1.25, 0.8, 0.7), 0, 255).astype(np.uint8)
+    assert _saturation(eye_whites(photo, points)) < 0.3 < 0.4 < _saturation(
+        eye_whites(skin, points))
+
+    def teeth_blue_over_red(image, one_person):
+        scene = TargetScene.from_image(target, image, points)
+        scene.texture.base_choice = one_person
+        face = apply_transform(scene.pose, shape)
+        inner = np.zeros(image.shape[:2], np.uint8)
+        cv2.fillPoly(inner, [np.round(face[60:68]).astype(np.int32)], 1)
+        for _ in range(4):
+            out = scene.render(shape, lam, source=source).astype(float)
+        inside = out[inner > 0]
+        grey = inside.mean(axis=1)
+        teeth = inside[grey >= np.percentile(grey, 80)]
+        return teeth[:, 2].mean() / teeth[:, 0].mean()
+
+    real, two, one = (teeth_blue_over_red(photo, False), teeth_blue_over_red(skin, False),
+                      teeth_blue_over_red(skin, True))
+    print(f"teeth blue over red: by the real whites {real:.3f}; whites as skin, two people "
+          f"{two:.3f}, one person {one:.3f}")
+    assert one < two
+    assert abs(two - real) < 0.5 * abs(one - real)

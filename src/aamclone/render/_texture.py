@@ -392,6 +392,13 @@ TEETH_AS_WHITES = (0.85, 24, 0.1, np.array([1.16, 1.0, 1.0]), 0.2)
 #: the same eyes read the same way, their error cancels, and the teeth on the driver's side
 #: alone lost self-reenactment (median gap closed 0.69 -> 0.68; lp_d19 0.65 -> 0.62).
 WHITES_OR_TEETH = 0.1
+#: ... and the target's whites more saturated than this are no whites to match to (between two
+#: people only, as WHITES_OR_TEETH): lp_d20's half-shut eyes in warm shade read 118, 73, 67
+#: (saturation 0.44; cap12_edit's 0.56), mostly lid and skin, and tinted lp_d6's white teeth
+#: salmon-orange on him (tint 1.28, 0.88, 0.80); the lips' match, faded out on teeth, keeps
+#: them white. Whites of the other shared clips' portraits 0.09-0.33, of the 102 London
+#: photos at most 0.27.
+WHITES_MOST_SATURATED = 0.4
 #: A mouth opened under the first of these inner-lip gaps (inter-ocular distances) has no
 #: inside to show, only the line where its lips meet: it is drawn with the lips' colour match
 #: throughout, the inside's light and teeth coming in up to the second. With the inside's, the
@@ -1471,7 +1478,9 @@ class RealTexture:
                                       else self._source_teeth + rate * (found - self._source_teeth))
             source_whites = white_reference(source_whites, self._source_teeth, lips_source)
         by_whites = (n > 8 and _whites_usable(source_whites, lips_source)
-                     and _whites_usable(self._whites, lips_clone))
+                     and _whites_usable(self._whites, lips_clone)
+                     and (self.base_choice
+                          or _saturation(self._whites) <= WHITES_MOST_SATURATED))
         if by_whites:
             # ... and in the whites' colour, teeth too (WHITES_OVER_LIPS).
             light_w, tint_w = mouth_gain(self._whites, source_whites)
